@@ -1,0 +1,192 @@
+"""On-car controllers (reference section 5), vectorized over the cars they serve.
+
+- :func:`speed_control`: the lab's speed controller (feed-forward + PI).
+- :func:`curvature_feedforward`: SpeedCurvature steering.
+- :func:`stanley`: path tracking on the front axle.
+- :class:`TrajectoryTracker`: trajectory tracking. The lab runs a nonlinear
+  MPC; this tracker meets the same job with less compute per car: it
+  predicts the car through its 80 ms input delay with the identified model
+  and the inputs already in flight (the MPC's delay compensation), then
+  inverts the model for the acceleration and path curvature that steer the
+  predicted state onto the reference (second-order error dynamics in arc
+  length for the lateral error, in time for the longitudinal error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import DT, ModelParameters, derivatives
+from .positioning import wrap
+
+# --- speed controller -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SpeedGains:
+    ff_gain: float = 0.152744
+    ff_exponent: float = 0.627910
+    ki: float = 0.01
+    kp: float = 0.3
+    integral_limit: float = 0.5
+
+
+SPEED_GAINS = SpeedGains()
+
+
+def speed_control(v_ref, v, integral, gains: SpeedGains = SPEED_GAINS):
+    """Throttle for a reference speed: f = f_ff(v_ref) + I + kp e; returns (throttle, new integral)."""
+    v_ref = np.asarray(v_ref, dtype=float)
+    e = v_ref - v
+    integral = np.clip(integral + gains.ki * e, -gains.integral_limit, gains.integral_limit)
+    ff = np.sign(v_ref) * np.abs(gains.ff_gain * v_ref) ** gains.ff_exponent
+    return np.clip(ff + integral + gains.kp * e, -1.0, 1.0), integral
+
+
+#: SpeedCurvature steering: servo per unit curvature.
+CURVATURE_TO_SERVO = 0.241857
+
+
+def curvature_feedforward(curvature):
+    """Servo for a reference curvature (feed-forward only, clamped)."""
+    return np.clip(CURVATURE_TO_SERVO * np.asarray(curvature, dtype=float), -1.0, 1.0)
+
+
+def stop_throttle(v):
+    """Active braking: throttle = 0.5 (0 - v), clamped."""
+    return np.clip(-0.5 * np.asarray(v, dtype=float), -1.0, 1.0)
+
+
+# --- path tracking (Stanley) ---------------------------------------------------------
+
+WHEELBASE = 0.15
+
+
+@dataclass(frozen=True)
+class StanleyGains:
+    k: float = 5.0
+    softening: float = 0.3
+    speed_damping: float = 0.25
+    servo_gain: float = 0.452
+    servo_shape: float = 3.509
+
+
+STANLEY = StanleyGains()
+
+
+def stanley(heading_error, cross_track_error, v, gains: StanleyGains = STANLEY):
+    """Servo from the Stanley law on the front axle.
+
+    ``cross_track_error`` is positive when the path lies to the car's left,
+    ``heading_error`` = path yaw - car yaw (wrapped).
+    """
+    delta = heading_error + np.arctan(gains.k * cross_track_error / (gains.softening + np.abs(v)))
+    delta = delta / (gains.speed_damping * v * v + 1.0)
+    return np.clip(gains.servo_gain * np.sinh(gains.servo_shape * delta), -1.0, 1.0)
+
+
+def nearest_on_path(px, py, path_xy, path_len):
+    """Nearest sample of padded per-car paths to points (px, py).
+
+    ``path_xy`` (n, M, 2) padded with NaN beyond ``path_len`` (n,). Returns
+    the sample index (n,).
+    """
+    d2 = (path_xy[..., 0] - px[:, None]) ** 2 + (path_xy[..., 1] - py[:, None]) ** 2
+    d2 = np.where(np.isnan(d2), np.inf, d2)
+    return np.argmin(d2, axis=1)
+
+
+# --- trajectory tracking ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrackerGains:
+    #: lateral: e'' + 2 zeta w e' + w^2 e = 0 in arc length (w in 1/m)
+    lateral_omega: float = 6.0
+    lateral_zeta: float = 0.9
+    #: longitudinal: position and speed feedback (1/s^2, 1/s)
+    kp_long: float = 6.0
+    kv_long: float = 5.0
+    #: below this reference speed the lateral law is faded out (heading undefined)
+    min_speed: float = 0.05
+    max_curvature_command: float = 4.0
+    max_accel_command: float = 6.0
+
+
+TRACKER_GAINS = TrackerGains()
+
+
+@dataclass
+class Reference:
+    """A reference sample for each tracked car: position, velocity, acceleration (n, 2)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_flight, voltage):
+    """State after the inputs already commanded (d, n, 2), by the identified model at 20 ms."""
+    x, y, yaw, v = (np.array(a, dtype=float) for a in (x, y, yaw, v))
+    for k in range(inputs_in_flight.shape[0]):
+        f, s = inputs_in_flight[k, :, 0], inputs_in_flight[k, :, 1]
+        dx, dy, dyaw, dv = derivatives(params, yaw, v, f, s, voltage)
+        x += dx * DT
+        y += dy * DT
+        yaw += dyaw * DT
+        v += dv * DT
+    return x, y, wrap(yaw), v
+
+
+class TrajectoryTracker:
+    """Model-inverting trajectory tracker with delay compensation (see module docstring)."""
+
+    def __init__(self, params: ModelParameters, gains: TrackerGains = TRACKER_GAINS):
+        self.params = params
+        self.gains = gains
+
+    def control(self, x, y, yaw, v, inputs_in_flight, voltage, ref: Reference):
+        """(throttle, servo, position error at the predicted time) for the tracked cars.
+
+        ``x, y, yaw, v`` are the car's estimate now; ``ref`` is sampled at
+        now + the input delay (the time the new inputs start to act).
+        """
+        p, g = self.params, self.gains
+        px, py, pyaw, pv = predict_through_delay(p, x, y, yaw, v, inputs_in_flight, voltage)
+        servo_now = inputs_in_flight[-1, :, 1] if inputs_in_flight.shape[0] else np.zeros_like(px)
+        delta = servo_now + p.p9
+        ground_factor = p.p1 * (1.0 + p.p2 * delta * delta)
+        heading = pyaw + p.p3 * delta + p.p10  # direction of motion over ground
+
+        rv = ref.velocity
+        v_ref = np.hypot(rv[:, 0], rv[:, 1])
+        moving = v_ref > g.min_speed
+        # Reference frame: its tangent where it moves, the car's heading where it stands.
+        tx = np.where(moving, rv[:, 0] / np.maximum(v_ref, 1e-9), np.cos(heading))
+        ty = np.where(moving, rv[:, 1] / np.maximum(v_ref, 1e-9), np.sin(heading))
+        ex, ey = px - ref.position[:, 0], py - ref.position[:, 1]
+        e_long = ex * tx + ey * ty
+        e_lat = -ex * ty + ey * tx  # positive: car left of the reference
+        ra = ref.acceleration
+        a_t = ra[:, 0] * tx + ra[:, 1] * ty
+        a_n = -ra[:, 0] * ty + ra[:, 1] * tx
+        k_ref = np.where(moving, a_n / np.maximum(v_ref, g.min_speed) ** 2, 0.0)
+        e_head = wrap(heading - np.arctan2(ty, tx))
+
+        w, z = g.lateral_omega, g.lateral_zeta
+        fade = np.clip(v_ref / (2 * g.min_speed), 0.0, 1.0)
+        # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
+        k_cmd = k_ref - fade * (w * w * e_lat + 2 * z * w * np.sin(e_head)) / np.maximum(np.cos(e_head), 0.3)
+        k_cmd = np.clip(k_cmd, -g.max_curvature_command, g.max_curvature_command)
+
+        ground_speed = pv * ground_factor
+        a_cmd = a_t - g.kv_long * (ground_speed - v_ref * np.cos(e_head)) - g.kp_long * e_long
+        a_cmd = np.clip(a_cmd, -g.max_accel_command, g.max_accel_command)
+        throttle = p.throttle_for_acceleration(a_cmd / ground_factor, pv)
+        servo = p.servo_for_curvature(k_cmd)
+        # Standing reference and car: hold the brake rather than creep on noise.
+        hold = ~moving & (np.abs(pv) < 0.02) & (np.abs(e_long) < 0.05)
+        throttle = np.where(hold, stop_throttle(pv), throttle)
+        return np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0), np.hypot(ex, ey)

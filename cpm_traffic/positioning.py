@@ -1,0 +1,143 @@
+"""Simulated indoor positioning and the car's own state estimate (reference section 6).
+
+The lab's positioning system sees each car from the ceiling: fixes arrive
+60 ms late, with uniform noise (+-2 mm on x and y, +-0.01 rad on yaw) and
+about 5 % dropped. The car dead-reckons with odometry and IMU between fixes
+and pulls its estimate towards each fix with gain 0.3, comparing the fix
+with its own estimate from the time the fix was taken. Everything is a fleet
+array; the noise comes from one seeded generator so runs repeat exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import DT, DT_NS
+
+NO_FIX_AGE_NS = 2**63 - 1
+
+
+@dataclass(frozen=True)
+class PositioningConfig:
+    delay_steps: int = 3  #: 60 ms at 20 ms ticks
+    drop_rate: float = 0.05
+    noise_xy: float = 0.002  #: half-width of the uniform noise, m
+    noise_yaw: float = 0.01  #: half-width of the uniform noise, rad
+    fusion_gain: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.drop_rate <= 1.0:
+            raise ValueError(f"positioning drop_rate = {self.drop_rate} is outside [0, 1]")
+        if self.delay_steps < 0 or self.noise_xy < 0 or self.noise_yaw < 0:
+            raise ValueError("positioning delay and noise must be >= 0")
+        if not 0.0 < self.fusion_gain <= 1.0:
+            raise ValueError(f"positioning fusion_gain = {self.fusion_gain} is outside (0, 1]")
+
+
+NOISELESS = PositioningConfig(drop_rate=0.0, noise_xy=0.0, noise_yaw=0.0)
+
+
+def wrap(angle):
+    """Angle wrapped to [-pi, pi)."""
+    return np.mod(np.asarray(angle) + np.pi, 2 * np.pi) - np.pi
+
+
+class Positioning:
+    """The positioning system: a delay line of noisy, sometimes dropped fixes."""
+
+    def __init__(self, n: int, config: PositioningConfig, rng: np.random.Generator):
+        self.config = config
+        self.n = n
+        self.rng = rng
+        d = config.delay_steps
+        self._line = np.zeros((d + 1, n, 3))
+        self._valid = np.zeros((d + 1, n), dtype=bool)
+        self._stamp = np.zeros(d + 1, dtype=np.int64)
+        #: Cars the positioning system cannot see (a covered marker, a test of the 3 s rule).
+        self.blind = np.zeros(n, dtype=bool)
+
+    def observe(self, t_ns: int, x, y, yaw) -> tuple[np.ndarray, np.ndarray, int]:
+        """Take this tick's picture of the true poses; return the fixes arriving now.
+
+        Returns (valid mask, poses (n, 3), stamp_ns of the picture they come from).
+        """
+        c = self.config
+        noise = self.rng.uniform(-1.0, 1.0, size=(self.n, 3)) * np.array([c.noise_xy, c.noise_xy, c.noise_yaw])
+        kept = self.rng.random(self.n) >= c.drop_rate
+        self._line = np.roll(self._line, -1, axis=0)
+        self._valid = np.roll(self._valid, -1, axis=0)
+        self._stamp = np.roll(self._stamp, -1)
+        self._line[-1, :, 0] = x + noise[:, 0]
+        self._line[-1, :, 1] = y + noise[:, 1]
+        self._line[-1, :, 2] = wrap(yaw + noise[:, 2])
+        self._valid[-1] = kept & ~self.blind
+        self._stamp[-1] = t_ns
+        if t_ns - self._stamp[0] != c.delay_steps * DT_NS:
+            # The delay line is not yet full at the start of a run.
+            return np.zeros(self.n, dtype=bool), self._line[0], int(self._stamp[0])
+        return self._valid[0].copy(), self._line[0], int(self._stamp[0])
+
+
+class StateEstimator:
+    """The car's pose and speed estimate: odometry + IMU dead reckoning fused with fixes."""
+
+    def __init__(self, n: int, config: PositioningConfig):
+        self.config = config
+        self.n = n
+        self.x = np.zeros(n)
+        self.y = np.zeros(n)
+        self.yaw = np.zeros(n)
+        self.v = np.zeros(n)
+        self.last_fix_ns = np.full(n, -1, dtype=np.int64)
+        self.initialised = np.zeros(n, dtype=bool)
+        d = config.delay_steps
+        self._hist = np.zeros((d + 1, n, 3))  # estimates of this and the last d ticks, oldest first
+
+    def reset(self, rows, x, y, yaw) -> None:
+        """Start the estimate at a known pose (the car was placed there)."""
+        self.x[rows], self.y[rows], self.yaw[rows] = x, y, yaw
+        self.v[rows] = 0.0
+        self._hist[:, rows, 0], self._hist[:, rows, 1], self._hist[:, rows, 2] = x, y, yaw
+        self.initialised[rows] = True
+
+    def predict(self, speed, yaw_rate) -> None:
+        """Dead-reckon one tick with the odometer speed and the IMU yaw rate."""
+        self.v = np.asarray(speed, dtype=float).copy()
+        self.x += self.v * np.cos(self.yaw) * DT
+        self.y += self.v * np.sin(self.yaw) * DT
+        self.yaw = wrap(self.yaw + yaw_rate * DT)
+        self._hist = np.roll(self._hist, -1, axis=0)
+        self._push()
+
+    def _push(self) -> None:
+        self._hist[-1, :, 0], self._hist[-1, :, 1], self._hist[-1, :, 2] = self.x, self.y, self.yaw
+
+    def correct(self, valid, fixes, stamp_ns: int) -> None:
+        """Pull the estimate towards the fixes, each compared with the estimate of its time.
+
+        Call after :meth:`predict`. The correction shifts the remembered past
+        estimates too, so a later fix is not compared with an estimate that
+        an earlier fix already corrected.
+        """
+        g = self.config.fusion_gain
+        new = valid & ~self.initialised
+        if new.any():  # the first fix places the estimate
+            self.x[new], self.y[new], self.yaw[new] = fixes[new, 0], fixes[new, 1], fixes[new, 2]
+            self._hist[:, new, 0], self._hist[:, new, 1], self._hist[:, new, 2] = self.x[new], self.y[new], self.yaw[new]
+            self.initialised |= new
+        upd = valid & ~new
+        if upd.any():
+            past = self._hist[0, upd]
+            d = np.stack([fixes[upd, 0] - past[:, 0], fixes[upd, 1] - past[:, 1], wrap(fixes[upd, 2] - past[:, 2])], -1) * g
+            self.x[upd] += d[:, 0]
+            self.y[upd] += d[:, 1]
+            self.yaw[upd] = wrap(self.yaw[upd] + d[:, 2])
+            self._hist[:, upd] += d[None]
+            self._hist[:, upd, 2] = wrap(self._hist[:, upd, 2])
+        self.last_fix_ns[valid] = stamp_ns
+
+    def fix_age_ns(self, t_now_ns: int) -> np.ndarray:
+        """Age of the newest fix the car used (huge where it never had one)."""
+        return np.where(self.last_fix_ns < 0, NO_FIX_AGE_NS, t_now_ns - self.last_fix_ns)
