@@ -278,11 +278,6 @@ def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 
         )
         lanelet_lane[i] = (gname[g], "")
 
-    def edge_ending_at(k, i):  # the edge that brings traffic into lanelet i at its start port k
-        if k in port_edge:
-            return port_edge[k]
-        return gname[group_of[lanelets[i].pred[0]]] if lanelets[i].pred else None
-
     connections: list[dict] = []
     # junction connections: paths through each group from an entry port to an exit port
     for g, members in groups.items():
