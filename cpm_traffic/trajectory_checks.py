@@ -109,10 +109,11 @@ def _segment_polys(t, p):
     ok = dt_ns > 0
     dt = np.where(ok, dt_ns, 1) / _NS
     p0, v0, p1, v1 = p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:]
-    m0 = v0 * dt[:, None]
-    m1 = v1 * dt[:, None]
-    d = p1 - p0
-    c = np.stack([p0, m0, 3 * d - 2 * m0 - m1, m0 + m1 - 2 * d], axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        m0 = v0 * dt[:, None]
+        m1 = v1 * dt[:, None]
+        d = p1 - p0
+        c = np.stack([p0, m0, 3 * d - 2 * m0 - m1, m0 + m1 - 2 * d], axis=1)
     return dt, ok, c
 
 
@@ -149,6 +150,7 @@ def _curvature_candidates(c: np.ndarray) -> np.ndarray:
     vy = np.stack([c1[:, 1], 2 * c2[:, 1], 3 * c3[:, 1]], axis=-1)
     d_poly = _polymul(vx, vx) + _polymul(vy, vy)
     p = 2 * _polymul(_polyder(n_poly), d_poly) - 3 * _polymul(n_poly, _polyder(d_poly))  # (S, 6)
+    p[~np.isfinite(p).all(axis=-1)] = 0.0  # absurd values overflowed: the samples judge them
 
     scale = np.max(np.abs(p), axis=-1, keepdims=True)
     scale[scale == 0] = 1.0
@@ -167,6 +169,11 @@ def _curvature_candidates(c: np.ndarray) -> np.ndarray:
 
 def _segment_curvature(t, p, samples_per_segment: int):
     """Max |k| per segment, its tau, and the ok mask (dt > 0)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _segment_curvature_raw(t, p, samples_per_segment)
+
+
+def _segment_curvature_raw(t, p, samples_per_segment):
     dt, ok, c = _segment_polys(t, p)
     s = len(dt)
     if s == 0:
@@ -175,6 +182,7 @@ def _segment_curvature(t, p, samples_per_segment: int):
     tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), _curvature_candidates(c)], axis=1)
     smp = hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau)
     k = np.abs(curvature(smp))
+    k[np.isnan(k)] = np.inf  # overflow from absurd values is a violation, not a pass
     k[~ok] = 0.0
     j = np.argmax(k, axis=1)
     rows = np.arange(s)
@@ -189,8 +197,10 @@ def _segment_acceleration(t, p):
     """
     dt, ok, _ = _segment_polys(t, p)
     tau = np.array([0.0, 1.0])
-    smp = hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau)
+    with np.errstate(over="ignore", invalid="ignore"):
+        smp = hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau)
     a = np.hypot(smp.acceleration[..., 0], smp.acceleration[..., 1])
+    a[np.isnan(a)] = np.inf  # overflow from absurd values is a violation, not a pass
     a[~ok] = 0.0
     j = np.argmax(a, axis=1)
     rows = np.arange(len(dt))

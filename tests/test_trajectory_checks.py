@@ -148,3 +148,12 @@ def test_violation_is_frozen():
     v = C.Violation("x", 1, 2.0, 1.0, "m")
     with pytest.raises(AttributeError):
         v.index = 3
+
+
+def test_absurd_finite_values_are_flagged_not_crashing():
+    t = np.array([0, 1])
+    pv = np.array([[0.0, 0.0, 0.0, 9.1e161], [0.0, 0.0, 0.0, 0.0]])
+    v = C.check_limits(t, pv)
+    assert any(x.check == "acceleration" and x.value > 1e100 for x in v)
+    pv[0, 3] = 1e300  # the cubic's coefficients overflow to inf/NaN
+    assert any(x.check == "acceleration" and x.value == np.inf for x in C.check_limits(t, pv))
