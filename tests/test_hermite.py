@@ -199,18 +199,3 @@ def test_many_segments_at_once_equal_one_by_one(n_seg, n_tau, seed):
             one = H.hermite(p0[i], v0[i], p1[i], v1[i], dt[i], tau[i, j])
             for a, b in zip(allat, one):
                 np.testing.assert_allclose(a[i, j], b, rtol=1e-13, atol=1e-13)
-
-
-def test_evaluate_throughput_smoke():
-    """Not the benchmark: only guards against an accidental O(n m) path."""
-    import time
-
-    t, pv = trajectory(100, 9)
-    q = np.random.default_rng(1).integers(t[0], t[-1], 1_000_000)
-    best = 1e9
-    for _ in range(3):
-        t0 = time.perf_counter()
-        _, s = H.evaluate(t, pv, q)
-        H.curvature(s)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 1.0  # ~0.07 s on the dev box

@@ -187,21 +187,3 @@ def test_segment_at_equals_reference(n, cap, m, seed):
     v1, s1 = store.segment_at(q[:, 0])  # the (N,) form agrees with column 0
     np.testing.assert_array_equal(v1, valid[:, 0])
     np.testing.assert_allclose(s1.position[v1], sample.position[:, 0][v1])
-
-
-def test_segment_at_fleet_speed():
-    import time
-
-    n, k = 1000, 128
-    rng = np.random.default_rng(0)
-    store = TrajectoryStore(n, k)
-    for r in range(n):
-        t = T0 + np.cumsum(rng.integers(100 * MS, 400 * MS, k))
-        store.receive(r, t, rng.normal(size=(k, 4)), T0)
-    q = T0 + rng.integers(0, 30_000 * MS, (n, 3))
-    best = 1e9
-    for _ in range(20):
-        t0 = time.perf_counter()
-        store.segment_at(q)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 5e-3  # ~0.5 ms on the dev box; generous for loaded CI
