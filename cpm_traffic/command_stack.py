@@ -1,0 +1,441 @@
+"""The per-vehicle command stack, for the whole fleet at once (reference section 3).
+
+Every car keeps, per command type, the newest received sample whose
+``valid_after_stamp`` has passed; a command is usable while its age is
+below 1 s. Each 20 ms tick picks, per car, the first usable command in the
+order Direct > SpeedCurvature > PathTracking > Trajectory (the order of
+``vehicle_commands.md``) and runs its controller; with none usable the car
+brakes actively to a stop.
+
+The trajectory controller deactivates (the car brakes; the reason is kept
+and logged) when:
+
+- taking over, the reference at that moment is more than 0.5 m from the car
+  or its heading more than 30 degrees off;
+- a received trajectory *significantly* exceeds the limits, which this
+  project fixes at 1.5 times the specification's limits: curvature above
+  4.5/m or acceleration above 7.5 m/s^2 anywhere along the stored spline
+  (the specification's 3/m and 5 m/s^2 are what a sender must respect;
+  the margin lets rounding and sampling of a compliant sender through);
+- the position fix is older than 3 s;
+- tracking has failed: the car is more than 0.5 m from its reference.
+
+A deactivation holds until a new trajectory is accepted; the take-over
+check then applies again. A command that fails validation is not applied;
+the car's state for that command type is cleared, so it never drives on in
+that mode, and the rejection is logged and raised to the sender.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Sequence
+
+import numpy as np
+
+from . import messages as m
+from .controllers import (
+    Reference,
+    TrajectoryTracker,
+    curvature_feedforward,
+    nearest_on_path,
+    speed_control,
+    stanley,
+    stop_throttle,
+    WHEELBASE,
+)
+from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters
+from .hermite import hermite
+from .positioning import wrap
+from .trajectory_checks import check_takeover, max_acceleration, max_curvature
+from .trajectory_store import TrajectoryError, TrajectoryStore
+
+log = logging.getLogger(__name__)
+
+NONE_NS = -(2**62)  #: "no sample" stamp
+
+
+class Mode(IntEnum):
+    STOP = 0
+    DIRECT = 1
+    SPEED_CURVATURE = 2
+    PATH_TRACKING = 3
+    TRAJECTORY = 4
+
+
+MODE_NAMES = tuple(mode.name.lower() for mode in Mode)
+
+
+class Deactivation(IntEnum):
+    NONE = 0
+    TAKEOVER_DISTANCE = 1
+    TAKEOVER_HEADING = 2
+    CURVATURE_LIMIT = 3
+    ACCELERATION_LIMIT = 4
+    POSITION_STALE = 5
+    TRACKING_ERROR = 6
+
+
+class CommandRejected(ValueError):
+    """A command the stack refused; the message names vehicle, field and value."""
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    timeout_ns: int = 1_000_000_000
+    takeover_distance: float = 0.5
+    takeover_yaw_deg: float = 30.0
+    curvature_deactivate: float = 4.5  #: 1.5 x the 3/m limit
+    acceleration_deactivate: float = 7.5  #: 1.5 x the 5 m/s^2 limit
+    position_timeout_ns: int = 3_000_000_000
+    tracking_error_deactivate: float = 0.5
+    max_speed: float = 3.0  #: SpeedCurvature / PathTracking references are clamped to +-this
+    max_curvature: float = 4.3  #: about the servo's reach
+    path_sample_spacing: float = 0.01
+    trajectory_capacity: int = 128
+
+
+@dataclass(frozen=True)
+class StackEvent:
+    """Something a user should read: a deactivation or a rejected command."""
+
+    t_ns: int
+    vehicle_id: int
+    kind: str  #: "deactivation" or "rejected"
+    reason: str
+    value: float
+    limit: float
+    message: str
+
+
+class CommandStack:
+    """Command reception, mode selection and control for a fleet (rows = cars)."""
+
+    def __init__(
+        self,
+        vehicle_ids: Sequence[int],
+        params: ModelParameters = DEFAULT_PARAMETERS,
+        config: StackConfig = StackConfig(),
+    ):
+        ids = [int(v) for v in vehicle_ids]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"vehicle ids repeat: {ids}")
+        for v in ids:  # DDS ids are uint8; in-process fleets may be larger
+            if not 0 <= v < 2**31:
+                raise ValueError(f"vehicle id {v} is negative or too large")
+        self.vehicle_ids = np.array(ids, dtype=np.int64)
+        self.row_of = {v: i for i, v in enumerate(ids)}
+        n = self.n = len(ids)
+        self.params, self.config = params, config
+        self.tracker = TrajectoryTracker(params)
+        # Active sample per type: valid_after stamp (NONE_NS = none) and payload.
+        self.direct_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.direct = np.zeros((n, 2))
+        self.sc_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.sc = np.zeros((n, 2))
+        self.path_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.path_speed = np.zeros(n)
+        self.path_xy = np.full((n, 2, 2), np.nan)
+        self.path_yaw = np.zeros((n, 2))
+        self.path_len = np.zeros(n, dtype=np.int64)
+        self.traj_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.store = TrajectoryStore(n, capacity=config.trajectory_capacity)
+        # Trajectory controller state.
+        self.deactivated = np.zeros(n, dtype=np.int64)  # Deactivation per car
+        self.engaged = np.zeros(n, dtype=bool)  # trajectory controller in control last tick
+        self.integral = np.zeros(n)
+        self.mode = np.zeros(n, dtype=np.int64)
+        self.outputs = np.zeros((params.delay_steps, n, 2))  # own commands in flight, oldest first
+        self.tracking_error = np.full(n, np.nan)
+        self.events: list[StackEvent] = []
+        self._pending: list[tuple[int, int, str, int, object]] = []  # heap of future samples
+        self._seq = itertools.count()
+        self._t_last = 0
+
+    # --- reception -------------------------------------------------------------------
+
+    def _row(self, vehicle_id: int) -> int:
+        row = self.row_of.get(int(vehicle_id))
+        if row is None:
+            raise CommandRejected(f"vehicle_id {vehicle_id} is not in this fleet ({len(self.row_of)} cars)")
+        return row
+
+    def _reject(self, row: int, kind: str, t_now_ns: int, error: Exception) -> CommandRejected:
+        vid = int(self.vehicle_ids[row])
+        if kind == "direct":
+            self.direct_va[row] = NONE_NS
+        elif kind == "speed_curvature":
+            self.sc_va[row] = NONE_NS
+        elif kind == "path_tracking":
+            self.path_va[row] = NONE_NS
+        else:
+            self.traj_va[row] = NONE_NS
+            self.store.clear(row)
+        text = f"vehicle {vid} t={t_now_ns}ns: rejected {kind} command: {error}"
+        log.warning(text)
+        self.events.append(StackEvent(t_now_ns, vid, "rejected", kind, math.nan, math.nan, text))
+        return CommandRejected(text)
+
+    def receive(self, msg, t_now_ns: int) -> None:
+        """Take any command message (a ``messages`` object) addressed to a car of this fleet."""
+        if isinstance(msg, m.VehicleCommandDirect):
+            kind, payload = "direct", (msg.motor_throttle, msg.steering_servo)
+        elif isinstance(msg, m.VehicleCommandSpeedCurvature):
+            kind, payload = "speed_curvature", (msg.speed, msg.curvature)
+        elif isinstance(msg, m.VehicleCommandPathTracking):
+            kind, payload = "path_tracking", (*m.path_arrays(msg), msg.speed)
+        elif isinstance(msg, m.VehicleCommandTrajectory):
+            kind, payload = "trajectory", m.trajectory_arrays(msg)
+        else:
+            raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
+        row = self._row(msg.vehicle_id)
+        self._dispatch(row, kind, payload, msg.header.valid_after_stamp.nanoseconds, t_now_ns)
+
+    def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> None:
+        """Array fast path of :meth:`receive` for trajectories (same checks, no message objects)."""
+        self._dispatch(self._row(vehicle_id), "trajectory", (t_ns, pv), valid_after_ns, t_now_ns)
+
+    def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+        try:
+            payload = self._validate(kind, payload)
+        except (ValueError, TypeError) as error:
+            raise self._reject(row, kind, t_now_ns, error) from None
+        if valid_after_ns > t_now_ns:
+            heapq.heappush(self._pending, (int(valid_after_ns), next(self._seq), kind, row, payload))
+        else:
+            self._apply(row, kind, payload, int(valid_after_ns), t_now_ns)
+
+    def _validate(self, kind: str, payload):
+        c = self.config
+        if kind == "direct":
+            f, s = (float(x) for x in payload)
+            for name, x in (("motor_throttle", f), ("steering_servo", s)):
+                if not math.isfinite(x) or not -1.0 <= x <= 1.0:
+                    raise ValueError(f"{name} = {x!r} is not in [-1, 1]")
+            return f, s
+        if kind == "speed_curvature":
+            v, k = (float(x) for x in payload)
+            for name, x in (("speed", v), ("curvature", k)):
+                if not math.isfinite(x):
+                    raise ValueError(f"{name} = {x!r} is not finite")
+            return v, k
+        if kind == "path_tracking":
+            s, pose, speed = payload
+            s = np.asarray(s, dtype=float)
+            pose = np.asarray(pose, dtype=float)
+            if s.ndim != 1 or pose.shape != (s.size, 3):
+                raise ValueError(f"path has shape {pose.shape}, expected ({s.size}, 3)")
+            if s.size < 2:
+                raise ValueError(f"path has {s.size} point(s); at least 2 are needed")
+            bad = ~np.isfinite(pose).all(axis=1) | ~np.isfinite(s)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"path[{i}] is not finite: s={s[i]!r}, pose={pose[i].tolist()}")
+            ds = np.diff(s)
+            if (ds <= 0).any():
+                i = int(np.argmax(ds <= 0)) + 1
+                raise ValueError(f"path[{i}].s = {s[i]!r} does not increase (previous {s[i - 1]!r})")
+            if not math.isfinite(float(speed)):
+                raise ValueError(f"speed = {speed!r} is not finite")
+            return s, pose, float(speed)
+        t_ns, pv = payload
+        return t_ns, pv  # the store validates (it must leave the row unchanged on error)
+
+    def _apply(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+        c = self.config
+        if kind == "direct":
+            self.direct_va[row] = valid_after_ns
+            self.direct[row] = payload
+        elif kind == "speed_curvature":
+            v, k = payload
+            self.sc_va[row] = valid_after_ns
+            self.sc[row] = (np.clip(v, -c.max_speed, c.max_speed), np.clip(k, -c.max_curvature, c.max_curvature))
+        elif kind == "path_tracking":
+            s, pose, speed = payload
+            self._store_path(row, s, pose)
+            self.path_va[row] = valid_after_ns
+            self.path_speed[row] = np.clip(speed, -c.max_speed, c.max_speed)
+        else:
+            t_ns, pv = payload
+            try:
+                self.store.receive(row, t_ns, pv, t_now_ns)
+            except (TrajectoryError, ValueError, TypeError) as error:
+                raise self._reject(row, kind, t_now_ns, error) from None
+            self.traj_va[row] = valid_after_ns
+            self._check_limits(row, t_now_ns)
+
+    def _store_path(self, row: int, s, pose) -> None:
+        """Sample the path's Hermite spline (arc length as parameter) densely for the tracker."""
+        spacing = self.config.path_sample_spacing
+        total = s[-1] - s[0]
+        q = np.linspace(s[0], s[-1], max(2, int(math.ceil(total / spacing)) + 1))
+        seg = np.clip(np.searchsorted(s, q, side="right") - 1, 0, s.size - 2)
+        ds = s[seg + 1] - s[seg]
+        tau = (q - s[seg]) / ds
+        tangent = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+        h = hermite(pose[seg, :2], tangent[seg], pose[seg + 1, :2], tangent[seg + 1], ds, tau)
+        xy = h.position
+        yaw = np.arctan2(h.velocity[:, 1], h.velocity[:, 0])
+        need = xy.shape[0]
+        if need > self.path_xy.shape[1]:
+            grow = np.full((self.n, need, 2), np.nan)
+            grow[:, : self.path_xy.shape[1]] = self.path_xy
+            self.path_xy = grow
+            gy = np.zeros((self.n, need))
+            gy[:, : self.path_yaw.shape[1]] = self.path_yaw
+            self.path_yaw = gy
+        self.path_xy[row] = np.nan
+        self.path_xy[row, :need] = xy
+        self.path_yaw[row, :need] = yaw
+        self.path_len[row] = need
+
+    def _check_limits(self, row: int, t_now_ns: int) -> None:
+        c = self.config
+        n = int(self.store.count[row])
+        t_ns, pv = self.store.t_ns[row, :n], self.store.pv[row, :n]
+        if n < 2:
+            self.deactivated[row] = Deactivation.NONE
+            return
+        kmax, kseg = max_curvature(t_ns, pv)
+        amax, aseg = max_acceleration(t_ns, pv)
+        if kmax > c.curvature_deactivate:
+            self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, kmax, c.curvature_deactivate,
+                             f"segment starting t={int(t_ns[kseg])}ns has curvature {kmax:.4g}/m")
+        elif amax > c.acceleration_deactivate:
+            self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, amax, c.acceleration_deactivate,
+                             f"segment starting t={int(t_ns[aseg])}ns has acceleration {amax:.4g} m/s^2")
+        else:
+            # A new trajectory within the limits lifts an earlier deactivation; take-over is checked anew.
+            self.deactivated[row] = Deactivation.NONE
+            self.engaged[row] = False
+
+    def _deactivate(self, row: int, t_ns: int, reason: Deactivation, value: float, limit: float, detail: str) -> None:
+        self.deactivated[row] = reason
+        self.engaged[row] = False
+        vid = int(self.vehicle_ids[row])
+        text = f"vehicle {vid} t={t_ns}ns: trajectory controller deactivated ({reason.name.lower()}): {detail}; value {value:.4g}, limit {limit:.4g}"
+        log.warning(text)
+        self.events.append(StackEvent(t_ns, vid, "deactivation", reason.name.lower(), float(value), float(limit), text))
+
+    def _release_pending(self, t_now_ns: int) -> None:
+        while self._pending and self._pending[0][0] <= t_now_ns:
+            va, _, kind, row, payload = heapq.heappop(self._pending)
+            try:
+                self._apply(row, kind, payload, va, t_now_ns)
+            except CommandRejected:
+                pass  # logged and recorded as an event; the tick goes on
+
+    # --- the 50 Hz tick ------------------------------------------------------------
+
+    def step(self, t_now_ns: int, x, y, yaw, v, fix_age_ns, voltage):
+        """One tick for every car: returns (throttle, servo, mode) arrays."""
+        c, n = self.config, self.n
+        self._t_last = t_now_ns
+        self._release_pending(t_now_ns)
+        usable = lambda va: (va != NONE_NS) & (t_now_ns - va < c.timeout_ns)  # noqa: E731
+        direct_ok = usable(self.direct_va)
+        sc_ok = usable(self.sc_va)
+        path_ok = usable(self.path_va)
+        traj_ok = usable(self.traj_va)
+
+        # Trajectory: the reference now and when the new inputs start to act.
+        delay_ns = self.params.delay_steps * DT_NS
+        q = np.empty((n, 2), dtype=np.int64)
+        q[:, 0] = t_now_ns
+        q[:, 1] = t_now_ns + delay_ns
+        valid, sample = self.store.segment_at(q)
+        traj_ok &= valid[:, 0] & valid[:, 1]
+        self._trajectory_faults(t_now_ns, traj_ok & ~direct_ok & ~sc_ok & ~path_ok, x, y, yaw, fix_age_ns, sample)
+        traj_ok &= self.deactivated == Deactivation.NONE
+
+        mode = np.select(
+            [direct_ok, sc_ok, path_ok, traj_ok],
+            [Mode.DIRECT, Mode.SPEED_CURVATURE, Mode.PATH_TRACKING, Mode.TRAJECTORY],
+            Mode.STOP,
+        ).astype(np.int64)
+        changed = mode != self.mode
+        self.integral[changed] = 0.0
+        self.engaged = (mode == Mode.TRAJECTORY)
+        self.mode = mode
+
+        throttle = stop_throttle(v)
+        servo = np.zeros(n)
+
+        r = np.flatnonzero(mode == Mode.DIRECT)
+        if r.size:
+            throttle[r], servo[r] = self.direct[r, 0], self.direct[r, 1]
+        r = np.flatnonzero(mode == Mode.SPEED_CURVATURE)
+        if r.size:
+            throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
+            servo[r] = curvature_feedforward(self.sc[r, 1])
+        r = np.flatnonzero(mode == Mode.PATH_TRACKING)
+        if r.size:
+            throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
+        r = np.flatnonzero(mode == Mode.TRAJECTORY)
+        self.tracking_error[:] = np.nan
+        if r.size:
+            ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1])
+            vr = voltage[r] if np.ndim(voltage) else np.full(r.size, float(voltage))
+            throttle[r], servo[r], _ = self.tracker.control(x[r], y[r], yaw[r], v[r], self.outputs[:, r], vr, ref)
+            self.tracking_error[r] = np.hypot(x[r] - sample.position[r, 0, 0], y[r] - sample.position[r, 0, 1])
+
+        throttle = np.clip(throttle, -1.0, 1.0)
+        servo = np.clip(servo, -1.0, 1.0)
+        if self.outputs.shape[0]:
+            self.outputs = np.roll(self.outputs, -1, axis=0)
+            self.outputs[-1, :, 0], self.outputs[-1, :, 1] = throttle, servo
+        return throttle, servo, mode
+
+    def _trajectory_faults(self, t_now_ns, candidate, x, y, yaw, fix_age_ns, sample) -> None:
+        """Deactivate cars about to run (or running) the trajectory controller on a bad basis."""
+        c = self.config
+        rows = np.flatnonzero(candidate & (self.deactivated == Deactivation.NONE))
+        if not rows.size:
+            return
+        stale = rows[fix_age_ns[rows] > c.position_timeout_ns]
+        for row in stale:
+            self._deactivate(row, t_now_ns, Deactivation.POSITION_STALE, fix_age_ns[row] * 1e-9,
+                             c.position_timeout_ns * 1e-9, "position fix too old (s)")
+        rows = rows[fix_age_ns[rows] <= c.position_timeout_ns]
+        dist = np.hypot(x[rows] - sample.position[rows, 0, 0], y[rows] - sample.position[rows, 0, 1])
+        starting = ~self.engaged[rows]
+        for i in np.flatnonzero(starting):
+            row = rows[i]
+            n = int(self.store.count[row])
+            bad = check_takeover(self.store.t_ns[row, :n], self.store.pv[row, :n], float(x[row]), float(y[row]),
+                                 float(yaw[row]), int(t_now_ns), c.takeover_distance, c.takeover_yaw_deg)
+            for vio in bad:
+                reason = Deactivation.TAKEOVER_DISTANCE if "dist" in vio.check else Deactivation.TAKEOVER_HEADING
+                self._deactivate(row, t_now_ns, reason, vio.value, vio.limit, vio.message)
+                break
+        lost = rows[~starting][dist[~starting] > c.tracking_error_deactivate]
+        for row in lost:
+            d = float(np.hypot(x[row] - sample.position[row, 0, 0], y[row] - sample.position[row, 0, 1]))
+            self._deactivate(row, t_now_ns, Deactivation.TRACKING_ERROR, d, c.tracking_error_deactivate,
+                             "car too far from its reference")
+
+    def _path_control(self, r, x, y, yaw, v):
+        fx, fy = x + WHEELBASE * np.cos(yaw), y + WHEELBASE * np.sin(yaw)
+        xy = self.path_xy[r]
+        idx = nearest_on_path(fx, fy, xy, self.path_len[r])
+        k = np.arange(r.size)
+        pyaw = self.path_yaw[r, idx]
+        ex, ey = xy[k, idx, 0] - fx, xy[k, idx, 1] - fy
+        cross = -ex * np.sin(yaw) + ey * np.cos(yaw)  # positive: the path lies to the car's left
+        heading_error = wrap(pyaw - yaw)
+        at_end = idx >= self.path_len[r] - 1
+        v_ref = np.where(at_end, 0.0, self.path_speed[r])
+        throttle, self.integral[r] = speed_control(v_ref, v, self.integral[r])
+        throttle = np.where(at_end, stop_throttle(v), throttle)
+        servo = stanley(heading_error, cross, v)
+        return throttle, servo
+
+    def drain_events(self) -> list[StackEvent]:
+        """Events since the last call (deactivations, rejections), oldest first."""
+        ev, self.events = self.events, []
+        return ev
