@@ -1,0 +1,388 @@
+"""Route to trajectory: each agent turns SUMO's plan of its car into timed Hermite points.
+
+SUMO decides where every controlled car goes (lane-level route, car
+following, right of way) and runs ahead of the cars by the planning lead.
+Every trajectory period the agent samples its car's SUMO state at SUMO's
+time and turns it into one trajectory point; the runner streams the newest
+past point plus all points up to the lead to the car.
+
+The default agent does not use SUMO's x, y directly: SUMO lane shapes are
+polylines whose kinks would put curvature spikes into the spline. It places
+the car on a smoothed copy of each lane's centre line (see
+:class:`LaneGeometry`), at SUMO's lane position and lateral offset, with
+the velocity along the smoothed tangent. The same geometry
+gives each lane the top speed that keeps lateral acceleration below the
+bound, which SUMO is told, so cars slow down before curves.
+
+A user agent subclasses :class:`Agent` and overrides :meth:`Agent.plan`
+(and, to steer SUMO, :meth:`Agent.before_step`); see ``agents/``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from .routing import SumoWorld, VehicleArrays
+
+SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    period_ns: int = 200_000_000  #: time between trajectory points (100..400 ms)
+    lead_ns: int = 1_600_000_000  #: how far SUMO (and the newest point) runs ahead of the cars
+    lateral_accel: float = 1.0  #: m/s^2, bound on v^2 kappa used for lane speed limits
+    smoothing_sigma: float = 0.08  #: m, Gaussian smoothing of lane centre lines (LaneGeometry)
+    max_points: int = 100
+
+    def __post_init__(self) -> None:
+        if not 100_000_000 <= self.period_ns <= 400_000_000:
+            raise ValueError(f"trajectory period {self.period_ns / 1e6:g} ms is outside 100..400 ms")
+        if self.lead_ns < 1_000_000_000 + self.period_ns:
+            raise ValueError(f"planning lead {self.lead_ns / 1e9:g} s must be at least 1 s plus one period "
+                             f"({(1_000_000_000 + self.period_ns) / 1e9:g} s) so every message leads by 1 s")
+        if self.lateral_accel <= 0:
+            raise ValueError("lateral_accel must be > 0")
+
+
+def _length(shape: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(shape, axis=0).T).sum()) if len(shape) > 1 else 0.0
+
+
+def _heading(shape: np.ndarray, at_end: bool) -> float:
+    d = shape[-1] - shape[-2] if at_end else shape[1] - shape[0]
+    return float(np.arctan2(d[1], d[0]))
+
+
+class LaneGeometry:
+    """Smoothed centre lines of lanes, each in the context of the lanes driven around it.
+
+    A lane's geometry is smoothed together with the lanes driven just before
+    and after it (a key ``(p2, p1, lane, n1, n2)``; missing neighbours are
+    filled with the straightest continuation), resampled every 1 cm and
+    Gaussian-smoothed. Keying by the lanes actually driven makes both sides
+    of a join identical where it matters, so the path stays smooth across
+    splits and merges (SUMO nets, the lab map among them, have kinks where
+    lanes meet). ``sigma`` trades curvature for deviation from the lane: on
+    the lab map 8 cm gives at most 2.9/m and 1.2 cm. Entries are cached and
+    concatenated, so lookups for the whole fleet are one vectorized call.
+    """
+
+    def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
+                 successors: dict[str, list[str]] | None = None, sigma: float = 0.08, context: float = 0.5,
+                 back: float = 0.3):
+        self.shapes = {k: np.asarray(v, dtype=float) for k, v in shapes.items() if len(v) >= 2}
+        self.lengths = lengths
+        self.successors = successors or {}
+        self.predecessors: dict[str, list[str]] = {}
+        for lane, nxt in sorted(self.successors.items()):
+            for n in nxt:
+                self.predecessors.setdefault(n, []).append(lane)
+        self.sigma, self.context, self.back = sigma, context, back
+        self.keys: dict[tuple, int] = {}
+        self._xy, self._heading, self._kappa = [], [], []
+        self._offsets, self._counts, self._ratio, self._back, self._dev = [], [], [], [], []
+        self._size = 0
+        self._dirty = True
+        self.lanes = sorted(self.shapes)
+
+    # --- building entries -------------------------------------------------------------
+
+    def _chain(self, lane: str, forward: bool, length: float) -> list[str]:
+        graph = self.successors if forward else self.predecessors
+        out, total, cur = [], 0.0, lane
+        while total < length:
+            options = [n for n in graph.get(cur, []) if n in self.shapes and n not in out and n != lane]
+            if not options:
+                break
+            h = _heading(self.shapes[cur], at_end=forward)
+            cur = min(options, key=lambda n: (abs((_heading(self.shapes[n], at_end=not forward) - h + np.pi) % (2 * np.pi) - np.pi), n))
+            out.append(cur)
+            total += _length(self.shapes[cur])
+        return out
+
+    def entry(self, key: tuple) -> int:
+        """Entry id of ``key`` = (p2, p1, lane, n1, n2), built on first use."""
+        eid = self.keys.get(key)
+        if eid is not None:
+            return eid
+        p2, p1, lane, n1, n2 = key
+        before = [l for l in (p2, p1) if l in self.shapes]
+        after = [l for l in (n1, n2) if l in self.shapes]
+        # fill missing context with the straightest continuation
+        reach = lambda ls: sum(_length(self.shapes[l]) for l in ls)  # noqa: E731
+        if reach(before) < self.context:
+            start = before[0] if before else lane
+            before = self._chain(start, False, self.context - reach(before))[::-1] + before
+        if reach(after) < self.context:
+            start = after[-1] if after else lane
+            after = after + self._chain(start, True, self.context - reach(after))
+        shape = self.shapes[lane]
+        parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
+        pts = np.concatenate([parts[0]] + [q[1:] for q in parts[1:]])
+        u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+        keep = np.concatenate([[True], np.diff(u) > 1e-9])
+        pts, u = pts[keep], u[keep]
+        lb = reach(before)
+        ll = _length(shape)
+        grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
+        raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
+        sm = gaussian_filter1d(raw, self.sigma / SAMPLE_SPACING, axis=0, mode="nearest") if self.sigma > 0 else raw
+        d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
+        heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
+        kappa = np.gradient(heading, SAMPLE_SPACING)
+        b = min(self.back, lb)
+        q = np.arange(lb - b, lb + ll + SAMPLE_SPACING / 2, SAMPLE_SPACING)
+        xy = np.stack([np.interp(q, grid, sm[:, 0]), np.interp(q, grid, sm[:, 1])], -1)
+        inside = q >= lb
+        exact = np.stack([np.interp(q[inside], u, pts[:, 0]), np.interp(q[inside], u, pts[:, 1])], -1)
+        eid = len(self._counts)
+        self.keys[key] = eid
+        self._xy.append(xy)
+        self._heading.append(np.interp(q, grid, heading))
+        self._kappa.append(np.interp(q, grid, kappa))
+        self._offsets.append(self._size)
+        self._counts.append(len(q))
+        sumo_len = self.lengths.get(lane, ll)
+        self._ratio.append(ll / sumo_len if sumo_len > 0 else 1.0)
+        self._back.append(b)
+        self._dev.append(float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0)
+        self._size += len(q)
+        self._dirty = True
+        return eid
+
+    def _arrays(self):
+        if self._dirty:
+            self.xy = np.concatenate(self._xy)
+            self.heading = np.concatenate(self._heading)
+            self.kappa = np.concatenate(self._kappa)
+            self.offsets = np.array(self._offsets)
+            self.counts = np.array(self._counts)
+            self.ratio = np.array(self._ratio)
+            self.back_m = np.array(self._back)
+            self._dirty = False
+
+    def lane_entry(self, lane: str) -> int:
+        """The entry of a lane with its straightest context (for lane-wide properties)."""
+        return self.entry((None, None, lane, None, None))
+
+    def max_curvature(self, lane: str) -> float:
+        eid = self.lane_entry(lane)
+        k = self._kappa[eid][self._back[eid] > 0 and int(round(self._back[eid] / SAMPLE_SPACING)) or 0 :]
+        return float(np.abs(k).max()) if k.size else 0.0
+
+    def deviation(self, eid: int) -> float:
+        """Largest distance of an entry's smoothed line from its lane shape, m."""
+        return self._dev[eid]
+
+    def locate(self, entries: np.ndarray, lane_pos: np.ndarray, lateral: np.ndarray, behind: float = 0.0):
+        """Points ``behind`` m back from SUMO lane positions (on the entries' lines), with lateral offsets.
+
+        Returns positions (n, 2), unit tangents (n, 2) and unit normals (n, 2).
+        """
+        self._arrays()
+        idx = np.asarray(entries, dtype=np.int64)
+        ok = idx >= 0
+        idx = np.where(ok, idx, 0)
+        f = (np.nan_to_num(lane_pos) * self.ratio[idx] - behind + self.back_m[idx]) / SAMPLE_SPACING
+        f = np.clip(f, 0.0, self.counts[idx] - 1.0)
+        i0 = np.clip(np.floor(f).astype(np.int64), 0, np.maximum(self.counts[idx] - 2, 0))
+        w = np.clip(f - i0, 0.0, 1.0)
+        g0 = self.offsets[idx] + i0
+        g1 = np.minimum(g0 + 1, self.offsets[idx] + self.counts[idx] - 1)
+        xy = (1 - w)[:, None] * self.xy[g0] + w[:, None] * self.xy[g1]
+        head = (1 - w) * self.heading[g0] + w * self.heading[g1]
+        tangent = np.stack([np.cos(head), np.sin(head)], -1)
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], -1)
+        xy = xy + normal * np.nan_to_num(lateral)[:, None]
+        xy[~ok] = np.nan
+        return xy, tangent, normal
+
+
+class Agent:
+    """Turns SUMO's state of the controlled cars into one trajectory point each per period.
+
+    Override :meth:`plan` to change what is sent, :meth:`before_step` to
+    steer SUMO (speeds, lanes, targets). Both see the whole fleet as arrays.
+    The default follows the lanes each car's route actually uses (internal
+    junction lanes included), smoothed in that context (:class:`LaneGeometry`),
+    and refers every point to the car's centre (SUMO positions are front bumpers).
+    """
+
+    def setup(self, world: SumoWorld, config: PlannerConfig) -> None:
+        """Called once after the vehicles are inserted."""
+        import libsumo
+
+        self.world = world
+        self.config = config
+        shapes = world.lane_shapes()
+        lengths = {l: libsumo.lane.getLength(l) for l in shapes}
+        self._links = {l: [(link[0], link[4]) for link in libsumo.lane.getLinks(l)] for l in shapes}
+        successors = {l: [via or to for to, via in links] for l, links in self._links.items()}
+        self.geometry = LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
+        self.half_length = world.controlled_type.length / 2
+        n = len(world.controlled)
+        self.paths: list[list[str]] = [[] for _ in range(n)]
+        self.path_index = np.zeros(n, dtype=np.int64)
+        self.lane_now = [""] * n
+        self.entries = np.full(n, -1, dtype=np.int64)
+        self._limit_lane_speeds(world, config)
+
+    def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
+        """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound."""
+        import libsumo
+
+        self.lane_speed = {}
+        for lane in self.geometry.lanes:
+            k = self.geometry.max_curvature(lane)
+            limit = libsumo.lane.getMaxSpeed(lane)
+            if k > 1e-6:
+                limit = min(limit, float(np.sqrt(config.lateral_accel / k)))
+            limit = max(limit, 0.1)
+            libsumo.lane.setMaxSpeed(lane, limit)
+            self.lane_speed[lane] = limit
+
+    def _lanes_ahead(self, lane: str, route: tuple, route_index: int, count: int = 8) -> list[str]:
+        """The lanes a car on ``lane`` drives next along its route (internal lanes included)."""
+        import libsumo
+
+        out, cur, r = [], lane, route_index  # r: route index of the edge `cur` is on, or came from
+        while len(out) < count:
+            links = self._links.get(cur, [])
+            if cur.startswith(":"):
+                if not links:
+                    break
+                to, via = links[0]
+                if not via:  # leaving the junction onto the next edge of the route
+                    r += 1
+                cur = via or to
+            else:
+                if r + 1 >= len(route):
+                    break
+                match = [(to, via) for to, via in links if libsumo.lane.getEdgeID(to) == route[r + 1]]
+                if not match:
+                    break  # a lane change comes first; the path is rebuilt when it happens
+                to, via = match[0]
+                if not via:
+                    r += 1
+                cur = via or to
+            out.append(cur)
+        return out
+
+    def _update_paths(self, state: VehicleArrays) -> None:
+        import libsumo
+
+        for i, lane in enumerate(state.lane):
+            if lane == self.lane_now[i] or not lane:
+                continue
+            path = self.paths[i]
+            j0 = int(self.path_index[i])
+            try:
+                j = path.index(lane, j0, j0 + 8)
+            except ValueError:
+                j = -1
+            if j < 0 or j + 3 >= len(path):
+                vid = self.world.controlled[i]
+                route = libsumo.vehicle.getRoute(vid)
+                r = libsumo.vehicle.getRouteIndex(vid)
+                if j >= 0:
+                    behind = path[max(0, j - 2): j]
+                else:  # not on the path: it skipped past its end (short lanes) or changed lanes
+                    old = path[max(0, j0 - 1):]
+                    connected = old and lane in self.geometry.successors.get(old[-1], [])
+                    behind = old[-2:] if connected else ([self.lane_now[i]] if self.lane_now[i] else [])
+                path = behind + [lane] + self._lanes_ahead(lane, route, max(r, 0))
+                j = len(behind)
+                self.paths[i] = path
+            self.path_index[i] = j
+            self.lane_now[i] = lane
+            key = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 2, j + 3))
+            self.entries[i] = self.geometry.entry(key)
+
+    def before_step(self, world: SumoWorld) -> None:
+        """Called before every SUMO step; the default leaves SUMO to its own models."""
+
+    def plan(self, state: VehicleArrays) -> np.ndarray:
+        """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
+        self._update_paths(state)
+        xy, tangent, normal = self.geometry.locate(self.entries, state.lane_pos, state.lateral, self.half_length)
+        v = tangent * np.nan_to_num(state.speed)[:, None] + normal * np.nan_to_num(state.lateral_speed)[:, None]
+        return np.concatenate([xy, v], axis=1)
+
+    def heading(self, state: VehicleArrays) -> np.ndarray:
+        """Heading (rad) of each car's path at its centre."""
+        self._update_paths(state)
+        _, tangent, _ = self.geometry.locate(self.entries, state.lane_pos, state.lateral, self.half_length)
+        return np.arctan2(tangent[:, 1], tangent[:, 0])
+
+
+REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
+
+
+class PlanBuffer:
+    """Planned points of the whole fleet at common times: times (B,), points (B, n, 4).
+
+    A Hermite segment that starts or ends with zero velocity has unbounded
+    curvature next to that end unless it is straight, and slow knots on a
+    curve amplify any misalignment by 1/speed^2. So appending a point
+    revises the newest ones (still ``lead`` - 1 period in the future, so no
+    car uses them yet; resending overwrites them, as the specification
+    allows):
+
+    - points slower than ``REST_SPEED`` are at rest (zero velocity); the
+      segments between them are straight crawls of a few millimetres;
+    - a car coming to rest: the rest point moves onto the tangent of the
+      last moving point (a sub-millimetre to ~2 mm shift, carried while the
+      car stands), so the stopping segment is straight;
+    - a car starting: the last rest point moves onto the tangent of the
+      first moving point, behind it, so the starting segment is straight.
+
+    Moving points keep the agent's tangents, so curvature stays within a
+    few percent of the path's (measured in ``tests/test_planner.py``).
+    """
+
+    def __init__(self, n: int, capacity: int, shape_slow: bool = True):
+        self.capacity = capacity
+        self.shape_slow = shape_slow
+        self.t_ns = np.zeros(0, dtype=np.int64)
+        self.points = np.zeros((0, n, 4))
+        self.rest_offset = np.zeros((n, 2))  # shift of a standing car's position off its lane
+
+    def append(self, t_ns: int, points: np.ndarray) -> None:
+        points = np.array(points, dtype=float)
+        if self.shape_slow:
+            speed = np.hypot(points[:, 2], points[:, 3])
+            rest = speed < REST_SPEED
+            points[rest, 2:] = 0.0
+            if self.points.shape[0]:
+                prev = self.points[-1]
+                prev_speed = np.hypot(prev[:, 2], prev[:, 3])
+                prev_rest = prev_speed == 0.0
+                # coming to rest: onto the last moving point's tangent
+                stop = rest & ~prev_rest
+                if stop.any():
+                    dist = np.hypot(*(points[stop, :2] - prev[stop, :2]).T)
+                    tangent = prev[stop, 2:] / prev_speed[stop, None]
+                    target = prev[stop, :2] + dist[:, None] * tangent
+                    self.rest_offset[stop] = target - points[stop, :2]
+                standing = rest & prev_rest
+                points[rest, :2] += self.rest_offset[rest]
+                # starting: the last rest point moves behind the first moving point, on its tangent
+                start = ~rest & prev_rest
+                if start.any():
+                    dist = np.hypot(*(points[start, :2] - prev[start, :2]).T)
+                    tangent = points[start, 2:] / speed[start, None]
+                    prev[start, :2] = points[start, :2] - dist[:, None] * tangent
+                self.rest_offset[~rest] = 0.0
+                del standing
+        self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
+        self.points = np.concatenate([self.points, points[None]])[-self.capacity :]
+
+    def window(self, t_now_ns: int, max_points: int = 100):
+        """Index range to send at ``t_now_ns``: the newest past point and every later one."""
+        first = max(int(np.searchsorted(self.t_ns, t_now_ns, side="right")) - 1, 0)
+        last = min(self.t_ns.size, first + max_points)
+        return first, last

@@ -1,0 +1,364 @@
+"""SUMO, in process (libsumo): lane-level routing and traffic for many vehicles.
+
+:class:`SumoWorld` owns the one libsumo simulation of a process. It defines
+the lab-scale vehicle type, inserts the controlled cars and the background
+traffic on seeded random (or explicit) routes, extends routes so cars keep
+driving, and after every step exposes the vehicles' state as arrays (one
+row per vehicle) read through a single subscription call.
+
+SUMO runs *ahead* of the cars by the planning lead: its vehicles are where
+the cars will be, so what SUMO decides (car following, junction right of
+way) becomes the trajectories the cars are sent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+try:
+    import libsumo as sumo
+except ImportError as exc:  # pragma: no cover - libsumo is a hard dependency
+    raise ImportError("cpm_traffic needs libsumo (pip install libsumo)") from exc
+import traci.constants as tc
+
+from .network import NetworkSpec
+
+CONTROLLED_TYPE = "cpm_car"
+BACKGROUND_TYPE = "cpm_background"
+SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
+              tc.VAR_LANEPOSITION_LAT, tc.VAR_SPEED_LAT, tc.VAR_ROAD_ID)
+
+
+class RoutingError(ValueError):
+    """A route cannot be found or the cars do not fit on the network."""
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """A SUMO vehicle type at lab scale (CPM car: 0.22 m x 0.108 m)."""
+
+    length: float = 0.22
+    width: float = 0.108
+    min_gap: float = 0.15
+    accel: float = 0.8
+    decel: float = 1.2
+    emergency_decel: float = 2.0
+    max_speed: float = 1.2
+    tau: float = 0.8
+    lat_speed: float = 0.1  #: m/s, continuous lane changes (smooth lateral motion)
+
+    def apply(self, type_id: str) -> None:
+        vt = sumo.vehicletype
+        vt.copy("DEFAULT_VEHTYPE", type_id)
+        vt.setLength(type_id, self.length)
+        vt.setWidth(type_id, self.width)
+        vt.setMinGap(type_id, self.min_gap)
+        vt.setAccel(type_id, self.accel)
+        vt.setDecel(type_id, self.decel)
+        vt.setEmergencyDecel(type_id, self.emergency_decel)
+        vt.setApparentDecel(type_id, self.decel)
+        vt.setMaxSpeed(type_id, self.max_speed)
+        vt.setTau(type_id, self.tau)
+        vt.setImperfection(type_id, 0.0)
+        vt.setSpeedFactor(type_id, 1.0)
+        vt.setSpeedDeviation(type_id, 0.0)
+        vt.setMaxSpeedLat(type_id, self.lat_speed)
+        vt.setMinGapLat(type_id, 0.03)
+
+
+@dataclass
+class VehicleArrays:
+    """State of a set of SUMO vehicles after a step, a row per vehicle (NaN where absent)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    angle: np.ndarray  #: SUMO heading, degrees clockwise from north
+    speed: np.ndarray
+    lane_pos: np.ndarray
+    lateral: np.ndarray
+    lateral_speed: np.ndarray
+    lane: list = field(default_factory=list)
+    edge: list = field(default_factory=list)
+    present: np.ndarray | None = None
+
+    @property
+    def yaw(self) -> np.ndarray:
+        """Heading in the lab's convention: radians counter-clockwise from +x."""
+        return np.deg2rad(90.0 - self.angle)
+
+
+def _empty(n: int) -> VehicleArrays:
+    nan = lambda: np.full(n, np.nan)  # noqa: E731
+    return VehicleArrays(nan(), nan(), nan(), nan(), nan(), nan(), nan(), [""] * n, [""] * n, np.zeros(n, dtype=bool))
+
+
+class SumoWorld:
+    """The libsumo simulation: network, vehicle types, vehicles, one step at a time."""
+
+    _running = False
+
+    def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, seed: int = 0,
+                 controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
+                 extra_args: tuple[str, ...] = ()):
+        if SumoWorld._running:
+            raise RuntimeError("libsumo runs one simulation per process; close the other SumoWorld first "
+                               "(or run this one in a worker process, as cpm_traffic.env does)")
+        self.net = net
+        self.step_s = step_s
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
+                "--no-step-log", "true", "--step-method.ballistic", "true",
+                "--collision.action", "warn", "--collision.check-junctions", "true",
+                "--time-to-teleport", "-1", "--default.action-step-length", f"{step_s}",
+                "--lanechange.duration", "2.0",
+                "--device.rerouting.probability", "0"]
+        if net.route_files:
+            args += ["-r", ",".join(str(p) for p in net.route_files)]
+        args += list(extra_args) or ["--no-warnings", "true"]
+        try:
+            sumo.start(args)
+        except Exception as exc:  # libsumo raises its own error type
+            raise RoutingError(f"SUMO could not load network {net.net_file}: {exc}") from None
+        SumoWorld._running = True
+        controlled_type.apply(CONTROLLED_TYPE)
+        (background_type or controlled_type).apply(BACKGROUND_TYPE)
+        self.controlled_type = controlled_type
+        self.controlled: list[str] = []
+        self.background: list[str] = []
+        self.edges = self._drivable_edges()
+        if not self.edges:
+            self.close()
+            raise RoutingError(f"network {net.net_file} has no edge a car may drive on")
+        self.time_s = 0.0
+        self.controlled_state = _empty(0)
+        self.background_state = _empty(0)
+        self.pinned: set[str] = set()
+
+    # --- network -------------------------------------------------------------------
+
+    def _drivable_edges(self) -> list[str]:
+        edges = []
+        for e in sumo.edge.getIDList():
+            if e.startswith(":"):
+                continue
+            lanes = [f"{e}_{i}" for i in range(sumo.edge.getLaneNumber(e))]
+            if any("passenger" in sumo.lane.getAllowed(l) or not sumo.lane.getAllowed(l) for l in lanes):
+                edges.append(e)
+        return sorted(edges)
+
+    def route(self, origin: str, destination: str) -> list[str]:
+        """Edges of the fastest route, or RoutingError naming both edges."""
+        for e in (origin, destination):
+            if e not in self.edges and e not in set(sumo.edge.getIDList()):
+                raise RoutingError(f"edge {e!r} is not in network {self.net.net_file}")
+        r = sumo.simulation.findRoute(origin, destination, vType=CONTROLLED_TYPE)
+        if not r.edges:
+            raise RoutingError(f"no route from edge {origin!r} to edge {destination!r} in {self.net.net_file}")
+        return list(r.edges)
+
+    def random_route(self, origin: str | None = None, tries: int = 50, min_edges: int = 6) -> list[str]:
+        """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``."""
+        best: list[str] = []
+        for _ in range(tries):
+            a = origin or self.edges[self.rng.integers(len(self.edges))]
+            b = self.edges[self.rng.integers(len(self.edges))]
+            if a == b:
+                continue
+            r = sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE)
+            if r.edges and len(r.edges) >= min_edges:
+                return list(r.edges)
+            if r.edges and len(r.edges) > len(best):
+                best = list(r.edges)
+        if len(best) >= 2:
+            return best
+        raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
+
+    # --- vehicles ------------------------------------------------------------------
+
+    def _start_slots(self, count: int | None) -> list[tuple[str, float]]:
+        """(edge, front position) start places at rest, spread over the network without overlap.
+
+        Edges are taken in a seeded random order, each once before any gets a
+        second car. ``count=None`` lists every place there is.
+        """
+        vt = self.controlled_type
+        spacing = vt.length + vt.min_gap + 0.05
+        order = [self.edges[i] for i in self.rng.permutation(len(self.edges))]
+        slots, per_edge = [], []
+        for e in order:
+            length = sumo.lane.getLength(f"{e}_0")
+            per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
+        rounds = 0
+        want = count if count is not None else 10**9
+        while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
+            added = False
+            for e, length, cap in per_edge:
+                j = sum(1 for s in slots if s[0] == e)
+                if j < cap and len(slots) < want:
+                    slots.append((e, max(length - j * spacing, min(length, vt.length))))
+                    added = True
+            rounds += 1
+            if not added:
+                break
+        return slots
+
+    def add_vehicles(self, count: int, *, prefix: str, type_id: str, routes: list[list[str]] | None = None,
+                     insert_within_s: float = 10.0) -> list[str]:
+        """Insert ``count`` vehicles at rest, spread over the network; returns their SUMO ids."""
+        taken = len(self.controlled) + len(self.background)
+        if routes:
+            plan = []
+            for i in range(count):  # explicit routes: check each leg is connected
+                edges = list(routes[i])
+                for a, b in zip(edges, edges[1:]):
+                    if not sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE).edges:
+                        raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
+                plan.append((edges, "base"))
+            spare = []
+        else:
+            slots = self._start_slots(None)[taken:]
+            if len(slots) < count:
+                raise RoutingError(f"{count} cars do not fit on {self.net.net_file}: at most {len(slots)} start "
+                                   f"places ({self.controlled_type.length} m cars, {self.controlled_type.min_gap} m gaps)")
+            plan = [(self.random_route(e), f"{pos:.4f}") for e, pos in slots[:count]]
+            spare = list(slots[count:])
+        ids = [f"{prefix}{i}" for i in range(count)]
+        attempt = {}
+
+        def insert(vid, edges, depart_pos):
+            attempt[vid] = attempt.get(vid, -1) + 1
+            rid = f"route_{vid}_{attempt[vid]}"
+            sumo.route.add(rid, edges)
+            sumo.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=depart_pos,
+                             departSpeed="0", departLane="first")
+
+        for vid, (edges, pos) in zip(ids, plan):
+            insert(vid, edges, pos)
+        steps = 0
+        while True:
+            self.step()
+            steps += 1
+            present = set(sumo.vehicle.getIDList())
+            for v in ids:  # hold inserted ones still until everyone is in
+                if v in present:
+                    sumo.vehicle.setSpeed(v, 0.0)
+            missing = [v for v in ids if v not in present]
+            if not missing:
+                break
+            if steps * self.step_s >= insert_within_s or (not spare and not routes and steps > 3):
+                for v in missing:
+                    try:
+                        sumo.vehicle.remove(v)
+                    except Exception:
+                        pass
+                raise RoutingError(
+                    f"only {count - len(missing)} of {count} {prefix.rstrip('_')} vehicles fit on "
+                    f"{self.net.net_file} (SUMO could not insert {', '.join(missing[:5])}"
+                    f"{' ...' if len(missing) > 5 else ''})"
+                )
+            if spare and steps % 2 == 0:  # SUMO refused a start place: try another one
+                for v in missing:
+                    if not spare:
+                        break
+                    sumo.vehicle.remove(v)
+                    e, pos = spare.pop(0)
+                    insert(v, self.random_route(e), f"{pos:.4f}")
+        for v in ids:
+            sumo.vehicle.subscribe(v, SUBSCRIBED)
+        return ids
+
+    def add_controlled(self, count: int, routes=None) -> list[str]:
+        ids = self.add_vehicles(count, prefix="cpm_", type_id=CONTROLLED_TYPE, routes=routes)
+        self.controlled += ids
+        return ids
+
+    def add_background(self, count: int, routes=None) -> list[str]:
+        ids = self.add_vehicles(count, prefix="bg_", type_id=BACKGROUND_TYPE, routes=routes)
+        self.background += ids
+        return ids
+
+    def hold(self, ids, hold: bool = True) -> None:
+        """Stop vehicles where they are (speed 0) or hand them back to SUMO's car following."""
+        for v in ids:
+            if v in self._present:
+                sumo.vehicle.setSpeed(v, 0.0 if hold else -1.0)
+
+    def extend_routes(self, ids) -> int:
+        """Give vehicles on the last edge of their route a new random destination; returns how many."""
+        n = 0
+        for v in ids:
+            if v not in self._present:
+                continue
+            route = sumo.vehicle.getRoute(v)
+            idx = sumo.vehicle.getRouteIndex(v)
+            if idx >= len(route) - 4:
+                last = route[-1]
+                for _ in range(20):
+                    dest = self.edges[self.rng.integers(len(self.edges))]
+                    if dest == last:
+                        continue
+                    r = sumo.simulation.findRoute(last, dest, vType=CONTROLLED_TYPE)
+                    if r.edges and len(r.edges) >= 2:
+                        sumo.vehicle.setRoute(v, list(route[idx:]) + list(r.edges[1:]))
+                        n += 1
+                        break
+        return n
+
+    # --- stepping ------------------------------------------------------------------
+
+    @property
+    def _present(self) -> set:
+        return self.__dict__.setdefault("_present_set", set())
+
+    def step(self) -> None:
+        """One SUMO step; then the states of controlled and background vehicles as arrays."""
+        sumo.simulationStep()
+        self.time_s = sumo.simulation.getTime()
+        results = sumo.vehicle.getAllSubscriptionResults()
+        self.__dict__["_present_set"] = set(sumo.vehicle.getIDList())
+        self.controlled_state = self._arrays(self.controlled, results)
+        self.background_state = self._arrays(self.background, results)
+
+    @staticmethod
+    def _arrays(ids: list[str], results: dict) -> VehicleArrays:
+        n = len(ids)
+        a = _empty(n)
+        for i, v in enumerate(ids):
+            r = results.get(v)
+            if not r:
+                continue
+            a.x[i], a.y[i] = r[tc.VAR_POSITION]
+            a.angle[i] = r[tc.VAR_ANGLE]
+            a.speed[i] = r[tc.VAR_SPEED]
+            a.lane_pos[i] = r[tc.VAR_LANEPOSITION]
+            a.lateral[i] = r[tc.VAR_LANEPOSITION_LAT]
+            a.lateral_speed[i] = r[tc.VAR_SPEED_LAT]
+            a.lane[i] = r[tc.VAR_LANE_ID]
+            a.edge[i] = r[tc.VAR_ROAD_ID]
+            a.present[i] = True
+        return a
+
+    def collisions(self) -> list[tuple[str, str]]:
+        """Vehicle pairs SUMO itself saw collide in the last step."""
+        return [(c.collider, c.victim) for c in sumo.simulation.getCollisions()]
+
+    def lane_shapes(self) -> dict[str, np.ndarray]:
+        """Every lane's shape (internal lanes included), for geometry and plots."""
+        return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
+
+    def close(self) -> None:
+        if SumoWorld._running:
+            try:
+                sumo.close()
+            finally:
+                SumoWorld._running = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,368 @@
+"""The closed-loop fleet scenario: SUMO -> agents -> trajectories -> cars -> records.
+
+Time runs in 20 ms car ticks. SUMO steps every ``step_length`` and is kept
+``lead`` ahead of the cars, so its vehicles show where the cars will be.
+Every ``trajectory_period`` the agent turns SUMO's state into one new point
+per car, and each car is sent its newest past point plus all planned
+points (at most 100), which lead the car by at least 1 s. The cars run the
+command stack and the simulated dynamics (or, over DDS, are real); their
+true poses are checked for collisions against each other and against
+SUMO's background vehicles as they were at the cars' time.
+
+A controlled car that leaves trajectory mode (deactivated, stopped) is held
+still in SUMO, so the traffic behind it queues instead of driving into it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import report as report_mod
+from .collisions import find_overlaps
+from .command_stack import MODE_NAMES, Mode, StackConfig
+from .dynamics import DT_NS
+from .hermite import curvature, hermite
+from .network import NetworkSpec, resolve_network
+from .planner import Agent, PlanBuffer, PlannerConfig
+from .positioning import NOISELESS, PositioningConfig
+from .recorder import Recorder
+from .routing import SumoWorld, VehicleType
+from .scenario import Scenario, ScenarioError
+from .vehicle_sim import SimulatedFleet
+
+log = logging.getLogger(__name__)
+S_NS = 1_000_000_000
+
+
+def _ns(seconds: float) -> int:
+    return int(round(seconds * S_NS))
+
+
+def load_agent(spec: str) -> Agent:
+    """The default agent, or ``module:Class`` naming an :class:`Agent` subclass."""
+    if spec == "default":
+        return Agent()
+    if ":" not in spec:
+        raise ScenarioError(f"agent {spec!r} must be 'default' or 'module:Class'")
+    module, _, name = spec.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ScenarioError(f"agent {spec!r} cannot be loaded: {exc}") from None
+    agent = cls()
+    if not isinstance(agent, Agent):
+        raise ScenarioError(f"agent {spec!r} is not a cpm_traffic.planner.Agent")
+    return agent
+
+
+def segment_limits(p0, v0, p1, v1, dt_s, samples: int = 24):
+    """Max |curvature| and |acceleration| along each Hermite segment (n,), dense in tau."""
+    tau = np.linspace(0.0, 1.0, samples)[None, :]
+    h = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], np.broadcast_to(dt_s, tau.shape), tau)
+    k = np.abs(curvature(h))
+    a = np.hypot(h.acceleration[..., 0], h.acceleration[..., 1])
+    return k.max(axis=1), a.max(axis=1)
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    out_dir: Path | None
+    violations: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+
+class FleetRunner:
+    """Runs one scenario; see the module docstring for the loop."""
+
+    def __init__(self, scenario: Scenario, out_dir: str | Path | None = None, *, agent: Agent | None = None,
+                 progress: bool | None = None, workdir: Path | None = None):
+        self.scenario = sc = scenario
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.agent = agent or load_agent(sc.agent)
+        self.progress = sys.stderr.isatty() and not os.environ.get("CI") if progress is None else progress
+        self.planner = PlannerConfig(period_ns=_ns(sc.trajectory_period), lead_ns=_ns(sc.lead),
+                                     lateral_accel=sc.lateral_accel)
+        self.step_ns = _ns(sc.step_length)
+        self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
+        self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
+                          deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
+                          min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
+                          tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
+        self._interrupted = False
+
+    # --- set-up --------------------------------------------------------------------
+
+    def _start(self):
+        sc = self.scenario
+        vtype = VehicleType(max_speed=sc.max_speed)
+        self.world = SumoWorld(self.net, step_s=sc.step_length, seed=sc.seed, controlled_type=vtype)
+        routes = None if sc.routes == "random" else sc.routes
+        self.sumo_ids = self.world.add_controlled(sc.vehicles, routes=routes)
+        if sc.background:
+            self.world.add_background(sc.background)
+        self.agent.setup(self.world, self.planner)
+        # Align SUMO to the trajectory grid, holding the cars still.
+        self.world.hold(self.sumo_ids)
+        period_steps = self.planner.period_ns // self.step_ns
+        while _ns(self.world.time_s) % self.planner.period_ns:
+            self.world.step()
+        self.t0_ns = _ns(self.world.time_s)
+        self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
+        pos = PositioningConfig() if sc.positioning_noise else NOISELESS
+        self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns)
+        # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
+        self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
+        self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
+        first = self.agent.plan(self.world.controlled_state)
+        self.plan.append(self.t0_ns, first)
+        yaw = np.arctan2(first[:, 3], first[:, 2])
+        yaw = np.where(np.hypot(first[:, 2], first[:, 3]) > 1e-6, yaw, self.world.controlled_state.yaw)
+        yaw = self.agent.heading(self.world.controlled_state)  # standing cars: the path's heading
+        self.fleet.place(self.vehicle_ids, first[:, 0], first[:, 1], yaw)
+        # SUMO runs `lead` ahead: plan standing points over the lead, then release.
+        self.bg_history: deque = deque(maxlen=int(self.sumo_lead_ns // self.step_ns) + 1)
+        self._record_bg()
+        for k in range(int(self.sumo_lead_ns // self.step_ns)):
+            self.world.step()
+            self._record_bg()
+            if (k + 1) % period_steps == 0:
+                self.plan.append(_ns(self.world.time_s), self.agent.plan(self.world.controlled_state))
+        self.world.hold(self.sumo_ids, False)
+        self.held = np.zeros(sc.vehicles, dtype=bool)
+        self.last_pairs: set = set()
+
+    def _record_bg(self):
+        """Background vehicles' centres (SUMO reports front bumpers) at SUMO's time."""
+        b = self.world.background_state
+        yaw = b.yaw
+        half = self.world.controlled_type.length / 2
+        self.bg_history.append((b.x - half * np.cos(yaw), b.y - half * np.sin(yaw), yaw.copy()))
+
+    # --- the loop ------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        sc = self.scenario
+        rec = None
+        wall0 = time.perf_counter()
+        self._start()
+        if self.out_dir is not None:
+            rec = Recorder(self.out_dir, mode_names=MODE_NAMES)
+            rec.write_metadata(self._metadata())
+        previous = signal.getsignal(signal.SIGINT)
+        if threading_main():
+            signal.signal(signal.SIGINT, self._on_sigint)
+        n_ticks = int(round(sc.duration * S_NS / DT_NS))
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n_ticks, unit="tick", desc="simulating", smoothing=0.05)
+        try:
+            for tick in range(n_ticks):
+                if self._interrupted:
+                    break
+                self._tick(rec)
+                if bar is not None and tick % 50 == 0:
+                    bar.update(min(50, n_ticks - tick))
+        finally:
+            if bar is not None:
+                bar.close()
+            if threading_main():
+                signal.signal(signal.SIGINT, previous)
+            wall = time.perf_counter() - wall0
+            sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
+            self.world.close()
+            if rec is not None:
+                rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
+                                    "real_time_factor": sim_s / wall if wall > 0 else None,
+                                    "interrupted": self._interrupted, "live": self._live_summary()})
+                rec.close()
+        summary = self._live_summary()
+        summary.update(wall_time_s=wall, simulated_s=sim_s, real_time_factor=sim_s / wall if wall else None,
+                       interrupted=self._interrupted)
+        if self.out_dir is not None:
+            summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
+        return RunResult(summary, self.out_dir, self._violations())
+
+    def _on_sigint(self, signum, frame):
+        self._interrupted = True
+
+    def _tick(self, rec):
+        fleet, world, plan = self.fleet, self.world, self.plan
+        t = fleet.t_ns
+        rel = t - self.t0_ns
+        if rel % self.step_ns == 0 and rel > 0:
+            self._sumo_step()
+        if rel % self.planner.period_ns == 0:
+            self._send(rec, t)
+        fleet.tick()
+        d = fleet.dynamics
+        mode = fleet.mode
+        if rec is not None and self.scenario.record_states:
+            rec.record_states(fleet.t_ns, self.vehicle_ids, d.x, d.y, d.yaw, d.v, mode)
+        for ev in fleet.drain_events():
+            key = "deactivations" if ev.kind == "deactivation" else "rejected"
+            self.stats[key] += 1
+            if rec is not None:
+                rec.record_event(ev.t_ns, ev.vehicle_id, ev.kind, ev.value, f"{ev.reason}: {ev.message}")
+        err = fleet.stack.tracking_error
+        ok = ~np.isnan(err)
+        if ok.any():
+            self.stats["tracking_error_sum"] += float(err[ok].sum())
+            self.stats["tracking_error_n"] += int(ok.sum())
+            self.stats["tracking_error_max"] = max(self.stats["tracking_error_max"], float(err[ok].max()))
+        self._check_collisions(rec, fleet.t_ns)
+        # A car that is not following its trajectory must not be driven on by SUMO.
+        off = mode != Mode.TRAJECTORY
+        newly = off & ~self.held
+        if newly.any():
+            world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
+            self.held |= newly
+
+    def _sumo_step(self):
+        world = self.world
+        self.agent.before_step(world)
+        world.step()
+        self._record_bg()
+        for a, b in world.collisions():
+            self.stats["sumo_collisions"] += 1
+        rel_sumo = _ns(world.time_s) - self.t0_ns
+        if rel_sumo % self.planner.period_ns == 0:
+            self.plan.append(_ns(world.time_s), self.agent.plan(world.controlled_state))
+        if rel_sumo % S_NS == 0:
+            world.extend_routes(self.sumo_ids)
+
+    def _send(self, rec, t):
+        first, last = self.plan.window(t, self.planner.max_points)
+        last = min(last, self.plan.t_ns.size - 1)  # the newest point is still tentative (PlanBuffer)
+        t_w = self.plan.t_ns[first:last]
+        pts = self.plan.points[first:last]
+        if t_w.size < 2:
+            return
+        self._check_message(t, t_w, pts, rec)
+        for i, vid in enumerate(self.vehicle_ids.tolist()):
+            if self.held[i]:
+                continue
+            pv = pts[:, i]
+            if not np.isfinite(pv).all():
+                continue  # the car is not in SUMO (never happens for controlled cars; guarded)
+            self.fleet.send_trajectory(vid, t_w, pv, valid_after_ns=t)
+        if rec is not None:
+            m = t_w.size
+            live = ~self.held
+            ids = np.repeat(self.vehicle_ids[live], m)
+            tt = np.tile(t_w, int(live.sum()))
+            pv = pts[:, live].transpose(1, 0, 2).reshape(-1, 4)
+            rec.record_commands(t, ids, tt, pv)
+
+    def _check_message(self, t, t_w, pts, rec):
+        st = self.stats
+        spacing = np.diff(t_w) / 1e6
+        st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
+        st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
+        st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
+        # The newest segment is new in this message; older ones were checked before.
+        p0, p1 = pts[-2], pts[-1]
+        dt = (int(t_w[-1]) - int(t_w[-2])) / S_NS
+        k, a = segment_limits(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
+        st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
+        st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
+        bad = (k >= 3.0) | (a >= 5.0)
+        for i in np.flatnonzero(bad):
+            st["limit_violations"] += 1
+            if rec is not None:
+                rec.record_event(int(t_w[-2]), int(self.vehicle_ids[i]), "limit_violation", float(max(k[i] / 3.0, a[i] / 5.0)),
+                                 f"segment t={int(t_w[-2])}ns: curvature {k[i]:.3f}/m (limit 3), acceleration {a[i]:.3f} m/s^2 (limit 5)")
+
+    def _check_collisions(self, rec, t):
+        d = self.fleet.dynamics
+        n = d.x.size
+        x, y, yaw = d.x, d.y, d.yaw
+        bx, by, byaw = self.bg_history[0] if self.bg_history else (np.zeros(0),) * 3
+        present = ~np.isnan(bx)
+        if present.any():
+            x = np.concatenate([x, bx[present]])
+            y = np.concatenate([y, by[present]])
+            yaw = np.concatenate([yaw, byaw[present]])
+        i, j = find_overlaps(x, y, yaw)
+        pairs = set(zip(i.tolist(), j.tolist()))
+        bg_ids = np.flatnonzero(present)
+        for a, b in sorted(pairs - self.last_pairs):
+            if b < n:
+                self.stats["collisions"] += 1
+                kind, other = "collision", int(self.vehicle_ids[b])
+                detail = f"cars {int(self.vehicle_ids[a])} and {other} overlap"
+            elif a < n:
+                self.stats["background_collisions"] += 1
+                kind, other = "background_collision", -1
+                detail = f"car {int(self.vehicle_ids[a])} overlaps background vehicle {self.world.background[bg_ids[b - n]]}"
+            else:
+                continue  # two background vehicles: SUMO's own business
+            if rec is not None:
+                rec.record_event(t, int(self.vehicle_ids[a]), kind, float(other), detail)
+        self.last_pairs = pairs
+
+    # --- results -------------------------------------------------------------------
+
+    def _metadata(self) -> dict:
+        sc = self.scenario
+        meta = {k: v for k, v in asdict(sc).items() if k != "base_dir"}
+        meta.update(network_file=str(self.net.net_file), network_name=self.net.name,
+                    step_ns=self.step_ns, period_ns=self.planner.period_ns, lead_ns=self.planner.lead_ns,
+                    sumo_ids=getattr(self, "sumo_ids", []))
+        return meta
+
+    def _live_summary(self) -> dict:
+        st = dict(self.stats)
+        n = st.pop("tracking_error_n")
+        s = st.pop("tracking_error_sum")
+        st["tracking_error_mean"] = s / n if n else None
+        d = self.fleet.dynamics
+        st["distance_per_car_min"] = float(d.odometer.min()) if d.odometer.size else 0.0
+        st["distance_per_car_mean"] = float(d.odometer.mean()) if d.odometer.size else 0.0
+        st["cars"] = int(d.odometer.size)
+        for k in ("min_lead_ms", "min_spacing_ms"):
+            if st[k] == float("inf"):
+                st[k] = None
+        return st
+
+    def _violations(self) -> list[str]:
+        st = self.stats
+        out = []
+        if st["collisions"] or st["background_collisions"]:
+            out.append(f"{st['collisions']} collisions between cars, {st['background_collisions']} with background vehicles")
+        if st["limit_violations"]:
+            out.append(f"{st['limit_violations']} trajectory segments beyond the curvature/acceleration limits")
+        if st["deactivations"]:
+            out.append(f"{st['deactivations']} trajectory controller deactivations")
+        if st["min_spacing_ms"] != float("inf") and (st["min_spacing_ms"] < 100 or st["max_spacing_ms"] > 400):
+            out.append(f"point spacing {st['min_spacing_ms']}..{st['max_spacing_ms']} ms outside 100..400 ms")
+        if st["min_lead_ms"] != float("inf") and st["min_lead_ms"] < 1000:
+            out.append(f"lead {st['min_lead_ms']} ms below 1000 ms")
+        return out
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def run(scenario: Scenario, out_dir=None, **kw) -> RunResult:
+    """Run a scenario; see :class:`FleetRunner`."""
+    return FleetRunner(scenario, out_dir, **kw).run()

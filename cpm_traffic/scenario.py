@@ -1,0 +1,139 @@
+"""Scenario files (TOML): what to run, checked key by key.
+
+A scenario is one flat TOML table; every key is optional::
+
+    network = "cpm_lab"          # "cpm_lab", "grid:ROWSxCOLS", or a .net.xml / .sumocfg path
+    scale = 1.0                  # full-size network -> lab size (1/18 for a 1:18 lab)
+    vehicles = 20                # controlled CPM cars
+    background = 0               # SUMO-only vehicles sharing the roads
+    duration = 600.0             # simulated seconds
+    seed = 0
+    transport = "sim"            # "sim" (simulated cars) or "dds" (real cars over DDS)
+    routes = "random"            # or a list of edge lists, one per controlled car
+    step_length = 0.1            # SUMO step, s
+    trajectory_period = 0.2      # s between trajectory points (0.1 .. 0.4)
+    lead = 1.6                   # s SUMO runs ahead; the newest point leads by at least 1 s
+    max_speed = 1.2              # m/s, the cars' top speed in SUMO
+    lateral_accel = 1.0          # m/s^2, curve speed bound
+    positioning_noise = true     # simulated positioning noise, delay and dropouts
+    agent = "default"            # or "module:Class" of a cpm_traffic.planner.Agent subclass
+    record_states = true         # write states.csv (one row per car per 20 ms)
+
+Relative paths are relative to the scenario file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+
+class ScenarioError(ValueError):
+    """A scenario file or option that cannot be used; the message names the key."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    network: str = "cpm_lab"
+    scale: float = 1.0
+    vehicles: int = 20
+    background: int = 0
+    duration: float = 600.0
+    seed: int = 0
+    transport: str = "sim"
+    routes: Any = "random"
+    step_length: float = 0.1
+    trajectory_period: float = 0.2
+    lead: float = 1.6
+    max_speed: float = 1.2
+    lateral_accel: float = 1.0
+    positioning_noise: bool = True
+    agent: str = "default"
+    record_states: bool = True
+    base_dir: Path = field(default=Path("."), compare=False)
+
+    def __post_init__(self) -> None:
+        def number(name, lo, hi, integer=False):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
+                raise ScenarioError(f"scenario key {name!r} must be {'an integer' if integer else 'a number'}, got {value!r}")
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ScenarioError(f"scenario key {name!r} = {value!r} is outside [{lo}, {hi}]")
+
+        number("scale", 1e-4, 1e4)
+        number("vehicles", 0, 100_000, integer=True)
+        number("background", 0, 100_000, integer=True)
+        number("duration", 0.0, 1e7)
+        number("seed", 0, 2**31 - 1, integer=True)
+        number("step_length", 0.01, 0.2)
+        number("trajectory_period", 0.1, 0.4)
+        number("lead", 1.1, 10.0)
+        number("max_speed", 0.05, 3.0)
+        number("lateral_accel", 0.1, 5.0)
+        if self.transport not in ("sim", "dds"):
+            raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
+        if self.transport == "dds" and self.vehicles > 256:
+            raise ScenarioError(f"scenario key 'vehicles' = {self.vehicles}: DDS vehicle ids are uint8, at most 256 cars")
+        if not isinstance(self.network, str) or not self.network:
+            raise ScenarioError(f"scenario key 'network' must be a name or a path, got {self.network!r}")
+        for name in ("positioning_noise", "record_states"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")
+        period_steps = self.trajectory_period / self.step_length
+        if abs(period_steps - round(period_steps)) > 1e-9:
+            raise ScenarioError(f"trajectory_period {self.trajectory_period} must be a multiple of step_length {self.step_length}")
+        tick_steps = self.step_length / 0.02
+        if abs(tick_steps - round(tick_steps)) > 1e-9:
+            raise ScenarioError(f"step_length {self.step_length} must be a multiple of the cars' 20 ms tick")
+        if self.lead < 1.0 + self.trajectory_period:
+            raise ScenarioError(f"scenario key 'lead' = {self.lead} must be at least 1 s + trajectory_period")
+        if self.routes != "random":
+            if not isinstance(self.routes, list) or not all(
+                isinstance(r, list) and r and all(isinstance(e, str) for e in r) for r in self.routes
+            ):
+                raise ScenarioError("scenario key 'routes' must be \"random\" or a list of edge-id lists")
+            if len(self.routes) != self.vehicles:
+                raise ScenarioError(f"scenario gives {len(self.routes)} routes for {self.vehicles} vehicles")
+
+    @property
+    def network_path(self) -> str:
+        """The network spec with a relative path resolved against the scenario file."""
+        n = self.network
+        if n == "cpm_lab" or n.startswith("grid:"):
+            return n
+        p = Path(n)
+        return str(p if p.is_absolute() else (self.base_dir / p))
+
+    def override(self, **changes) -> "Scenario":
+        """A copy with the given keys changed (None values are ignored)."""
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+KEYS = tuple(f.name for f in fields(Scenario) if f.name != "base_dir")
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and check a scenario file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
+    return from_dict(data, base_dir=path.parent)
+
+
+def from_dict(data: dict, base_dir: Path = Path(".")) -> Scenario:
+    if "scenario" in data and isinstance(data["scenario"], dict) and len(data) == 1:
+        data = data["scenario"]
+    unknown = sorted(set(data) - set(KEYS))
+    if unknown:
+        raise ScenarioError(f"unknown scenario key(s) {', '.join(map(repr, unknown))}; known keys: {', '.join(KEYS)}")
+    try:
+        return Scenario(**data, base_dir=base_dir)
+    except TypeError as exc:  # pragma: no cover - guarded by the key check
+        raise ScenarioError(str(exc)) from None
