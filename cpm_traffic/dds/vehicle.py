@@ -1,0 +1,239 @@
+"""A simulated CPM car as its own DDS participant (``cpm-traffic vehicle --id N``).
+
+A one-car :class:`~cpm_traffic.vehicle_sim.SimulatedFleet` behind the lab's
+topics: it takes the four command topics (only samples for its own id,
+filtered on the wire bytes before deserialisation), validates them (a
+malformed sample is rejected with a logged reason and clears that command
+type, so the car falls back to braking), and publishes ``vehicleState`` every
+20 ms and ``vehicleObservation`` for every simulated positioning fix, with
+``is_real = false``, like the lab's own simulated vehicles.
+
+Time is either real (a timer at ``k * 20 ms + offset`` of the Unix clock) or
+simulated (ReadyStatus / SystemTrigger, see :mod:`.timing`).
+"""
+
+from __future__ import annotations
+
+import ctypes as ct
+import logging
+
+import numpy as np
+from cyclonedds._clayer import ddspy_take
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic, _filter_fn
+
+from .. import messages as m
+from ..command_stack import CommandRejected
+from ..dynamics import DT_NS
+from ..vehicle_sim import STATE_VALID_AFTER_NS, SimulatedFleet
+from . import topics
+from .timing import ANY, PeriodicTimer, SimulatedClock, Stopped
+
+log = logging.getLogger(__name__)
+
+#: command topic -> (type, command-stack kind)
+COMMANDS = {
+    "vehicleCommandDirect": (m.VehicleCommandDirect, "direct"),
+    "vehicleCommandSpeedCurvature": (m.VehicleCommandSpeedCurvature, "speed_curvature"),
+    "vehicleCommandPathTracking": (m.VehicleCommandPathTracking, "path_tracking"),
+    "vehicleCommandTrajectory": (m.VehicleCommandTrajectory, "trajectory"),
+}
+#: XCDR1 encapsulation header is 4 bytes; every command type starts with its uint8 vehicle_id.
+ID_OFFSET = 4
+
+
+def source_id(vehicle_id: int) -> str:
+    """The ReadyStatus source id of a vehicle."""
+    return f"vehicle_{int(vehicle_id)}"
+
+
+def _id_filter(vehicle_id: int):
+    """A C-level topic filter on the serialised id byte: other cars' samples never reach Python."""
+
+    def keep(sample_p, _arg) -> bool:
+        s = sample_p[0]
+        if s.usample_size <= ID_OFFSET:
+            return False
+        return ct.cast(s.usample, ct.POINTER(ct.c_uint8))[ID_OFFSET] == vehicle_id
+
+    return _filter_fn(keep)
+
+
+class DdsVehicle:
+    """One simulated car on DDS. ``step()`` is one 20 ms period; ``run()`` loops it."""
+
+    def __init__(
+        self,
+        vehicle_id: int,
+        *,
+        domain: int = topics.DEFAULT_DOMAIN,
+        config: str | None = None,
+        pose: tuple[float, float, float] = (2.25, 2.0, 0.0),
+        simulated_time: bool = False,
+        t0_ns: int = 0,
+        seed: int | None = None,
+        offset_ns: int = 0,
+        drop_commands: float = 0.0,
+    ):
+        if not 0 <= int(vehicle_id) <= 255:
+            raise ValueError(f"vehicle id {vehicle_id} is not a uint8")
+        self.vehicle_id = vid = int(vehicle_id)
+        self.simulated_time = simulated_time
+        self.timer = None if simulated_time else PeriodicTimer(DT_NS, offset_ns)
+        t0 = int(t0_ns) if simulated_time else self.timer.next_deadline()
+        self.fleet = SimulatedFleet([vid], seed=vid if seed is None else seed, t0_ns=t0)
+        self.fleet.place([vid], *pose)
+        self._estimate_ns = t0  #: time of the estimate the next state carries
+        self._fix = None
+        observe = self.fleet.positioning.observe
+
+        def record_fix(*args):  # keep the fix of this tick for vehicleObservation
+            self._fix = observe(*args)
+            return self._fix
+
+        self.fleet.positioning.observe = record_fix
+        self.drop_commands = float(drop_commands)
+        self._drop_rng = np.random.default_rng(1000 + vid)
+        self.received = self.rejected = self.dropped = 0
+
+        self.dp = dp = topics.participant(domain, config)
+        self._filters = []
+        self.readers = {}
+        for name, (cls, kind) in COMMANDS.items():
+            topic = Topic(dp, name, cls, qos=topics.qos(name))
+            f = _id_filter(vid)
+            topic.set_c_topic_filter(f)
+            self._filters.append(f)
+            self.readers[name] = (DataReader(dp, topic, qos=topics.qos(name)), cls, kind)
+        self._state = DataWriter(dp, Topic(dp, "vehicleState", m.VehicleState, qos=topics.qos("vehicleState")),
+                                 qos=topics.qos("vehicleState"))
+        self._obs = DataWriter(dp, Topic(dp, "vehicleObservation", m.VehicleObservation,
+                                         qos=topics.qos("vehicleObservation")), qos=topics.qos("vehicleObservation"))
+        self.clock = SimulatedClock(dp, source_id(vid)) if simulated_time else None
+
+    @property
+    def t_ns(self) -> int:
+        return self.fleet.t_ns
+
+    # --- commands in -----------------------------------------------------------------
+
+    def poll_commands(self) -> None:
+        """Hand every newly received command sample to the command stack, rejecting bad ones."""
+        t = self.fleet.t_ns
+        for name, (reader, cls, kind) in self.readers.items():
+            got = ddspy_take(reader._ref, ANY, 64)
+            if isinstance(got, int):
+                log.error("vehicle %d: take on %s failed (%d)", self.vehicle_id, name, got)
+                continue
+            for data, info in got:
+                if not info.valid_data:
+                    continue
+                if self.drop_commands and self._drop_rng.random() < self.drop_commands:
+                    self.dropped += 1
+                    continue
+                self.received += 1
+                try:
+                    msg = cls.deserialize(data)
+                except Exception as error:  # MessageError, or bytes that are not a sample at all
+                    self.rejected += 1
+                    # Same effect as a stack rejection: that command type is cleared, so the car cannot drive on it.
+                    self.fleet.stack._reject(0, kind, t, ValueError(f"malformed {name} sample: {error}"))
+                    continue
+                try:
+                    self.fleet.send(msg)
+                except CommandRejected:
+                    self.rejected += 1  # logged by the stack with its reason
+
+    # --- states out ------------------------------------------------------------------
+
+    def publish(self) -> None:
+        """Write the car's state, stamped with the time of the estimate it carries.
+
+        ``SimulatedFleet.vehicle_states()`` stamps the estimate made at the
+        start of the last tick with the time after it (20 ms late, 2 cm along
+        track at 1 m/s); the DDS car restamps it.
+        """
+        (state,) = self.fleet.vehicle_states()
+        t = self._estimate_ns
+        state.header = m.header(t, t + STATE_VALID_AFTER_NS)
+        self._state.write(state)
+        if self._fix is not None:
+            valid, poses, stamp = self._fix
+            if valid[0]:
+                x, y, yaw = (float(v) for v in poses[0])
+                self._obs.write(m.VehicleObservation(self.vehicle_id, m.header(stamp, stamp), m.Pose2D(x, y, yaw)))
+
+    # --- the loop --------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One period at ``t_ns``: commands, estimate + control + dynamics, then the state (stamped ``t_ns``)."""
+        self.poll_commands()
+        self._estimate_ns = self.fleet.t_ns
+        self.fleet.tick()
+        self.publish()  # in simulated time before we answer the coordinator, so it has the state
+
+    def run(self, duration_s: float | None = None, max_ticks: int | None = None, start_timeout_s: float = 60.0) -> int:
+        """Loop until stopped (trigger uint64 max), ``duration_s`` or ``max_ticks``; returns ticks run."""
+        ticks = 0
+        t_end = None if duration_s is None else self.fleet.t_ns + int(duration_s * 1e9)
+        try:
+            if self.simulated_time:
+                self.clock.announce(self.fleet.t_ns)
+                timeout = start_timeout_s
+                while (max_ticks is None or ticks < max_ticks) and (t_end is None or self.fleet.t_ns < t_end):
+                    t = self.clock.wait(timeout, idle=self.publish)
+                    timeout = 30.0
+                    if t > self.fleet.t_ns:  # the coordinator's clock is ahead (its t0, or we joined late): jump
+                        if ticks == 0:  # where we were put is a fresh fix at the coordinator's start
+                            self.fleet.estimate.last_fix_ns[:] = t
+                        self.fleet.t_ns = t
+                    self.step()
+                    ticks += 1
+                    self.clock.announce(self.fleet.t_ns)
+            else:
+                while (max_ticks is None or ticks < max_ticks) and (t_end is None or self.fleet.t_ns < t_end):
+                    t = self.timer.wait()
+                    self.fleet.t_ns = t  # real time: the clock, not our tick count
+                    self.step()
+                    ticks += 1
+        except Stopped:
+            log.info("vehicle %d: stop trigger after %d ticks", self.vehicle_id, ticks)
+        except KeyboardInterrupt:
+            pass
+        return ticks
+
+    def close(self) -> None:
+        """Delete the participant (peers see the car leave at once rather than at lease expiry)."""
+        if self.clock is not None:
+            try:
+                self.clock.announce(m.UINT64_MAX)
+            except Exception:  # pragma: no cover - closing anyway
+                pass
+        self.dp = None
+        self.readers.clear()
+
+
+def run_vehicle(
+    vehicle_id: int,
+    *,
+    domain: int = topics.DEFAULT_DOMAIN,
+    config: str | None = None,
+    x: float = 2.25,
+    y: float = 2.0,
+    yaw: float = 0.0,
+    simulated_time: bool = False,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    offset_ns: int = 0,
+    drop_commands: float = 0.0,
+) -> int:
+    """Run one simulated car until stopped; the ``cpm-traffic vehicle`` entry point. Returns ticks run."""
+    car = DdsVehicle(vehicle_id, domain=domain, config=config, pose=(x, y, yaw), simulated_time=simulated_time,
+                     seed=seed, offset_ns=offset_ns, drop_commands=drop_commands)
+    log.info("vehicle %d on domain %d (%s time) at (%.3f, %.3f, %.3f)", vehicle_id, domain,
+             "simulated" if simulated_time else "real", x, y, yaw)
+    try:
+        return car.run(duration_s=duration_s)
+    finally:
+        car.close()
