@@ -186,7 +186,8 @@ class TrajectoryTracker:
         a_cmd = np.clip(a_cmd, -g.max_accel_command, g.max_accel_command)
         throttle = p.throttle_for_acceleration(a_cmd / ground_factor, pv)
         servo = p.servo_for_curvature(k_cmd)
-        # Standing reference and car: hold the brake rather than creep on noise.
-        hold = ~moving & (np.abs(pv) < 0.02) & (np.abs(e_long) < 0.05)
+        # Standing reference and car: hold the brake rather than creep on positioning noise,
+        # unless the reference crawls away (more than 1 cm ahead).
+        hold = ~moving & (np.abs(pv) < 0.02) & (e_long > -0.01)
         throttle = np.where(hold, stop_throttle(pv), throttle)
         return np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0), np.hypot(ex, ey)

@@ -35,7 +35,7 @@ class PlannerConfig:
     period_ns: int = 200_000_000  #: time between trajectory points (100..400 ms)
     lead_ns: int = 1_600_000_000  #: how far SUMO (and the newest point) runs ahead of the cars
     lateral_accel: float = 1.0  #: m/s^2, bound on v^2 kappa used for lane speed limits
-    smoothing_sigma: float = 0.08  #: m, Gaussian smoothing of lane centre lines (LaneGeometry)
+    smoothing_sigma: float = 0.03  #: m, Gaussian smoothing of lane centre lines (LaneGeometry)
     max_points: int = 100
 
     def __post_init__(self) -> None:
@@ -370,12 +370,22 @@ class PlanBuffer:
                     self.rest_offset[stop] = target - points[stop, :2]
                 standing = rest & prev_rest
                 points[rest, :2] += self.rest_offset[rest]
-                # starting: the last rest point moves behind the first moving point, on its tangent
+                # starting: the last rest point moves behind the first moving point, on its tangent;
+                # if that rest point ends a stopping segment it must stay put, and the first moving
+                # point turns its velocity onto the chord instead (a short stop-and-go)
                 start = ~rest & prev_rest
                 if start.any():
-                    dist = np.hypot(*(points[start, :2] - prev[start, :2]).T)
-                    tangent = points[start, 2:] / speed[start, None]
-                    prev[start, :2] = points[start, :2] - dist[:, None] * tangent
+                    before = self.points[-2] if self.points.shape[0] >= 2 else prev
+                    pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
+                    free = start & ~pinned
+                    dist = np.hypot(*(points[free, :2] - prev[free, :2]).T)
+                    tangent = points[free, 2:] / speed[free, None]
+                    prev[free, :2] = points[free, :2] - dist[:, None] * tangent
+                    chord = points[pinned, :2] - prev[pinned, :2]
+                    norm = np.hypot(chord[:, 0], chord[:, 1])
+                    ok = norm > 1e-9
+                    rows = np.flatnonzero(pinned)[ok]
+                    points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
                 self.rest_offset[~rest] = 0.0
                 del standing
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]

@@ -100,7 +100,7 @@ class SumoWorld:
 
     _running = False
 
-    def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, seed: int = 0,
+    def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, action_step_s: float | None = None, seed: int = 0,
                  controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
                  extra_args: tuple[str, ...] = ()):
         if SumoWorld._running:
@@ -113,7 +113,7 @@ class SumoWorld:
         args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
                 "--no-step-log", "true", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
-                "--time-to-teleport", "-1", "--default.action-step-length", f"{step_s}",
+                "--time-to-teleport", "-1", "--default.action-step-length", f"{action_step_s or step_s}",
                 "--lanechange.duration", "2.0",
                 "--device.rerouting.probability", "0"]
         if net.route_files:
@@ -286,6 +286,13 @@ class SumoWorld:
         for v in ids:
             if v in self._present:
                 sumo.vehicle.setSpeed(v, 0.0 if hold else -1.0)
+
+    def align_actions(self, ids, action_step_s: float) -> None:
+        """Restart the vehicles' decision cycle now, so they change acceleration only at
+        multiples of ``action_step_s`` from here (the planner's knots: between two knots
+        each car's motion is then exactly quadratic, which a Hermite segment reproduces)."""
+        for v in ids:
+            sumo.vehicle.setActionStepLength(v, action_step_s, True)
 
     def extend_routes(self, ids) -> int:
         """Give vehicles on the last edge of their route a new random destination; returns how many."""

@@ -110,7 +110,8 @@ class FleetRunner:
     def _start(self):
         sc = self.scenario
         vtype = VehicleType(max_speed=sc.max_speed)
-        self.world = SumoWorld(self.net, step_s=sc.step_length, seed=sc.seed, controlled_type=vtype)
+        self.world = SumoWorld(self.net, step_s=sc.step_length, action_step_s=sc.trajectory_period, seed=sc.seed,
+                               controlled_type=vtype)
         routes = None if sc.routes == "random" else sc.routes
         self.sumo_ids = self.world.add_controlled(sc.vehicles, routes=routes)
         if sc.background:
@@ -122,6 +123,7 @@ class FleetRunner:
         while _ns(self.world.time_s) % self.planner.period_ns:
             self.world.step()
         self.t0_ns = _ns(self.world.time_s)
+        self.world.align_actions(self.world.controlled + self.world.background, sc.trajectory_period)
         self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
         pos = PositioningConfig() if sc.positioning_noise else NOISELESS
         self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns)
