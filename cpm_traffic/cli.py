@@ -109,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(func=cmd_track)
 
+    from .dds.cli import add_vehicle_parser
+
+    add_vehicle_parser(sub)
+
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.verbose else logging.ERROR, format="%(levelname)s %(message)s")
     return args.func(args)

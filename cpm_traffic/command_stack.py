@@ -52,7 +52,7 @@ from .controllers import (
 from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters
 from .hermite import hermite
 from .positioning import wrap
-from .trajectory_checks import check_takeover, max_acceleration, max_curvature
+from .trajectory_checks import check_takeover, max_acceleration, max_curvature, segment_maxima
 from .trajectory_store import TrajectoryError, TrajectoryStore
 
 log = logging.getLogger(__name__)
@@ -130,6 +130,8 @@ class CommandStack:
                 raise ValueError(f"vehicle id {v} is negative or too large")
         self.vehicle_ids = np.array(ids, dtype=np.int64)
         self.row_of = {v: i for i, v in enumerate(ids)}
+        self._lut = np.full(max(ids, default=0) + 1, -1, dtype=np.int64)
+        self._lut[ids] = np.arange(len(ids))
         n = self.n = len(ids)
         self.params, self.config = params, config
         self.tracker = TrajectoryTracker(params)
@@ -199,6 +201,56 @@ class CommandStack:
     def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> None:
         """Array fast path of :meth:`receive` for trajectories (same checks, no message objects)."""
         self._dispatch(self._row(vehicle_id), "trajectory", (t_ns, pv), valid_after_ns, t_now_ns)
+
+    def receive_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> list[CommandRejected]:
+        """Fleet fast path: the same-timed trajectory window for many cars (``pv`` (k, m, 4)).
+
+        Same semantics and checks as :meth:`receive_trajectory` per car, but
+        merged and limit-checked for all cars in a few array operations; only
+        segments that changed are checked again. Returns the rejections (the
+        other cars are served regardless).
+        """
+        ids = np.asarray(vehicle_ids, dtype=np.int64)
+        bad = (ids < 0) | (ids >= self._lut.size)
+        rows = np.where(bad, -1, self._lut[np.clip(ids, 0, self._lut.size - 1)])
+        errors = [CommandRejected(f"vehicle_id {int(v)} is not in this fleet ({self.n} cars)") for v in ids[rows < 0]]
+        keep = rows >= 0
+        rows, pv = rows[keep], np.asarray(pv)[keep]
+        done = np.zeros(rows.size, dtype=bool)
+        if valid_after_ns <= t_now_ns:
+            done, changed = self.store.receive_window(rows, t_ns, pv, t_now_ns)
+        for i in np.flatnonzero(~done):
+            try:
+                self._dispatch(int(rows[i]), "trajectory", (t_ns, pv[i]), valid_after_ns, t_now_ns)
+            except CommandRejected as exc:
+                errors.append(exc)
+        if not done.any():
+            return errors
+        d = rows[done]
+        self.traj_va[d] = valid_after_ns
+        was_deactivated = d[self.deactivated[d] != Deactivation.NONE]
+        changed = changed[done]
+        r_i, s_i = np.nonzero(changed)
+        if r_i.size:
+            t = np.asarray(t_ns, dtype=np.int64)
+            pd = pv[done]
+            dt = (t[s_i + 1] - t[s_i]) / 1e9
+            k, a = segment_maxima(pd[r_i, s_i, :2], pd[r_i, s_i, 2:], pd[r_i, s_i + 1, :2], pd[r_i, s_i + 1, 2:], dt)
+            c = self.config
+            for j in np.flatnonzero((k > c.curvature_deactivate) | (a > c.acceleration_deactivate)):
+                row = int(d[r_i[j]])
+                if self.deactivated[row] in (Deactivation.CURVATURE_LIMIT, Deactivation.ACCELERATION_LIMIT):
+                    continue
+                if k[j] > c.curvature_deactivate:
+                    self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, k[j], c.curvature_deactivate,
+                                     f"segment starting t={int(t[s_i[j]])}ns has curvature {k[j]:.4g}/m")
+                else:
+                    self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, a[j], c.acceleration_deactivate,
+                                     f"segment starting t={int(t[s_i[j]])}ns has acceleration {a[j]:.4g} m/s^2")
+        # a deactivated car is only released after a check of its whole stored trajectory
+        for row in was_deactivated:
+            self._check_limits(int(row), t_now_ns)
+        return errors
 
     def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
         try:
@@ -309,7 +361,7 @@ class CommandStack:
         elif amax > c.acceleration_deactivate:
             self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, amax, c.acceleration_deactivate,
                              f"segment starting t={int(t_ns[aseg])}ns has acceleration {amax:.4g} m/s^2")
-        else:
+        elif self.deactivated[row] != Deactivation.NONE:
             # A new trajectory within the limits lifts an earlier deactivation; take-over is checked anew.
             self.deactivated[row] = Deactivation.NONE
             self.engaged[row] = False

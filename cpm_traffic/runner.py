@@ -32,7 +32,7 @@ from . import report as report_mod
 from .collisions import find_overlaps
 from .command_stack import MODE_NAMES, Mode, StackConfig
 from .dynamics import DT_NS
-from .hermite import curvature, hermite
+from .trajectory_checks import segment_maxima
 from .network import NetworkSpec, resolve_network
 from .planner import Agent, PlanBuffer, PlannerConfig
 from .positioning import NOISELESS, PositioningConfig
@@ -64,15 +64,6 @@ def load_agent(spec: str) -> Agent:
     if not isinstance(agent, Agent):
         raise ScenarioError(f"agent {spec!r} is not a cpm_traffic.planner.Agent")
     return agent
-
-
-def segment_limits(p0, v0, p1, v1, dt_s, samples: int = 24):
-    """Max |curvature| and |acceleration| along each Hermite segment (n,), dense in tau."""
-    tau = np.linspace(0.0, 1.0, samples)[None, :]
-    h = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], np.broadcast_to(dt_s, tau.shape), tau)
-    k = np.abs(curvature(h))
-    a = np.hypot(h.acceleration[..., 0], h.acceleration[..., 1])
-    return k.max(axis=1), a.max(axis=1)
 
 
 @dataclass
@@ -157,18 +148,45 @@ class FleetRunner:
 
     # --- the loop ------------------------------------------------------------------
 
-    def run(self) -> RunResult:
-        sc = self.scenario
-        rec = None
-        wall0 = time.perf_counter()
+    def start(self) -> None:
+        """Start SUMO, insert the cars and open the outputs (``run`` calls it)."""
+        self._wall0 = time.perf_counter()
         self._start()
+        self.recorder = None
         if self.out_dir is not None:
-            rec = Recorder(self.out_dir, mode_names=MODE_NAMES)
-            rec.write_metadata(self._metadata())
+            self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
+            self.recorder.write_metadata(self._metadata())
+
+    def step(self, ticks: int = 1) -> None:
+        """Advance the closed loop by ``ticks`` car ticks (20 ms each)."""
+        for _ in range(ticks):
+            self._tick(self.recorder)
+
+    def finish(self) -> RunResult:
+        """Close SUMO and the outputs; summarize (from the CSVs when there are outputs)."""
+        wall = time.perf_counter() - self._wall0
+        sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
+        self.world.close()
+        rec = self.recorder
+        if rec is not None:
+            rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
+                                "real_time_factor": sim_s / wall if wall > 0 else None,
+                                "interrupted": self._interrupted, "live": self._live_summary()})
+            rec.close()
+        summary = self._live_summary()
+        summary.update(wall_time_s=wall, simulated_s=sim_s, real_time_factor=sim_s / wall if wall else None,
+                       interrupted=self._interrupted)
+        if self.out_dir is not None:
+            summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
+        return RunResult(summary, self.out_dir, self._violations())
+
+    def run(self) -> RunResult:
+        """Run the whole scenario (SIGINT stops it early and still writes the summary)."""
+        self.start()
         previous = signal.getsignal(signal.SIGINT)
         if threading_main():
             signal.signal(signal.SIGINT, self._on_sigint)
-        n_ticks = int(round(sc.duration * S_NS / DT_NS))
+        n_ticks = int(round(self.scenario.duration * S_NS / DT_NS))
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -178,7 +196,7 @@ class FleetRunner:
             for tick in range(n_ticks):
                 if self._interrupted:
                     break
-                self._tick(rec)
+                self._tick(self.recorder)
                 if bar is not None and tick % 50 == 0:
                     bar.update(min(50, n_ticks - tick))
         finally:
@@ -186,20 +204,7 @@ class FleetRunner:
                 bar.close()
             if threading_main():
                 signal.signal(signal.SIGINT, previous)
-            wall = time.perf_counter() - wall0
-            sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
-            self.world.close()
-            if rec is not None:
-                rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
-                                    "real_time_factor": sim_s / wall if wall > 0 else None,
-                                    "interrupted": self._interrupted, "live": self._live_summary()})
-                rec.close()
-        summary = self._live_summary()
-        summary.update(wall_time_s=wall, simulated_s=sim_s, real_time_factor=sim_s / wall if wall else None,
-                       interrupted=self._interrupted)
-        if self.out_dir is not None:
-            summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
-        return RunResult(summary, self.out_dir, self._violations())
+        return self.finish()
 
     def _on_sigint(self, signum, frame):
         self._interrupted = True
@@ -257,16 +262,12 @@ class FleetRunner:
         if t_w.size < 2:
             return
         self._check_message(t, t_w, pts, rec)
-        for i, vid in enumerate(self.vehicle_ids.tolist()):
-            if self.held[i]:
-                continue
-            pv = pts[:, i]
-            if not np.isfinite(pv).all():
-                continue  # the car is not in SUMO (never happens for controlled cars; guarded)
-            self.fleet.send_trajectory(vid, t_w, pv, valid_after_ns=t)
+        live = ~self.held & np.isfinite(pts).all(axis=(0, 2))
+        for exc in self.fleet.send_trajectories(self.vehicle_ids[live], t_w, pts[:, live].transpose(1, 0, 2),
+                                               valid_after_ns=t):
+            log.warning("%s", exc)  # recorded as a "rejected" event by the stack
         if rec is not None:
             m = t_w.size
-            live = ~self.held
             ids = np.repeat(self.vehicle_ids[live], m)
             tt = np.tile(t_w, int(live.sum()))
             pv = pts[:, live].transpose(1, 0, 2).reshape(-1, 4)
@@ -281,7 +282,7 @@ class FleetRunner:
         # The newest segment is new in this message; older ones were checked before.
         p0, p1 = pts[-2], pts[-1]
         dt = (int(t_w[-1]) - int(t_w[-2])) / S_NS
-        k, a = segment_limits(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
+        k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.full(p0.shape[0], dt))
         st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
         st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
         bad = (k >= 3.0) | (a >= 5.0)

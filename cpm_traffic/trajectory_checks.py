@@ -108,13 +108,15 @@ def _segment_polys(t, p):
     dt_ns = t[1:] - t[:-1]
     ok = dt_ns > 0
     dt = np.where(ok, dt_ns, 1) / _NS
-    p0, v0, p1, v1 = p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:]
+    return dt, ok, _tau_polys(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], dt)
+
+
+def _tau_polys(p0, v0, p1, v1, dt):
     with np.errstate(over="ignore", invalid="ignore"):
         m0 = v0 * dt[:, None]
         m1 = v1 * dt[:, None]
         d = p1 - p0
-        c = np.stack([p0, m0, 3 * d - 2 * m0 - m1, m0 + m1 - 2 * d], axis=1)
-    return dt, ok, c
+        return np.stack([p0, m0, 3 * d - 2 * m0 - m1, m0 + m1 - 2 * d], axis=1)
 
 
 def _polymul(a, b):
@@ -175,18 +177,41 @@ def _segment_curvature(t, p, samples_per_segment: int):
 
 def _segment_curvature_raw(t, p, samples_per_segment):
     dt, ok, c = _segment_polys(t, p)
+    k, tau = _curvature_maxima(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], dt, c, samples_per_segment)
+    k[~ok] = 0.0
+    return k, tau, ok
+
+
+def _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment):
     s = len(dt)
     if s == 0:
-        return np.zeros(0), np.zeros(0), ok
+        return np.zeros(0), np.zeros(0)
     grid = np.linspace(0.0, 1.0, max(int(samples_per_segment), 2))
     tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), _curvature_candidates(c)], axis=1)
-    smp = hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau)
+    smp = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau)
     k = np.abs(curvature(smp))
     k[np.isnan(k)] = np.inf  # overflow from absurd values is a violation, not a pass
-    k[~ok] = 0.0
     j = np.argmax(k, axis=1)
     rows = np.arange(s)
-    return k[rows, j], tau[rows, j], ok
+    return k[rows, j], tau[rows, j]
+
+
+def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
+    """Max |curvature| (1/m) and max |acceleration| (m/s^2) of many independent segments.
+
+    ``p0, v0, p1, v1`` are (S, 2), ``dt_s`` (S,) > 0: the same dense method as
+    :func:`check_limits` (stationary points of the curvature plus samples;
+    acceleration at the ends), for a fleet's new segments in one call.
+    """
+    p0, v0, p1, v1 = (np.asarray(a, dtype=np.float64) for a in (p0, v0, p1, v1))
+    dt = np.asarray(dt_s, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        c = _tau_polys(p0, v0, p1, v1, dt)
+        k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment)
+        ends = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]))
+        a = np.hypot(ends.acceleration[..., 0], ends.acceleration[..., 1]).max(axis=1) if len(dt) else np.zeros(0)
+    a = np.where(np.isnan(a), np.inf, a)
+    return k, a
 
 
 def _segment_acceleration(t, p):

@@ -74,6 +74,11 @@ class SimulatedFleet:
         va = self.t_ns if valid_after_ns is None else int(valid_after_ns)
         self.stack.receive_trajectory(vehicle_id, t_ns, pv, va, self.t_ns)
 
+    def send_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int | None = None) -> list:
+        """Deliver one same-timed window to many cars (``pv`` (k, m, 4)); returns the rejections."""
+        va = self.t_ns if valid_after_ns is None else int(valid_after_ns)
+        return self.stack.receive_trajectories(vehicle_ids, t_ns, pv, va, self.t_ns)
+
     def tick(self) -> None:
         """Advance every car by one 20 ms tick."""
         d, est = self.dynamics, self.estimate
