@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import Akima1DInterpolator
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
@@ -57,6 +58,16 @@ def _heading(shape: np.ndarray, at_end: bool) -> float:
     return float(np.arctan2(d[1], d[0]))
 
 
+def _densify_straights(pts: np.ndarray, longer: float = 0.15, step: float = 0.05) -> np.ndarray:
+    """Subdivide polyline segments longer than ``longer`` (straight roads) so the cubic keeps them straight."""
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:]):
+        d = float(np.hypot(*(b - a)))
+        n = int(np.ceil(d / step)) if d > longer else 1
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.concatenate(out)
+
+
 class LaneGeometry:
     """Smoothed centre lines of lanes, each in the context of the lanes driven around it.
 
@@ -84,7 +95,7 @@ class LaneGeometry:
         self.sigma, self.context, self.back = sigma, context, back
         self.keys: dict[tuple, int] = {}
         self._xy, self._heading, self._kappa = [], [], []
-        self._offsets, self._counts, self._ratio, self._back, self._dev = [], [], [], [], []
+        self._offsets, self._counts, self._ratio, self._back, self._dev, self._h = [], [], [], [], [], []
         self._size = 0
         self._dirty = True
         self.lanes = sorted(self.shapes)
@@ -122,23 +133,33 @@ class LaneGeometry:
             after = after + self._chain(start, True, self.context - reach(after))
         shape = self.shapes[lane]
         parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
-        pts = np.concatenate([parts[0]] + [q[1:] for q in parts[1:]])
+        pts = _densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
         u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
         keep = np.concatenate([[True], np.diff(u) > 1e-9])
         pts, u = pts[keep], u[keep]
         lb = reach(before)
         ll = _length(shape)
         grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
-        raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
+        if len(u) >= 3:
+            # a local cubic through the vertices recovers the curve a coarse polyline samples
+            # (netconvert's junction curves have vertices ~10 cm apart); modified Akima does not
+            # overshoot at real corners, where the Gaussian below rounds it off
+            raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
+        else:
+            raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
         sm = gaussian_filter1d(raw, self.sigma / SAMPLE_SPACING, axis=0, mode="nearest") if self.sigma > 0 else raw
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
-        b = min(self.back, lb)
-        q = np.arange(lb - b, lb + ll + SAMPLE_SPACING / 2, SAMPLE_SPACING)
+        # samples h <= 1 cm apart, exactly at the lane's start and end, plus up to `back` before it
+        m = max(2, int(np.ceil(ll / SAMPLE_SPACING)) + 1)
+        h = ll / (m - 1) if ll > 0 else SAMPLE_SPACING
+        nb = int(min(self.back, lb) // h)
+        b = nb * h
+        q = lb + h * np.arange(-nb, m)
         xy = np.stack([np.interp(q, grid, sm[:, 0]), np.interp(q, grid, sm[:, 1])], -1)
         inside = q >= lb
-        exact = np.stack([np.interp(q[inside], u, pts[:, 0]), np.interp(q[inside], u, pts[:, 1])], -1)
+        exact = np.stack([np.interp(q[inside], grid, raw[:, 0]), np.interp(q[inside], grid, raw[:, 1])], -1)
         eid = len(self._counts)
         self.keys[key] = eid
         self._xy.append(xy)
@@ -149,6 +170,7 @@ class LaneGeometry:
         sumo_len = self.lengths.get(lane, ll)
         self._ratio.append(ll / sumo_len if sumo_len > 0 else 1.0)
         self._back.append(b)
+        self._h.append(h)
         self._dev.append(float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0)
         self._size += len(q)
         self._dirty = True
@@ -163,6 +185,7 @@ class LaneGeometry:
             self.counts = np.array(self._counts)
             self.ratio = np.array(self._ratio)
             self.back_m = np.array(self._back)
+            self.spacing = np.array(self._h)
             self._dirty = False
 
     def lane_entry(self, lane: str) -> int:
@@ -171,7 +194,7 @@ class LaneGeometry:
 
     def max_curvature(self, lane: str) -> float:
         eid = self.lane_entry(lane)
-        k = self._kappa[eid][self._back[eid] > 0 and int(round(self._back[eid] / SAMPLE_SPACING)) or 0 :]
+        k = self._kappa[eid][int(round(self._back[eid] / self._h[eid])) :]
         return float(np.abs(k).max()) if k.size else 0.0
 
     def deviation(self, eid: int) -> float:
@@ -187,7 +210,7 @@ class LaneGeometry:
         idx = np.asarray(entries, dtype=np.int64)
         ok = idx >= 0
         idx = np.where(ok, idx, 0)
-        f = (np.nan_to_num(lane_pos) * self.ratio[idx] - behind + self.back_m[idx]) / SAMPLE_SPACING
+        f = (np.nan_to_num(lane_pos) * self.ratio[idx] - behind + self.back_m[idx]) / self.spacing[idx]
         f = np.clip(f, 0.0, self.counts[idx] - 1.0)
         i0 = np.clip(np.floor(f).astype(np.int64), 0, np.maximum(self.counts[idx] - 2, 0))
         w = np.clip(f - i0, 0.0, 1.0)
@@ -335,7 +358,7 @@ class PlanBuffer:
     - points slower than ``REST_SPEED`` are at rest (zero velocity); the
       segments between them are straight crawls of a few millimetres;
     - a car coming to rest: the rest point moves onto the tangent of the
-      last moving point (a sub-millimetre to ~2 mm shift, carried while the
+      last moving point (a shift of up to ~5 mm braking hard in tight curves, carried while the
       car stands), so the stopping segment is straight;
     - a car starting: the last rest point moves onto the tangent of the
       first moving point, behind it, so the starting segment is straight.

@@ -1,0 +1,127 @@
+"""Planner pieces in closed form: lane-context geometry and the shaping of slow motion."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cpm_traffic.planner import REST_SPEED, LaneGeometry, PlanBuffer, PlannerConfig
+from cpm_traffic.trajectory_checks import max_acceleration, max_curvature, segment_maxima
+
+S = 1_000_000_000
+
+
+def arc(center, radius, a0, a1, n):
+    a = np.linspace(a0, a1, n)
+    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)], -1)
+
+
+def three_lanes(radius=0.5, n_arc=8):
+    """A straight lane, a left quarter turn of ``radius`` (a coarse polyline), another straight lane."""
+    a = np.array([[0.0, 0.0], [1.0, 0.0]])
+    b = arc((1.0, radius), radius, -math.pi / 2, 0.0, n_arc)
+    c = np.array([[1.0 + radius, radius], [1.0 + radius, radius + 1.0]])
+    shapes = {"a": a, "b": b, "c": c}
+    lengths = {k: float(np.hypot(*np.diff(v, axis=0).T).sum()) for k, v in shapes.items()}
+    return shapes, lengths, {"a": ["b"], "b": ["c"]}
+
+
+def test_lanes_meet_with_the_same_position_and_heading():
+    shapes, lengths, succ = three_lanes()
+    g = LaneGeometry(shapes, lengths, succ, sigma=0.03)
+    ea, eb, ec = g.entry((None, None, "a", "b", "c")), g.entry((None, "a", "b", "c", None)), g.entry(("a", "b", "c", None, None))
+    z = np.zeros(1)
+    for e1, l1, e2 in ((ea, "a", eb), (eb, "b", ec)):
+        p1, t1, _ = g.locate(np.array([e1]), np.array([lengths[l1]]), z)
+        p2, t2, _ = g.locate(np.array([e2]), z, z)
+        assert np.hypot(*(p1 - p2)[0]) < 1e-3
+        assert abs(math.atan2(t1[0, 1], t1[0, 0]) - math.atan2(t2[0, 1], t2[0, 0])) < 0.01
+
+
+def test_smoothing_keeps_the_lane_and_its_curvature():
+    shapes, lengths, succ = three_lanes(radius=0.5, n_arc=8)
+    g = LaneGeometry(shapes, lengths, succ, sigma=0.03)
+    eb = g.entry((None, "a", "b", "c", None))
+    assert g.deviation(eb) < 0.01
+    kappa = g._kappa[eb][int(round(g._back[eb] / g._h[eb])):]
+    # a coarse 8-point polyline of a 0.5 m arc: the smoothed curvature stays near 2/m
+    assert np.abs(kappa).max() < 2.0 * 1.35
+    assert np.median(np.abs(kappa[len(kappa) // 4 : -len(kappa) // 4])) == pytest.approx(2.0, rel=0.15)
+
+
+def test_points_refer_to_the_car_centre_behind_the_front():
+    shapes, lengths, succ = three_lanes()
+    g = LaneGeometry(shapes, lengths, succ, sigma=0.0)
+    e = g.entry((None, None, "a", "b", "c"))
+    front, _, _ = g.locate(np.array([e]), np.array([0.6]), np.zeros(1))
+    centre, _, _ = g.locate(np.array([e]), np.array([0.6]), np.zeros(1), behind=0.11)
+    assert front[0] == pytest.approx([0.6, 0.0]) and centre[0] == pytest.approx([0.49, 0.0])
+
+
+def drive(radius, accel, decel, vmax, t_total=8.0, dt=0.2):
+    """A car on a circle deciding its acceleration once per period, as SUMO does with its
+    action step equal to the trajectory period: rest, accelerate, cruise, brake to rest.
+    Speed is piecewise linear between knots (ballistic), so each segment is exactly quadratic."""
+    t = np.arange(0.0, t_total + 1e-9, dt)
+    v = np.zeros_like(t)
+    s = np.zeros_like(t)
+    for k in range(1, t.size):
+        target = v[k - 1] + (accel if t[k - 1] < t_total / 2 else -decel) * dt if t[k - 1] >= 0.4 else 0.0
+        v[k] = min(vmax, max(0.0, target))
+        s[k] = s[k - 1] + 0.5 * (v[k - 1] + v[k]) * dt
+    ang = s / radius
+    p = np.stack([radius * np.sin(ang), radius - radius * np.cos(ang)], -1)
+    tangent = np.stack([np.cos(ang), np.sin(ang)], -1)
+    return t, np.concatenate([p, tangent * v[:, None]], 1)
+
+
+def shaped(t, pts):
+    buf = PlanBuffer(1, capacity=1000)
+    for k in range(t.size):
+        buf.append(int(round(t[k] * S)), pts[k][None])
+    return buf.t_ns, buf.points[:, 0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(radius=st.floats(0.35, 3.0), accel=st.floats(0.3, 1.5), decel=st.floats(0.5, 2.5), vmax=st.floats(0.3, 1.2))
+def test_starting_and_stopping_on_curves_stay_near_the_path_curvature(radius, accel, decel, vmax):
+    t, pts = drive(radius, accel, decel, vmax)
+    raw_k, _ = max_curvature((t * S).astype(np.int64), pts)
+    t_ns, pv = shaped(t, pts)
+    k, _ = max_curvature(t_ns, pv)
+    a, _ = max_acceleration(t_ns, pv)
+    assert raw_k > 3.0 / radius  # unshaped, starting from rest on a curve spikes
+    # measured worst: 1.2 x the path's curvature, braking at 2.5 m/s^2 from 0.7 m/s onto a stop
+    assert k <= 1.25 / radius + 0.02
+    assert a < 5.0
+    # rest points have zero velocity; nothing moved more than a few millimetres off the circle
+    slow = np.hypot(pts[:, 2], pts[:, 3]) < REST_SPEED
+    assert (pv[slow, 2:] == 0).all()
+    off = np.abs(np.hypot(pv[:, 0], pv[:, 1] - radius) - radius)
+    assert off.max() < 0.006
+
+
+def test_window_is_the_newest_past_point_and_everything_after():
+    buf = PlanBuffer(2, capacity=20, shape_slow=False)
+    for k in range(10):
+        buf.append(k * 200_000_000, np.full((2, 4), float(k)))
+    first, last = buf.window(1_000_000_001, max_points=100)
+    assert buf.t_ns[first] == 1_000_000_000 and last == 10
+    first, last = buf.window(1_000_000_000, max_points=3)
+    assert (first, last) == (5, 8)
+
+
+@pytest.mark.parametrize("period_ms, lead_ms", [(50, 1600), (500, 2000), (200, 1100)])
+def test_planner_config_rejects_what_breaks_the_specification(period_ms, lead_ms):
+    with pytest.raises(ValueError, match="period|lead"):
+        PlannerConfig(period_ns=period_ms * 1_000_000, lead_ns=lead_ms * 1_000_000)
+
+
+def test_segment_maxima_matches_closed_forms():
+    # constant velocity straight line: zero curvature and acceleration
+    k, a = segment_maxima(np.zeros((1, 2)), np.array([[1.0, 0]]), np.array([[0.2, 0]]), np.array([[1.0, 0]]), np.array([0.2]))
+    assert k[0] == pytest.approx(0.0, abs=1e-9) and a[0] == pytest.approx(0.0, abs=1e-9)
+    # uniform acceleration from 0 to 1 m/s in 1 s along x: a = 1 m/s^2 everywhere
+    k, a = segment_maxima(np.zeros((1, 2)), np.zeros((1, 2)), np.array([[0.5, 0]]), np.array([[1.0, 0]]), np.array([1.0]))
+    assert a[0] == pytest.approx(1.0)
