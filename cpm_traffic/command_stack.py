@@ -58,6 +58,7 @@ from .trajectory_store import TrajectoryError, TrajectoryStore
 log = logging.getLogger(__name__)
 
 NONE_NS = -(2**62)  #: "no sample" stamp
+CRAWL_LOOKAHEAD_NS = 400_000_000  #: where a crawling reference goes, for the tracker's heading
 
 
 class Mode(IntEnum):
@@ -397,9 +398,10 @@ class CommandStack:
 
         # Trajectory: the reference now and when the new inputs start to act.
         delay_ns = self.params.delay_steps * DT_NS
-        q = np.empty((n, 2), dtype=np.int64)
+        q = np.empty((n, 3), dtype=np.int64)
         q[:, 0] = t_now_ns
         q[:, 1] = t_now_ns + delay_ns
+        q[:, 2] = t_now_ns + delay_ns + CRAWL_LOOKAHEAD_NS
         valid, sample = self.store.segment_at(q)
         traj_ok &= valid[:, 0] & valid[:, 1]
         self._trajectory_faults(t_now_ns, traj_ok & ~direct_ok & ~sc_ok & ~path_ok, x, y, yaw, fix_age_ns, sample)
@@ -431,7 +433,8 @@ class CommandStack:
         r = np.flatnonzero(mode == Mode.TRAJECTORY)
         self.tracking_error[:] = np.nan
         if r.size:
-            ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1])
+            ahead = np.where(valid[r, 2, None], sample.position[r, 2], np.nan)
+            ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1], ahead)
             vr = voltage[r] if np.ndim(voltage) else np.full(r.size, float(voltage))
             throttle[r], servo[r], _ = self.tracker.control(x[r], y[r], yaw[r], v[r], self.outputs[:, r], vr, ref)
             self.tracking_error[r] = np.hypot(x[r] - sample.position[r, 0, 0], y[r] - sample.position[r, 0, 1])

@@ -112,6 +112,7 @@ class TrackerGains:
     #: below this reference speed the lateral law is faded out (heading undefined)
     min_speed: float = 0.05
     max_curvature_command: float = 4.0
+    creep_speed: float = 0.1  #: m/s, top speed onto a standing or crawling reference
     max_accel_command: float = 6.0
 
 
@@ -120,11 +121,17 @@ TRACKER_GAINS = TrackerGains()
 
 @dataclass
 class Reference:
-    """A reference sample for each tracked car: position, velocity, acceleration (n, 2)."""
+    """A reference sample for each tracked car: position, velocity, acceleration (n, 2).
+
+    ``ahead`` (n, 2), optional: the reference position a little later (NaN where
+    unknown); it gives the direction to steer along where the reference
+    crawls too slowly for its velocity to have one.
+    """
 
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
+    ahead: np.ndarray | None = None
 
 
 def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_flight, voltage):
@@ -163,9 +170,17 @@ class TrajectoryTracker:
         rv = ref.velocity
         v_ref = np.hypot(rv[:, 0], rv[:, 1])
         moving = v_ref > g.min_speed
-        # Reference frame: its tangent where it moves, the car's heading where it stands.
+        # Reference frame: its tangent where it moves; where it crawls, the direction it
+        # crawls in (towards its later position); where it stands, the car's heading.
         tx = np.where(moving, rv[:, 0] / np.maximum(v_ref, 1e-9), np.cos(heading))
         ty = np.where(moving, rv[:, 1] / np.maximum(v_ref, 1e-9), np.sin(heading))
+        crawl = np.zeros_like(moving)
+        if ref.ahead is not None:
+            d = np.nan_to_num(ref.ahead - ref.position)
+            dn = np.hypot(d[:, 0], d[:, 1])
+            crawl = ~moving & (dn > 0.002)
+            tx = np.where(crawl, d[:, 0] / np.maximum(dn, 1e-9), tx)
+            ty = np.where(crawl, d[:, 1] / np.maximum(dn, 1e-9), ty)
         ex, ey = px - ref.position[:, 0], py - ref.position[:, 1]
         e_long = ex * tx + ey * ty
         e_lat = -ex * ty + ey * tx  # positive: car left of the reference
@@ -176,7 +191,8 @@ class TrajectoryTracker:
         e_head = wrap(heading - np.arctan2(ty, tx))
 
         w, z = g.lateral_omega, g.lateral_zeta
-        fade = np.clip(v_ref / (2 * g.min_speed), 0.0, 1.0)
+        # steer while the reference or (crawling behind it) the car moves
+        fade = np.clip(np.maximum(v_ref, np.where(crawl, np.abs(pv), 0.0)) / (2 * g.min_speed), 0.0, 1.0)
         # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
         k_cmd = k_ref - fade * (w * w * e_lat + 2 * z * w * np.sin(e_head)) / np.maximum(np.cos(e_head), 0.3)
         k_cmd = np.clip(k_cmd, -g.max_curvature_command, g.max_curvature_command)
@@ -184,10 +200,22 @@ class TrajectoryTracker:
         ground_speed = pv * ground_factor
         a_cmd = a_t - g.kv_long * (ground_speed - v_ref * np.cos(e_head)) - g.kp_long * e_long
         a_cmd = np.clip(a_cmd, -g.max_accel_command, g.max_accel_command)
+        # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
+        # most ``creep_speed``; the law above is for a reference that moves.
+        target = ref.position if ref.ahead is None else np.where(np.isnan(ref.ahead), ref.position, ref.ahead)
+        dx, dy = target[:, 0] - px, target[:, 1] - py
+        dist = np.hypot(dx, dy)
+        alpha = wrap(np.arctan2(dy, dx) - heading)
+        slow = ~moving & (dist > 0.01)
+        ahead_ok = np.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
+        k_pp = np.clip(2.0 * np.sin(alpha) / np.maximum(dist, 0.05), -g.max_curvature_command, g.max_curvature_command)
+        v_creep = np.where(ahead_ok, np.minimum(g.creep_speed, 2.0 * dist * np.cos(alpha)), 0.0)
+        a_pp = np.clip(-g.kv_long * (ground_speed - v_creep), -g.max_accel_command, g.max_accel_command)
+        k_cmd = np.where(slow, k_pp, k_cmd)
+        a_cmd = np.where(slow, a_pp, a_cmd)
         throttle = p.throttle_for_acceleration(a_cmd / ground_factor, pv)
         servo = p.servo_for_curvature(k_cmd)
-        # Standing reference and car: hold the brake rather than creep on positioning noise,
-        # unless the reference crawls away (more than 1 cm ahead).
-        hold = ~moving & (np.abs(pv) < 0.02) & (e_long > -0.01)
+        # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
+        hold = ~moving & (np.abs(pv) < 0.02) & ~slow
         throttle = np.where(hold, stop_throttle(pv), throttle)
         return np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0), np.hypot(ex, ey)

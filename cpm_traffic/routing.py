@@ -115,7 +115,7 @@ class SumoWorld:
                 "--collision.action", "warn", "--collision.check-junctions", "true",
                 "--time-to-teleport", "-1", "--default.action-step-length", f"{action_step_s or step_s}",
                 "--lanechange.duration", "2.0",
-                "--device.rerouting.probability", "0"]
+                ]
         if net.route_files:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
         args += list(extra_args) or ["--no-warnings", "true"]
@@ -217,27 +217,35 @@ class SumoWorld:
                 for a, b in zip(edges, edges[1:]):
                     if not sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE).edges:
                         raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
-                plan.append((edges, "base"))
+                plan.append((edges, "base", None))
             spare = []
         else:
             slots = self._start_slots(None)[taken:]
             if len(slots) < count:
                 raise RoutingError(f"{count} cars do not fit on {self.net.net_file}: at most {len(slots)} start "
                                    f"places ({self.controlled_type.length} m cars, {self.controlled_type.min_gap} m gaps)")
-            plan = [(self.random_route(e), f"{pos:.4f}") for e, pos in slots[:count]]
+            plan = [(self.random_route(e), f"{pos:.4f}", e) for e, pos in slots[:count]]
             spare = list(slots[count:])
         ids = [f"{prefix}{i}" for i in range(count)]
         attempt = {}
 
-        def insert(vid, edges, depart_pos):
-            attempt[vid] = attempt.get(vid, -1) + 1
-            rid = f"route_{vid}_{attempt[vid]}"
-            sumo.route.add(rid, edges)
-            sumo.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=depart_pos,
-                             departSpeed="0", departLane="first")
+        def insert(vid, edges, depart_pos, origin=None):
+            for _ in range(20):
+                attempt[vid] = attempt.get(vid, -1) + 1
+                rid = f"route_{vid}_{attempt[vid]}"
+                sumo.route.add(rid, edges)
+                try:
+                    sumo.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=depart_pos,
+                                     departSpeed="0", departLane="first")
+                    return
+                except sumo.TraCIException as exc:  # e.g. a lane on the route is closed to this type
+                    if routes:
+                        raise RoutingError(f"route of {vid} cannot be driven: {exc}") from None
+                    edges = self.random_route(origin)
+            raise RoutingError(f"no drivable random route for {vid} from edge {origin}")
 
-        for vid, (edges, pos) in zip(ids, plan):
-            insert(vid, edges, pos)
+        for vid, (edges, pos, origin) in zip(ids, plan):
+            insert(vid, edges, pos, origin)
         steps = 0
         while True:
             self.step()
@@ -266,7 +274,7 @@ class SumoWorld:
                         break
                     sumo.vehicle.remove(v)
                     e, pos = spare.pop(0)
-                    insert(v, self.random_route(e), f"{pos:.4f}")
+                    insert(v, self.random_route(e), f"{pos:.4f}", e)
         for v in ids:
             sumo.vehicle.subscribe(v, SUBSCRIBED)
         return ids

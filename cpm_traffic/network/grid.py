@@ -113,6 +113,9 @@ def generate_grid(
             "--junctions.internal-link-detail", "12",
             "--junctions.limit-turn-speed", "-1",
             "--internal-junctions.vehicle-width", "0.12",
+            # no waiting points inside junctions: a 0.22 m car waiting mid-turn stands rotated
+            # across the neighbouring lanes of a lab-scale junction (cars wait at the stop line)
+            "--default.connection.cont-pos", "0",
             "--default.lanewidth", f"{lane_width:.6g}",
             "--precision", "6",
             "--seed", str(seed),
