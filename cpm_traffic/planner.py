@@ -84,7 +84,7 @@ class LaneGeometry:
 
     def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
                  successors: dict[str, list[str]] | None = None, sigma: float = 0.08, context: float = 0.5,
-                 back: float = 0.3):
+                 back: float = 0.3, curvature_limit: float = 2.7):
         self.shapes = {k: np.asarray(v, dtype=float) for k, v in shapes.items() if len(v) >= 2}
         self.lengths = lengths
         self.successors = successors or {}
@@ -92,7 +92,8 @@ class LaneGeometry:
         for lane, nxt in sorted(self.successors.items()):
             for n in nxt:
                 self.predecessors.setdefault(n, []).append(lane)
-        self.sigma, self.context, self.back = sigma, context, back
+        self.sigma, self.context, self.back, self.curvature_limit = sigma, context, back, curvature_limit
+        self._required: dict[str, float] = {}
         self.keys: dict[tuple, int] = {}
         self._xy, self._heading, self._kappa = [], [], []
         self._offsets, self._counts, self._ratio, self._back, self._dev, self._h = [], [], [], [], [], []
@@ -115,11 +116,53 @@ class LaneGeometry:
             total += _length(self.shapes[cur])
         return out
 
+    #: smoothing widths tried, smallest first, until a lane is below ``curvature_limit``
+    SIGMA_LADDER = (1.0, 1.5, 2.25, 3.4, 5.0, 7.5)
+
+    def required_sigma(self, lane: str) -> float:
+        """The smallest smoothing (a step of SIGMA_LADDER x sigma) that keeps ``lane`` below
+        ``curvature_limit`` with its straightest context. Imported nets have corners tighter than
+        the cars can drive (netconvert does not round two-edge corners); smoothing more cuts
+        them, which ``deviation`` reports."""
+        got = self._required.get(lane)
+        if got is None:
+            got = self.sigma * self.SIGMA_LADDER[-1]
+            for f in self.SIGMA_LADDER:
+                _, _, k, _, h, b, _ = self._build((None, None, lane, None, None), self.sigma * f)
+                if np.abs(k[int(round(b / h)):]).max(initial=0.0) <= self.curvature_limit:
+                    got = self.sigma * f
+                    break
+            self._required[lane] = got
+        return got
+
     def entry(self, key: tuple) -> int:
         """Entry id of ``key`` = (p2, p1, lane, n1, n2), built on first use."""
         eid = self.keys.get(key)
         if eid is not None:
             return eid
+        sigma = max(self.required_sigma(l) for l in key if l in self.shapes) if self.sigma > 0 else 0.0
+        xy, heading, kappa, dev, h, b, ratio = self._build(key, sigma)
+        eid = len(self._counts)
+        self.keys[key] = eid
+        self._xy.append(xy)
+        self._heading.append(heading)
+        self._kappa.append(kappa)
+        self._offsets.append(self._size)
+        self._counts.append(len(xy))
+        self._ratio.append(ratio)
+        self._back.append(b)
+        self._h.append(h)
+        self._dev.append(dev)
+        self._size += len(xy)
+        self._dirty = True
+        return eid
+
+    def _build(self, key: tuple, sigma: float):
+        """Smoothed samples of the lane of ``key`` in its context, with ``sigma``.
+
+        Returns (xy, heading, curvature, deviation, spacing, back, ratio) at
+        the entry's samples (the first back/spacing of them lie before the lane).
+        """
         p2, p1, lane, n1, n2 = key
         before = [l for l in (p2, p1) if l in self.shapes]
         after = [l for l in (n1, n2) if l in self.shapes]
@@ -147,7 +190,7 @@ class LaneGeometry:
             raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
         else:
             raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
-        sm = gaussian_filter1d(raw, self.sigma / SAMPLE_SPACING, axis=0, mode="nearest") if self.sigma > 0 else raw
+        sm = gaussian_filter1d(raw, sigma / SAMPLE_SPACING, axis=0, mode="nearest") if sigma > 0 else raw
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
@@ -160,21 +203,10 @@ class LaneGeometry:
         xy = np.stack([np.interp(q, grid, sm[:, 0]), np.interp(q, grid, sm[:, 1])], -1)
         inside = q >= lb
         exact = np.stack([np.interp(q[inside], grid, raw[:, 0]), np.interp(q[inside], grid, raw[:, 1])], -1)
-        eid = len(self._counts)
-        self.keys[key] = eid
-        self._xy.append(xy)
-        self._heading.append(np.interp(q, grid, heading))
-        self._kappa.append(np.interp(q, grid, kappa))
-        self._offsets.append(self._size)
-        self._counts.append(len(q))
         sumo_len = self.lengths.get(lane, ll)
-        self._ratio.append(ll / sumo_len if sumo_len > 0 else 1.0)
-        self._back.append(b)
-        self._h.append(h)
-        self._dev.append(float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0)
-        self._size += len(q)
-        self._dirty = True
-        return eid
+        k = np.interp(q, grid, kappa)
+        dev = float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0
+        return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
 
     def _arrays(self):
         if self._dirty:

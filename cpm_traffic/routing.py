@@ -141,6 +141,12 @@ class SumoWorld:
     # --- network -------------------------------------------------------------------
 
     def _drivable_edges(self) -> list[str]:
+        """Edges a car may drive on, in the largest strongly connected part of the network
+        (so every random route can be extended forever; generated and imported nets have
+        dead ends and one-way pockets)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
         edges = []
         for e in sumo.edge.getIDList():
             if e.startswith(":"):
@@ -148,7 +154,22 @@ class SumoWorld:
             lanes = [f"{e}_{i}" for i in range(sumo.edge.getLaneNumber(e))]
             if any("passenger" in sumo.lane.getAllowed(l) or not sumo.lane.getAllowed(l) for l in lanes):
                 edges.append(e)
-        return sorted(edges)
+        edges.sort()
+        if not edges:
+            return edges
+        index = {e: i for i, e in enumerate(edges)}
+        src, dst = [], []
+        for e in edges:
+            for i in range(sumo.edge.getLaneNumber(e)):
+                for link in sumo.lane.getLinks(f"{e}_{i}"):
+                    to = sumo.lane.getEdgeID(link[0])
+                    if to in index:
+                        src.append(index[e])
+                        dst.append(index[to])
+        graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(len(edges), len(edges)))
+        _, label = connected_components(graph, directed=True, connection="strong")
+        biggest = np.bincount(label).argmax()
+        return [e for e, l in zip(edges, label) if l == biggest]
 
     def route(self, origin: str, destination: str) -> list[str]:
         """Edges of the fastest route, or RoutingError naming both edges."""

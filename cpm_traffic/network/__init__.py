@@ -163,9 +163,23 @@ def _scale_tree(path: Path, f: float, default_width: float) -> None:
     tree.write(path, encoding="UTF-8", xml_declaration=True)
 
 
+LAB_TURN_RADIUS = 0.45  #: m; with the lane offsets it keeps junction turns below 3/m
+_SCALE_RECIPE = "v2: lab turn radius, no internal junctions"  #: part of the cache key of scaled nets
+
+
+def _clamp_node_radius(path: Path, radius: float) -> None:
+    """Raise per-node junction radii of a scaled plain node file to at least ``radius``."""
+    tree = ET.parse(path)
+    for el in tree.getroot().iter("node"):
+        r = el.get("radius")
+        if r is not None and 0 <= float(r) < radius:
+            el.set("radius", f"{radius:.6g}")
+    tree.write(path, encoding="UTF-8", xml_declaration=True)
+
+
 def _scaled(net: Path, scale: float, workdir: Path) -> Path:
     """A copy of ``net`` with all lengths and speeds multiplied by ``scale`` (cached in workdir)."""
-    digest = hashlib.sha1(net.read_bytes()).hexdigest()[:12]
+    digest = hashlib.sha1(net.read_bytes() + _SCALE_RECIPE.encode()).hexdigest()[:12]
     out = workdir / f"{net.name.removesuffix('.net.xml')}_x{scale:.6g}_{digest}.net.xml"
     if out.exists():
         return out
@@ -184,9 +198,15 @@ def _scaled(net: Path, scale: float, workdir: Path) -> Path:
             args += ["-t", files[".typ.xml"]]
         args += ["--offset.disable-normalization", "true", "--precision", "6",
                  "--default.lanewidth", f"{3.2 * scale:.6g}",
-                 "--default.junctions.radius", f"{4.0 * scale:.6g}",
+                 # junction turns no tighter than the cars can drive (3/m), and no waiting points
+                 # inside junctions, where a waiting car stands rotated across the lanes beside it
+                 "--default.junctions.radius", f"{max(4.0 * scale, LAB_TURN_RADIUS) if scale < 1 else 4.0 * scale:.6g}",
+                 "--junctions.internal-link-detail", "12",
+                 "--default.connection.cont-pos", "0",
                  "--internal-junctions.vehicle-width", f"{1.8 * scale:.6g}",
                  "--no-warnings", "true"]
+        if scale < 1:
+            _clamp_node_radius(files[".nod.xml"], LAB_TURN_RADIUS)
         tmp_out = Path(tmp) / out.name
         _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
         tmp_out.replace(out)
