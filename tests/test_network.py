@@ -324,7 +324,9 @@ def test_netgenerate_nets_scale_to_lab_size(tmp_path, kind):
     e = next(iter(full.getEdges()))
     f = lab.getEdge(e.getID())
     assert f.getSpeed() == pytest.approx(e.getSpeed() / 18, rel=1e-3)
-    assert f.getLength() == pytest.approx(e.getLength() / 18, rel=0.05, abs=0.1)
+    # junctions get at least the lab's turning radius (0.45 m instead of 4 m / 18), so an edge
+    # loses up to 2 x (0.45 - 0.22) m at its ends
+    assert e.getLength() / 18 - 0.5 <= f.getLength() <= e.getLength() / 18 * 1.05 + 0.1
     assert f.getLane(0).getWidth() == pytest.approx(e.getLane(0).getWidth() / 18, rel=1e-3)
     with sumo(spec.net_file) as t:
         assert len([x for x in t.edge.getIDList() if not x.startswith(":")]) == len(full.getEdges())
