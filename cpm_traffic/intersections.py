@@ -1,0 +1,435 @@
+"""Runtime intersection manager: space reservations ("movement authorities") in SUMO.
+
+Why: on the CPM Lab map every stretch of road is a junction (lane-change X's,
+merges, diverges, the centre crossing) and junctions meet at 0.1 m port
+edges, shorter than a car. SUMO's own right of way then lets cars stop inside
+junctions and builds yield cycles; 20 cars gridlock within half a minute.
+The lab's own central routing avoids that by reserving space; this module
+does the same on top of SUMO, every SUMO step:
+
+* **Space.** Every lane (internal junction lanes and port edges) is sampled
+  every ``spacing`` metres. Two points on different lanes *conflict* when they
+  are closer than ``conflict_distance`` (car width plus margin) and are not
+  simply one after the other on a path (a point reachable from the other
+  within ``follow_distance`` along the lanes: car following keeps those
+  apart). Crossings, merges, diverges and the X lanes all become conflicts,
+  whatever netconvert marked as foes.
+* **Authority.** Each vehicle owns a stretch of its path, from its rear
+  (front minus length minus ``margin``) to the end of its *authority*, which
+  always ends at the end of a port edge (the entry of a junction; a car
+  standing there reaches back into the previous connection only). Authorities
+  of different vehicles never conflict; on the *same* lane they may overlap
+  (SUMO's car following keeps the cars apart there).
+* **Grants.** When a vehicle's front comes within its braking distance plus
+  ``horizon`` of its authority end, it asks to extend the authority by its next
+  connection (the internal lanes to the next port) plus that port. Requests
+  are served first come, first served (time of the first request, then vehicle
+  id); a request is granted if the extension conflicts with no other
+  vehicle's owned stretch. A granted car therefore always has a place to
+  stand at the end of what it enters: it never has to stop where it blocks
+  someone who has right of way (the "can leave it" rule, over whole chains
+  of short junctions, because the next port is the only place it may stop).
+* **Hold.** A vehicle whose request is denied gets a SUMO stop at the end of
+  its authority (``vehicle.setStop``, far enough ahead to brake normally);
+  on a later grant the stop is removed (or the car resumed). Stops do not
+  interfere with ``setSpeed`` holds of other components (runner, footprint
+  guard).
+
+* **Gridlock rings.** A car that has waited ``reroute_after`` seconds for its
+  next connection takes another free connection from the port it stands at
+  (``vehicle.setRoute``: that connection, then the fastest route on to its old
+  destination). Without this, loops fill up one car per port and lock.
+
+SUMO then only does car following: the managed vehicles' speed mode drops
+SUMO's right-of-way checks (``ignore_sumo_right_of_way``, default; with SUMO's
+yielding left on, cars wait for held foes and the map still locks), and their
+vehicle types get ``jmIgnoreKeepClearTime=0`` (SUMO otherwise refuses to
+leave a junction onto a 0.1 m port that cannot take the whole car).
+
+Deterministic: no wall clock, no randomness, all iteration sorted. Assumes
+single-lane edges (as in the converted CommonRoad maps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+try:
+    import libsumo as sumo
+except ImportError:  # pragma: no cover
+    raise
+
+__all__ = ["IntersectionManager", "ConflictMap"]
+
+
+class ConflictMap:
+    """Geometric conflicts between points of different lanes (see module docstring)."""
+
+    def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
+                 successors: dict[str, list[str]], *, conflict_distance: float = 0.125,
+                 follow_distance: float = 0.35, spacing: float = 0.02):
+        self.lanes = sorted(shapes)
+        self.lengths = {l: float(lengths[l]) for l in self.lanes}
+        self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
+        pts, lane_idx, pos = [], [], []
+        for k, l in enumerate(self.lanes):
+            shape = np.asarray(shapes[l], dtype=float)
+            seg = np.hypot(*np.diff(shape, axis=0).T)
+            s = np.concatenate([[0.0], np.cumsum(seg)])
+            total = s[-1] if s[-1] > 0 else 1.0
+            n = max(2, int(np.ceil(total / spacing)) + 1)
+            t = np.linspace(0.0, total, n)
+            pts.append(np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])]))
+            lane_idx.append(np.full(n, k))
+            pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
+        pts, lane_idx, pos = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(pos)
+        pairs = cKDTree(pts).query_pairs(conflict_distance, output_type="ndarray")
+        pairs = pairs[lane_idx[pairs[:, 0]] != lane_idx[pairs[:, 1]]]
+        reach = {l: self._reach(l, follow_distance) for l in self.lanes}
+        raw: dict[tuple[str, str], list[tuple[float, float]]] = {}
+        for i, j in pairs:
+            a, b = self.lanes[lane_idx[i]], self.lanes[lane_idx[j]]
+            sa, sb = pos[i], pos[j]
+            if self._follows(reach, a, sa, b, sb, follow_distance) or self._follows(reach, b, sb, a, sa, follow_distance):
+                continue
+            raw.setdefault((a, b), []).append((sa, sb))
+            raw.setdefault((b, a), []).append((sb, sa))
+        #: (lane a, lane b) -> (n, 2) array of conflicting (position on a, position on b)
+        self.pairs = {k: np.array(sorted(v)) for k, v in sorted(raw.items())}
+        self.partners: dict[str, list[str]] = {}
+        for a, b in self.pairs:
+            self.partners.setdefault(a, []).append(b)
+        self.partners = {a: sorted(set(bs)) for a, bs in self.partners.items()}
+
+    def _reach(self, lane: str, limit: float) -> dict[str, float]:
+        """Lanes reachable from ``lane`` (offset of their start from ``lane``'s start), within ``limit`` of its end."""
+        out: dict[str, float] = {}
+        frontier = [(s, self.lengths[lane]) for s in self.successors[lane]]
+        while frontier:
+            l, off = frontier.pop()
+            if l in out and out[l] <= off:
+                continue
+            out[l] = off
+            if off - self.lengths[lane] < limit:
+                frontier += [(s, off + self.lengths[l]) for s in self.successors.get(l, [])]
+        return out
+
+    @staticmethod
+    def _follows(reach, a, sa, b, sb, limit) -> bool:
+        off = reach[a].get(b)
+        return off is not None and -1e-6 <= off + sb - sa <= limit
+
+    def conflict(self, a: str, a0: float, a1: float, b: str, b0: float, b1: float) -> bool:
+        """Do the stretch [a0, a1] of lane ``a`` and [b0, b1] of lane ``b`` conflict?"""
+        p = self.pairs.get((a, b))
+        if p is None:
+            return False
+        return bool(np.any((p[:, 0] >= a0) & (p[:, 0] <= a1) & (p[:, 1] >= b0) & (p[:, 1] <= b1)))
+
+
+@dataclass
+class _Car:
+    vid: str
+    length: float
+    lanes: list[str] = field(default_factory=list)  #: path: lanes driven (oldest kept as long as the rear needs) + authority
+    start: list[float] = field(default_factory=list)  #: path position of each lane's start
+    idx: int = 0  #: index in ``lanes`` of the lane the front is on
+    end_idx: int = 0  #: authority ends at the end of lanes[end_idx] (a port edge)
+    front: float = 0.0  #: path position of the front
+    asked_at: float | None = None  #: time of the first pending request (FCFS key)
+    stop: tuple[str, float] | None = None  #: SUMO stop we set (edge, pos)
+    speed_held: bool = False  #: held by setSpeed(0) (only a car first seen inside a junction)
+
+    @property
+    def end(self) -> float:
+        return self.start[self.end_idx] + self._len[self.end_idx]
+
+    _len: list[float] = field(default_factory=list)
+
+
+class IntersectionManager:
+    """Grants space to SUMO vehicles first come, first served; call :meth:`step` after every SUMO step."""
+
+    def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
+                 horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
+                 reroute_after: float | None = 2.0, vehicles=None):
+        self.conflict_distance, self.follow_distance = conflict_distance, follow_distance
+        self.margin, self.horizon, self.decel = margin, horizon, decel
+        self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
+        self.reroute_after = reroute_after
+        self.only = None if vehicles is None else set(vehicles)
+        lanes = sorted(sumo.lane.getIDList())
+        self.length = {l: sumo.lane.getLength(l) for l in lanes}
+        self.edge_of = {l: sumo.lane.getEdgeID(l) for l in lanes}
+        self.internal = {l for l in lanes if l.startswith(":")}
+        succ: dict[str, list[str]] = {}
+        #: (normal lane, next edge) -> lanes from after the lane to the next edge's lane (internal ..., next lane)
+        self.chain: dict[tuple[str, str], list[str]] = {}
+        for l in lanes:
+            succ[l] = [link[4] or link[0] for link in sumo.lane.getLinks(l)]
+        for l in lanes:
+            if l in self.internal:
+                continue
+            for link in sumo.lane.getLinks(l):
+                seq, nxt = [], link[4] or link[0]
+                while nxt in self.internal:
+                    seq.append(nxt)
+                    nxt = succ[nxt][0]
+                seq.append(nxt)
+                self.chain.setdefault((l, self.edge_of[nxt]), seq)
+        self.pred: dict[str, list[str]] = {}
+        for l, ss in succ.items():
+            for s in ss:
+                self.pred.setdefault(s, []).append(l)
+        self.map = ConflictMap({l: np.array(sumo.lane.getShape(l)) for l in lanes}, self.length, succ,
+                               conflict_distance=conflict_distance, follow_distance=follow_distance)
+        self.cars: dict[str, _Car] = {}
+        self._types: set[str] = set()
+        self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
+
+    # --- per step --------------------------------------------------------------------------
+
+    def step(self, world=None) -> None:
+        """Update every managed vehicle's position, release passed space, serve requests."""
+        time = sumo.simulation.getTime()
+        present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world._present)
+        if self.only is not None:
+            present = [v for v in present if v in self.only]
+        for vid in [v for v in self.cars if v not in set(present)]:
+            del self.cars[vid]
+        new = [v for v in present if v not in self.cars]
+        for vid in present:
+            lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+            if vid in new:
+                self._add(vid, lane, pos)
+            else:
+                self._advance(self.cars[vid], lane, pos)
+        requests = []
+        for vid in present:
+            c = self.cars[vid]
+            v = sumo.vehicle.getSpeed(vid)
+            b = self.decel or sumo.vehicle.getDecel(vid)
+            if c.end - c.front <= v * v / (2 * b) + self.horizon + v * sumo.simulation.getDeltaT():
+                if c.asked_at is None:
+                    c.asked_at = time
+                requests.append((c.asked_at, vid))
+        for asked, vid in sorted(requests):
+            c = self.cars[vid]
+            ext = self._next_connection(c)
+            if ext is not None and self._free(c, ext):
+                self._grant(c, ext)
+            elif self.reroute_after is not None and time - asked >= self.reroute_after and self._detour(c):
+                self.stats["detours"] += 1
+            else:
+                self._deny(c)
+
+    # --- bookkeeping -----------------------------------------------------------------------
+
+    def _add(self, vid: str, lane: str, pos: float) -> None:
+        length = sumo.vehicle.getLength(vid)
+        if self.ignore_sumo_right_of_way:
+            sumo.vehicle.setSpeedMode(vid, 0b100111)  # safe speed, accel, decel; no right of way
+        vtype = sumo.vehicle.getTypeID(vid)
+        if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
+            sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
+            self._types.add(vtype)
+        c = _Car(vid, length)
+        seq = [lane]
+        entry = lane
+        if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
+            while entry in self.internal:
+                entry = sorted(self.pred.get(entry, []))[0]
+            seq = [entry]
+            l = lane
+            back = []
+            while l != entry:
+                back.append(l)
+                l = sorted(self.pred[l])[0]
+            seq += back[::-1]
+        # the rear may reach back into the lanes before the entry: own their ends (all of them, unknown which)
+        tails = sorted(self.pred.get(entry, []))
+        c.lanes, c.start, c._len = [], [], []
+        for p in tails:  # tails of possible predecessors, all placed just behind the entry's start
+            c.lanes.append(p)
+            c.start.append(-self.length[p])
+            c._len.append(self.length[p])
+        base = 0.0
+        for l in seq:
+            c.lanes.append(l)
+            c.start.append(base)
+            c._len.append(self.length[l])
+            base += self.length[l]
+        c.idx = len(c.lanes) - 1
+        c.end_idx = len(tails)  # authority ends at the end of the entry (behind the front if inside)
+        c.front = c.start[c.idx] + pos
+        self.cars[vid] = c
+        if c.end < c.front:
+            self.stats["forced"] += 1
+
+    def _advance(self, c: _Car, lane: str, pos: float) -> None:
+        if c.lanes[c.idx] != lane:
+            for k in range(c.idx + 1, len(c.lanes)):
+                if c.lanes[k] == lane:
+                    c.idx = k
+                    break
+            else:
+                ext = self._next_connection(c) if c.idx >= c.end_idx else None
+                if ext and lane in ext and len(c.lanes) == c.end_idx + 1:
+                    # crept past the end of its authority (a stop is met a hair late): note where it is
+                    base = c.end
+                    for l in ext[: ext.index(lane) + 1]:
+                        c.lanes.append(l)
+                        c.start.append(base)
+                        c._len.append(self.length[l])
+                        base += self.length[l]
+                    c.idx = len(c.lanes) - 1
+                else:  # off its path (route changed under it): start over from here, keep its holds
+                    stop, held = c.stop, c.speed_held
+                    self._add(c.vid, lane, pos)
+                    self.cars[c.vid].stop, self.cars[c.vid].speed_held = stop, held
+                    return
+        c.front = c.start[c.idx] + pos
+        rear = c.front - c.length - self.margin
+        drop = 0
+        while drop < c.idx and c.start[drop] + c._len[drop] < rear - 1e-9:
+            drop += 1
+        if drop:
+            del c.lanes[:drop], c.start[:drop], c._len[:drop]
+            c.idx -= drop
+            c.end_idx -= drop
+
+    def owned(self, c: _Car) -> list[tuple[str, float, float]]:
+        """(lane, from, to) stretches the car owns: rear to authority end."""
+        rear = c.front - c.length - self.margin
+        out = []
+        for k in range(max(c.end_idx, c.idx) + 1):
+            a, b = c.start[k], c.start[k] + c._len[k]
+            if b < rear:
+                continue
+            out.append((c.lanes[k], max(0.0, rear - a), c._len[k] if k <= c.end_idx else c.front - a))
+        return out
+
+    def _next_connection(self, c: _Car) -> list[str] | None:
+        last = c.lanes[c.end_idx]
+        if last in self.internal:
+            return None
+        route = sumo.vehicle.getRoute(c.vid)
+        ridx = sumo.vehicle.getRouteIndex(c.vid)
+        # number of normal lanes between the front's edge and the authority end
+        normal_front = c.idx
+        while normal_front > 0 and c.lanes[normal_front] in self.internal:
+            normal_front -= 1
+        k = sum(1 for l in c.lanes[normal_front + 1 : c.end_idx + 1] if l not in self.internal)
+        j = ridx + k + 1
+        if j >= len(route) or route[j - 1] != self.edge_of[last]:
+            return None
+        return self.chain.get((last, route[j]))
+
+    def _detour(self, c: _Car) -> bool:
+        """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
+        last = c.lanes[c.end_idx]
+        if last in self.internal or c.end < c.front - 1e-6:
+            return False
+        route = list(sumo.vehicle.getRoute(c.vid))
+        ridx = sumo.vehicle.getRouteIndex(c.vid)
+        if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
+            return False
+        k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
+        head = route[ridx : ridx + k + 1]
+        if not head or head[-1] != self.edge_of[last]:
+            return False
+        planned = route[ridx + k + 1] if ridx + k + 1 < len(route) else None
+        dest = route[-1]
+        for (lane, nxt), ext in sorted(self.chain.items()):
+            if lane != last or nxt == planned or not self._free(c, ext):
+                continue
+            tail = [nxt]
+            if dest != nxt:
+                r = sumo.simulation.findRoute(nxt, dest, vType=sumo.vehicle.getTypeID(c.vid))
+                if r.edges:
+                    tail = list(r.edges)
+            try:
+                sumo.vehicle.setRoute(c.vid, head + tail)
+            except sumo.TraCIException:
+                continue
+            self._grant(c, ext)
+            return True
+        return False
+
+    def _free(self, c: _Car, ext: list[str]) -> bool:
+        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
+        m = self.margin
+        stop_at = ext[-1]
+        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        short = self.length[stop_at] < 2 * need
+        pending = 0
+        for oid in sorted(self.cars):
+            if oid == c.vid:
+                continue
+            o = self.cars[oid]
+            if o.lanes[o.end_idx] == stop_at:
+                if short:  # one car per stop point on a port: the next would have to stop short, inside
+                    return False
+                pending += 1
+        if not short:  # a long exit lane: room behind the last car on it (and those headed there)
+            rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v)
+                     for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
+            if min(rears + [self.length[stop_at]]) < need * (pending + 1):
+                return False
+        for oid in sorted(self.cars):
+            if oid == c.vid:
+                continue
+            for lane_o, b0, b1 in self.owned(self.cars[oid]):
+                for lane in ext:
+                    if lane == lane_o:
+                        continue
+                    if self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
+                        return False
+        return True
+
+    def _grant(self, c: _Car, ext: list[str]) -> None:
+        del c.lanes[c.end_idx + 1 :], c.start[c.end_idx + 1 :], c._len[c.end_idx + 1 :]  # (lanes it is already on)
+        base = c.start[c.end_idx] + c._len[c.end_idx]
+        for l in ext:
+            c.lanes.append(l)
+            c.start.append(base)
+            c._len.append(self.length[l])
+            base += self.length[l]
+        c.end_idx = len(c.lanes) - 1
+        c.asked_at = None
+        self.stats["grants"] += 1
+        if c.stop is not None:
+            edge, pos = c.stop
+            try:
+                if sumo.vehicle.isStopped(c.vid):
+                    sumo.vehicle.resume(c.vid)
+                else:
+                    sumo.vehicle.replaceStop(c.vid, 0, "")  # remove the pending stop
+            except sumo.TraCIException:
+                pass
+            c.stop = None
+        if c.speed_held:
+            sumo.vehicle.setSpeed(c.vid, -1.0)
+            c.speed_held = False
+
+    def _deny(self, c: _Car) -> None:
+        self.stats["denials"] += 1
+        lane = c.lanes[c.end_idx]
+        if c.end < c.front + 0.01:  # front already past the authority end (first seen in a junction): speed 0,
+            sumo.vehicle.setSpeed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
+            c.speed_held = True
+            return
+        if c.stop is not None:
+            return
+        edge, pos = self.edge_of[lane], self.length[lane]
+        try:
+            sumo.vehicle.setStop(c.vid, edge, pos, 0, 1e7)
+            c.stop = (edge, pos)
+            self.stats["stops_set"] += 1
+        except sumo.TraCIException:  # too close to brake (should not happen): hold it by speed instead
+            self.stats["forced"] += 1
+            sumo.vehicle.setSpeed(c.vid, 0.0)
+            c.speed_held = True
