@@ -233,11 +233,18 @@ class SumoWorld:
         taken = len(self.controlled) + len(self.background)
         if routes:
             plan = []
-            for i in range(count):  # explicit routes: check each leg is connected
-                edges = list(routes[i])
-                for a, b in zip(edges, edges[1:]):
-                    if not sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE).edges:
+            known = set(sumo.edge.getIDList())
+            for i in range(count):  # explicit routes: edges are waypoints, each leg the fastest path
+                way = list(routes[i])
+                for e in way:
+                    if e not in known:
+                        raise RoutingError(f"route of {prefix}{i}: edge {e!r} is not in {self.net.net_file}")
+                edges = [way[0]]
+                for a, b in zip(way, way[1:]):
+                    leg = sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE).edges
+                    if not leg:
                         raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
+                    edges += list(leg[1:])
                 plan.append((edges, "base", None))
             spare = []
         else:

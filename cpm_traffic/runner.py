@@ -116,8 +116,6 @@ class FleetRunner:
         self.t0_ns = _ns(self.world.time_s)
         self.world.align_actions(self.world.controlled + self.world.background, sc.trajectory_period)
         self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
-        pos = PositioningConfig() if sc.positioning_noise else NOISELESS
-        self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns)
         # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
         self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
         self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
@@ -126,6 +124,13 @@ class FleetRunner:
         yaw = np.arctan2(first[:, 3], first[:, 2])
         yaw = np.where(np.hypot(first[:, 2], first[:, 3]) > 1e-6, yaw, self.world.controlled_state.yaw)
         yaw = self.agent.heading(self.world.controlled_state)  # standing cars: the path's heading
+        if sc.transport == "dds":  # DDS cars (spawned simulated ones, or real ones placed by hand) at these poses
+            from .dds.link import make_fleet_link
+
+            self.fleet = make_fleet_link(sc, self.vehicle_ids, (first[:, 0], first[:, 1], yaw), self.t0_ns)
+        else:
+            pos = PositioningConfig() if sc.positioning_noise else NOISELESS
+            self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns)
         self.fleet.place(self.vehicle_ids, first[:, 0], first[:, 1], yaw)
         # SUMO runs `lead` ahead: plan standing points over the lead, then release.
         self.bg_history: deque = deque(maxlen=int(self.sumo_lead_ns // self.step_ns) + 1)
@@ -151,7 +156,12 @@ class FleetRunner:
     def start(self) -> None:
         """Start SUMO, insert the cars and open the outputs (``run`` calls it)."""
         self._wall0 = time.perf_counter()
-        self._start()
+        try:
+            self._start()
+        except BaseException:
+            if getattr(self, "world", None) is not None:
+                self.world.close()  # bad input must not leave the process's one SUMO running
+            raise
         self.recorder = None
         if self.out_dir is not None:
             self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
@@ -167,6 +177,8 @@ class FleetRunner:
         wall = time.perf_counter() - self._wall0
         sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
         self.world.close()
+        if hasattr(self.fleet, "close"):
+            self.fleet.close()  # DDS: stop the cars' time, leave the domain, stop spawned cars
         rec = self.recorder
         if rec is not None:
             rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
