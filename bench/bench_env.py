@@ -1,19 +1,20 @@
 """Env steps/s and agent-steps/s for 20 agents on the CPM Lab map, next to the plain fleet runner.
 
-Three runs of the same scenario and seed, one after the other in this run
+Three runs of the same scenario and seed, interleaved in this run (best of ``--rounds``)
 (one env step = one 200 ms trajectory period = 10 car ticks):
 
 - ``runner``: ``FleetRunner(Scenario(...), None).start(); step(10)``, the baseline;
 - ``env in-process``: the env's runner subclass called directly (actions,
   rewards, observations, state), no worker: the cost of the RL interface;
 - ``env (worker)``: ``cpm_traffic.env.parallel_env`` through its worker
-  process: adds the Pipe round trip and pickling (the cost of process isolation).
+  process: adds the Pipe round trip and pickling (the cost of process isolation,
+  also measured directly as the round trip minus the worker's own step time).
 
 High mode with the neutral action (speed factor 1, keep lane) drives the same
 traffic as the plain runner, so the rows are comparable. Runs in well under
 2 minutes::
 
-    python bench/bench_env.py [--steps 300] [--vehicles 20] [--net cpm_lab] [--mode high]
+    python bench/bench_env.py [--steps 200] [--vehicles 20] [--net cpm_lab] [--mode high] [--rounds 2]
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ def bench_env(cfg, steps, mode):
     t_reset = time.perf_counter() - t0
     neutral = np.array([1.0, 0.0] if mode == "high" else [0.0, 0.0], dtype=np.float32)
     agent_steps = 0
+    busy0 = e._call("busy")
     t = time.perf_counter()
     for _ in range(steps):
         obs, *_ = e.step({a: neutral for a in e.agents})
@@ -70,16 +72,18 @@ def bench_env(cfg, steps, mode):
         if not e.agents:
             break
     dt = time.perf_counter() - t
+    busy = e._call("busy") - busy0
     e.close()
-    return dt, agent_steps, t_reset
+    return dt, agent_steps, t_reset, dt - busy
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--vehicles", type=int, default=20)
     ap.add_argument("--net", default="cpm_lab")
     ap.add_argument("--mode", default="high", choices=["high", "low"])
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; the best of each is shown")
     a = ap.parse_args(argv)
     from cpm_traffic.scenario import Scenario
 
@@ -87,19 +91,25 @@ def main(argv=None):
     sc = Scenario(**cfg)
     n, steps = a.vehicles, a.steps
     rows = []
-    t_run = bench_runner(sc, steps)
+    # Interleaved rounds, best of each: a shared 2-core machine is noisy.
+    t_run = t_in = t_env = float("inf")
+    for _ in range(a.rounds):
+        t_run = min(t_run, bench_runner(sc, steps))
+        t_in = min(t_in, bench_in_process(sc, steps, a.mode))
+        te, agent_steps, t_reset, boundary = bench_env(cfg, steps, a.mode)
+        if te < t_env:
+            t_env, t_boundary = te, boundary
     rows.append(("runner (plain)", steps / t_run, steps * n / t_run, 1e3 * t_run / steps))
-    t_in = bench_in_process(sc, steps, a.mode)
     rows.append((f"env in-process ({a.mode})", steps / t_in, steps * n / t_in, 1e3 * t_in / steps))
-    t_env, agent_steps, t_reset = bench_env(cfg, steps, a.mode)
     rows.append((f"env (worker, {a.mode})", steps / t_env, agent_steps / t_env, 1e3 * t_env / steps))
-    print(f"{n} agents on {a.net}, {steps} env steps (one step = 200 ms = 10 car ticks)\n")
+    print(f"{n} agents on {a.net}, {steps} env steps (one step = 200 ms = 10 car ticks), best of {a.rounds}\n")
     print(f"{'run':<26} {'env steps/s':>12} {'agent-steps/s':>14} {'ms/step':>9}")
     for name, sps, asps, ms in rows:
         print(f"{name:<26} {sps:12.1f} {asps:14.0f} {ms:9.2f}")
     print(f"\nenv (worker) / runner speed ratio: {t_run / t_env:.2f}")
     print(f"RL interface (actions, rewards, observations, state): {1e3 * (t_in - t_run) / steps:.2f} ms/step")
-    print(f"worker process boundary (Pipe + pickling): {1e3 * (t_env - t_in) / steps:.2f} ms/step")
+    print(f"worker process boundary (Pipe + pickling, round trip minus the worker's own step time): "
+          f"{1e3 * t_boundary / steps:.2f} ms/step = {100 * t_boundary / t_env:.1f} % of an env step")
     print(f"worker start + first reset: {t_reset:.2f} s")
 
 

@@ -86,6 +86,7 @@ seed ``s``, so the same seed and actions give the same episode.
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 import traceback
 import weakref
 from pathlib import Path
@@ -466,6 +467,7 @@ def _worker(conn, env_cfg: dict) -> None:
     runner = None
     renderer = None
     weights = {**REWARD, **(env_cfg.get("reward") or {})}
+    busy = 0.0
     try:
         while True:
             try:
@@ -487,9 +489,14 @@ def _worker(conn, env_cfg: dict) -> None:
                     renderer = None
                     conn.send(("ok", (runner.observe(), runner.state())))
                 elif cmd == "step":
+                    t0 = time.perf_counter()
                     (actions,) = args
                     reward, terminated, was_alive, info = runner.env_step(actions, weights)
-                    conn.send(("ok", (runner.observe(), reward, terminated, info, runner.state())))
+                    reply = ("ok", (runner.observe(), reward, terminated, info, runner.state()))
+                    busy += time.perf_counter() - t0
+                    conn.send(reply)
+                elif cmd == "busy":  # seconds spent computing steps (the rest of a round trip is the Pipe)
+                    conn.send(("ok", busy))
                 elif cmd == "render":
                     if renderer is None:
                         renderer = _Renderer(runner.world.lane_shapes())
