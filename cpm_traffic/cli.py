@@ -38,12 +38,8 @@ def cmd_run(args) -> int:
                          background=args.background, transport=args.transport)
         if args.net:
             sc = sc.override(base_dir=Path.cwd())
-        if sc.transport == "dds":
-            print("cpm-traffic: the DDS transport is not available in this build yet; use --transport sim",
-                  file=sys.stderr)
-            return EXIT_INPUT
         result = run(sc, args.out, progress=None if not args.quiet else False)
-    except (scn.ScenarioError, NetworkError, RoutingError) as exc:
+    except (scn.ScenarioError, NetworkError, RoutingError, TimeoutError) as exc:  # TimeoutError: DDS cars not ready
         print(f"cpm-traffic: {exc}", file=sys.stderr)
         return EXIT_INPUT
     print(_summary_line(result.summary))
@@ -93,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--background", type=int, help="number of SUMO-only background vehicles")
     r.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--seed", type=int, help="random seed (routes, positioning noise)")
-    r.add_argument("--transport", choices=["sim", "dds"], help="simulated cars or DDS to real cars")
+    r.add_argument("--transport", choices=["sim", "dds"], help="simulated cars, or DDS cars (real; or spawned simulated ones with dds_spawn = true)")
     r.add_argument("--out", default="out", help="output directory (default: ./out)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

@@ -9,6 +9,9 @@ A scenario is one flat TOML table; every key is optional::
     duration = 600.0             # simulated seconds
     seed = 0
     transport = "sim"            # "sim" (simulated cars) or "dds" (real cars over DDS)
+    dds_domain = 0               # DDS domain id (the lab's cars use 21)
+    dds_spawn = false            # dds: start DDS simulated cars here (loopback, simulated time) instead of real ones
+    dds_peers = []               # dds, real cars: discovery peers, multicast off (the lab's setting); [] = multicast
     routes = "random"            # or a list of edge lists, one per controlled car
     step_length = 0.1            # SUMO step, s
     trajectory_period = 0.2      # s between trajectory points (0.1 .. 0.4)
@@ -44,6 +47,9 @@ class Scenario:
     duration: float = 600.0
     seed: int = 0
     transport: str = "sim"
+    dds_domain: int = 0
+    dds_spawn: bool = False
+    dds_peers: Any = ()
     routes: Any = "random"
     step_length: float = 0.1
     trajectory_period: float = 0.2
@@ -77,6 +83,14 @@ class Scenario:
             raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
         if self.transport == "dds" and self.vehicles > 256:
             raise ScenarioError(f"scenario key 'vehicles' = {self.vehicles}: DDS vehicle ids are uint8, at most 256 cars")
+        number("dds_domain", 0, 232, integer=True)
+        if not isinstance(self.dds_spawn, bool):
+            raise ScenarioError(f"scenario key 'dds_spawn' must be true or false, got {self.dds_spawn!r}")
+        if not isinstance(self.dds_peers, (list, tuple)) or not all(isinstance(p, str) and p for p in self.dds_peers):
+            raise ScenarioError(f"scenario key 'dds_peers' must be a list of addresses, got {self.dds_peers!r}")
+        object.__setattr__(self, "dds_peers", tuple(self.dds_peers))
+        if self.dds_spawn and self.dds_peers:
+            raise ScenarioError("scenario key 'dds_peers' is for real cars; spawned cars (dds_spawn = true) are on loopback")
         if not isinstance(self.network, str) or not self.network:
             raise ScenarioError(f"scenario key 'network' must be a name or a path, got {self.network!r}")
         for name in ("positioning_noise", "record_states"):

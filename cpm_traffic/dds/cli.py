@@ -26,6 +26,8 @@ def add_vehicle_parser(subparsers) -> argparse.ArgumentParser:
     v.add_argument("--seed", type=int, default=None, help="positioning noise seed (default: the id)")
     v.add_argument("--duration", type=float, default=None, help="stop after this many seconds (of car time)")
     v.add_argument("--offset-ms", type=float, default=0.0, help="real time: wake at k*20 ms + this offset")
+    v.add_argument("--no-positioning-noise", action="store_true",
+                   help="noiseless simulated positioning (no noise, no dropouts; the 60 ms delay stays)")
     v.add_argument("--drop-commands", type=float, default=0.0, help="fault injection: drop this share of command samples")
     v.add_argument("--log-level", default=os.environ.get("CPM_LOG", "INFO"))
     v.set_defaults(func=cmd_vehicle)
@@ -46,12 +48,14 @@ def config_from_args(args) -> str | None:
 def cmd_vehicle(args) -> int:
     from .vehicle import run_vehicle
 
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        force=True)  # the main CLI configured logging already
     if not 0 <= args.id <= 255:
         raise SystemExit(f"--id {args.id}: vehicle ids are 0..255")
     run_vehicle(args.id, domain=args.domain, config=config_from_args(args), x=args.x, y=args.y, yaw=args.yaw,
                 simulated_time=args.simulated_time, duration_s=args.duration, seed=args.seed,
-                offset_ns=int(args.offset_ms * 1e6), drop_commands=args.drop_commands)
+                offset_ns=int(args.offset_ms * 1e6), drop_commands=args.drop_commands,
+                positioning_noise=not args.no_positioning_noise)
     return 0
 
 

@@ -2,12 +2,36 @@
 
 :class:`DdsFleetLink` has the interface the runner uses on
 :class:`~cpm_traffic.vehicle_sim.SimulatedFleet` (``send``,
-``send_trajectory``, ``tick``, ``t_ns``, ``place``, ``dynamics``, ``mode``,
-``drain_events``), so a scenario runs unchanged against cars it cannot see
-inside: what it knows of them is the newest ``vehicleState`` per id. In
-simulated time it is the coordinator (``tick`` triggers the cars' step and
-waits for their answers); in real time ``tick`` sleeps to the next
-``k * 20 ms + offset`` of the Unix clock.
+``send_trajectory``, ``send_trajectories``, ``tick``, ``t_ns``, ``place``,
+``dynamics``, ``mode``, ``stack.tracking_error``, ``drain_events``), so a
+scenario runs unchanged against cars it cannot see inside: what it knows of
+them is the newest ``vehicleState`` per id. In simulated time it is the
+coordinator (``tick`` triggers the cars' step and waits for their answers);
+in real time ``tick`` sleeps to the next ``k * 20 ms + offset`` of the Unix
+clock.
+
+Time: ``t_ns`` is the runner's clock. In simulated time that is the cars'
+clock too; in real time the cars stamp Unix time and ``time_base_ns`` (see
+:meth:`DdsFleetLink.start_at`) is added to everything sent and subtracted
+from every stamp received.
+
+What the runner reads, and what it means over DDS:
+
+* ``x``, ``y``, ``yaw``, ``speed``, ``odometer``: the newest ``vehicleState``
+  as published (the car's own estimate, stamped ``state_t_ns``).
+* ``dynamics``: those states *predicted to* ``t_ns`` (constant speed and yaw
+  rate over the state's age, at most :data:`MAX_PREDICT_NS`). A car's state
+  stamped t carries its estimate at t, and arrives when the link's clock is
+  already t + 20 ms; the in-process fleet's ``dynamics`` is the true pose at
+  ``t_ns``. Without the prediction the recorded poses would lag by one tick
+  (2 cm at 1 m/s, as much as the whole tracking budget).
+* ``stack.tracking_error``: computed here, the distance of each car's newest
+  state to the last trajectory sent to it, evaluated at the state's stamp
+  (not predicted); NaN for a car with no trajectory or no state.
+* ``mode``: inferred (cars do not publish it); see :attr:`DdsFleetLink.mode`.
+  A car that shows the braking signature while it is being sent trajectories
+  has stopped on its own (deactivated, timed out, rejected a command): that
+  is reported once as a ``deactivation`` event with reason ``inferred_stop``.
 """
 
 from __future__ import annotations
@@ -35,6 +59,8 @@ from .vehicle import source_id
 
 log = logging.getLogger(__name__)
 
+#: The longest a state is predicted forward (older states are shown where they were).
+MAX_PREDICT_NS = 100_000_000
 #: Two publishers of one id within this window are reported (a car started twice, or two labs on a domain).
 DUPLICATE_WINDOW_NS = 1_000_000_000
 _MODE_OF = {
@@ -69,20 +95,25 @@ class DdsFleetLink:
         self.simulated_time = simulated_time
         self.period_ns = DT_NS
         self.timer = None if simulated_time else PeriodicTimer(DT_NS, offset_ns)
+        self.time_base_ns = 0  #: cars' clock - runner's clock (real time only; see start_at)
         self.t_ns = int(t0_ns) if simulated_time else self.timer.next_deadline() - self.period_ns
         # Newest state per car.
         self.x, self.y, self.yaw, self.speed = (np.full(n, np.nan) for _ in range(4))
+        self.yaw_rate, self.odometer = np.zeros(n), np.zeros(n)
         self.throttle, self.servo = np.zeros(n), np.zeros(n)
         self.state_t_ns = np.full(n, -1, dtype=np.int64)  #: create stamp of the newest state (-1: none yet)
         self.is_real = np.zeros(n, dtype=bool)
-        self.dynamics = SimpleNamespace(x=self.x, y=self.y, yaw=self.yaw, v=self.speed)  # runner compatibility
         self.observations = 0
         self.states_received = 0
+        self.ticks = 0
+        self.stale = 0  #: (tick, car) pairs without a state of the tick just run (simulated time: a lost sample)
+        self.launcher = None  #: the simulated cars' processes when this link started them (make_fleet_link)
         self._sent: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n
         self._last_kind = np.full(n, Mode.STOP, dtype=np.int64)
         self._last_sent_ns = np.full(n, -(2**62), dtype=np.int64)
         self._publishers: list[dict[int, int]] = [dict() for _ in range(n)]
         self._duplicate = np.zeros(n, dtype=bool)
+        self._stopped_on_own = np.zeros(n, dtype=bool)
         self.events: list[StackEvent] = []
 
         self.dp = dp = topics.participant(domain, config)
@@ -121,6 +152,17 @@ class DdsFleetLink:
                 raise TimeoutError(f"no vehicleState from vehicle(s) {missing.tolist()} within {timeout_s} s")
             time.sleep(0.01)
 
+    def start_at(self, t0_ns: int) -> None:
+        """Real time: make ``t_ns`` = ``t0_ns`` now (the runner's clock starts at SUMO's time, not Unix time)."""
+        if self.simulated_time:
+            raise RuntimeError("start_at is for real time; in simulated time t0_ns is given to the constructor")
+        unix = self.timer.next_deadline() - self.period_ns
+        self.time_base_ns = unix - int(t0_ns)
+        self.t_ns = int(t0_ns)
+        # Stamps taken so far were converted with the old base.
+        known = self.state_t_ns >= 0
+        self.state_t_ns[known] = np.maximum(self.state_t_ns[known] - self.time_base_ns, 0)
+
     def place(self, vehicle_ids, x, y, yaw, tolerance: float = 0.5) -> None:
         """Cars over DDS are where they are: report any car farther than ``tolerance`` from the pose asked."""
         rows = np.array([self._row(v) for v in np.atleast_1d(vehicle_ids)])
@@ -144,17 +186,60 @@ class DdsFleetLink:
         if writer is None:
             raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
         row = self._row(msg.vehicle_id)
+        if self.time_base_ns:
+            msg = self._to_car_clock(msg)
         writer.write(msg)
         self._last_kind[row] = _MODE_OF[type(msg)]
         self._last_sent_ns[row] = self.t_ns
         if isinstance(msg, m.VehicleCommandTrajectory):
-            self._sent[row] = m.trajectory_arrays(msg)
+            t, pv = m.trajectory_arrays(msg)
+            self._sent[row] = (t - self.time_base_ns, pv)
+
+    def _to_car_clock(self, msg):
+        """A copy of a command with every stamp moved from the runner's clock to the cars' (real time)."""
+        import copy
+
+        b = self.time_base_ns
+        msg = copy.deepcopy(msg)
+        h = msg.header
+        h.create_stamp = m.TimeStamp(h.create_stamp.nanoseconds + b)
+        h.valid_after_stamp = m.TimeStamp(h.valid_after_stamp.nanoseconds + b)
+        if isinstance(msg, m.VehicleCommandTrajectory):
+            for p in msg.trajectory_points:
+                p.t = m.TimeStamp(p.t.nanoseconds + b)
+        return msg
 
     def send_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int | None = None) -> None:
         """Publish trajectory points (at most 100, the lab's bound) stamped ``t_ns`` now."""
         va = self.t_ns if valid_after_ns is None else int(valid_after_ns)
-        msg = m.trajectory_command(vehicle_id, t_ns, pv, create_ns=self.t_ns, valid_after_ns=va)
-        self.send(msg)
+        b = self.time_base_ns
+        msg = m.trajectory_command(vehicle_id, np.asarray(t_ns, dtype=np.int64) + b, pv, create_ns=self.t_ns + b,
+                                   valid_after_ns=va + b)
+        row = self._row(vehicle_id)
+        self._writers[m.VehicleCommandTrajectory].write(msg)
+        self._last_kind[row] = Mode.TRAJECTORY
+        self._last_sent_ns[row] = self.t_ns
+        self._sent[row] = (np.array(t_ns, dtype=np.int64), np.array(pv, dtype=float))
+
+    def send_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int | None = None) -> list[CommandRejected]:
+        """One same-timed window to many cars (``pv`` (k, m, 4)), one sample per car; returns the rejections.
+
+        Only what the link can know is rejected here (an id not in the fleet, a
+        sample that cannot be built, more than 100 points); the cars check the
+        rest and report it only by braking (see :attr:`mode`).
+        """
+        errors = []
+        pv = np.asarray(pv, dtype=float)
+        if np.size(t_ns) > m.MAX_SEQUENCE_LENGTH:
+            return [CommandRejected(f"{np.size(t_ns)} trajectory points; the lab's messages hold at most "
+                                    f"{m.MAX_SEQUENCE_LENGTH}") for _ in np.atleast_1d(vehicle_ids)]
+        for vid, p in zip(np.atleast_1d(vehicle_ids).tolist(), pv):
+            try:
+                self.send_trajectory(vid, t_ns, p, valid_after_ns)
+            except (CommandRejected, m.MessageError, ValueError, OverflowError) as exc:
+                errors.append(exc if isinstance(exc, CommandRejected) else
+                              CommandRejected(f"vehicle_id {vid}: trajectory not sent: {exc}"))
+        return errors
 
     # --- time ------------------------------------------------------------------------
 
@@ -171,9 +256,17 @@ class DdsFleetLink:
                 if (self.state_t_ns >= t).all() or time.monotonic() > end:
                     break
                 time.sleep(0.0002)
+            self.stale += int((self.state_t_ns < t).sum())
         else:
-            self.t_ns = self.timer.wait()
+            # One period per call, on the k * 20 ms + offset grid; late calls catch up instead of skipping
+            # (the runner counts ticks: SUMO steps and trajectory sends are on the tick grid).
+            deadline = self.t_ns + self.period_ns + self.time_base_ns
+            while (left := deadline - time.time_ns()) > 0:
+                time.sleep(min(left, 50_000_000) * 1e-9)
+            self.t_ns += self.period_ns
             self._read_states()
+        self.ticks += 1
+        self._check_stopped()
 
     def _read_states(self) -> None:
         got = ddspy_take(self._states._ref, ANY, 4 * self.n + 16)
@@ -194,6 +287,7 @@ class DdsFleetLink:
                     continue
                 r = fastcdr.record_of(s)
                 vid, stamp = s.vehicle_id, s.header.create_stamp.nanoseconds
+            stamp -= self.time_base_ns
             row = self.row_of.get(vid)
             if row is None:
                 continue
@@ -204,6 +298,7 @@ class DdsFleetLink:
             self.state_t_ns[row] = stamp
             self.x[row], self.y[row], self.yaw[row] = r["x"], r["y"], r["yaw"]
             self.speed[row] = r["speed"]
+            self.yaw_rate[row], self.odometer[row] = r["imu_yaw_rate"], r["odometer_distance"]
             self.throttle[row], self.servo[row] = r["motor_throttle"], r["steering_servo"]
             self.is_real[row] = bool(r["is_real"])
         obs = ddspy_take(self._obs._ref, ANY, 4 * self.n + 16)
@@ -226,6 +321,32 @@ class DdsFleetLink:
     # --- what the runner reads -------------------------------------------------------
 
     @property
+    def dynamics(self) -> SimpleNamespace:
+        """The cars at ``t_ns``: the newest states predicted over their age (see the module docstring)."""
+        age = np.clip(self.t_ns - self.state_t_ns, 0, MAX_PREDICT_NS) * 1e-9
+        age = np.where(self.state_t_ns < 0, 0.0, age)
+        v, w = self.speed, self.yaw_rate
+        yaw = self.yaw + w * age
+        # Constant speed and turn rate; the chord of the arc, so a straight line is exact as well.
+        mid = self.yaw + 0.5 * w * age
+        chord = v * age * np.sinc(0.5 * w * age / np.pi)
+        return SimpleNamespace(x=self.x + chord * np.cos(mid), y=self.y + chord * np.sin(mid),
+                               yaw=np.arctan2(np.sin(yaw), np.cos(yaw)), v=v.copy(), odometer=self.odometer.copy())
+
+    def _check_stopped(self) -> None:
+        """Report once when a car brakes on its own while it is being sent trajectories."""
+        recent = self.t_ns - self._last_sent_ns < 1_000_000_000
+        braking = (self.servo == 0.0) & (self.throttle <= 0.0) & (self.state_t_ns >= 0)
+        on_own = recent & braking & (self._last_kind == Mode.TRAJECTORY)
+        for row in np.flatnonzero(on_own & ~self._stopped_on_own):
+            vid = int(self.vehicle_ids[row])
+            self._event(vid, "deactivation", "inferred_stop", math.nan, math.nan,
+                        f"vehicle {vid} brakes (servo 0, throttle <= 0) although it is sent trajectories: "
+                        "it deactivated, rejected a command or timed out (see the car's log)",
+                        t_ns=int(self.state_t_ns[row]))  # the time of the state that showed it
+        self._stopped_on_own = on_own
+
+    @property
     def mode(self) -> np.ndarray:
         """Inferred per car: STOP when the car reports the braking signature, else the mode last commanded.
 
@@ -243,33 +364,111 @@ class DdsFleetLink:
 
     @property
     def tracking_error(self) -> np.ndarray:
-        """Distance of each car's newest state to the last trajectory sent to it, at the state's stamp."""
+        """Distance of each car's newest state to the last trajectory sent to it, at the state's stamp.
+
+        NaN where there is no trajectory or no state, and where the car is not
+        (inferred) in trajectory mode, as on the in-process stack.
+        """
         err = np.full(self.n, np.nan)
+        following = self.mode == Mode.TRAJECTORY
         for row, sent in enumerate(self._sent):
-            if sent is None or self.state_t_ns[row] < 0:
+            if sent is None or self.state_t_ns[row] < 0 or not following[row]:
                 continue
             valid, sample = hermite.evaluate(sent[0], sent[1], np.array([self.state_t_ns[row]]))
             if valid[0]:
                 err[row] = math.hypot(self.x[row] - sample.position[0, 0], self.y[row] - sample.position[0, 1])
         return err
 
-    def _event(self, vid, kind, reason, value, limit, text) -> None:
+    def _event(self, vid, kind, reason, value, limit, text, t_ns: int | None = None) -> None:
         log.warning(text)
-        self.events.append(StackEvent(self.t_ns, int(vid), kind, reason, float(value), float(limit), text))
+        t = self.t_ns if t_ns is None else int(t_ns)
+        self.events.append(StackEvent(t, int(vid), kind, reason, float(value), float(limit), text))
 
     def drain_events(self) -> list[StackEvent]:
         ev, self.events = self.events, []
         return ev
 
     def close(self) -> None:
-        """Stop the cars' simulated time (uint64 max) and leave the domain."""
-        if self.coordinator is not None:
+        """Stop the cars' simulated time (uint64 max), leave the domain, stop the cars this link started."""
+        if self.coordinator is not None and self.dp is not None:
             self.coordinator.stop()
             time.sleep(0.05)  # let the reliable stop trigger go out before the participant goes
         self.dp = None
+        if self.launcher is not None:
+            self.launcher.stop()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def make_fleet_link(scenario, vehicle_ids, poses, t0_ns: int, *, simulated_time: bool | None = None,
+                    wait_s: float | None = None, log_dir=None) -> DdsFleetLink:
+    """The runner's vehicle link for ``transport = "dds"``; ``poses`` = (x, y, yaw) arrays, one entry per car.
+
+    ``dds_spawn = true``: start one DDS simulated car per id at its pose
+    (:mod:`.launch`), on loopback, in simulated time (``t0_ns`` is the first
+    trigger), with the scenario's positioning noise; the link stops them on
+    ``close()``. ``dds_spawn = false`` (real cars): print the start poses the
+    cars must be placed at and wait (``wait_s``, default 600 s) for every car's
+    state; real time; discovery through ``dds_peers`` with multicast off (the
+    lab's setting), or ``CYCLONEDDS_URI`` / Cyclone's defaults without peers.
+    ``simulated_time`` overrides the time mode (tests).
+    """
+    import sys
+
+    from .launch import VehicleProcesses
+
+    sc = scenario
+    ids = [int(v) for v in vehicle_ids]
+    xs, ys, yaws = (np.asarray(a, dtype=float).reshape(-1) for a in poses)
+    pose_list = list(zip(xs.tolist(), ys.tolist(), yaws.tolist()))
+    spawn = bool(sc.dds_spawn)
+    sim_time = spawn if simulated_time is None else bool(simulated_time)
+    domain = int(sc.dds_domain)
+    if spawn:
+        config = topics.loopback_config(domain, max_participants=max(30, len(ids) + 4))
+    elif sc.dds_peers:
+        config = topics.lab_config(list(sc.dds_peers), domain)
+    else:
+        config = None
+    launcher = None
+    if spawn:
+        launcher = VehicleProcesses(ids, pose_list, domain=domain, config=config, simulated_time=sim_time,
+                                    positioning_noise=sc.positioning_noise, seed=sc.seed, log_dir=log_dir).start()
+        wait = 60.0 + 0.5 * len(ids) if wait_s is None else wait_s
+    else:
+        print(f"cpm-traffic: place the cars at their start poses (domain {domain}); waiting for their vehicleState",
+              file=sys.stderr)
+        for vid, (x, y, yaw) in zip(ids, pose_list):
+            print(f"  vehicle {vid}: x={x:.3f} m  y={y:.3f} m  yaw={yaw:.3f} rad ({math.degrees(yaw):.1f} deg)",
+                  file=sys.stderr)
+        wait = 600.0 if wait_s is None else wait_s
+    link = None
+    try:
+        link = DdsFleetLink(ids, domain=domain, config=config, simulated_time=sim_time, t0_ns=t0_ns, wait_s=None)
+        link.launcher = launcher
+        end = time.monotonic() + wait
+        while True:  # in short waits, so a car process that died is reported at once
+            try:
+                link.wait_for_vehicles(min(1.0, max(0.01, end - time.monotonic())))
+                break
+            except TimeoutError:
+                dead = launcher.poll() if launcher is not None else []
+                if dead or time.monotonic() > end:
+                    logs = launcher.logs() if launcher is not None else {}
+                    tail = "".join(f"\n--- vehicle {v} ---\n" + logs[v][-2000:] for v in dead)
+                    raise TimeoutError(f"DDS cars not ready within {wait:.0f} s"
+                                       + (f"; car process(es) {dead} ended:{tail}" if dead else "")) from None
+    except BaseException:
+        if link is not None:
+            link.launcher = None
+            link.close()
+        if launcher is not None:
+            launcher.kill()
+        raise
+    if not sim_time:
+        link.start_at(t0_ns)
+    return link

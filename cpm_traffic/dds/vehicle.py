@@ -26,6 +26,7 @@ from cyclonedds.topic import Topic, _filter_fn
 from .. import messages as m
 from ..command_stack import CommandRejected
 from ..dynamics import DT_NS
+from ..positioning import NOISELESS, PositioningConfig
 from ..vehicle_sim import STATE_VALID_AFTER_NS, SimulatedFleet
 from . import topics
 from .timing import ANY, PeriodicTimer, SimulatedClock, Stopped
@@ -75,6 +76,7 @@ class DdsVehicle:
         seed: int | None = None,
         offset_ns: int = 0,
         drop_commands: float = 0.0,
+        positioning: PositioningConfig = PositioningConfig(),
     ):
         if not 0 <= int(vehicle_id) <= 255:
             raise ValueError(f"vehicle id {vehicle_id} is not a uint8")
@@ -82,7 +84,7 @@ class DdsVehicle:
         self.simulated_time = simulated_time
         self.timer = None if simulated_time else PeriodicTimer(DT_NS, offset_ns)
         t0 = int(t0_ns) if simulated_time else self.timer.next_deadline()
-        self.fleet = SimulatedFleet([vid], seed=vid if seed is None else seed, t0_ns=t0)
+        self.fleet = SimulatedFleet([vid], seed=vid if seed is None else seed, t0_ns=t0, positioning=positioning)
         self.fleet.place([vid], *pose)
         self._estimate_ns = t0  #: time of the estimate the next state carries
         self._fix = None
@@ -227,10 +229,12 @@ def run_vehicle(
     seed: int | None = None,
     offset_ns: int = 0,
     drop_commands: float = 0.0,
+    positioning_noise: bool = True,
 ) -> int:
     """Run one simulated car until stopped; the ``cpm-traffic vehicle`` entry point. Returns ticks run."""
     car = DdsVehicle(vehicle_id, domain=domain, config=config, pose=(x, y, yaw), simulated_time=simulated_time,
-                     seed=seed, offset_ns=offset_ns, drop_commands=drop_commands)
+                     seed=seed, offset_ns=offset_ns, drop_commands=drop_commands,
+                     positioning=PositioningConfig() if positioning_noise else NOISELESS)
     log.info("vehicle %d on domain %d (%s time) at (%.3f, %.3f, %.3f)", vehicle_id, domain,
              "simulated" if simulated_time else "real", x, y, yaw)
     try:
