@@ -245,7 +245,7 @@ class SumoWorld:
                     if not leg:
                         raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
                     edges += list(leg[1:])
-                plan.append((edges, "base", None))
+                plan.append((edges, "free", None))
             spare = []
         else:
             slots = self._start_slots(None)[taken:]

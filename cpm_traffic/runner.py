@@ -49,17 +49,26 @@ def _ns(seconds: float) -> int:
     return int(round(seconds * S_NS))
 
 
-def load_agent(spec: str) -> Agent:
-    """The default agent, or ``module:Class`` naming an :class:`Agent` subclass."""
+def load_agent(spec: str, search: tuple[Path, ...] = ()) -> Agent:
+    """The default agent, or ``module:Class`` naming an :class:`Agent` subclass.
+
+    The module is looked for on ``sys.path``, then in ``search`` (the scenario
+    file's folder and its parent) and the working directory.
+    """
     if spec == "default":
         return Agent()
     if ":" not in spec:
         raise ScenarioError(f"agent {spec!r} must be 'default' or 'module:Class'")
     module, _, name = spec.partition(":")
+    extra = [str(p) for p in (*search, Path.cwd()) if str(p) not in sys.path]
+    sys.path[len(sys.path):] = extra
     try:
         cls = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
         raise ScenarioError(f"agent {spec!r} cannot be loaded: {exc}") from None
+    finally:
+        for p in extra:
+            sys.path.remove(p)
     agent = cls()
     if not isinstance(agent, Agent):
         raise ScenarioError(f"agent {spec!r} is not a cpm_traffic.planner.Agent")
@@ -84,7 +93,8 @@ class FleetRunner:
                  progress: bool | None = None, workdir: Path | None = None):
         self.scenario = sc = scenario
         self.out_dir = Path(out_dir) if out_dir is not None else None
-        self.agent = agent or load_agent(sc.agent)
+        base = Path(sc.base_dir).resolve()
+        self.agent = agent or load_agent(sc.agent, (base, base.parent))
         self.progress = sys.stderr.isatty() and not os.environ.get("CI") if progress is None else progress
         self.planner = PlannerConfig(period_ns=_ns(sc.trajectory_period), lead_ns=_ns(sc.lead),
                                      lateral_accel=sc.lateral_accel)

@@ -1,0 +1,1 @@
+"""Example agents and scenarios for cpm_traffic (``agent = "agents.platoon:PlatoonAgent"``)."""
