@@ -114,3 +114,24 @@ def test_dds_scenario_keys_are_checked(change, key):
     with pytest.raises(ScenarioError, match=key):
         Scenario(transport="dds", **change)
     assert Scenario(transport="dds", dds_peers=["192.168.1.249"], dds_domain=21).dds_peers == ("192.168.1.249",)
+
+
+def test_real_time_run_against_spawned_cars_uses_the_cars_clock(tmp_path, monkeypatch):
+    """The real-car path (real time, Unix-stamped cars, cars stopped by SIGINT) with simulated cars standing in."""
+    import functools
+
+    import cpm_traffic.dds.link as link_mod
+
+    monkeypatch.setattr(link_mod, "make_fleet_link", functools.partial(link_mod.make_fleet_link, simulated_time=False))
+    domain, _ = new_domain()
+    sc = Scenario(**{**SCENARIO, "vehicles": 2, "duration": 5.0}, transport="dds", dds_spawn=True, dds_domain=domain)
+    runner = FleetRunner(sc, tmp_path, progress=False)
+    res = runner.run()
+    link = runner.fleet
+    tr = report.summarize(tmp_path)["tracking_error"]
+    print(f"real time, 2 cars, 5 s: tracking mean {tr['mean_m'] * 100:.2f} cm, max {tr['max_m'] * 100:.2f} cm; "
+          f"{link.states_received} states for {link.ticks} ticks x 2 cars")
+    assert res.ok, res.violations
+    assert link.time_base_ns > 10**18  # runner time 0-based, the cars' Unix time
+    assert tr["rows"] == 500 and tr["mean_m"] < 0.02 and tr["max_m"] < 0.05
+    assert link.launcher.returncodes == [0, 0]  # SIGINT: a clean exit

@@ -7,8 +7,9 @@ where the in-process fleet would place it), the DDS configuration the link
 uses, and writes its log to a file (a pipe nobody drains would block it).
 
 Stopping: the link's coordinator sends the stop trigger (uint64 max) and the
-cars leave on their own; :meth:`VehicleProcesses.stop` waits for that, then
-terminates, then kills. Children still running when this process exits are
+cars leave on their own (real-time cars do not take the trigger: they get
+SIGINT); :meth:`VehicleProcesses.stop` waits for that, then terminates, then
+kills. Children still running when this process exits are
 killed (``atexit``); on their own, cars in simulated time give up 30 s after
 the last trigger.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -95,6 +97,10 @@ class VehicleProcesses:
         import time
 
         end = time.monotonic() + timeout_s
+        if not self.simulated_time:  # real-time cars do not take the stop trigger; SIGINT ends them cleanly
+            for p in self.procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
         for p in self.procs:
             try:
                 p.wait(max(0.0, end - time.monotonic()))

@@ -59,6 +59,8 @@ from .vehicle import source_id
 
 log = logging.getLogger(__name__)
 
+#: Real time: states stamped within this of the first command (after none for 1 s) may not show it yet.
+COMMAND_LATENCY_NS = 200_000_000
 #: The longest a state is predicted forward (older states are shown where they were).
 MAX_PREDICT_NS = 100_000_000
 #: Two publishers of one id within this window are reported (a car started twice, or two labs on a domain).
@@ -111,6 +113,8 @@ class DdsFleetLink:
         self._sent: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n
         self._last_kind = np.full(n, Mode.STOP, dtype=np.int64)
         self._last_sent_ns = np.full(n, -(2**62), dtype=np.int64)
+        self._streak_ns = np.zeros(n, dtype=np.int64)  #: when commands started again after >= 1 s without
+        self.command_latency_ns = 0 if simulated_time else COMMAND_LATENCY_NS
         self._publishers: list[dict[int, int]] = [dict() for _ in range(n)]
         self._duplicate = np.zeros(n, dtype=bool)
         self._stopped_on_own = np.zeros(n, dtype=bool)
@@ -189,11 +193,16 @@ class DdsFleetLink:
         if self.time_base_ns:
             msg = self._to_car_clock(msg)
         writer.write(msg)
-        self._last_kind[row] = _MODE_OF[type(msg)]
-        self._last_sent_ns[row] = self.t_ns
+        self._mark_sent(row, _MODE_OF[type(msg)])
         if isinstance(msg, m.VehicleCommandTrajectory):
             t, pv = m.trajectory_arrays(msg)
             self._sent[row] = (t - self.time_base_ns, pv)
+
+    def _mark_sent(self, row: int, kind: int) -> None:
+        if self.t_ns - self._last_sent_ns[row] >= 1_000_000_000:
+            self._streak_ns[row] = self.t_ns
+        self._last_kind[row] = kind
+        self._last_sent_ns[row] = self.t_ns
 
     def _to_car_clock(self, msg):
         """A copy of a command with every stamp moved from the runner's clock to the cars' (real time)."""
@@ -217,8 +226,7 @@ class DdsFleetLink:
                                    valid_after_ns=va + b)
         row = self._row(vehicle_id)
         self._writers[m.VehicleCommandTrajectory].write(msg)
-        self._last_kind[row] = Mode.TRAJECTORY
-        self._last_sent_ns[row] = self.t_ns
+        self._mark_sent(row, Mode.TRAJECTORY)
         self._sent[row] = (np.array(t_ns, dtype=np.int64), np.array(pv, dtype=float))
 
     def send_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int | None = None) -> list[CommandRejected]:
@@ -336,8 +344,7 @@ class DdsFleetLink:
     def _check_stopped(self) -> None:
         """Report once when a car brakes on its own while it is being sent trajectories."""
         recent = self.t_ns - self._last_sent_ns < 1_000_000_000
-        braking = (self.servo == 0.0) & (self.throttle <= 0.0) & (self.state_t_ns >= 0)
-        on_own = recent & braking & (self._last_kind == Mode.TRAJECTORY)
+        on_own = recent & self._braking() & (self._last_kind == Mode.TRAJECTORY)
         for row in np.flatnonzero(on_own & ~self._stopped_on_own):
             vid = int(self.vehicle_ids[row])
             self._event(vid, "deactivation", "inferred_stop", math.nan, math.nan,
@@ -352,10 +359,16 @@ class DdsFleetLink:
 
         A car over DDS does not publish its mode; braking (servo exactly 0,
         throttle <= 0) or no command within the 1 s timeout reads as STOP.
+        In real time a state stamped less than ``command_latency_ns`` after
+        commands (re)started cannot show them yet, so its braking does not count.
         """
         recent = self.t_ns - self._last_sent_ns < 1_000_000_000
-        braking = (self.servo == 0.0) & (self.throttle <= 0.0)
-        return np.where(recent & ~braking, self._last_kind, Mode.STOP).astype(np.int64)
+        return np.where(recent & ~self._braking(), self._last_kind, Mode.STOP).astype(np.int64)
+
+    def _braking(self) -> np.ndarray:
+        """The newest state shows the braking signature and is late enough to show the commands sent."""
+        settled = self.state_t_ns >= self._streak_ns + self.command_latency_ns
+        return (self.servo == 0.0) & (self.throttle <= 0.0) & (self.state_t_ns >= 0) & settled
 
     @property
     def stack(self) -> "DdsFleetLink":
