@@ -189,11 +189,13 @@ class IntersectionManager:
         self.cars: dict[str, _Car] = {}
         self._types: set[str] = set()
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
+        self.rerouted: set[str] = set()  #: vehicles whose route changed in the last step (planners re-read it)
 
     # --- per step --------------------------------------------------------------------------
 
     def step(self, world=None) -> None:
         """Update every managed vehicle's position, release passed space, serve requests."""
+        self.rerouted = set()
         time = sumo.simulation.getTime()
         present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world._present)
         if self.only is not None:
@@ -353,6 +355,7 @@ class IntersectionManager:
                     tail = list(r.edges)
             try:
                 sumo.vehicle.setRoute(c.vid, head + tail)
+                self.rerouted.add(c.vid)
             except sumo.TraCIException:
                 continue
             self._grant(c, ext)

@@ -327,6 +327,15 @@ class Agent:
             out.append(cur)
         return out
 
+    def route_changed(self, vehicle_ids) -> None:
+        """Vehicles whose SUMO route was changed (a detour): their lanes ahead are re-read."""
+        index = {v: i for i, v in enumerate(self.world.controlled)}
+        for v in vehicle_ids:
+            i = index.get(v)
+            if i is not None:
+                self.lane_now[i] = ""  # forces a rebuild from the current lane
+                self.paths[i] = self.paths[i][: int(self.path_index[i]) + 1]
+
     def _update_paths(self, state: VehicleArrays) -> None:
         import libsumo
 

@@ -29,7 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from . import report as report_mod
+import libsumo
+
 from .collisions import find_overlaps
+from .intersections import IntersectionManager
 from .command_stack import MODE_NAMES, Mode, StackConfig
 from .dynamics import DT_NS
 from .trajectory_checks import segment_maxima
@@ -152,6 +155,16 @@ class FleetRunner:
                 self.plan.append(_ns(self.world.time_s), self.agent.plan(self.world.controlled_state))
         self.world.hold(self.sumo_ids, False)
         self.held = np.zeros(sc.vehicles, dtype=bool)
+        # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
+        # intersection manager reserves space first come, first served (as the lab's central
+        # routing does). It handles single-lane edges, which the lab map and grids have.
+        self.intersections = None
+        use = sc.intersection_manager
+        if use == "auto":
+            use = all(libsumo.edge.getLaneNumber(e) == 1 for e in self.world.edges)
+        if use:
+            self.intersections = IntersectionManager()
+            self.intersections.step(self.world)
         self.last_pairs: set = set()
 
     def _record_bg(self):
@@ -267,6 +280,10 @@ class FleetRunner:
         world = self.world
         self.agent.before_step(world)
         world.step()
+        if self.intersections is not None:
+            self.intersections.step(world)
+            if self.intersections.rerouted:
+                self.agent.route_changed(sorted(self.intersections.rerouted))
         self._record_bg()
         for a, b in world.collisions():
             self.stats["sumo_collisions"] += 1

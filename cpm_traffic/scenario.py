@@ -21,6 +21,9 @@ A scenario is one flat TOML table; every key is optional::
     positioning_noise = true     # simulated positioning noise, delay and dropouts
     agent = "default"            # or "module:Class" of a cpm_traffic.planner.Agent subclass
     record_states = true         # write states.csv (one row per car per 20 ms)
+    intersection_manager = false # first-come-first-served junction reservations ("auto": on single-lane nets);
+                                 # makes the lab map flow in SUMO, but its stop-and-go at the map's short
+                                 # ports still gives curvature spikes in curves (see README)
 
 Relative paths are relative to the scenario file.
 """
@@ -59,6 +62,7 @@ class Scenario:
     positioning_noise: bool = True
     agent: str = "default"
     record_states: bool = True
+    intersection_manager: Any = False
     base_dir: Path = field(default=Path("."), compare=False)
 
     def __post_init__(self) -> None:
@@ -93,6 +97,8 @@ class Scenario:
             raise ScenarioError("scenario key 'dds_peers' is for real cars; spawned cars (dds_spawn = true) are on loopback")
         if not isinstance(self.network, str) or not self.network:
             raise ScenarioError(f"scenario key 'network' must be a name or a path, got {self.network!r}")
+        if self.intersection_manager not in ("auto", True, False):
+            raise ScenarioError(f"scenario key 'intersection_manager' = {self.intersection_manager!r}; use \"auto\", true or false")
         for name in ("positioning_noise", "record_states"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")
