@@ -184,3 +184,43 @@ def test_cli_runs_a_scenario_and_rebuilds_its_report(tmp_path):
     assert p.returncode == 0, p.stderr
     again = json.loads((out / "summary.json").read_text())
     assert again["tracking_error"] == first["tracking_error"] and (out / "paths.png").is_file()
+
+
+def _run_until_csv_grows(out, args):
+    import signal as _signal  # noqa: F401
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "run", *args, "--out", str(out), "-q"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        f = out / "states.csv"
+        if f.is_file() and f.stat().st_size > 200_000:
+            return p
+        time.sleep(0.2)
+    p.kill()
+    raise AssertionError("the run never got going")
+
+
+def test_sigint_stops_the_run_and_writes_the_summary(tmp_path):
+    import signal
+
+    p = _run_until_csv_grows(tmp_path, ["--net", "grid:3x3", "--vehicles", "6", "--duration", "3600"])
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    meta = json.loads((tmp_path / "run.json").read_text())
+    assert meta["interrupted"] is True and 0 < meta["simulated_s"] < 3600
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["vehicles"] == 6 and summary["sim_duration_s"] > 0
+
+
+def test_sigkill_leaves_csvs_that_parse_and_a_report_can_be_rebuilt(tmp_path):
+    p = _run_until_csv_grows(tmp_path, ["--net", "grid:3x3", "--vehicles", "6", "--duration", "3600"])
+    p.kill()
+    p.wait(timeout=30)
+    states = read_csv(tmp_path / "states.csv")
+    assert states["t_ns"].size > 1000 and np.isfinite(states["x"]).all()
+    r = cli("report", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "summary.json").read_text())["collisions"]["recomputed"] == 0
