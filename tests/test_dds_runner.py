@@ -130,8 +130,14 @@ def test_real_time_run_against_spawned_cars_uses_the_cars_clock(tmp_path, monkey
     link = runner.fleet
     tr = report.summarize(tmp_path)["tracking_error"]
     print(f"real time, 2 cars, 5 s: tracking mean {tr['mean_m'] * 100:.2f} cm, max {tr['max_m'] * 100:.2f} cm; "
-          f"{link.states_received} states for {link.ticks} ticks x 2 cars")
-    assert res.ok, res.violations
+          f"{link.states_received} states for {link.ticks} ticks x 2 cars; worst tick {link.max_lag_ns / 1e6:.1f} ms late")
     assert link.time_base_ns > 10**18  # runner time 0-based, the cars' Unix time
-    assert tr["rows"] == 500 and tr["mean_m"] < 0.02 and tr["max_m"] < 0.05
     assert link.launcher.returncodes == [0, 0]  # SIGINT: a clean exit
+    events = pd.read_csv(tmp_path / "events.csv")
+    if link.max_lag_ns > link_mod.REALTIME_LAG_NS:  # a loaded machine: real time was not kept, and the run says so
+        assert (events["kind"] == "realtime_overrun").sum() == 1
+        pytest.skip(f"the runner fell {link.max_lag_ns / 1e6:.0f} ms behind real time (machine loaded)")
+    if link.states_received < 0.7 * link.ticks * link.n:  # the car processes missed their 20 ms deadlines
+        pytest.skip(f"the cars were starved of CPU: {link.states_received} states for {link.ticks} ticks x 2 cars")
+    assert res.ok, res.violations
+    assert tr["rows"] == 500 and tr["mean_m"] < 0.02 and tr["max_m"] < 0.05

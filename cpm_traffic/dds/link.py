@@ -61,6 +61,8 @@ log = logging.getLogger(__name__)
 
 #: Real time: states stamped within this of the first command (after none for 1 s) may not show it yet.
 COMMAND_LATENCY_NS = 200_000_000
+#: Real time: a tick this late is reported once (``realtime_overrun``); the run is then not the lab's timing.
+REALTIME_LAG_NS = 100_000_000
 #: The longest a state is predicted forward (older states are shown where they were).
 MAX_PREDICT_NS = 100_000_000
 #: Two publishers of one id within this window are reported (a car started twice, or two labs on a domain).
@@ -108,6 +110,7 @@ class DdsFleetLink:
         self.observations = 0
         self.states_received = 0
         self.ticks = 0
+        self.max_lag_ns = 0  #: real time: how far behind the wall clock a tick ran at worst
         self.stale = 0  #: (tick, car) pairs without a state of the tick just run (simulated time: a lost sample)
         self.launcher = None  #: the simulated cars' processes when this link started them (make_fleet_link)
         self._sent: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n
@@ -271,6 +274,12 @@ class DdsFleetLink:
             deadline = self.t_ns + self.period_ns + self.time_base_ns
             while (left := deadline - time.time_ns()) > 0:
                 time.sleep(min(left, 50_000_000) * 1e-9)
+            lag = -left
+            if lag > REALTIME_LAG_NS and self.max_lag_ns <= REALTIME_LAG_NS:
+                self._event(-1, "realtime_overrun", "tick_late", lag / 1e6, REALTIME_LAG_NS / 1e6,
+                            f"real time: tick at t={self.t_ns + self.period_ns} ns ran {lag / 1e6:.0f} ms late; the "
+                            "trajectories' lead over the cars' clock shrinks by as much (machine too slow or loaded)")
+            self.max_lag_ns = max(self.max_lag_ns, lag)
             self.t_ns += self.period_ns
             self._read_states()
         self.ticks += 1
