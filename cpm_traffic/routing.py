@@ -245,7 +245,10 @@ class SumoWorld:
                     if not leg:
                         raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
                     edges += list(leg[1:])
-                plan.append((edges, "free", None))
+                plan.append((edges, None, None))
+            # a car starts at the beginning of its first edge; cars sharing one spread over it
+            firsts = [edges[0] for edges, _, _ in plan]
+            plan = [(e, "free" if firsts.count(e[0]) > 1 else "base", o) for e, _, o in plan]
             spare = []
         else:
             slots = self._start_slots(None)[taken:]

@@ -116,6 +116,7 @@ def test_dds_scenario_keys_are_checked(change, key):
     assert Scenario(transport="dds", dds_peers=["192.168.1.249"], dds_domain=21).dds_peers == ("192.168.1.249",)
 
 
+@pytest.mark.realtime
 def test_real_time_run_against_spawned_cars_uses_the_cars_clock(tmp_path, monkeypatch):
     """The real-car path (real time, Unix-stamped cars, cars stopped by SIGINT) with simulated cars standing in."""
     import functools
