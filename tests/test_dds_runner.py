@@ -22,8 +22,9 @@ the two runs' CSVs are compared:
 import time
 
 import numpy as np
-import pandas as pd
 import pytest
+
+from cpm_traffic.recorder import read_csv
 
 from cpm_traffic import report
 from cpm_traffic.cli import main as cli_main
@@ -75,10 +76,10 @@ def test_four_dds_cars_follow_the_fleet_runner(runs):
 def test_dds_run_csvs_equal_the_in_process_run(runs):
     sim, dds, _ = runs
     for name in ("commands.csv", "events.csv"):
-        a, b = pd.read_csv(sim.out_dir / name), pd.read_csv(dds.out_dir / name)
-        pd.testing.assert_frame_equal(a, b, obj=name)
-    a, b = pd.read_csv(sim.out_dir / "states.csv"), pd.read_csv(dds.out_dir / "states.csv")
-    pd.testing.assert_frame_equal(a[["t_ns", "vehicle_id", "mode"]], b[["t_ns", "vehicle_id", "mode"]])
+        assert (sim.out_dir / name).read_bytes() == (dds.out_dir / name).read_bytes(), name
+    a, b = read_csv(sim.out_dir / "states.csv"), read_csv(dds.out_dir / "states.csv")
+    for col in ("t_ns", "vehicle_id", "mode"):
+        assert np.array_equal(a[col], b[col]), col
     np.testing.assert_allclose(b["speed"], a["speed"], rtol=0, atol=1.5e-6)
     d_pos = np.hypot(b["x"] - a["x"], b["y"] - a["y"])
     d_yaw = np.abs(np.angle(np.exp(1j * (b["yaw"] - a["yaw"]))))
@@ -134,7 +135,7 @@ def test_real_time_run_against_spawned_cars_uses_the_cars_clock(tmp_path, monkey
           f"{link.states_received} states for {link.ticks} ticks x 2 cars; worst tick {link.max_lag_ns / 1e6:.1f} ms late")
     assert link.time_base_ns > 10**18  # runner time 0-based, the cars' Unix time
     assert link.launcher.returncodes == [0, 0]  # SIGINT: a clean exit
-    events = pd.read_csv(tmp_path / "events.csv")
+    events = read_csv(tmp_path / "events.csv")
     if link.max_lag_ns > link_mod.REALTIME_LAG_NS:  # a loaded machine: real time was not kept, and the run says so
         assert (events["kind"] == "realtime_overrun").sum() == 1
         pytest.skip(f"the runner fell {link.max_lag_ns / 1e6:.0f} ms behind real time (machine loaded)")
