@@ -1,0 +1,340 @@
+"""The benchmark suite of issue 6: one command, CPU only, a table and bench/results.json.
+
+    python bench/run_all.py            # everything (< 10 min on 2 idle cores)
+    python bench/run_all.py --quick    # shorter simulated durations, for a smoke test
+    python bench/run_all.py --only hermite overhead
+
+Every closed-loop or SUMO measurement runs in its own subprocess
+(bench/worker.py): libsumo allows one simulation per process, and peak
+memory (ru_maxrss) is then per run. Each figure's baseline is measured in
+the same invocation, right before the figure. Wall time *and* CPU time
+(process_time) are reported: on a shared machine the wall time includes
+waiting for the CPU, the CPU time does not (every stage is single-threaded),
+and the load average is recorded with each figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+# Grid sizes: cars at ~15-25 % of fleet_capacity (one car per 0.5 m of lane), so every size inserts and the
+# 1000/3000 grids have the same density (lane length grows with the fleet, as it must for linear scaling).
+OVERHEAD = [("grid:6x6", 100), ("grid:16x16", 1000)]
+SCALING = [("grid:3x3", 10), ("grid:6x6", 100), ("grid:16x16", 1000), ("grid:28x28", 3000)]
+
+FLOORS = dict(overhead_1000=2.0, rtf_default=50.0, scaling_3000_over_1000=3.3, memory_3000_mb=1500.0,
+              hermite_evals_per_s=10e6, hermite_speedup=50.0)
+
+
+def load() -> float:
+    return round(os.getloadavg()[0], 2)
+
+
+def worker(kind: str, net: str, n: int, duration: float, timeout: float = 900, extra=()) -> dict:
+    cmd = [sys.executable, str(HERE / "worker.py"), kind, "--net", net, "--vehicles", str(n),
+           "--duration", str(duration), *extra]
+    t = time.perf_counter()
+    la = load()
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    lines = [l for l in p.stdout.splitlines() if l.startswith("{")]
+    if p.returncode or not lines:
+        return dict(kind=kind, net=net, vehicles=n, duration=duration, error=(p.stderr or p.stdout)[-3000:])
+    out = json.loads(lines[-1])
+    out.update(process_s=time.perf_counter() - t, load_before=la, load_after=load())
+    return out
+
+
+def per_sim_s(r: dict, key: str = "loop_s") -> float:
+    return r[key] / r["sim_s"]
+
+
+def fig_overhead(dur: float) -> dict:
+    rows = []
+    for net, n in OVERHEAD:
+        sumo = worker("sumo", net, n, dur)
+        closed = worker("closed", net, n, dur)
+        row = dict(net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+        if "error" not in sumo and "error" not in closed:
+            row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
+                       overhead_vs_simulation_step=closed["loop_s"] / sumo["simulation_step_s"],
+                       sumo_us_per_car_step=sumo["us_per_car_step"],
+                       sumo_us_per_car_step_cpu=1e6 * sumo["loop_cpu_s"] / sumo["steps"] / n,
+                       sumo_world_us_per_car_step=sumo["us_per_car_step_world"])
+        rows.append(row)
+        _say(f"overhead {n} cars: {row.get('overhead', float('nan')):.2f} (cpu {row.get('overhead_cpu', float('nan')):.2f})")
+    return dict(rows=rows)
+
+
+def fig_rtf(dur: float) -> dict:
+    rows = []
+    for net, n, label in [("cpm_lab", 20, "default scenario (CPM Lab map, 20 cars)"), ("grid:4x4", 20, "20 cars, grid:4x4")]:
+        sumo = worker("sumo", net, n, dur)
+        closed = worker("closed", net, n, dur)
+        row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+        if "error" not in closed:
+            row.update(rtf=closed["sim_s"] / closed["loop_s"], rtf_cpu=closed["sim_s"] / closed["loop_cpu_s"],
+                       mean_speed=closed.get("mean_speed"))
+        if "error" not in sumo:
+            row.update(sumo_rtf=sumo["sim_s"] / sumo["loop_s"], sumo_rtf_cpu=sumo["sim_s"] / sumo["loop_cpu_s"],
+                       sumo_mean_speed=sumo.get("mean_speed"))
+        rows.append(row)
+        _say(f"rtf {label}: {row.get('rtf', float('nan')):.1f} (cpu {row.get('rtf_cpu', float('nan')):.1f})")
+    return dict(rows=rows)
+
+
+def fig_scaling(durations: dict) -> dict:
+    rows = []
+    for net, n in SCALING:
+        r = worker("closed", net, n, durations[n])
+        row = dict(net=net, vehicles=n, duration=durations[n], closed=r)
+        if "error" not in r:
+            sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
+            row.update(wall_per_sim_s=per_sim_s(r), cpu_per_sim_s=per_sim_s(r, "loop_cpu_s"), maxrss_mb=r["maxrss_mb"],
+                       start_s=r["start_s"], sumo_per_sim_s=sumo_part / r["sim_s"],
+                       simulation_step_per_sim_s=r["breakdown"].get("libsumo.simulationStep", 0.0) / r["sim_s"],
+                       python_per_sim_s=(r["loop_s"] - sumo_part) / r["sim_s"])
+        rows.append(row)
+        _say(f"scaling {n} cars: {row.get('wall_per_sim_s', float('nan')):.3f} s per simulated s, "
+             f"{row.get('maxrss_mb', float('nan')):.0f} MB")
+    by = {r["vehicles"]: r for r in rows if "wall_per_sim_s" in r}
+    out = dict(rows=rows)
+    if 1000 in by and 3000 in by:
+        a, b = by[1000], by[3000]
+        out.update(ratio_3000_1000=b["wall_per_sim_s"] / a["wall_per_sim_s"],
+                   ratio_3000_1000_cpu=b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
+                   ratio_3000_1000_sumo=b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
+                   ratio_3000_1000_python=b["python_per_sim_s"] / a["python_per_sim_s"])
+    try:
+        out["plot"] = plot_scaling(rows)
+    except Exception as exc:  # the figure is still in the JSON
+        out["plot_error"] = repr(exc)
+    return out
+
+
+def plot_scaling(rows) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ok = [r for r in rows if "wall_per_sim_s" in r]
+    n = np.array([r["vehicles"] for r in ok], dtype=float)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax.loglog(n, [r["wall_per_sim_s"] for r in ok], "o-", label="closed loop, wall")
+    ax.loglog(n, [r["cpu_per_sim_s"] for r in ok], "s--", label="closed loop, CPU")
+    ax.loglog(n, [r["sumo_per_sim_s"] for r in ok], "^-", label="of which SUMO (SumoWorld.step)")
+    ax.loglog(n, [r["python_per_sim_s"] for r in ok], "v-", label="of which Python stack")
+    ref = ok[len(ok) // 2] if ok else None
+    if ref:
+        ax.loglog(n, ref["wall_per_sim_s"] * n / ref["vehicles"], "k:", lw=1, label="linear")
+    ax.axhline(1.0, color="grey", lw=0.8)
+    ax.set_xlabel("controlled cars")
+    ax.set_ylabel("wall time per simulated second (s)")
+    ax.set_title("closed loop scaling")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    bx.semilogx(n, [r["maxrss_mb"] for r in ok], "o-")
+    bx.axhline(1500, color="r", lw=0.8, ls="--", label="floor 1.5 GB")
+    bx.set_xlabel("controlled cars")
+    bx.set_ylabel("peak RSS (MB)")
+    bx.set_title("peak memory (one process per size)")
+    bx.grid(True, which="both", alpha=0.3)
+    bx.legend(fontsize=8)
+    fig.tight_layout()
+    path = HERE / "scaling.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path.relative_to(ROOT))
+
+
+def fig_hermite() -> dict:
+    import bench_hermite
+
+    r = bench_hermite.run()
+    _say(f"hermite: {r['evals_per_s'] / 1e6:.1f} M evals/s, {r['speedup']:.0f}x the loop")
+    return r
+
+
+def fig_dds(seconds: float, timeout: float) -> dict:
+    """bench_dds.py's controller/farm figures (as JSON through a small driver)."""
+    if not (HERE / "bench_dds.py").exists():
+        return dict(skipped="bench/bench_dds.py not present")
+    code = ("import json, sys; sys.path.insert(0, 'bench'); import bench_dds as b; "
+            f"print(json.dumps([b.controller(n, {seconds}, 90 + i) for i, n in enumerate([20, 200])]))")
+    try:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return dict(error=f"timed out after {timeout} s")
+    lines = [l for l in p.stdout.splitlines() if l.startswith("[")]
+    if p.returncode or not lines:
+        return dict(error=(p.stderr or p.stdout)[-3000:])
+    rows = json.loads(lines[-1])
+    _say("dds: " + ", ".join(f"{r['cars']} cars rtt median {r['lat_median_ms']:.2f} ms" for r in rows))
+    return dict(rows=rows)
+
+
+def fig_env(timeout: float) -> dict:
+    """The environment benchmark's own output, when bench/bench_env.py exists (the hook of issue 6, item 5)."""
+    path = HERE / "bench_env.py"
+    if not path.exists():
+        return dict(skipped="bench/bench_env.py not present")
+    try:
+        p = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return dict(error=f"timed out after {timeout} s")
+    if p.returncode:
+        return dict(error=(p.stderr or p.stdout)[-3000:])
+    rows = []
+    for line in p.stdout.splitlines():  # "name  env-steps/s  agent-steps/s  ms/step" rows of its table
+        parts = line.rsplit(None, 3)
+        if len(parts) == 4:
+            try:
+                rows.append(dict(run=parts[0].strip(), env_steps_per_s=float(parts[1]),
+                                 agent_steps_per_s=float(parts[2]), ms_per_step=float(parts[3])))
+            except ValueError:
+                pass
+    _say(f"env: {len(rows)} rows")
+    return dict(rows=rows, stdout=p.stdout)
+
+
+def _say(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _f(x, fmt="{:.2f}"):
+    return "n/a" if x is None or x != x else fmt.format(x)
+
+
+def table(res: dict) -> str:
+    L = []
+
+    def row(fig, what, value, floor="", ok=None):
+        mark = "" if ok is None else ("yes" if ok else "NO")
+        L.append(f"| {fig} | {what} | {value} | {floor} | {mark} |")
+
+    L.append("| # | figure | measured (wall; CPU) | floor | met |")
+    L.append("|---|---|---|---|---|")
+    for r in res.get("overhead", {}).get("rows", []):
+        n = r["vehicles"]
+        if "overhead" not in r:
+            row(1, f"overhead {n} cars ({r['net']})", "error")
+            continue
+        row(1, f"overhead over SUMO, {n} cars, {r['net']}, {r['duration']:.0f} s",
+            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}", "<= 2.0" if n == 1000 else "",
+            (r["overhead"] <= 2.0) if n == 1000 else None)
+        row(1, f"  closed loop / SUMO alone wall (s)", f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f}")
+        row(1, f"  SUMO alone, us per car per 0.1 s step (simulationStep; + state arrays)",
+            f"{r['sumo_us_per_car_step']:.1f}; {r['sumo_world_us_per_car_step']:.1f} (CPU {r['sumo_us_per_car_step_cpu']:.1f})",
+            "~5 (issue)")
+    for r in res.get("rtf", {}).get("rows", []):
+        if "rtf" not in r:
+            row(2, f"RTF {r['label']}", "error")
+            continue
+        default = r["net"] == "cpm_lab"
+        row(2, f"RTF {r['label']}, {r['duration']:.0f} s", f"{r['rtf']:.1f}; {r['rtf_cpu']:.1f}",
+            ">= 50" if default else "", (r["rtf"] >= 50) if default else None)
+        if "sumo_rtf" in r:
+            row(2, f"  SUMO alone RTF (mean speed closed {_f(r.get('mean_speed'))}, SUMO {_f(r.get('sumo_mean_speed'))} m/s)",
+                f"{r['sumo_rtf']:.0f}; {r['sumo_rtf_cpu']:.0f}")
+    sc = res.get("scaling", {})
+    for r in sc.get("rows", []):
+        if "wall_per_sim_s" not in r:
+            row(3, f"{r['vehicles']} cars", "error")
+            continue
+        n = r["vehicles"]
+        row(3, f"{n} cars ({r['net']}, {r['duration']:.0f} s): s per simulated s [SUMO + Python]; peak RSS",
+            f"{r['wall_per_sim_s']:.3f}; {r['cpu_per_sim_s']:.3f} [{r['sumo_per_sim_s']:.3f} + {r['python_per_sim_s']:.3f}]; "
+            f"{r['maxrss_mb']:.0f} MB", "< 1500 MB" if n == 3000 else "", (r["maxrss_mb"] < 1500) if n == 3000 else None)
+    if "ratio_3000_1000" in sc:
+        row(3, "3000 / 1000 cars time per simulated s (SUMO part; Python part)",
+            f"{sc['ratio_3000_1000']:.2f}; {sc['ratio_3000_1000_cpu']:.2f} "
+            f"({sc['ratio_3000_1000_sumo']:.2f}; {sc['ratio_3000_1000_python']:.2f})", "<= 3.3",
+            sc["ratio_3000_1000"] <= 3.3)
+    h = res.get("hermite")
+    if h and "evals_per_s" in h:
+        row(4, "Hermite p, v, a, curvature, 1e6 queries (M evals/s)",
+            f"{h['evals_per_s'] / 1e6:.1f}; {h['evals_per_cpu_s'] / 1e6:.1f}", ">= 10", h["evals_per_s"] >= 10e6)
+        row(4, "  per-point Python loop (M evals/s, timed on 1e4)",
+            f"{h['loop_evals_per_s'] / 1e6:.3f}; {h['loop_evals_per_cpu_s'] / 1e6:.3f}")
+        row(4, "  vectorized / loop", f"{h['speedup']:.0f}x; {h['speedup_cpu']:.0f}x", ">= 50x", h["speedup"] >= 50)
+    d = res.get("dds", {})
+    for r in d.get("rows", []):
+        row(5, f"DDS {r['cars']} cars: rtt median / p99 (ms), state loss",
+            f"{r['lat_median_ms']:.2f} / {r['lat_p99_ms']:.2f}, {100 * r['state_loss']:.2f} %")
+    if "error" in d or "skipped" in d:
+        row(5, "DDS", d.get("error", d.get("skipped", ""))[-120:].replace("\n", " ").replace("|", "/"))
+    e = res.get("env", {})
+    for r in e.get("rows", []):
+        row(5, f"env: {r['run']} (env steps/s; agent-steps/s)", f"{r['env_steps_per_s']:.1f}; {r['agent_steps_per_s']:.0f}")
+    if "error" in e or "skipped" in e:
+        row(5, "env (bench_env.py)", e.get("error", e.get("skipped", ""))[-160:].replace("\n", " ").replace("|", "/"))
+    return "\n".join(L)
+
+
+def git_state() -> dict:
+    def g(*a):
+        try:
+            return subprocess.run(["git", *a], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+        except OSError:
+            return ""
+
+    return dict(commit=g("rev-parse", "HEAD"), dirty=g("status", "--short", "--untracked-files=no").splitlines())
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short simulated durations (smoke test)")
+    ap.add_argument("--only", nargs="+", choices=["overhead", "rtf", "scaling", "hermite", "dds", "env"])
+    ap.add_argument("--out", default=str(HERE / "results.json"))
+    a = ap.parse_args(argv)
+    q = 0.1 if a.quick else 1.0
+    todo = a.only or ["hermite", "overhead", "rtf", "scaling", "dds", "env"]
+    t0 = time.perf_counter()
+    res: dict = dict(started=time.strftime("%Y-%m-%d %H:%M:%S"), python=platform.python_version(),
+                     machine=platform.machine(), cpus=os.cpu_count(), load_at_start=os.getloadavg(), git=git_state(),
+                     floors=FLOORS, quick=a.quick)
+    sys.path.insert(0, str(HERE))
+    for name in todo:
+        t = time.perf_counter()
+        la = load()
+        try:
+            if name == "hermite":
+                res[name] = fig_hermite()
+            elif name == "overhead":
+                res[name] = fig_overhead(60.0 * q)
+            elif name == "rtf":
+                res[name] = fig_rtf(60.0 * q)
+            elif name == "scaling":
+                res[name] = fig_scaling({10: 20.0 * q, 100: 20.0 * q, 1000: 10.0 * q, 3000: 10.0 * q})
+            elif name == "dds":
+                res[name] = fig_dds(3.0 if a.quick else 10.0, timeout=180)
+            elif name == "env":
+                res[name] = fig_env(timeout=240)
+        except Exception as exc:  # one broken figure must not lose the others
+            res[name] = dict(error=repr(exc))
+        res[name]["bench_wall_s"] = time.perf_counter() - t
+        res[name]["load_before"], res[name]["load_after"] = la, load()
+        Path(a.out).write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
+    res["total_wall_s"] = time.perf_counter() - t0
+    res["table"] = table(res)
+    Path(a.out).write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
+    print(res["table"])
+    print(f"\ntotal {res['total_wall_s']:.0f} s; load average at start {res['load_at_start'][0]:.1f} "
+          f"on {os.cpu_count()} CPUs; results in {Path(a.out).relative_to(ROOT) if Path(a.out).is_relative_to(ROOT) else a.out}")
+    return res
+
+
+if __name__ == "__main__":
+    main()
