@@ -284,6 +284,10 @@ class Agent:
         self.path_index = np.zeros(n, dtype=np.int64)
         self.lane_now = [""] * n
         self.entries = np.full(n, -1, dtype=np.int64)
+        # the lane before, for points (the car's centre) that still lie on it
+        self.prev_entries = np.full(n, -1, dtype=np.int64)
+        self.prev_length = np.zeros(n)
+        self._lengths = lengths
         self._limit_lane_speeds(world, config)
 
     def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
@@ -365,25 +369,41 @@ class Agent:
             self.lane_now[i] = lane
             key = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 2, j + 3))
             self.entries[i] = self.geometry.entry(key)
+            if j >= 1:
+                prev = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 3, j + 2))
+                self.prev_entries[i] = self.geometry.entry(prev)
+                self.prev_length[i] = self._lengths.get(path[j - 1], 0.0)
+            else:
+                self.prev_entries[i] = -1
 
     def before_step(self, world: SumoWorld) -> None:
         """Called before every SUMO step; the default leaves SUMO to its own models."""
 
+    def _centre(self, state: VehicleArrays):
+        """Each car's centre on its path: on the lane its centre is on (the one before its front's,
+        right after a lane change of the front), so a point never switches smoothings mid-lane."""
+        self._update_paths(state)
+        pos = np.nan_to_num(state.lane_pos)
+        back = (pos < self.half_length) & (self.prev_entries >= 0)
+        entries = np.where(back, self.prev_entries, self.entries)
+        at = np.where(back, self.prev_length + pos - self.half_length, pos)
+        behind = np.where(back, 0.0, self.half_length)
+        return self.geometry.locate(entries, at, state.lateral, behind)
+
     def plan(self, state: VehicleArrays) -> np.ndarray:
         """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
-        self._update_paths(state)
-        xy, tangent, normal = self.geometry.locate(self.entries, state.lane_pos, state.lateral, self.half_length)
+        xy, tangent, normal = self._centre(state)
         v = tangent * np.nan_to_num(state.speed)[:, None] + normal * np.nan_to_num(state.lateral_speed)[:, None]
         return np.concatenate([xy, v], axis=1)
 
     def heading(self, state: VehicleArrays) -> np.ndarray:
         """Heading (rad) of each car's path at its centre."""
-        self._update_paths(state)
-        _, tangent, _ = self.geometry.locate(self.entries, state.lane_pos, state.lateral, self.half_length)
+        _, tangent, _ = self._centre(state)
         return np.arctan2(tangent[:, 1], tangent[:, 0])
 
 
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
+SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 
 
 class PlanBuffer:
@@ -425,6 +445,16 @@ class PlanBuffer:
                 prev = self.points[-1]
                 prev_speed = np.hypot(prev[:, 2], prev[:, 3])
                 prev_rest = prev_speed == 0.0
+                dt = (int(t_ns) - int(self.t_ns[-1])) * 1e-9
+                # a slow knot amplifies any misalignment by 1/speed^2: its direction, which the
+                # straight segment beside a rest point leaves free, is chosen so that the other
+                # segment has zero curvature at it (v_b || 3 d - v_other dt)
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_stop = rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) > 0)
+                    if slow_stop.any():
+                        want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
+                        self._point_along(prev, slow_stop, want, prev_speed)
                 # coming to rest: onto the last moving point's tangent
                 stop = rest & ~prev_rest
                 if stop.any():
@@ -438,6 +468,20 @@ class PlanBuffer:
                 # if that rest point ends a stopping segment it must stay put, and the first moving
                 # point turns its velocity onto the chord instead (a short stop-and-go)
                 start = ~rest & prev_rest
+                # the first moving point after a start (now one knot old): direction for zero
+                # curvature at it in the segment to the new point; its rest point follows below
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_go = ~rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) == 0)
+                    if self.points.shape[0] >= 3:
+                        pinned_rest = np.hypot(self.points[-3][:, 2], self.points[-3][:, 3]) > 0
+                        slow_go &= ~pinned_rest  # its rest point ends a stop: it stays, so does the chord rule
+                    if slow_go.any():
+                        want = 3.0 * (points[slow_go, :2] - prev[slow_go, :2]) - points[slow_go, 2:] * dt
+                        self._point_along(prev, slow_go, want, prev_speed)
+                        d = np.hypot(*(prev[slow_go, :2] - before[slow_go, :2]).T)
+                        u = prev[slow_go, 2:] / prev_speed[slow_go, None]
+                        before[slow_go, :2] = prev[slow_go, :2] - d[:, None] * u
                 if start.any():
                     before = self.points[-2] if self.points.shape[0] >= 2 else prev
                     pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
@@ -454,6 +498,14 @@ class PlanBuffer:
                 del standing
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
         self.points = np.concatenate([self.points, points[None]])[-self.capacity :]
+
+    @staticmethod
+    def _point_along(p: np.ndarray, rows: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> None:
+        """Turn the velocity of ``p[rows]`` onto ``direction`` (where it has one), keeping its speed."""
+        n = np.hypot(direction[:, 0], direction[:, 1])
+        ok = n > 1e-12
+        idx = np.flatnonzero(rows)[ok]
+        p[idx, 2:] = direction[ok] / n[ok, None] * speed[idx, None]
 
     def window(self, t_now_ns: int, max_points: int = 100):
         """Index range to send at ``t_now_ns``: the newest past point and every later one."""

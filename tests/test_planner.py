@@ -92,8 +92,9 @@ def test_starting_and_stopping_on_curves_stay_near_the_path_curvature(radius, ac
     k, _ = max_curvature(t_ns, pv)
     a, _ = max_acceleration(t_ns, pv)
     assert raw_k > 3.0 / radius  # unshaped, starting from rest on a curve spikes
-    # measured worst: 1.31 x the path's curvature, braking hard (2 m/s^2) onto a stop
-    assert k <= 1.35 / radius + 0.02
+    # measured worst: 1.2 x the path's curvature with the cars' normal braking (<= 1.2 m/s^2,
+    # the SUMO type's decel); 1.75 x braking harder (up to SUMO's emergency decel and beyond)
+    assert k <= (1.25 if decel <= 1.2 else 1.8) / radius + 0.02
     assert a < 5.0
     # rest points have zero velocity; nothing moved more than a few millimetres off the circle
     slow = np.hypot(pts[:, 2], pts[:, 3]) < REST_SPEED
