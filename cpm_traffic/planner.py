@@ -209,10 +209,23 @@ class LaneGeometry:
         return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
 
     def _arrays(self):
+        """The concatenated sample arrays, grown in place: entries keep being added while
+        cars reach new lane sequences, and re-concatenating everything each time was a tenth
+        of a 1000-car run."""
         if self._dirty:
-            self.xy = np.concatenate(self._xy)
-            self.heading = np.concatenate(self._heading)
-            self.kappa = np.concatenate(self._kappa)
+            done = getattr(self, "_flushed", 0)
+            cap = getattr(self, "_cap", 0)
+            if self._size > cap:
+                cap = max(self._size, 2 * cap, 4096)
+                xy, heading, kappa = np.zeros((cap, 2)), np.zeros(cap), np.zeros(cap)
+                if done:
+                    used = self._offsets[done - 1] + self._counts[done - 1]
+                    xy[:used], heading[:used], kappa[:used] = self.xy[:used], self.heading[:used], self.kappa[:used]
+                self.xy, self.heading, self.kappa, self._cap = xy, heading, kappa, cap
+            for e in range(done, len(self._counts)):
+                a, b = self._offsets[e], self._offsets[e] + self._counts[e]
+                self.xy[a:b], self.heading[a:b], self.kappa[a:b] = self._xy[e], self._heading[e], self._kappa[e]
+            self._flushed = len(self._counts)
             self.offsets = np.array(self._offsets)
             self.counts = np.array(self._counts)
             self.ratio = np.array(self._ratio)
