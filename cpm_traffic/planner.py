@@ -140,8 +140,7 @@ class LaneGeometry:
         eid = self.keys.get(key)
         if eid is not None:
             return eid
-        sigma = max(self.required_sigma(l) for l in key if l in self.shapes) if self.sigma > 0 else 0.0
-        xy, heading, kappa, dev, h, b, ratio = self._build(key, sigma)
+        xy, heading, kappa, dev, h, b, ratio = self._build(key, None)
         eid = len(self._counts)
         self.keys[key] = eid
         self._xy.append(xy)
@@ -157,8 +156,12 @@ class LaneGeometry:
         self._dirty = True
         return eid
 
-    def _build(self, key: tuple, sigma: float):
+    def _build(self, key: tuple, sigma: float | None):
         """Smoothed samples of the lane of ``key`` in its context, with ``sigma``.
+
+        ``sigma=None``: each lane's own :meth:`required_sigma`, as a field along the
+        path (itself smoothed over 10 cm), so that two entries sharing a stretch of lanes
+        smooth it identically, whatever else their windows hold.
 
         Returns (xy, heading, curvature, deviation, spacing, back, ratio) at
         the entry's samples (the first back/spacing of them lie before the lane).
@@ -190,7 +193,12 @@ class LaneGeometry:
             raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
         else:
             raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
-        sm = gaussian_filter1d(raw, sigma / SAMPLE_SPACING, axis=0, mode="nearest") if sigma > 0 else raw
+        if sigma is None and self.sigma > 0:
+            sm = self._variable_smooth(raw, grid, [l for l in before] + [lane] + [l for l in after])
+        elif sigma:
+            sm = gaussian_filter1d(raw, sigma / SAMPLE_SPACING, axis=0, mode="nearest")
+        else:
+            sm = raw
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
@@ -207,6 +215,21 @@ class LaneGeometry:
         k = np.interp(q, grid, kappa)
         dev = float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0
         return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
+
+    def _variable_smooth(self, raw: np.ndarray, grid: np.ndarray, lanes: list[str]) -> np.ndarray:
+        """Gaussian smoothing whose width follows the lanes' required widths along the path."""
+        ends = np.cumsum([_length(self.shapes[l]) for l in lanes])
+        which = np.minimum(np.searchsorted(ends, grid, side="right"), len(lanes) - 1)
+        per_lane = np.array([self.required_sigma(l) for l in lanes])
+        field = gaussian_filter1d(per_lane[which], 0.1 / SAMPLE_SPACING, mode="nearest")
+        levels = np.array(sorted({self.required_sigma(l) for l in lanes}))
+        if levels.size == 1:
+            return gaussian_filter1d(raw, levels[0] / SAMPLE_SPACING, axis=0, mode="nearest")
+        smoothed = np.stack([gaussian_filter1d(raw, lv / SAMPLE_SPACING, axis=0, mode="nearest") for lv in levels])
+        j = np.clip(np.searchsorted(levels, field, side="right") - 1, 0, levels.size - 2)
+        w = np.clip((field - levels[j]) / (levels[j + 1] - levels[j]), 0.0, 1.0)[:, None]
+        k = np.arange(grid.size)
+        return (1 - w) * smoothed[j, k] + w * smoothed[j + 1, k]
 
     def _arrays(self):
         """The concatenated sample arrays, grown in place: entries keep being added while
@@ -350,7 +373,8 @@ class Agent:
         for v in vehicle_ids:
             i = index.get(v)
             if i is not None:
-                self.lane_now[i] = ""  # forces a rebuild from the current lane
+                # drop the old lanes ahead; the current lane keeps its geometry (switching it
+                # under a moving car would jump its points), the next lane starts the new path
                 self.paths[i] = self.paths[i][: int(self.path_index[i]) + 1]
 
     def _update_paths(self, state: VehicleArrays) -> None:

@@ -21,9 +21,10 @@ A scenario is one flat TOML table; every key is optional::
     positioning_noise = true     # simulated positioning noise, delay and dropouts
     agent = "default"            # or "module:Class" of a cpm_traffic.planner.Agent subclass
     record_states = true         # write states.csv (one row per car per 20 ms)
-    intersection_manager = false # first-come-first-served junction reservations ("auto": on single-lane nets);
-                                 # makes the lab map flow in SUMO, but its stop-and-go at the map's short
-                                 # ports still gives curvature spikes in curves (see README)
+    intersection_manager = "auto" # first-come-first-served junction reservations, as the lab's
+                                 # central routing does; "auto": on for nets of single-lane edges
+                                 # (the lab map, the grids), where SUMO's own right of way gridlocks
+                                 # or starves minor roads
 
 Relative paths are relative to the scenario file.
 """
@@ -62,7 +63,7 @@ class Scenario:
     positioning_noise: bool = True
     agent: str = "default"
     record_states: bool = True
-    intersection_manager: Any = False
+    intersection_manager: Any = "auto"
     base_dir: Path = field(default=Path("."), compare=False)
 
     def __post_init__(self) -> None:
