@@ -154,6 +154,7 @@ class FleetRunner:
             if (k + 1) % period_steps == 0:
                 self.plan.append(_ns(self.world.time_s), self.agent.plan(self.world.controlled_state))
         self.world.hold(self.sumo_ids, False)
+        self.world.hold(self.world.background, False)  # insertion held them too
         self.held = np.zeros(sc.vehicles, dtype=bool)
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
         # intersection manager reserves space first come, first served (as the lab's central

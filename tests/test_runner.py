@@ -224,3 +224,16 @@ def test_sigkill_leaves_csvs_that_parse_and_a_report_can_be_rebuilt(tmp_path):
     r = cli("report", str(tmp_path))
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "summary.json").read_text())["collisions"]["recomputed"] == 0
+
+
+def test_background_vehicles_drive():
+    import libsumo
+
+    r = FleetRunner(scn.Scenario(network="grid:3x3", vehicles=2, background=4, duration=10.0, seed=3), None,
+                    progress=False)
+    r.start()
+    r.step(500)
+    try:
+        assert all(libsumo.vehicle.getDistance(v) > 0.5 for v in r.world.background)
+    finally:
+        r.finish()
