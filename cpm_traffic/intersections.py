@@ -339,6 +339,10 @@ class IntersectionManager:
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
             return False
+        if len(set(route)) != len(route):
+            # libsumo 1.28 crashes (SIGSEGV) replacing a looping route of a car with stops;
+            # such cars wait instead of detouring
+            return False
         k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
         head = route[ridx : ridx + k + 1]
         if not head or head[-1] != self.edge_of[last]:

@@ -31,6 +31,7 @@ import numpy as np
 from . import report as report_mod
 import libsumo
 
+from . import messages as m_
 from .collisions import find_overlaps
 from .intersections import IntersectionManager
 from .command_stack import MODE_NAMES, Mode, StackConfig
@@ -46,6 +47,7 @@ from .vehicle_sim import SimulatedFleet
 
 log = logging.getLogger(__name__)
 S_NS = 1_000_000_000
+STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
 
 
 def _ns(seconds: float) -> int:
@@ -104,6 +106,7 @@ class FleetRunner:
         self.step_ns = _ns(sc.step_length)
         self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
+                          emergency_stops=0,
                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
                           min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                           tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
@@ -270,12 +273,62 @@ class FleetRunner:
             self.stats["tracking_error_n"] += int(ok.sum())
             self.stats["tracking_error_max"] = max(self.stats["tracking_error_max"], float(err[ok].max()))
         self._check_collisions(rec, fleet.t_ns)
-        # A car that is not following its trajectory must not be driven on by SUMO.
+        # A car that is not following its trajectory must not be driven on by SUMO, and the
+        # cars whose trajectories (already sent, SUMO runs ahead) lead into it must stop too.
         off = mode != Mode.TRAJECTORY
         newly = off & ~self.held
-        if newly.any():
+        while newly.any():
             world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
             self.held |= newly
+            newly = self._stop_followers(newly, rec)
+
+    def _stop_followers(self, stopped: np.ndarray, rec) -> np.ndarray:
+        """Stop the moving cars whose sent trajectories come within ``STOP_MARGIN`` of a stopped car.
+
+        The stopped cars stand where they are (their SUMO twins are up to the lead ahead), so
+        each following car's planned positions (the sent points from now on) are checked
+        against their boxes; a car that would reach one is sent a SpeedCurvature command
+        (speed 0, which takes precedence over its trajectory) and is held in its turn.
+        Returns the cars stopped this way.
+        """
+        d, t = self.fleet.dynamics, self.fleet.t_ns
+        first = max(int(np.searchsorted(self.plan.t_ns, t, side="right")) - 1, 0)
+        pts = self.plan.points[first:]
+        if not pts.shape[0]:
+            return np.zeros_like(stopped)
+        rows = np.flatnonzero(stopped)
+        movers = np.flatnonzero(~self.held)
+        out = np.zeros_like(stopped)
+        if not movers.size:
+            return out
+        # boxes: the stopped cars as they are, the movers at each planned knot (group = knot)
+        k = pts.shape[0]
+        x = np.concatenate([np.tile(d.x[rows], k), pts[:, movers, 0].ravel()])
+        y = np.concatenate([np.tile(d.y[rows], k), pts[:, movers, 1].ravel()])
+        heading = np.arctan2(pts[:, movers, 3], pts[:, movers, 2]).ravel()
+        heading = np.where(np.hypot(pts[:, movers, 2], pts[:, movers, 3]).ravel() > 1e-6, heading,
+                           np.tile(d.yaw[movers], k))
+        yaw = np.concatenate([np.tile(d.yaw[rows], k), heading])
+        group = np.concatenate([np.repeat(np.arange(k), rows.size), np.repeat(np.arange(k), movers.size)])
+        ok = np.isfinite(x) & np.isfinite(y)
+        idx = np.flatnonzero(ok)
+        # a stopped car still braking goes on a little: its braking distance at ~2 m/s^2
+        margin = STOP_MARGIN + float(np.max(d.v[rows] ** 2)) / 4.0
+        i, j = find_overlaps(x[idx], y[idx], yaw[idx], margin=margin, group=group[idx])
+        i, j = idx[i], idx[j]
+        n_stopped = rows.size * k
+        hit = np.unique(np.concatenate([j[(i < n_stopped) & (j >= n_stopped)], i[(j < n_stopped) & (i >= n_stopped)]]))
+        for h in hit:
+            car = movers[(h - n_stopped) % movers.size]
+            if out[car]:
+                continue
+            out[car] = True
+            vid = int(self.vehicle_ids[car])
+            self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(t), 0.0, 0.0))
+            self.stats["emergency_stops"] += 1
+            if rec is not None:
+                rec.record_event(t, vid, "emergency_stop", 0.0, "its trajectory leads into a stopped car")
+        return out
 
     def _sumo_step(self):
         world = self.world
@@ -295,6 +348,13 @@ class FleetRunner:
             world.extend_routes(self.sumo_ids)
 
     def _send(self, rec, t):
+        # the stopped cars against the plans about to be sent (a stopped car may still have
+        # been braking when it stopped; later plans reach further)
+        newly = self._stop_followers(self.held.copy(), rec) if self.held.any() else None
+        while newly is not None and newly.any():
+            self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
+            self.held |= newly
+            newly = self._stop_followers(newly, rec)
         first, last = self.plan.window(t, self.planner.max_points)
         last = min(last, self.plan.t_ns.size - 1)  # the newest point is still tentative (PlanBuffer)
         t_w = self.plan.t_ns[first:last]
