@@ -561,6 +561,10 @@ class CpmParallelEnv(ParallelEnv):
             raise ScenarioError(f"render_mode {self.render_mode!r}: use None or 'rgb_array'")
         self.k = int(env_cfg.get("neighbours", 4))
         base = {"vehicles": 20, "record_states": False}
+        if self.action_mode == "low":
+            # low-level actions move the SUMO vehicles onto the cars (moveToXY), which the
+            # intersection manager's space bookkeeping does not follow
+            base["intersection_manager"] = False
         base.update(config)
         if "seed" in env_cfg:
             base["seed"] = env_cfg["seed"]

@@ -203,12 +203,17 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in set(present)]:
             del self.cars[vid]
         new = [v for v in present if v not in self.cars]
+        placed = []
         for vid in present:
             lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+            if lane not in self.length:  # between lanes (moved by moveToXY, teleporting): next step
+                continue
+            placed.append(vid)
             if vid in new:
                 self._add(vid, lane, pos)
             else:
                 self._advance(self.cars[vid], lane, pos)
+        present = [v for v in placed if v in self.cars]
         requests = []
         for vid in present:
             c = self.cars[vid]
@@ -338,10 +343,6 @@ class IntersectionManager:
         route = list(sumo.vehicle.getRoute(c.vid))
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
-            return False
-        if len(set(route)) != len(route):
-            # libsumo 1.28 crashes (SIGSEGV) replacing a looping route of a car with stops;
-            # such cars wait instead of detouring
             return False
         k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
         head = route[ridx : ridx + k + 1]
