@@ -237,3 +237,33 @@ def test_background_vehicles_drive():
         assert all(libsumo.vehicle.getDistance(v) > 0.5 for v in r.world.background)
     finally:
         r.finish()
+
+
+def test_a_car_that_stops_on_its_own_stops_the_cars_behind_it(tmp_path):
+    """The leader loses its position fix and deactivates after 3 s; SUMO runs ahead, so the
+    follower's trajectory already leads into where the leader really stands: it must be
+    stopped, and nobody may collide."""
+    import sumolib
+
+    from cpm_traffic.network import resolve_network
+
+    net = sumolib.net.readNet(str(resolve_network("grid:3x3").net_file))
+    route = [sorted(e.getID() for e in net.getEdges())[0]]
+    for _ in range(3):  # straight on where possible: the two cars share every lane
+        nxt = sorted(net.getEdge(route[-1]).getOutgoing(), key=lambda e: e.getID())
+        route.append(nxt[0].getID())
+    sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=20.0, routes=[route, route], seed=0)
+    r = FleetRunner(sc, tmp_path, progress=False)
+    r.start()
+    r.step(150)  # both cars under way, the second behind the first on the same lanes
+    lead = int(np.argmax(r.fleet.dynamics.odometer))
+    r.fleet.positioning.blind[lead] = True
+    r.step(500)
+    result = r.finish()
+    live = result.summary["live"]
+    assert live["deactivations"] == 1 and live["collisions"] == 0
+    assert live["emergency_stops"] == 1
+    events = read_csv(tmp_path / "events.csv")
+    assert list(events["kind"]) == ["deactivation", "emergency_stop"]
+    assert "position_stale" in events["detail"][0]
+    assert abs(r.fleet.dynamics.v).max() < 0.02  # both stand
