@@ -264,7 +264,6 @@ class CommandStack:
             self._apply(row, kind, payload, int(valid_after_ns), t_now_ns)
 
     def _validate(self, kind: str, payload):
-        c = self.config
         if kind == "direct":
             f, s = (float(x) for x in payload)
             for name, x in (("motor_throttle", f), ("steering_servo", s)):

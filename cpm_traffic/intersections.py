@@ -197,7 +197,7 @@ class IntersectionManager:
         """Update every managed vehicle's position, release passed space, serve requests."""
         self.rerouted = set()
         time = sumo.simulation.getTime()
-        present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world._present)
+        present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
         if self.only is not None:
             present = [v for v in present if v in self.only]
         for vid in [v for v in self.cars if v not in set(present)]:

@@ -136,7 +136,7 @@ class SumoWorld:
         self.time_s = 0.0
         self.controlled_state = _empty(0)
         self.background_state = _empty(0)
-        self.pinned: set[str] = set()
+        self.present: set[str] = set()  #: vehicle ids SUMO had after the last step
 
     # --- network -------------------------------------------------------------------
 
@@ -171,16 +171,6 @@ class SumoWorld:
         biggest = np.bincount(label).argmax()
         return [e for e, l in zip(edges, label) if l == biggest]
 
-    def route(self, origin: str, destination: str) -> list[str]:
-        """Edges of the fastest route, or RoutingError naming both edges."""
-        for e in (origin, destination):
-            if e not in self.edges and e not in set(sumo.edge.getIDList()):
-                raise RoutingError(f"edge {e!r} is not in network {self.net.net_file}")
-        r = sumo.simulation.findRoute(origin, destination, vType=CONTROLLED_TYPE)
-        if not r.edges:
-            raise RoutingError(f"no route from edge {origin!r} to edge {destination!r} in {self.net.net_file}")
-        return list(r.edges)
-
     def random_route(self, origin: str | None = None, tries: int = 50, min_edges: int = 6) -> list[str]:
         """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``."""
         best: list[str] = []
@@ -214,13 +204,15 @@ class SumoWorld:
             length = sumo.lane.getLength(f"{e}_0")
             per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
         rounds = 0
+        taken: dict[str, int] = {}
         want = count if count is not None else 10**9
         while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
             added = False
             for e, length, cap in per_edge:
-                j = sum(1 for s in slots if s[0] == e)
+                j = taken.get(e, 0)
                 if j < cap and len(slots) < want:
                     slots.append((e, max(length - j * spacing, min(length, vt.length))))
+                    taken[e] = j + 1
                     added = True
             rounds += 1
             if not added:
@@ -323,7 +315,7 @@ class SumoWorld:
     def hold(self, ids, hold: bool = True) -> None:
         """Stop vehicles where they are (speed 0) or hand them back to SUMO's car following."""
         for v in ids:
-            if v in self._present:
+            if v in self.present:
                 sumo.vehicle.setSpeed(v, 0.0 if hold else -1.0)
 
     def align_actions(self, ids, action_step_s: float) -> None:
@@ -337,7 +329,7 @@ class SumoWorld:
         """Give vehicles on the last edge of their route a new random destination; returns how many."""
         n = 0
         for v in ids:
-            if v not in self._present:
+            if v not in self.present:
                 continue
             route = sumo.vehicle.getRoute(v)
             idx = sumo.vehicle.getRouteIndex(v)
@@ -356,16 +348,12 @@ class SumoWorld:
 
     # --- stepping ------------------------------------------------------------------
 
-    @property
-    def _present(self) -> set:
-        return self.__dict__.setdefault("_present_set", set())
-
     def step(self) -> None:
         """One SUMO step; then the states of controlled and background vehicles as arrays."""
         sumo.simulationStep()
         self.time_s = sumo.simulation.getTime()
         results = sumo.vehicle.getAllSubscriptionResults()
-        self.__dict__["_present_set"] = set(sumo.vehicle.getIDList())
+        self.present = set(sumo.vehicle.getIDList())
         self.controlled_state = self._arrays(self.controlled, results)
         self.background_state = self._arrays(self.background, results)
 

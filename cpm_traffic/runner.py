@@ -137,8 +137,6 @@ class FleetRunner:
         self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
         first = self.agent.plan(self.world.controlled_state)
         self.plan.append(self.t0_ns, first)
-        yaw = np.arctan2(first[:, 3], first[:, 2])
-        yaw = np.where(np.hypot(first[:, 2], first[:, 3]) > 1e-6, yaw, self.world.controlled_state.yaw)
         yaw = self.agent.heading(self.world.controlled_state)  # standing cars: the path's heading
         if sc.transport == "dds":  # DDS cars (spawned simulated ones, or real ones placed by hand) at these poses
             from .dds.link import make_fleet_link
@@ -339,8 +337,7 @@ class FleetRunner:
             if self.intersections.rerouted:
                 self.agent.route_changed(sorted(self.intersections.rerouted))
         self._record_bg()
-        for a, b in world.collisions():
-            self.stats["sumo_collisions"] += 1
+        self.stats["sumo_collisions"] += len(world.collisions())
         rel_sumo = _ns(world.time_s) - self.t0_ns
         if rel_sumo % self.planner.period_ns == 0:
             self.plan.append(_ns(world.time_s), self.agent.plan(world.controlled_state))
