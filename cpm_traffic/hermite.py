@@ -82,11 +82,15 @@ def curvature(sample: HermiteSample) -> np.ndarray:
     """Signed curvature k = (vx ay - vy ax) / |v|^3 in 1/m, left turn positive.
 
     Defined as 0 where speed < MIN_SPEED_FOR_CURVATURE (see there why).
+    Large float64 inputs are processed in cache-sized blocks with reused
+    scratch (the same operations element by element, so the same bits).
     """
     v = sample.velocity
     a = sample.acceleration
     vx = v[..., 0]
     vy = v[..., 1]
+    if vx.size > BLOCK and v.shape == a.shape and v.dtype == np.float64 and a.dtype == np.float64:
+        return _curvature_blocked(vx, vy, a[..., 0], a[..., 1])
     num = vx * a[..., 1]
     num -= vy * a[..., 0]
     s2 = vx * vx
@@ -97,6 +101,32 @@ def curvature(sample: HermiteSample) -> np.ndarray:
     out = np.zeros_like(num)
     np.divide(num, den, out=out, where=ok)
     return out
+
+
+def _curvature_blocked(vx, vy, ax, ay) -> np.ndarray:
+    """``curvature`` on float64 arrays of one shape, BLOCK queries at a time."""
+    shape = vx.shape
+    vx, vy, ax, ay = (x.reshape(-1) for x in (vx, vy, ax, ay))
+    m = vx.size
+    out = np.zeros(m)
+    w = np.empty((3, BLOCK))
+    ok = np.empty(BLOCK, dtype=bool)
+    lim = MIN_SPEED_FOR_CURVATURE**2
+    for a in range(0, m, BLOCK):
+        b = min(a + BLOCK, m)
+        num, s2, tmp, o = w[0, : b - a], w[1, : b - a], w[2, : b - a], ok[: b - a]
+        x, y = vx[a:b], vy[a:b]
+        np.multiply(x, ay[a:b], out=num)
+        np.multiply(y, ax[a:b], out=tmp)
+        num -= tmp
+        np.multiply(x, x, out=s2)
+        np.multiply(y, y, out=tmp)
+        s2 += tmp
+        np.greater_equal(s2, lim, out=o)
+        np.sqrt(s2, out=tmp)
+        tmp *= s2
+        np.divide(num, tmp, out=out[a:b], where=o)
+    return out.reshape(shape)
 
 
 def yaw_rate(sample: HermiteSample) -> np.ndarray:
@@ -185,13 +215,19 @@ class _Locator:
     With a uniform bucket table of width min(dt) each bucket holds at most one
     knot, so its stored guess needs one comparison to fix. That is a cache-
     friendly gather instead of a branchy binary search (~3x faster on random
-    queries). Falls back to searchsorted when knots are too unevenly spaced.
+    queries). Falls back to searchsorted when knots are too unevenly spaced,
+    and for few queries (the table is built on the first call that uses it).
     """
 
     def __init__(self, t_ns: np.ndarray):
         self.t = t_ns
-        n = len(t_ns)
         self.table = None
+        self._built = False
+
+    def _build(self) -> None:
+        self._built = True
+        t_ns = self.t
+        n = len(t_ns)
         if n >= 2:
             w = int(np.min(t_ns[1:] - t_ns[:-1]))
             span = int(t_ns[-1] - t_ns[0])
@@ -206,13 +242,15 @@ class _Locator:
     def __call__(self, q: np.ndarray) -> np.ndarray:
         t = self.t
         n = len(t)
+        if q.size > 8 * n and not self._built:
+            self._build()
         if self.table is not None and q.size > 8 * n:
             w, base, t_next = self.table
             rel = np.clip(q, t[0], t[-1])
             rel -= t[0]
             rel //= w
-            idx = base[rel]
-            idx += t_next[idx + 1] <= q
+            idx = np.take(base, rel, mode="clip")  # rel is in range: "clip" only skips the bounds check
+            idx += np.take(t_next, idx + 1, mode="clip") <= q
             np.minimum(idx, n - 2, out=idx)
             return idx
         idx = np.searchsorted(t, q, side="right")
@@ -244,6 +282,12 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
     cubic as ``hermite``; knot values agree to rounding, ~1e-16 relative).
     The sample arrays are views of component-major buffers (x and y each
     contiguous), which keeps the arithmetic on contiguous memory.
+
+    Queries go in blocks of BLOCK. A sorted block (the common case: sampling
+    a time range) needs no per-query search: one searchsorted of the knots
+    into the block gives each segment's run of queries, and ``np.repeat``
+    lays out the coefficients. Other blocks use the bucket locator and a
+    gather. Both give the same bits.
     """
     t_ns = np.asarray(t_ns)
     if t_ns.dtype.kind not in "iu":
@@ -263,17 +307,32 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
         return np.zeros(shape, dtype=bool), _sample_from(out, shape)
 
     _, coef = segment_coefficients(t_ns, pv)
-    locate = _Locator(t_ns)
     valid = q_all >= t_ns[0]
     valid &= q_all <= t_ns[-1]
+    locate = _Locator(t_ns)
+    runs = m > 1 and bool((t_ns[1:] >= t_ns[:-1]).all())  # knots in order: sorted blocks take the run path
     scratch = np.empty((11, min(BLOCK, m)))  # reused by every block
+    ds = np.empty(min(BLOCK, m), dtype=np.int64)
     for a in range(0, m, BLOCK):  # blocks of queries, for cache locality
         b = min(a + BLOCK, m)
+        k = b - a
         q = q_all[a:b]
-        idx = locate(q)
-        g = scratch[3:11, : b - a]
-        np.take(coef, idx, axis=1, out=g)  # one gather for all coefficients
-        horner(g, q - t_ns[idx], out[:, :, a:b], scratch)
+        d = ds[:k]
+        if runs and k > 1 and bool((q[1:] >= q[:-1]).all()):
+            # sorted queries: each segment's queries are one run; find the runs with one
+            # searchsorted of the knots into the block and repeat each segment's coefficients
+            lo, hi = np.searchsorted(t_ns, (q[0], q[-1]), side="right") - 1
+            lo, hi = min(max(int(lo), 0), n - 2), min(max(int(hi), 0), n - 2)
+            cuts = np.searchsorted(q, t_ns[lo + 1 : hi + 1], side="left")
+            counts = np.diff(cuts, prepend=0, append=k)
+            g = np.repeat(coef[:, lo : hi + 1], counts, axis=1)
+            np.subtract(q, np.repeat(t_ns[lo : hi + 1], counts), out=d)
+        else:
+            idx = locate(q)
+            g = scratch[3:11, :k]
+            np.take(coef, idx, axis=1, out=g, mode="clip")  # one gather for all coefficients (idx in range)
+            np.subtract(q, np.take(t_ns, idx, mode="clip"), out=d)
+        horner(g, d, out[:, :, a:b], scratch)
 
     if not valid.all():
         out[:, :, ~valid] = np.nan
@@ -295,26 +354,25 @@ def horner(g: np.ndarray, ds_ns: np.ndarray, out: np.ndarray, scratch=None) -> N
     np.multiply(ds_ns, 1.0 / _NS_PER_S, out=s)  # small exact int64 diff -> s
     np.multiply(s, 3.0, out=s3)
     np.add(s3, s3, out=s6)
-    for k in range(2):  # x and y components
-        c0, c1, c2, c3 = g[k], g[2 + k], g[4 + k], g[6 + k]
-        acc = out[2, k]
-        np.multiply(c3, s6, out=acc)
-        acc += c2
-        acc += c2
-        vel = out[1, k]
-        np.multiply(c3, s3, out=vel)
-        vel += c2
-        vel += c2
-        vel *= s
-        vel += c1
-        pos = out[0, k]
-        np.multiply(c3, s, out=pos)
-        pos += c2
-        pos *= s
-        pos += c1
-        pos *= s
-        pos += c0
-        np.multiply(c3, 6.0, out=out[3, k])
+    c0, c1, c2, c3 = g[0:2], g[2:4], g[4:6], g[6:8]  # x and y rows together
+    acc = out[2]
+    np.multiply(c3, s6, out=acc)
+    acc += c2
+    acc += c2
+    vel = out[1]
+    np.multiply(c3, s3, out=vel)
+    vel += c2
+    vel += c2
+    vel *= s
+    vel += c1
+    pos = out[0]
+    np.multiply(c3, s, out=pos)
+    pos += c2
+    pos *= s
+    pos += c1
+    pos *= s
+    pos += c0
+    np.multiply(c3, 6.0, out=out[3])
 
 
 def _sample_from(out: np.ndarray, shape: tuple) -> HermiteSample:

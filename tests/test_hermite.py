@@ -110,6 +110,26 @@ def test_segment_index_fast_path_equals_searchsorted():
         np.testing.assert_array_equal(H.segment_index(t, q), ref)
 
 
+
+def test_sorted_run_path_equals_gather_path_bitwise():
+    # sorted blocks take the run path (repeat per segment), shuffled ones the gather path: same bits
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 40):
+        t, pv = trajectory(n, n)
+        t = np.insert(t, n // 2, t[n // 2])  # a repeated knot time (an empty segment)
+        pv = np.insert(pv, n // 2, pv[n // 2], axis=0)
+        q = np.sort(np.concatenate([rng.integers(t[0] - 10**9, t[-1] + 10**9, 3 * H.BLOCK + 17), t, t - 1, t + 1]))
+        perm = rng.permutation(q.size)
+        v1, s1 = H.evaluate(t, pv, q)
+        v2, s2 = H.evaluate(t, pv, q[perm])
+        assert np.array_equal(v1[perm], v2)
+        for a, b in zip(s1, s2):
+            assert np.array_equal(a[perm], b, equal_nan=True)
+        k1, k2 = H.curvature(s1), H.curvature(s2)  # blocked (> BLOCK queries) vs one pass
+        k_small = np.concatenate([H.curvature(H.HermiteSample(*(f[i : i + 1000] for f in s1)))
+                                  for i in range(0, q.size, 1000)])
+        assert np.array_equal(k1[perm], k2, equal_nan=True) and np.array_equal(k1, k_small, equal_nan=True)
+
 knot_sets = st.integers(2, 12).flatmap(
     lambda n: st.tuples(
         st.lists(st.integers(50_000_000, 500_000_000), min_size=n - 1, max_size=n - 1),
