@@ -70,7 +70,7 @@ class ConflictMap:
 
     def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
                  successors: dict[str, list[str]], *, conflict_distance: float = 0.125,
-                 follow_distance: float = 0.35, spacing: float = 0.02):
+                 follow_distance: float = 0.35, spacing: float = 0.02, slack: dict[str, float] | None = None):
         self.lanes = sorted(shapes)
         self.lengths = {l: float(lengths[l]) for l in self.lanes}
         self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
@@ -86,8 +86,14 @@ class ConflictMap:
             lane_idx.append(np.full(n, k))
             pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
         pts, lane_idx, pos = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(pos)
-        pairs = cKDTree(pts).query_pairs(conflict_distance, output_type="ndarray")
+        # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
+        lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
+        point_slack = lane_slack[lane_idx]
+        pairs = cKDTree(pts).query_pairs(conflict_distance + 2 * lane_slack.max(initial=0.0), output_type="ndarray")
         pairs = pairs[lane_idx[pairs[:, 0]] != lane_idx[pairs[:, 1]]]
+        if lane_slack.any():
+            d = np.hypot(*(pts[pairs[:, 0]] - pts[pairs[:, 1]]).T)
+            pairs = pairs[d <= conflict_distance + point_slack[pairs[:, 0]] + point_slack[pairs[:, 1]]]
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
         raw: dict[tuple[str, str], list[tuple[float, float]]] = {}
         for i, j in pairs:
@@ -155,8 +161,13 @@ class IntersectionManager:
 
     def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
                  horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
-                 reroute_after: float | None = 2.0, vehicles=None):
+                 reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None):
         self.conflict_distance, self.follow_distance = conflict_distance, follow_distance
+        #: ``slack``: lane -> how far driven paths may lie off its shape (widens its conflicts).
+        #: ``stop_ok(incoming lane, port)``: may a car stand at the end of this short port when it
+        #: came in on that lane? (``None``: everywhere.) Where not, grants chain on to the next port.
+        self.stop_ok = stop_ok
+        self._stop_ok_cache: dict[tuple[str, str], bool] = {}
         self.margin, self.horizon, self.decel = margin, horizon, decel
         self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
         self.reroute_after = reroute_after
@@ -185,7 +196,7 @@ class IntersectionManager:
             for s in ss:
                 self.pred.setdefault(s, []).append(l)
         self.map = ConflictMap({l: np.array(sumo.lane.getShape(l)) for l in lanes}, self.length, succ,
-                               conflict_distance=conflict_distance, follow_distance=follow_distance)
+                               conflict_distance=conflict_distance, follow_distance=follow_distance, slack=slack)
         self.cars: dict[str, _Car] = {}
         self._types: set[str] = set()
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
@@ -333,7 +344,26 @@ class IntersectionManager:
         j = ridx + k + 1
         if j >= len(route) or route[j - 1] != self.edge_of[last]:
             return None
-        return self.chain.get((last, route[j]))
+        ext = self.chain.get((last, route[j]))
+        # a car must not stand where starting again would curve too tightly: chain on through it
+        while ext is not None and j + 1 < len(route) and not self._may_stop(c, ext):
+            more = self.chain.get((ext[-1], route[j + 1]))
+            if more is None:
+                break
+            ext, j = ext + more, j + 1
+        return ext
+
+    def _may_stop(self, c: _Car, ext: list[str]) -> bool:
+        """May ``c`` stand at the end of ``ext``? Long lanes: anywhere (a queue stops where it ends)."""
+        if self.stop_ok is None or len(ext) < 2:
+            return True
+        if self.length[ext[-1]] >= 2 * (c.length + sumo.vehicle.getMinGap(c.vid)):
+            return True
+        key = (ext[-2], ext[-1])
+        ok = self._stop_ok_cache.get(key)
+        if ok is None:
+            ok = self._stop_ok_cache[key] = bool(self.stop_ok(*key))
+        return ok
 
     def _detour(self, c: _Car) -> bool:
         """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
@@ -373,12 +403,16 @@ class IntersectionManager:
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
+        passed = {l for l in ext[:-1] if l not in self.internal}  # ports a chain drives through
         pending = 0
         for oid in sorted(self.cars):
             if oid == c.vid:
                 continue
             o = self.cars[oid]
-            if o.lanes[o.end_idx] == stop_at:
+            end = o.lanes[o.end_idx]
+            if end in passed:  # someone will stand on a port this car must drive through
+                return False
+            if end == stop_at:
                 if short:  # one car per stop point on a port: the next would have to stop short, inside
                     return False
                 pending += 1

@@ -29,6 +29,7 @@ from scipy.ndimage import gaussian_filter1d
 from .routing import SumoWorld, VehicleArrays
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
+FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ class LaneGeometry:
 
     def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
                  successors: dict[str, list[str]] | None = None, sigma: float = 0.08, context: float = 0.5,
-                 back: float = 0.3, curvature_limit: float = 2.7):
+                 back: float = 0.3, curvature_limit: float = 2.7, max_deviation: float = 0.03):
         self.shapes = {k: np.asarray(v, dtype=float) for k, v in shapes.items() if len(v) >= 2}
         self.lengths = lengths
         self.successors = successors or {}
@@ -93,9 +94,11 @@ class LaneGeometry:
             for n in nxt:
                 self.predecessors.setdefault(n, []).append(lane)
         self.sigma, self.context, self.back, self.curvature_limit = sigma, context, back, curvature_limit
+        self.max_deviation = max_deviation
         self._required: dict[str, float] = {}
+        self._base: dict[str, float] = {}
         self.keys: dict[tuple, int] = {}
-        self._xy, self._heading, self._kappa = [], [], []
+        self._xy, self._heading, self._kappa, self._stretch = [], [], [], []
         self._offsets, self._counts, self._ratio, self._back, self._dev, self._h = [], [], [], [], [], []
         self._size = 0
         self._dirty = True
@@ -119,18 +122,46 @@ class LaneGeometry:
     #: smoothing widths tried, smallest first, until a lane is below ``curvature_limit``
     SIGMA_LADDER = (1.0, 1.5, 2.25, 3.4, 5.0, 7.5)
 
-    def required_sigma(self, lane: str) -> float:
+    def _base_sigma(self, lane: str) -> float:
         """The smallest smoothing (a step of SIGMA_LADDER x sigma) that keeps ``lane`` below
-        ``curvature_limit`` with its straightest context. Imported nets have corners tighter than
-        the cars can drive (netconvert does not round two-edge corners); smoothing more cuts
-        them, which ``deviation`` reports."""
-        got = self._required.get(lane)
+        ``curvature_limit`` with its straightest context and one width throughout."""
+        got = self._base.get(lane)
         if got is None:
             got = self.sigma * self.SIGMA_LADDER[-1]
             for f in self.SIGMA_LADDER:
                 _, _, k, _, h, b, _ = self._build((None, None, lane, None, None), self.sigma * f)
                 if np.abs(k[int(round(b / h)):]).max(initial=0.0) <= self.curvature_limit:
                     got = self.sigma * f
+                    break
+            self._base[lane] = got
+        return got
+
+    def _contexts(self, lane: str) -> list[tuple]:
+        """The keys of ``lane`` with each lane that can be driven just before and just after it."""
+        preds = [p for p in self.predecessors.get(lane, []) if p in self.shapes] or [None]
+        succs = [n for n in self.successors.get(lane, []) if n in self.shapes] or [None]
+        return [(None, p, lane, n, None) for p in sorted(preds, key=str) for n in sorted(succs, key=str)]
+
+    def required_sigma(self, lane: str) -> float:
+        """The smoothing width of ``lane``: at least its :meth:`_base_sigma`, raised a ladder step at a
+        time until every context it can be driven in (each predecessor x each successor, smoothed as a
+        field with the neighbours' base widths) stays below ``curvature_limit``. Both checks matter:
+        on the lab map a 0.1 m port between two tight junction curves is straight in its straightest
+        context (1.4/m) and 3.8/m in the one cars drive. Imported nets have corners tighter than
+        the cars can drive (netconvert does not round two-edge corners); smoothing more cuts
+        them, which ``deviation`` reports."""
+        got = self._required.get(lane)
+        if got is None:
+            base = self._base_sigma(lane)
+            contexts = self._contexts(lane)
+            got = base
+            for s in [self.sigma * f for f in self.SIGMA_LADDER if self.sigma * f >= base - 1e-12]:
+                built = [self._build(ctx, None, {lane: s}) for ctx in contexts]
+                if s > base and max(bl[3] for bl in built) > self.max_deviation:
+                    break  # cutting the corner further would bring the car too close to other lanes
+                got = s
+                if max(float(np.abs(k[int(round(b / h)):]).max(initial=0.0)) for _, _, k, _, h, b, _ in built) \
+                        <= self.curvature_limit:
                     break
             self._required[lane] = got
         return got
@@ -141,11 +172,13 @@ class LaneGeometry:
         if eid is not None:
             return eid
         xy, heading, kappa, dev, h, b, ratio = self._build(key, None)
+        stretch = np.hypot(*np.gradient(xy, h, axis=0).T) if len(xy) >= 2 else np.ones(len(xy))
         eid = len(self._counts)
         self.keys[key] = eid
         self._xy.append(xy)
         self._heading.append(heading)
         self._kappa.append(kappa)
+        self._stretch.append(stretch * ratio)
         self._offsets.append(self._size)
         self._counts.append(len(xy))
         self._ratio.append(ratio)
@@ -156,7 +189,8 @@ class LaneGeometry:
         self._dirty = True
         return eid
 
-    def _build(self, key: tuple, sigma: float | None):
+    def _build(self, key: tuple, sigma: float | None, override: dict[str, float] | None = None,
+               full: bool = False):
         """Smoothed samples of the lane of ``key`` in its context, with ``sigma``.
 
         ``sigma=None``: each lane's own :meth:`required_sigma`, as a field along the
@@ -194,7 +228,7 @@ class LaneGeometry:
         else:
             raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
         if sigma is None and self.sigma > 0:
-            sm = self._variable_smooth(raw, grid, [l for l in before] + [lane] + [l for l in after])
+            sm = self._variable_smooth(raw, grid, [l for l in before] + [lane] + [l for l in after], override)
         elif sigma:
             sm = gaussian_filter1d(raw, sigma / SAMPLE_SPACING, axis=0, mode="nearest")
         else:
@@ -202,6 +236,8 @@ class LaneGeometry:
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
+        if full:  # the whole context: its sample grid, curvature there, where the lane starts
+            return grid, kappa, lb
         # samples h <= 1 cm apart, exactly at the lane's start and end, plus up to `back` before it
         m = max(2, int(np.ceil(ll / SAMPLE_SPACING)) + 1)
         h = ll / (m - 1) if ll > 0 else SAMPLE_SPACING
@@ -216,13 +252,16 @@ class LaneGeometry:
         dev = float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0
         return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
 
-    def _variable_smooth(self, raw: np.ndarray, grid: np.ndarray, lanes: list[str]) -> np.ndarray:
-        """Gaussian smoothing whose width follows the lanes' required widths along the path."""
+    def _variable_smooth(self, raw: np.ndarray, grid: np.ndarray, lanes: list[str],
+                         override: dict[str, float] | None = None) -> np.ndarray:
+        """Gaussian smoothing whose width follows the lanes' required widths along the path
+        (``override``: while a lane's width is being chosen, it and its neighbours' base widths)."""
         ends = np.cumsum([_length(self.shapes[l]) for l in lanes])
         which = np.minimum(np.searchsorted(ends, grid, side="right"), len(lanes) - 1)
-        per_lane = np.array([self.required_sigma(l) for l in lanes])
-        field = gaussian_filter1d(per_lane[which], 0.1 / SAMPLE_SPACING, mode="nearest")
-        levels = np.array(sorted({self.required_sigma(l) for l in lanes}))
+        width = (lambda l: override.get(l) or self._base_sigma(l)) if override is not None else self.required_sigma
+        per_lane = np.array([width(l) for l in lanes])
+        field = gaussian_filter1d(per_lane[which], FIELD_WIDTH / SAMPLE_SPACING, mode="nearest")
+        levels = np.array(sorted(set(per_lane.tolist())))
         if levels.size == 1:
             return gaussian_filter1d(raw, levels[0] / SAMPLE_SPACING, axis=0, mode="nearest")
         smoothed = np.stack([gaussian_filter1d(raw, lv / SAMPLE_SPACING, axis=0, mode="nearest") for lv in levels])
@@ -240,14 +279,16 @@ class LaneGeometry:
             cap = getattr(self, "_cap", 0)
             if self._size > cap:
                 cap = max(self._size, 2 * cap, 4096)
-                xy, heading, kappa = np.zeros((cap, 2)), np.zeros(cap), np.zeros(cap)
+                xy, heading, kappa, stretch = np.zeros((cap, 2)), np.zeros(cap), np.zeros(cap), np.zeros(cap)
                 if done:
                     used = self._offsets[done - 1] + self._counts[done - 1]
                     xy[:used], heading[:used], kappa[:used] = self.xy[:used], self.heading[:used], self.kappa[:used]
-                self.xy, self.heading, self.kappa, self._cap = xy, heading, kappa, cap
+                    stretch[:used] = self.stretch[:used]
+                self.xy, self.heading, self.kappa, self.stretch, self._cap = xy, heading, kappa, stretch, cap
             for e in range(done, len(self._counts)):
                 a, b = self._offsets[e], self._offsets[e] + self._counts[e]
                 self.xy[a:b], self.heading[a:b], self.kappa[a:b] = self._xy[e], self._heading[e], self._kappa[e]
+                self.stretch[a:b] = self._stretch[e]
             self._flushed = len(self._counts)
             self.offsets = np.array(self._offsets)
             self.counts = np.array(self._counts)
@@ -256,23 +297,41 @@ class LaneGeometry:
             self.spacing = np.array(self._h)
             self._dirty = False
 
+    def window_curvature(self, key: tuple, s0: float, s1: float) -> float:
+        """Largest curvature of ``key``'s smoothed line between ``s0`` and ``s1`` m from the start of
+        its lane (negative: on the lanes before it; beyond its length: after it)."""
+        grid, kappa, lb = self._build(key, None, full=True)
+        sel = (grid - lb >= s0) & (grid - lb <= s1)
+        return float(np.abs(kappa[sel]).max(initial=0.0))
+
     def lane_entry(self, lane: str) -> int:
         """The entry of a lane with its straightest context (for lane-wide properties)."""
         return self.entry((None, None, lane, None, None))
 
     def max_curvature(self, lane: str) -> float:
-        eid = self.lane_entry(lane)
-        k = self._kappa[eid][int(round(self._back[eid] / self._h[eid])) :]
-        return float(np.abs(k).max()) if k.size else 0.0
+        """Largest curvature of ``lane`` in any context it can be driven in (for its speed limit)."""
+        out = 0.0
+        for key in self._contexts(lane):
+            eid = self.entry(key)
+            k = self._kappa[eid][int(round(self._back[eid] / self._h[eid])) :]
+            out = max(out, float(np.abs(k).max(initial=0.0)))
+        return out
 
     def deviation(self, eid: int) -> float:
         """Largest distance of an entry's smoothed line from its lane shape, m."""
         return self._dev[eid]
 
-    def locate(self, entries: np.ndarray, lane_pos: np.ndarray, lateral: np.ndarray, behind: float = 0.0):
+    def lane_deviation(self, lane: str) -> float:
+        """Largest distance of ``lane``'s smoothed line from its shape in any context, m."""
+        return max(self._dev[self.entry(key)] for key in self._contexts(lane))
+
+    def locate(self, entries: np.ndarray, lane_pos: np.ndarray, lateral: np.ndarray, behind: float = 0.0,
+               with_rate: bool = False):
         """Points ``behind`` m back from SUMO lane positions (on the entries' lines), with lateral offsets.
 
-        Returns positions (n, 2), unit tangents (n, 2) and unit normals (n, 2).
+        Returns positions (n, 2), unit tangents (n, 2) and unit normals (n, 2); ``with_rate``
+        also the metres of smoothed line per metre of SUMO lane there (below 1 where smoothing
+        cuts a corner: a car's speed along its points is SUMO's speed times this rate).
         """
         self._arrays()
         idx = np.asarray(entries, dtype=np.int64)
@@ -290,6 +349,8 @@ class LaneGeometry:
         normal = np.stack([-tangent[:, 1], tangent[:, 0]], -1)
         xy = xy + normal * np.nan_to_num(lateral)[:, None]
         xy[~ok] = np.nan
+        if with_rate:
+            return xy, tangent, normal, (1 - w) * self.stretch[g0] + w * self.stretch[g1]
         return xy, tangent, normal
 
 
@@ -425,17 +486,17 @@ class Agent:
         entries = np.where(back, self.prev_entries, self.entries)
         at = np.where(back, self.prev_length + pos - self.half_length, pos)
         behind = np.where(back, 0.0, self.half_length)
-        return self.geometry.locate(entries, at, state.lateral, behind)
+        return self.geometry.locate(entries, at, state.lateral, behind, with_rate=True)
 
     def plan(self, state: VehicleArrays) -> np.ndarray:
         """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
-        xy, tangent, normal = self._centre(state)
-        v = tangent * np.nan_to_num(state.speed)[:, None] + normal * np.nan_to_num(state.lateral_speed)[:, None]
+        xy, tangent, normal, rate = self._centre(state)
+        v = tangent * (np.nan_to_num(state.speed) * rate)[:, None] + normal * np.nan_to_num(state.lateral_speed)[:, None]
         return np.concatenate([xy, v], axis=1)
 
     def heading(self, state: VehicleArrays) -> np.ndarray:
         """Heading (rad) of each car's path at its centre."""
-        _, tangent, _ = self._centre(state)
+        _, tangent, _, _ = self._centre(state)
         return np.arctan2(tangent[:, 1], tangent[:, 0])
 
 

@@ -48,6 +48,7 @@ from .vehicle_sim import SimulatedFleet
 log = logging.getLogger(__name__)
 S_NS = 1_000_000_000
 STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
+STOP_CURVATURE = 1.7  #: 1/m; a port is a place to stand only where the path around the car is straighter
 
 
 def _ns(seconds: float) -> int:
@@ -165,9 +166,25 @@ class FleetRunner:
         if use == "auto":
             use = all(libsumo.edge.getLaneNumber(e) == 1 for e in self.world.edges)
         if use:
-            self.intersections = IntersectionManager()
+            geometry = getattr(self.agent, "geometry", None)
+            slack = None if geometry is None else {l: geometry.lane_deviation(l) for l in geometry.lanes}
+            self.intersections = IntersectionManager(stop_ok=self._stop_ok, slack=slack)
             self.intersections.step(self.world)
         self.last_pairs: set = set()
+
+    def _stop_ok(self, incoming: str, port: str) -> bool:
+        """Can a car that stands with its front at the end of ``port`` start again within the
+        curvature limit? A start from rest curves up to ~1.5 x its path (the first segment is a
+        few millimetres long), so the path around the standing car's centre must be straight-ish."""
+        geometry = getattr(self.agent, "geometry", None)
+        if geometry is None:
+            return True
+        length = geometry.lengths.get(port, 0.0)
+        half = self.world.controlled_type.length / 2
+        after = [n for n in geometry.successors.get(port, [])] or [None]
+        k = max(geometry.window_curvature((None, incoming, port, n, None), length - half - 0.03, length - half + 0.2)
+                for n in after)
+        return k < STOP_CURVATURE
 
     def _record_bg(self):
         """Background vehicles' centres (SUMO reports front bumpers) at SUMO's time."""
