@@ -305,11 +305,13 @@ class SumoWorld:
     def add_controlled(self, count: int, routes=None) -> list[str]:
         ids = self.add_vehicles(count, prefix="cpm_", type_id=CONTROLLED_TYPE, routes=routes)
         self.controlled += ids
+        self.refresh()
         return ids
 
     def add_background(self, count: int, routes=None) -> list[str]:
         ids = self.add_vehicles(count, prefix="bg_", type_id=BACKGROUND_TYPE, routes=routes)
         self.background += ids
+        self.refresh()
         return ids
 
     def hold(self, ids, hold: bool = True) -> None:
@@ -351,6 +353,10 @@ class SumoWorld:
     def step(self) -> None:
         """One SUMO step; then the states of controlled and background vehicles as arrays."""
         sumo.simulationStep()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Read the states again without stepping (after vehicles were added)."""
         self.time_s = sumo.simulation.getTime()
         results = sumo.vehicle.getAllSubscriptionResults()
         self.present = set(sumo.vehicle.getIDList())

@@ -76,6 +76,18 @@ def test_every_sent_message_leads_and_is_spaced(tmp_path):
     assert res.ok
 
 
+@pytest.mark.parametrize("period", [0.1, 0.4])
+def test_trajectory_period_sets_the_spacing(tmp_path, period):
+    """The spacing follows the scenario's period at both ends of the lab's range (0.1 s used to
+    crash: SUMO was already on the grid, so the cars' states were never read before planning)."""
+    res = run(scn.Scenario(network="grid:3x3", vehicles=6, duration=6.0, seed=2, trajectory_period=period,
+                           lead=1.0 + 2 * period), tmp_path, progress=False)
+    c = read_csv(tmp_path / "commands.csv")
+    assert set(np.unique(np.diff(np.unique(c["t_ns"])))) == {int(period * 1e9)}
+    assert res.summary["trajectory"]["spacing_min_ms"] == res.summary["trajectory"]["spacing_max_ms"] == period * 1e3
+    assert res.ok
+
+
 def test_explicit_routes_are_driven(tmp_path):
     import sumolib
 
