@@ -2,7 +2,8 @@
 
 Candidate pairs come from a k-d tree (centres closer than the largest box
 diagonal), so cost grows with the number of cars, not its square; the exact
-separating-axis test then runs on all candidates in one numpy pass.
+separating-axis test then runs on all candidates in one numpy pass. For a
+few dozen boxes all pairs are tested for distance instead (cheaper than a tree).
 """
 
 from __future__ import annotations
@@ -41,6 +42,17 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     # Two boxes can only touch when their centres are within the sum of
     # their half diagonals; a tiny slack keeps exact contact a candidate.
     radius = 2.0 * float(np.max(np.hypot(hl, hw))) * (1 + 1e-9) + 1e-12
+    if group is None and n <= _ALL_PAIRS_MAX:
+        # few boxes (a lab fleet): every pair within the radius, without building a tree;
+        # pairs come in (i, j) order
+        i, j = _all_pairs(n)
+        dx, dy = x[j] - x[i], y[j] - y[i]
+        near = np.flatnonzero(dx * dx + dy * dy <= radius * radius)
+        if near.size == 0:
+            return empty, empty.copy()
+        i, j = i[near], j[near]
+        hit = _sat(x, y, yaw, hl, hw, i, j)
+        return i[hit], j[hit]
     if group is None:
         pts = np.column_stack((x, y))
     else:
@@ -59,6 +71,19 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     i, j = i[hit], j[hit]
     order = np.lexsort((j, i))
     return i[order], j[order]
+
+
+#: Up to this many boxes, candidate pairs come from all pairs (cheaper than a k-d tree).
+_ALL_PAIRS_MAX = 64
+_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    p = _PAIRS.get(n)
+    if p is None:
+        i, j = np.triu_indices(n, 1)
+        p = _PAIRS[n] = (i.astype(np.int64), j.astype(np.int64))
+    return p
 
 
 def _sat(x, y, yaw, hl, hw, i, j):

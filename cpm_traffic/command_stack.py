@@ -49,7 +49,7 @@ from .controllers import (
     stop_throttle,
     WHEELBASE,
 )
-from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters
+from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, _clip
 from .hermite import hermite
 from .positioning import wrap
 from .trajectory_checks import check_takeover, max_acceleration, max_curvature, segment_maxima
@@ -70,6 +70,8 @@ class Mode(IntEnum):
 
 
 MODE_NAMES = tuple(mode.name.lower() for mode in Mode)
+# plain ints for array operations (numpy converts an IntEnum operand slowly, ~2 us a call)
+_STOP, _DIRECT, _SPEED_CURVATURE, _PATH_TRACKING, _TRAJECTORY = (int(mode) for mode in Mode)
 
 
 class Deactivation(IntEnum):
@@ -80,6 +82,9 @@ class Deactivation(IntEnum):
     ACCELERATION_LIMIT = 4
     POSITION_STALE = 5
     TRACKING_ERROR = 6
+
+
+_NOT_DEACTIVATED = int(Deactivation.NONE)
 
 
 class CommandRejected(ValueError):
@@ -404,51 +409,53 @@ class CommandStack:
         valid, sample = self.store.segment_at(q)
         traj_ok &= valid[:, 0] & valid[:, 1]
         self._trajectory_faults(t_now_ns, traj_ok & ~direct_ok & ~sc_ok & ~path_ok, x, y, yaw, fix_age_ns, sample)
-        traj_ok &= self.deactivated == Deactivation.NONE
+        traj_ok &= self.deactivated == _NOT_DEACTIVATED
 
-        mode = np.select(
-            [direct_ok, sc_ok, path_ok, traj_ok],
-            [Mode.DIRECT, Mode.SPEED_CURVATURE, Mode.PATH_TRACKING, Mode.TRAJECTORY],
-            Mode.STOP,
-        ).astype(np.int64)
+        # the first usable type in priority order (np.select, without its per-call overhead)
+        mode = np.where(traj_ok, _TRAJECTORY, _STOP)
+        mode[path_ok] = _PATH_TRACKING
+        mode[sc_ok] = _SPEED_CURVATURE
+        mode[direct_ok] = _DIRECT
         changed = mode != self.mode
         self.integral[changed] = 0.0
-        self.engaged = (mode == Mode.TRAJECTORY)
+        self.engaged = (mode == _TRAJECTORY)
         self.mode = mode
 
         throttle = stop_throttle(v)
         servo = np.zeros(n)
 
-        r = np.flatnonzero(mode == Mode.DIRECT)
+        r = np.flatnonzero(mode == _DIRECT)
         if r.size:
             throttle[r], servo[r] = self.direct[r, 0], self.direct[r, 1]
-        r = np.flatnonzero(mode == Mode.SPEED_CURVATURE)
+        r = np.flatnonzero(mode == _SPEED_CURVATURE)
         if r.size:
             throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
             servo[r] = curvature_feedforward(self.sc[r, 1])
-        r = np.flatnonzero(mode == Mode.PATH_TRACKING)
+        r = np.flatnonzero(mode == _PATH_TRACKING)
         if r.size:
             throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
-        r = np.flatnonzero(mode == Mode.TRAJECTORY)
+        r = np.flatnonzero(mode == _TRAJECTORY)
         self.tracking_error[:] = np.nan
         if r.size:
+            if r.size == n:
+                r = slice(None)  # the whole fleet (the common case): views instead of gathers
             ahead = np.where(valid[r, 2, None], sample.position[r, 2], np.nan)
             ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1], ahead)
-            vr = voltage[r] if np.ndim(voltage) else np.full(r.size, float(voltage))
+            vr = voltage[r] if np.ndim(voltage) else np.full(x[r].size, float(voltage))
             throttle[r], servo[r], _ = self.tracker.control(x[r], y[r], yaw[r], v[r], self.outputs[:, r], vr, ref)
             self.tracking_error[r] = np.hypot(x[r] - sample.position[r, 0, 0], y[r] - sample.position[r, 0, 1])
 
-        throttle = np.clip(throttle, -1.0, 1.0)
-        servo = np.clip(servo, -1.0, 1.0)
+        throttle = _clip(throttle, -1.0, 1.0)
+        servo = _clip(servo, -1.0, 1.0)
         if self.outputs.shape[0]:
-            self.outputs = np.roll(self.outputs, -1, axis=0)
+            self.outputs[:-1] = self.outputs[1:]  # shift in place, oldest out
             self.outputs[-1, :, 0], self.outputs[-1, :, 1] = throttle, servo
         return throttle, servo, mode
 
     def _trajectory_faults(self, t_now_ns, candidate, x, y, yaw, fix_age_ns, sample) -> None:
         """Deactivate cars about to run (or running) the trajectory controller on a bad basis."""
         c = self.config
-        rows = np.flatnonzero(candidate & (self.deactivated == Deactivation.NONE))
+        rows = np.flatnonzero(candidate & (self.deactivated == _NOT_DEACTIVATED))
         if not rows.size:
             return
         stale = rows[fix_age_ns[rows] > c.position_timeout_ns]

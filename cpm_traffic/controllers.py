@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import DT, ModelParameters, derivatives
+from .dynamics import DT, ModelParameters, _clip, _derivatives, derivatives  # noqa: F401 (derivatives: re-export)
 from .positioning import wrap
 
 # --- speed controller -------------------------------------------------------------
@@ -137,11 +137,29 @@ class Reference:
 def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_flight, voltage):
     """State after the inputs already commanded (d, n, 2), by the identified model at 20 ms."""
     x, y, yaw, v = (np.array(a, dtype=float) for a in (x, y, yaw, v))
-    for k in range(inputs_in_flight.shape[0]):
-        f, s = inputs_in_flight[k, :, 0], inputs_in_flight[k, :, 1]
-        dx, dy, dyaw, dv = derivatives(params, yaw, v, f, s, voltage)
-        x += dx * DT
-        y += dy * DT
+    p = params
+    gain = p.p6 + p.p7 * voltage
+    d = inputs_in_flight.shape[0]
+    if d == 0:
+        return x, y, wrap(yaw), v
+    # ``derivatives`` step by step, with the parts that depend on the inputs alone computed
+    # for all inputs at once (the same operations on the same numbers, so the same bits)
+    f, s = inputs_in_flight[:, :, 0], inputs_in_flight[:, :, 1]
+    delta = s + p.p9
+    ground_f = 1.0 + p.p2 * delta * delta
+    turn = p.p3 * delta
+    motor = gain * np.sign(f) * np.abs(f) ** p.p8  # dv's input term, unless derating fades f
+    derate = p.derate_width > 0
+    for k in range(d):
+        ground = p.p1 * v * ground_f[k]
+        heading = yaw + turn[k] + p.p10
+        if derate and not (v <= p.derate_speed).all():
+            dv = _derivatives(p, yaw, v, f[k], s[k], gain)[3]
+        else:
+            dv = p.p5 * v + motor[k]
+        dyaw = p.p4 * v * delta[k]
+        x += ground * np.cos(heading) * DT
+        y += ground * np.sin(heading) * DT
         yaw += dyaw * DT
         v += dv * DT
     return x, y, wrap(yaw), v
@@ -170,52 +188,75 @@ class TrajectoryTracker:
         rv = ref.velocity
         v_ref = np.hypot(rv[:, 0], rv[:, 1])
         moving = v_ref > g.min_speed
+        still = ~moving
+        any_still = bool(still.any())
         # Reference frame: its tangent where it moves; where it crawls, the direction it
         # crawls in (towards its later position); where it stands, the car's heading.
-        tx = np.where(moving, rv[:, 0] / np.maximum(v_ref, 1e-9), np.cos(heading))
-        ty = np.where(moving, rv[:, 1] / np.maximum(v_ref, 1e-9), np.sin(heading))
-        crawl = np.zeros_like(moving)
-        if ref.ahead is not None:
-            d = np.nan_to_num(ref.ahead - ref.position)
+        # (Branches no car takes are skipped: np.where would return the other operand.)
+        v_div = np.maximum(v_ref, 1e-9)
+        if any_still:
+            tx = np.where(moving, rv[:, 0] / v_div, np.cos(heading))
+            ty = np.where(moving, rv[:, 1] / v_div, np.sin(heading))
+        else:
+            tx = rv[:, 0] / v_div
+            ty = rv[:, 1] / v_div
+        crawl = None
+        any_crawl = False
+        if ref.ahead is not None and any_still:
+            d = ref.ahead - ref.position
+            if not np.isfinite(d).all():
+                d = np.nan_to_num(d)
             dn = np.hypot(d[:, 0], d[:, 1])
-            crawl = ~moving & (dn > 0.002)
-            tx = np.where(crawl, d[:, 0] / np.maximum(dn, 1e-9), tx)
-            ty = np.where(crawl, d[:, 1] / np.maximum(dn, 1e-9), ty)
+            crawl = still & (dn > 0.002)
+            any_crawl = bool(crawl.any())
+            if any_crawl:
+                dn_div = np.maximum(dn, 1e-9)
+                tx = np.where(crawl, d[:, 0] / dn_div, tx)
+                ty = np.where(crawl, d[:, 1] / dn_div, ty)
         ex, ey = px - ref.position[:, 0], py - ref.position[:, 1]
         e_long = ex * tx + ey * ty
         e_lat = -ex * ty + ey * tx  # positive: car left of the reference
         ra = ref.acceleration
         a_t = ra[:, 0] * tx + ra[:, 1] * ty
         a_n = -ra[:, 0] * ty + ra[:, 1] * tx
-        k_ref = np.where(moving, a_n / np.maximum(v_ref, g.min_speed) ** 2, 0.0)
+        k_ref = a_n / np.maximum(v_ref, g.min_speed) ** 2
+        if any_still:
+            k_ref = np.where(moving, k_ref, 0.0)
         e_head = wrap(heading - np.arctan2(ty, tx))
 
         w, z = g.lateral_omega, g.lateral_zeta
         # steer while the reference or (crawling behind it) the car moves
-        fade = np.clip(np.maximum(v_ref, np.where(crawl, np.abs(pv), 0.0)) / (2 * g.min_speed), 0.0, 1.0)
+        fade = _clip(np.maximum(v_ref, np.where(crawl, np.abs(pv), 0.0) if any_crawl else 0.0) / (2 * g.min_speed),
+                     0.0, 1.0)
         # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
         k_cmd = k_ref - fade * (w * w * e_lat + 2 * z * w * np.sin(e_head)) / np.maximum(np.cos(e_head), 0.3)
-        k_cmd = np.clip(k_cmd, -g.max_curvature_command, g.max_curvature_command)
+        k_cmd = _clip(k_cmd, -g.max_curvature_command, g.max_curvature_command)
 
         ground_speed = pv * ground_factor
         a_cmd = a_t - g.kv_long * (ground_speed - v_ref * np.cos(e_head)) - g.kp_long * e_long
-        a_cmd = np.clip(a_cmd, -g.max_accel_command, g.max_accel_command)
+        a_cmd = _clip(a_cmd, -g.max_accel_command, g.max_accel_command)
         # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
         # most ``creep_speed``; the law above is for a reference that moves.
-        target = ref.position if ref.ahead is None else np.where(np.isnan(ref.ahead), ref.position, ref.ahead)
-        dx, dy = target[:, 0] - px, target[:, 1] - py
-        dist = np.hypot(dx, dy)
-        alpha = wrap(np.arctan2(dy, dx) - heading)
-        slow = ~moving & (dist > 0.01)
-        ahead_ok = np.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
-        k_pp = np.clip(2.0 * np.sin(alpha) / np.maximum(dist, 0.05), -g.max_curvature_command, g.max_curvature_command)
-        v_creep = np.where(ahead_ok, np.minimum(g.creep_speed, 2.0 * dist * np.cos(alpha)), 0.0)
-        a_pp = np.clip(-g.kv_long * (ground_speed - v_creep), -g.max_accel_command, g.max_accel_command)
-        k_cmd = np.where(slow, k_pp, k_cmd)
-        a_cmd = np.where(slow, a_pp, a_cmd)
+        slow = None
+        if any_still:
+            target = ref.position if ref.ahead is None else np.where(np.isnan(ref.ahead), ref.position, ref.ahead)
+            dx, dy = target[:, 0] - px, target[:, 1] - py
+            dist = np.hypot(dx, dy)
+            slow = still & (dist > 0.01)
+            if slow.any():
+                alpha = wrap(np.arctan2(dy, dx) - heading)
+                ahead_ok = np.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
+                k_pp = _clip(2.0 * np.sin(alpha) / np.maximum(dist, 0.05), -g.max_curvature_command,
+                             g.max_curvature_command)
+                v_creep = np.where(ahead_ok, np.minimum(g.creep_speed, 2.0 * dist * np.cos(alpha)), 0.0)
+                a_pp = _clip(-g.kv_long * (ground_speed - v_creep), -g.max_accel_command, g.max_accel_command)
+                k_cmd = np.where(slow, k_pp, k_cmd)
+                a_cmd = np.where(slow, a_pp, a_cmd)
         throttle = p.throttle_for_acceleration(a_cmd / ground_factor, pv)
         servo = p.servo_for_curvature(k_cmd)
         # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
-        hold = ~moving & (np.abs(pv) < 0.02) & ~slow
-        throttle = np.where(hold, stop_throttle(pv), throttle)
-        return np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0), np.hypot(ex, ey)
+        if any_still:
+            hold = still & (np.abs(pv) < 0.02) & ~slow
+            if hold.any():
+                throttle = np.where(hold, _clip(-0.5 * pv, -1.0, 1.0), throttle)  # stop_throttle
+        return _clip(throttle, -1.0, 1.0), _clip(servo, -1.0, 1.0), np.hypot(ex, ey)

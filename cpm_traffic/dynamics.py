@@ -12,6 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+try:  # the clip ufunc itself: np.clip's Python wrapper costs more than the clipping of a fleet's row
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy < 2
+    from numpy.core.umath import clip as _clip
+
 DT_NS = 20_000_000  #: the on-car control period, 20 ms
 DT = DT_NS * 1e-9
 
@@ -72,15 +77,22 @@ DEFAULT_PARAMETERS = ModelParameters()
 
 def derivatives(params: ModelParameters, yaw, v, throttle, servo, voltage):
     """dx/dt, dy/dt, dyaw/dt, dv/dt of the model for arrays of cars."""
-    p = params
+    return _derivatives(params, yaw, v, throttle, servo, params.p6 + params.p7 * voltage)
+
+
+def _derivatives(p: ModelParameters, yaw, v, throttle, servo, motor_gain):
+    """``derivatives`` with ``motor_gain`` = p6 + p7 voltage given (callers that step repeatedly compute it once)."""
     delta = servo + p.p9
     ground = p.p1 * v * (1.0 + p.p2 * delta * delta)
     heading = yaw + p.p3 * delta + p.p10
     f = throttle
     if p.derate_width > 0:
-        fade = np.clip(1.0 - (v - p.derate_speed) / p.derate_width, 0.0, 1.0)
-        f = np.where(f > 0, f * fade, f)
-    dv = p.p5 * v + (p.p6 + p.p7 * voltage) * np.sign(f) * np.abs(f) ** p.p8
+        below = v <= p.derate_speed
+        # below the derating speed the fade is exactly 1 (and f * 1.0 == f): skip it then
+        if not (below.all() if isinstance(below, np.ndarray) else below):
+            fade = _clip(1.0 - (v - p.derate_speed) / p.derate_width, 0.0, 1.0)
+            f = np.where(f > 0, f * fade, f)
+    dv = p.p5 * v + motor_gain * np.sign(f) * np.abs(f) ** p.p8
     return ground * np.cos(heading), ground * np.sin(heading), p.p4 * v * delta, dv
 
 
@@ -111,13 +123,15 @@ class FleetDynamics:
 
     def step(self, throttle: np.ndarray, servo: np.ndarray) -> None:
         """Command inputs now (they act after the delay) and advance one Euler step."""
-        cmd = np.stack([np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0)], axis=-1)
         if self.params.delay_steps > 0:
-            self.applied = self.pending[0]
-            self.pending = np.roll(self.pending, -1, axis=0)
-            self.pending[-1] = cmd
+            # shift the delay line in place (oldest out, the new command in at the end)
+            self.applied = self.pending[0].copy()
+            self.pending[:-1] = self.pending[1:]
+            cmd = self.pending[-1]
         else:
-            self.applied = cmd
+            cmd = self.applied = np.empty((self.n, 2))
+        _clip(throttle, -1.0, 1.0, out=cmd[:, 0])
+        _clip(servo, -1.0, 1.0, out=cmd[:, 1])
         f, s = self.applied[:, 0], self.applied[:, 1]
         dx, dy, dyaw, dv = derivatives(self.params, self.yaw, self.v, f, s, self.voltage)
         self.x += dx * DT

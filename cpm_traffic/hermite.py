@@ -377,5 +377,6 @@ def horner(g: np.ndarray, ds_ns: np.ndarray, out: np.ndarray, scratch=None) -> N
 
 def _sample_from(out: np.ndarray, shape: tuple) -> HermiteSample:
     """(4, 2, m) component-major buffer -> HermiteSample of (*shape, 2) views."""
-    fields = [np.moveaxis(f.reshape((2,) + shape), 0, -1) for f in out]
+    axes = (*range(1, len(shape) + 1), 0)  # component axis last (np.moveaxis, without its overhead)
+    fields = [f.reshape((2,) + shape).transpose(axes) for f in out]
     return HermiteSample(*fields)

@@ -47,16 +47,38 @@ def wrap(angle):
 class Positioning:
     """The positioning system: a delay line of noisy, sometimes dropped fixes."""
 
+    #: Ticks of random numbers taken from the generator in one call. Each tick uses 3 n
+    #: uniform noise values, then n drop draws: the same numbers in the same order as one
+    #: ``uniform((n, 3))`` and one ``random(n)`` call per tick (``uniform(-1, 1)`` is
+    #: ``-1 + 2 u`` of the same doubles ``u``), so runs repeat exactly as before.
+    DRAW_TICKS = 50
+
     def __init__(self, n: int, config: PositioningConfig, rng: np.random.Generator):
         self.config = config
         self.n = n
         self.rng = rng
         d = config.delay_steps
+        # ring buffers of the last d + 1 pictures; slot _head is the newest
         self._line = np.zeros((d + 1, n, 3))
         self._valid = np.zeros((d + 1, n), dtype=bool)
         self._stamp = np.zeros(d + 1, dtype=np.int64)
+        self._head = d
+        self._scale = np.array([config.noise_xy, config.noise_xy, config.noise_yaw])
+        self._noise = self._kept = None
+        self._drawn = 0  # ticks left in _noise / _kept
         #: Cars the positioning system cannot see (a covered marker, a test of the 3 s rule).
         self.blind = np.zeros(n, dtype=bool)
+
+    def _draw(self) -> None:
+        k, n = self.DRAW_TICKS, self.n
+        u = self.rng.random((k, 4 * n))
+        noise = u[:, : 3 * n] * 2.0
+        noise -= 1.0
+        noise = noise.reshape(k, n, 3)
+        noise *= self._scale
+        self._noise = noise
+        self._kept = u[:, 3 * n :] >= self.config.drop_rate
+        self._drawn = k
 
     def observe(self, t_ns: int, x, y, yaw) -> tuple[np.ndarray, np.ndarray, int]:
         """Take this tick's picture of the true poses; return the fixes arriving now.
@@ -64,20 +86,24 @@ class Positioning:
         Returns (valid mask, poses (n, 3), stamp_ns of the picture they come from).
         """
         c = self.config
-        noise = self.rng.uniform(-1.0, 1.0, size=(self.n, 3)) * np.array([c.noise_xy, c.noise_xy, c.noise_yaw])
-        kept = self.rng.random(self.n) >= c.drop_rate
-        self._line = np.roll(self._line, -1, axis=0)
-        self._valid = np.roll(self._valid, -1, axis=0)
-        self._stamp = np.roll(self._stamp, -1)
-        self._line[-1, :, 0] = x + noise[:, 0]
-        self._line[-1, :, 1] = y + noise[:, 1]
-        self._line[-1, :, 2] = wrap(yaw + noise[:, 2])
-        self._valid[-1] = kept & ~self.blind
-        self._stamp[-1] = t_ns
-        if t_ns - self._stamp[0] != c.delay_steps * DT_NS:
+        if not self._drawn:
+            self._draw()
+        k = self.DRAW_TICKS - self._drawn
+        self._drawn -= 1
+        noise, kept = self._noise[k], self._kept[k]
+        slots = self._stamp.size
+        h = self._head = (self._head + 1) % slots
+        line = self._line[h]
+        np.add(x, noise[:, 0], out=line[:, 0])
+        np.add(y, noise[:, 1], out=line[:, 1])
+        line[:, 2] = wrap(yaw + noise[:, 2])
+        np.logical_and(kept, ~self.blind, out=self._valid[h])
+        self._stamp[h] = t_ns
+        o = (h + 1) % slots  # the oldest picture: taken delay_steps ticks ago
+        if t_ns - self._stamp[o] != c.delay_steps * DT_NS:
             # The delay line is not yet full at the start of a run.
-            return np.zeros(self.n, dtype=bool), self._line[0], int(self._stamp[0])
-        return self._valid[0].copy(), self._line[0], int(self._stamp[0])
+            return np.zeros(self.n, dtype=bool), self._line[o].copy(), int(self._stamp[o])
+        return self._valid[o].copy(), self._line[o].copy(), int(self._stamp[o])
 
 
 class StateEstimator:
@@ -93,7 +119,8 @@ class StateEstimator:
         self.last_fix_ns = np.full(n, -1, dtype=np.int64)
         self.initialised = np.zeros(n, dtype=bool)
         d = config.delay_steps
-        self._hist = np.zeros((d + 1, n, 3))  # estimates of this and the last d ticks, oldest first
+        self._hist = np.zeros((d + 1, n, 3))  # ring of the estimates of this and the last d ticks
+        self._head = d  # slot of this tick's estimate; the next slot holds the oldest
 
     def reset(self, rows, x, y, yaw) -> None:
         """Start the estimate at a known pose (the car was placed there)."""
@@ -108,11 +135,12 @@ class StateEstimator:
         self.x += self.v * np.cos(self.yaw) * DT
         self.y += self.v * np.sin(self.yaw) * DT
         self.yaw = wrap(self.yaw + yaw_rate * DT)
-        self._hist = np.roll(self._hist, -1, axis=0)
+        self._head = (self._head + 1) % self._hist.shape[0]
         self._push()
 
     def _push(self) -> None:
-        self._hist[-1, :, 0], self._hist[-1, :, 1], self._hist[-1, :, 2] = self.x, self.y, self.yaw
+        h = self._hist[self._head]
+        h[:, 0], h[:, 1], h[:, 2] = self.x, self.y, self.yaw
 
     def correct(self, valid, fixes, stamp_ns: int) -> None:
         """Pull the estimate towards the fixes, each compared with the estimate of its time.
@@ -129,7 +157,7 @@ class StateEstimator:
             self.initialised |= new
         upd = valid & ~new
         if upd.any():
-            past = self._hist[0, upd]
+            past = self._hist[(self._head + 1) % self._hist.shape[0], upd]  # the estimate of the fix's time
             d = np.stack([fixes[upd, 0] - past[:, 0], fixes[upd, 1] - past[:, 1], wrap(fixes[upd, 2] - past[:, 2])], -1) * g
             self.x[upd] += d[:, 0]
             self.y[upd] += d[:, 1]

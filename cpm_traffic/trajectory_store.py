@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .dynamics import _clip
 from .hermite import HermiteSample, _sample_from, horner, segment_coefficients
 
 __all__ = ["TrajectoryError", "ReceiveResult", "TrajectoryStore", "validate_points", "PAD_NS"]
@@ -109,6 +110,7 @@ class TrajectoryStore:
             step //= 2
         # only when K - 1 is not 2^j - 1 can a step overshoot the row
         self._needs_clip = sum(self._steps) > capacity - 1
+        self._hint = None  # locate's last answer (checked before it is used again)
 
     def _row(self, row) -> int:
         r = int(row)
@@ -271,11 +273,20 @@ class TrajectoryStore:
         base = self._row_base if q.ndim == 1 else self._row_base[:, None]
         flat = self.t_ns.reshape(-1)
         k = self.capacity
+        count = self.count if q.ndim == 1 else self.count[:, None]
+        # The control step asks for nearly the same times every tick: first try the answer of
+        # the last call. It is right iff t[i] <= q < t[i+1] in the current (sorted) row.
+        hint = self._hint
+        if hint is not None and hint.shape == q.shape:
+            f = base + hint
+            if ((flat[f] <= q) & (q < flat[f + 1])).all():
+                return hint < count - 1, hint.copy()  # n_le = hint + 1 >= 1
         # f = flat index of the newest point with t <= q (base - 1 if none).
         # Bisection over the first K - 1 points (candidates clamped to point
         # K - 2, needed only if K - 1 != 2^j - 1), then one comparison adds
         # point K - 1. Indices never leave the row.
-        f = np.broadcast_to(base - 1, q.shape).copy()
+        f = np.empty(q.shape, dtype=np.int64)
+        f[...] = base - 1
         cand = np.empty_like(f)
         hit = np.empty(q.shape, dtype=bool)
         last = base + (k - 2)
@@ -289,10 +300,10 @@ class TrajectoryStore:
         np.less_equal(flat[cand], q, out=hit)
         f += hit
         n_le = f - base + 1  # number of points with t <= q
-        count = self.count if q.ndim == 1 else self.count[:, None]
         valid = (n_le >= 1) & (n_le < count)
         start = n_le - 1
-        np.clip(start, 0, k - 2, out=start)
+        _clip(start, 0, k - 2, out=start)
+        self._hint = start.copy()
         return valid, start
 
     def segment_at(self, query_ns, return_index: bool = False):

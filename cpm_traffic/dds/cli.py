@@ -18,7 +18,8 @@ def add_vehicle_parser(subparsers) -> argparse.ArgumentParser:
     v.add_argument("--y", type=float, default=2.0, help="start pose y (m)")
     v.add_argument("--yaw", type=float, default=0.0, help="start heading (rad)")
     v.add_argument("--simulated-time", action="store_true",
-                   help="step on SystemTrigger (ReadyStatus/SystemTrigger protocol) instead of the wall clock")
+                   help="step on SystemTrigger (simulated time) instead of the wall clock (real time: announce "
+                        "with ReadyStatus, start on the start trigger, brake and end on the stop trigger)")
     net = v.add_mutually_exclusive_group()
     net.add_argument("--peers", nargs="+", metavar="ADDR", help="the lab's setting: multicast off, these discovery peers")
     net.add_argument("--loopback", action="store_true", help="127.0.0.1 only, no multicast (tests, one machine)")

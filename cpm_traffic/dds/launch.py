@@ -6,12 +6,13 @@ Each car gets its start pose (``repr`` of the floats, so it stands exactly
 where the in-process fleet would place it), the DDS configuration the link
 uses, and writes its log to a file (a pipe nobody drains would block it).
 
-Stopping: the link's coordinator sends the stop trigger (uint64 max) and the
-cars leave on their own (real-time cars do not take the trigger: they get
-SIGINT); :meth:`VehicleProcesses.stop` waits for that, then terminates, then
-kills. Children still running when this process exits are
-killed (``atexit``); on their own, cars in simulated time give up 30 s after
-the last trigger.
+Stopping: the link sends the stop trigger (uint64 max) and the cars leave on
+their own (in real time after braking to a stop, at most 2 s);
+:meth:`VehicleProcesses.stop` waits for that, then sends SIGINT (a clean
+exit too, for a car the trigger did not reach), then terminates, then kills.
+Children still running when this process exits are killed (``atexit``); on
+their own, cars in simulated time give up 30 s after the last trigger, cars
+in real time wait for their start trigger for ever (as the lab's do).
 """
 
 from __future__ import annotations
@@ -93,25 +94,23 @@ class VehicleProcesses:
         return [vid for vid, p in zip(self.vehicle_ids, self.procs) if p.poll() is not None]
 
     def stop(self, timeout_s: float = 10.0) -> list[int | None]:
-        """Wait for the cars to leave (after the stop trigger), then terminate, then kill; returns exit codes."""
+        """Wait for the cars to leave (after the stop trigger), then SIGINT, terminate, kill; returns exit codes."""
         import time
 
         end = time.monotonic() + timeout_s
-        if not self.simulated_time:  # real-time cars do not take the stop trigger; SIGINT ends them cleanly
-            for p in self.procs:
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
         for p in self.procs:
             try:
                 p.wait(max(0.0, end - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.terminate()
+                p.send_signal(signal.SIGINT)  # the stop trigger did not reach it: SIGINT ends it cleanly
+        for step in (lambda p: p.terminate(), lambda p: p.kill()):
+            for p in self.procs:
+                try:
+                    p.wait(2.0)
+                except subprocess.TimeoutExpired:
+                    step(p)
         for p in self.procs:
-            try:
-                p.wait(2.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            p.wait()
         self.returncodes = [p.returncode for p in self.procs]
         bad = {v: rc for v, rc in zip(self.vehicle_ids, self.returncodes) if rc}
         if bad:

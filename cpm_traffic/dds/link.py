@@ -10,6 +10,19 @@ coordinator (``tick`` triggers the cars' step and waits for their answers);
 in real time ``tick`` sleeps to the next ``k * 20 ms + offset`` of the Unix
 clock.
 
+Start and stop (reference section 8, the lab's control center): in real time
+:meth:`DdsFleetLink.wait_for_vehicles` waits until every car is ready, i.e.
+has announced itself with ``ReadyStatus`` (source id ``vehicle_<id>``; the
+DDS simulated cars do, and publish nothing before the start) or already
+publishes ``vehicleState`` (the lab's vehicle firmware runs without waiting
+for a start), then sends ``SystemTrigger(next_start = now + 1 s)``, repeated
+until every car has sent a state stamped at or after it (a trigger written
+before the link's writer matched a car's reader would be lost otherwise).
+:meth:`DdsFleetLink.close` sends uint64 max in both time modes (also when
+the link closes early, e.g. on SIGINT, and at interpreter exit for a link
+never closed): the DDS simulated cars brake to a stop and end, the lab's
+firmware brakes and drops its commands.
+
 Time: ``t_ns`` is the runner's clock. In simulated time that is the cars'
 clock too; in real time the cars stamp Unix time and ``time_base_ns`` (see
 :meth:`DdsFleetLink.start_at`) is added to everything sent and subtracted
@@ -36,6 +49,7 @@ What the runner reads, and what it means over DDS:
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import time
@@ -54,7 +68,7 @@ from ..command_stack import CommandRejected, Mode, StackEvent
 from ..dynamics import DT_NS
 from . import fastcdr, topics
 from .fastcdr import decode_states
-from .timing import ANY, Coordinator, PeriodicTimer
+from .timing import ANY, START_LEAD_NS, Coordinator, PeriodicTimer
 from .vehicle import source_id
 
 log = logging.getLogger(__name__)
@@ -67,6 +81,8 @@ REALTIME_LAG_NS = 100_000_000
 MAX_PREDICT_NS = 100_000_000
 #: Two publishers of one id within this window are reported (a car started twice, or two labs on a domain).
 DUPLICATE_WINDOW_NS = 1_000_000_000
+#: Real time: the start trigger is repeated this often until every car has started.
+START_REPEAT_S = 0.5
 _MODE_OF = {
     m.VehicleCommandDirect: Mode.DIRECT,
     m.VehicleCommandSpeedCurvature: Mode.SPEED_CURVATURE,
@@ -89,6 +105,7 @@ class DdsFleetLink:
         offset_ns: int = 5_000_000,
         name: str = "cpm_traffic",
         wait_s: float | None = 30.0,
+        start_lead_ns: int = START_LEAD_NS,
     ):
         ids = [int(v) for v in vehicle_ids]
         if len(set(ids)) != len(ids) or not all(0 <= v <= 255 for v in ids):
@@ -133,7 +150,13 @@ class DdsFleetLink:
                                   qos=topics.qos("vehicleState"))
         self._obs = DataReader(dp, Topic(dp, "vehicleObservation", m.VehicleObservation,
                                          qos=topics.qos("vehicleObservation")), qos=topics.qos("vehicleObservation"))
-        self.coordinator = Coordinator(dp, name) if simulated_time else None
+        # Simulated time: the clock. Real time: the start/stop protocol (the lab's control center's part).
+        self.coordinator = Coordinator(dp, name)
+        self.start_lead_ns = int(start_lead_ns)
+        self.start_ns: int | None = None  #: real time: the start trigger's time (Unix ns), once sent
+        self.ready_s: float | None = None  #: real time: monotonic time when every car was ready
+        self._start_sent_s = 0.0
+        atexit.register(self.close)  # a link never closed still stops the cars
         if wait_s:
             self.wait_for_vehicles(wait_s)
 
@@ -146,18 +169,51 @@ class DdsFleetLink:
         return np.where(self.state_t_ns < 0, np.iinfo(np.int64).max, age)
 
     def wait_for_vehicles(self, timeout_s: float = 30.0) -> None:
-        """Block until every car has announced itself (simulated time) and sent a state."""
+        """Block until every car is there: announced (simulated time) or started (real time), and sent a state.
+
+        Real time, the start protocol: wait until every car is ready (its
+        ``ReadyStatus``, or a ``vehicleState`` from a car that does not wait for
+        a start), trigger the start at now + ``start_lead_ns``, and wait for a
+        state at or after it from every car, repeating the trigger every
+        :data:`START_REPEAT_S`. Raises ``TimeoutError`` after ``timeout_s``;
+        calling it again goes on where it stopped (the trigger is sent once).
+        """
         end = time.monotonic() + timeout_s
-        if self.coordinator is not None:
+        if self.simulated_time:
             self.coordinator.wait_for([source_id(v) for v in self.vehicle_ids], timeout_s)
+        elif self.start_ns is None:
+            while True:
+                self.coordinator.poll()
+                self._read_states()
+                announced = np.array([source_id(v) in self.coordinator.next_of for v in self.vehicle_ids.tolist()])
+                waiting = self.vehicle_ids[~announced & (self.state_t_ns < 0)]
+                if not waiting.size:
+                    break
+                if time.monotonic() > end:
+                    raise TimeoutError(f"vehicle(s) {waiting.tolist()} neither announced themselves (ReadyStatus) "
+                                       f"nor sent a vehicleState within {timeout_s} s")
+                time.sleep(0.01)
+            self.ready_s = time.monotonic()
+            self.start_ns = self.coordinator.start(self.start_lead_ns)
+            self._start_sent_s = time.monotonic()
+            log.info("all %d cars ready (%d announced); start trigger for t=%d (in %.0f ms)", self.n,
+                     int(announced.sum()), self.start_ns, self.start_lead_ns / 1e6)
+        since = 0 if self.simulated_time else self.start_ns - self.time_base_ns
         while True:
             self._read_states()
-            missing = self.vehicle_ids[self.state_t_ns < 0]
+            missing = self.vehicle_ids[self.state_t_ns < since]
             if not missing.size:
-                return
-            if time.monotonic() > end:
-                raise TimeoutError(f"no vehicleState from vehicle(s) {missing.tolist()} within {timeout_s} s")
+                break
+            now = time.monotonic()
+            if now > end:
+                raise TimeoutError(f"no vehicleState from vehicle(s) {missing.tolist()} within {timeout_s} s"
+                                   + ("" if self.simulated_time else " after the start trigger"))
+            if not self.simulated_time and now - self._start_sent_s >= START_REPEAT_S:
+                self.coordinator.trigger(self.start_ns)  # the same start; running cars ignore it
+                self._start_sent_s = now
             time.sleep(0.01)
+        if not self.simulated_time and not self.time_base_ns:
+            self.t_ns = self.timer.next_deadline() - self.period_ns  # the clock ran on while we waited
 
     def start_at(self, t0_ns: int) -> None:
         """Real time: make ``t_ns`` = ``t0_ns`` now (the runner's clock starts at SUMO's time, not Unix time)."""
@@ -256,7 +312,7 @@ class DdsFleetLink:
 
     def tick(self) -> None:
         """Advance one 20 ms period and take the cars' newest states."""
-        if self.coordinator is not None:
+        if self.simulated_time:
             t = self.t_ns
             self.coordinator.advance(t)
             self.t_ns = t + self.period_ns
@@ -411,10 +467,12 @@ class DdsFleetLink:
         return ev
 
     def close(self) -> None:
-        """Stop the cars' simulated time (uint64 max), leave the domain, stop the cars this link started."""
-        if self.coordinator is not None and self.dp is not None:
-            self.coordinator.stop()
-            time.sleep(0.05)  # let the reliable stop trigger go out before the participant goes
+        """Send the stop trigger (uint64 max), leave the domain, stop the cars this link started."""
+        atexit.unregister(self.close)
+        if self.dp is not None:
+            # Let the reliable stop trigger reach every car before the participant goes.
+            self.coordinator.stop(wait_s=1.0)
+            log.info("stop trigger sent")
         self.dp = None
         if self.launcher is not None:
             self.launcher.stop()
@@ -434,10 +492,12 @@ def make_fleet_link(scenario, vehicle_ids, poses, t0_ns: int, *, simulated_time:
     (:mod:`.launch`), on loopback, in simulated time (``t0_ns`` is the first
     trigger), with the scenario's positioning noise; the link stops them on
     ``close()``. ``dds_spawn = false`` (real cars): print the start poses the
-    cars must be placed at and wait (``wait_s``, default 600 s) for every car's
-    state; real time; discovery through ``dds_peers`` with multicast off (the
-    lab's setting), or ``CYCLONEDDS_URI`` / Cyclone's defaults without peers.
-    ``simulated_time`` overrides the time mode (tests).
+    cars must be placed at and wait (``wait_s``, default 600 s) until every car
+    is ready, then start them (the start protocol, see
+    :meth:`DdsFleetLink.wait_for_vehicles`) and wait for their states; real
+    time; discovery through ``dds_peers`` with multicast off (the lab's
+    setting), or ``CYCLONEDDS_URI`` / Cyclone's defaults without peers.
+    ``simulated_time`` overrides the time mode (tests: spawned cars in real time).
     """
     import sys
 
@@ -462,8 +522,8 @@ def make_fleet_link(scenario, vehicle_ids, poses, t0_ns: int, *, simulated_time:
                                     positioning_noise=sc.positioning_noise, seed=sc.seed, log_dir=log_dir).start()
         wait = 60.0 + 0.5 * len(ids) if wait_s is None else wait_s
     else:
-        print(f"cpm-traffic: place the cars at their start poses (domain {domain}); waiting for their vehicleState",
-              file=sys.stderr)
+        print(f"cpm-traffic: place the cars at their start poses (domain {domain}); waiting for every car to be "
+              "ready (ReadyStatus or vehicleState), then the start trigger", file=sys.stderr)
         for vid, (x, y, yaw) in zip(ids, pose_list):
             print(f"  vehicle {vid}: x={x:.3f} m  y={y:.3f} m  yaw={yaw:.3f} rad ({math.degrees(yaw):.1f} deg)",
                   file=sys.stderr)

@@ -8,8 +8,14 @@ type, so the car falls back to braking), and publishes ``vehicleState`` every
 20 ms and ``vehicleObservation`` for every simulated positioning fix, with
 ``is_real = false``, like the lab's own simulated vehicles.
 
-Time is either real (a timer at ``k * 20 ms + offset`` of the Unix clock) or
-simulated (ReadyStatus / SystemTrigger, see :mod:`.timing`).
+Time is either real or simulated (see :mod:`.timing`). Real time: the car
+announces itself (``ReadyStatus``, source id ``vehicle_<id>``), publishes and
+drives nothing until a ``SystemTrigger`` gives the start time, then ticks at
+``k * 20 ms + offset`` of the Unix clock from the first such instant at or
+after it. On a stop trigger (uint64 max) it drops every command, brakes to a
+stop (still publishing its state, commands received meanwhile are ignored)
+and ends; a stop before the start ends it at once. Simulated time: it steps
+on the coordinator's triggers and ends on uint64 max.
 """
 
 from __future__ import annotations
@@ -24,12 +30,12 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic, _filter_fn
 
 from .. import messages as m
-from ..command_stack import CommandRejected
+from ..command_stack import NONE_NS, CommandRejected
 from ..dynamics import DT_NS
 from ..positioning import NOISELESS, PositioningConfig
 from ..vehicle_sim import STATE_VALID_AFTER_NS, SimulatedFleet
 from . import topics
-from .timing import ANY, PeriodicTimer, SimulatedClock, Stopped
+from .timing import ANY, PeriodicTimer, RealTimeStart, SimulatedClock, Stopped
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +48,12 @@ COMMANDS = {
 }
 #: XCDR1 encapsulation header is 4 bytes; every command type starts with its uint8 vehicle_id.
 ID_OFFSET = 4
+#: After a stop trigger: brake at least this many ticks (the 80 ms input delay, then one braking tick) ...
+STOP_MIN_TICKS = 5
+#: ... until the car is slower than this (m/s) ...
+STOPPED_SPEED = 0.01
+#: ... or for at most this many ticks (2 s); then the car process ends.
+STOP_MAX_TICKS = 100
 
 
 def source_id(vehicle_id: int) -> str:
@@ -59,6 +71,14 @@ def _id_filter(vehicle_id: int):
         return ct.cast(s.usample, ct.POINTER(ct.c_uint8))[ID_OFFSET] == vehicle_id
 
     return _filter_fn(keep)
+
+
+def _drop_commands(stack) -> None:
+    """Forget every command the stack holds (all four types, and those not yet valid): it brakes (STOP mode)."""
+    for name in ("direct_va", "sc_va", "path_va", "traj_va"):
+        getattr(stack, name)[:] = NONE_NS
+    stack.store.clear_all()
+    stack._pending.clear()
 
 
 class DdsVehicle:
@@ -113,6 +133,8 @@ class DdsVehicle:
         self._obs = DataWriter(dp, Topic(dp, "vehicleObservation", m.VehicleObservation,
                                          qos=topics.qos("vehicleObservation")), qos=topics.qos("vehicleObservation"))
         self.clock = SimulatedClock(dp, source_id(vid)) if simulated_time else None
+        self.start = None if simulated_time else RealTimeStart(dp, source_id(vid))
+        self.braking_ticks = 0  #: real time: ticks braked after the stop trigger
 
     @property
     def t_ns(self) -> int:
@@ -168,21 +190,38 @@ class DdsVehicle:
 
     # --- the loop --------------------------------------------------------------------
 
-    def step(self) -> None:
+    def step(self, commands: bool = True) -> None:
         """One period at ``t_ns``: commands, estimate + control + dynamics, then the state (stamped ``t_ns``)."""
-        self.poll_commands()
+        if commands:
+            self.poll_commands()
         self._estimate_ns = self.fleet.t_ns
         self.fleet.tick()
         self.publish()  # in simulated time before we answer the coordinator, so it has the state
 
-    def run(self, duration_s: float | None = None, max_ticks: int | None = None, start_timeout_s: float = 60.0) -> int:
-        """Loop until stopped (trigger uint64 max), ``duration_s`` or ``max_ticks``; returns ticks run."""
+    def brake_to_stop(self) -> int:
+        """Real time, after the stop trigger: drop all commands, brake on the timer until standing; returns ticks."""
+        _drop_commands(self.fleet.stack)
+        n = 0
+        while n < STOP_MAX_TICKS and (n < STOP_MIN_TICKS or abs(float(self.fleet.dynamics.v[0])) >= STOPPED_SPEED):
+            self.fleet.t_ns = self.timer.wait()
+            self.step(commands=False)  # commands arriving now are not taken
+            n += 1
+        self.braking_ticks = n
+        return n
+
+    def run(self, duration_s: float | None = None, max_ticks: int | None = None,
+            start_timeout_s: float | None = None) -> int:
+        """Loop until stopped (trigger uint64 max), ``duration_s`` or ``max_ticks``; returns ticks run.
+
+        ``start_timeout_s``: how long to wait for the first trigger (default:
+        60 s in simulated time; in real time for ever, as the lab's timer).
+        """
         ticks = 0
         t_end = None if duration_s is None else self.fleet.t_ns + int(duration_s * 1e9)
         try:
             if self.simulated_time:
                 self.clock.announce(self.fleet.t_ns)
-                timeout = start_timeout_s
+                timeout = 60.0 if start_timeout_s is None else start_timeout_s
                 while (max_ticks is None or ticks < max_ticks) and (t_end is None or self.fleet.t_ns < t_end):
                     t = self.clock.wait(timeout, idle=self.publish)
                     timeout = 30.0
@@ -194,15 +233,31 @@ class DdsVehicle:
                     ticks += 1
                     self.clock.announce(self.fleet.t_ns)
             else:
+                start = self.start.wait_for_start(start_timeout_s)
+                self.timer.start_ns = start
+                first = self.timer.next_deadline()
+                log.info("vehicle %d: start trigger for t=%d; first tick at %d (%+.0f ms from now)", self.vehicle_id,
+                         start, first, (first - self.timer.clock()) / 1e6)
+                t_end = None if duration_s is None else first + int(duration_s * 1e9)
                 while (max_ticks is None or ticks < max_ticks) and (t_end is None or self.fleet.t_ns < t_end):
                     t = self.timer.wait()
+                    if ticks == 0:  # where we were put is a fresh fix at the start
+                        self.fleet.estimate.last_fix_ns[:] = t
                     self.fleet.t_ns = t  # real time: the clock, not our tick count
                     self.step()
                     ticks += 1
-        except Stopped:
-            log.info("vehicle %d: stop trigger after %d ticks", self.vehicle_id, ticks)
+                    if self.start.stop_requested():
+                        n = self.brake_to_stop()
+                        log.info("vehicle %d: stop trigger after %d ticks; braked %d ticks to %.4f m/s",
+                                 self.vehicle_id, ticks, n, float(self.fleet.dynamics.v[0]))
+                        break
+        except Stopped as stop:
+            if self.simulated_time:
+                log.info("vehicle %d: stop trigger after %d ticks", self.vehicle_id, ticks)
+            else:
+                log.info("vehicle %d: %s", self.vehicle_id, stop)
         except KeyboardInterrupt:
-            pass
+            log.info("vehicle %d: interrupted after %d ticks", self.vehicle_id, ticks)
         return ticks
 
     def close(self) -> None:
