@@ -230,3 +230,27 @@ def test_real_time_run_starts_spawned_cars_on_the_trigger_and_stops_them_on_sigi
         assert "stop trigger after" in text and "braked" in text and "interrupted" not in text, text
     print(f"real-time run interrupted after {link.ticks} ticks, {wall:.1f} s wall")
 
+
+def test_real_time_link_maps_the_runners_clock_at_its_first_command_not_at_start_at():
+    """The runner's start-up after ``start_at`` (SUMO's lead steps) must not make its first tick late."""
+    d, cfg = new_domain()
+    links = [DdsFleetLink([1], domain=d, config=cfg, wait_s=None) for _ in range(2)]  # real time; no car needed
+    try:
+        link = links[0]
+        link.start_at(200 * MS)
+        base = link.time_base_ns
+        time.sleep(0.3)  # the runner's own start-up
+        link.send(m.VehicleCommandDirect(1, m.header(link.t_ns), 0.0, 0.0))
+        assert link.t_ns == 200 * MS and link.time_base_ns - base >= 280 * MS
+        link.tick()
+        assert link.t_ns == 220 * MS and not [e for e in link.drain_events() if e.kind == "realtime_overrun"]
+        # The first command from a late tick: the car's states can show it only from when it left, not from t_ns.
+        late = links[1]
+        late.start_at(0)
+        late.tick()
+        time.sleep(0.3)
+        late.send(m.VehicleCommandDirect(1, m.header(late.t_ns), 0.0, 0.0))
+        assert late.t_ns == 20 * MS and late._streak_ns[0] >= late.t_ns + 250 * MS
+    finally:
+        for link in links:
+            link.close()

@@ -117,6 +117,7 @@ class DdsFleetLink:
         self.period_ns = DT_NS
         self.timer = None if simulated_time else PeriodicTimer(DT_NS, offset_ns)
         self.time_base_ns = 0  #: cars' clock - runner's clock (real time only; see start_at)
+        self._rebase_pending = False
         self.t_ns = int(t0_ns) if simulated_time else self.timer.next_deadline() - self.period_ns
         # Newest state per car.
         self.x, self.y, self.yaw, self.speed = (np.full(n, np.nan) for _ in range(4))
@@ -216,15 +217,26 @@ class DdsFleetLink:
             self.t_ns = self.timer.next_deadline() - self.period_ns  # the clock ran on while we waited
 
     def start_at(self, t0_ns: int) -> None:
-        """Real time: make ``t_ns`` = ``t0_ns`` now (the runner's clock starts at SUMO's time, not Unix time)."""
+        """Real time: ``t_ns`` = ``t0_ns`` from now on (the runner's clock starts at SUMO's time, not Unix time).
+
+        The Unix time ``t0_ns`` stands for is fixed again at the first command
+        or tick after this call, so the runner's own start-up (SUMO's lead
+        steps) does not make its first tick late.
+        """
         if self.simulated_time:
             raise RuntimeError("start_at is for real time; in simulated time t0_ns is given to the constructor")
-        unix = self.timer.next_deadline() - self.period_ns
-        self.time_base_ns = unix - int(t0_ns)
         self.t_ns = int(t0_ns)
+        self._rebase()
+        self._rebase_pending = True
+
+    def _rebase(self) -> None:
+        """Map ``t_ns`` onto the current period of the Unix clock (real time; see :meth:`start_at`)."""
+        self._rebase_pending = False
+        base = self.timer.next_deadline() - self.period_ns - self.t_ns
+        delta, self.time_base_ns = base - self.time_base_ns, base
         # Stamps taken so far were converted with the old base.
         known = self.state_t_ns >= 0
-        self.state_t_ns[known] = np.maximum(self.state_t_ns[known] - self.time_base_ns, 0)
+        self.state_t_ns[known] = np.maximum(self.state_t_ns[known] - delta, 0)
 
     def place(self, vehicle_ids, x, y, yaw, tolerance: float = 0.5) -> None:
         """Cars over DDS are where they are: report any car farther than ``tolerance`` from the pose asked."""
@@ -248,6 +260,8 @@ class DdsFleetLink:
         writer = self._writers.get(type(msg))
         if writer is None:
             raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
+        if self._rebase_pending:
+            self._rebase()
         row = self._row(msg.vehicle_id)
         if self.time_base_ns:
             msg = self._to_car_clock(msg)
@@ -259,7 +273,9 @@ class DdsFleetLink:
 
     def _mark_sent(self, row: int, kind: int) -> None:
         if self.t_ns - self._last_sent_ns[row] >= 1_000_000_000:
-            self._streak_ns[row] = self.t_ns
+            # In real time a late tick sends after t_ns: a car's states show the command from the send on.
+            sent = self.t_ns if self.simulated_time else max(self.t_ns, time.time_ns() - self.time_base_ns)
+            self._streak_ns[row] = sent
         self._last_kind[row] = kind
         self._last_sent_ns[row] = self.t_ns
 
@@ -279,6 +295,8 @@ class DdsFleetLink:
 
     def send_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int | None = None) -> None:
         """Publish trajectory points (at most 100, the lab's bound) stamped ``t_ns`` now."""
+        if self._rebase_pending:
+            self._rebase()
         va = self.t_ns if valid_after_ns is None else int(valid_after_ns)
         b = self.time_base_ns
         msg = m.trajectory_command(vehicle_id, np.asarray(t_ns, dtype=np.int64) + b, pv, create_ns=self.t_ns + b,
@@ -325,6 +343,8 @@ class DdsFleetLink:
                 time.sleep(0.0002)
             self.stale += int((self.state_t_ns < t).sum())
         else:
+            if self._rebase_pending:
+                self._rebase()
             # One period per call, on the k * 20 ms + offset grid; late calls catch up instead of skipping
             # (the runner counts ticks: SUMO steps and trajectory sends are on the tick grid).
             deadline = self.t_ns + self.period_ns + self.time_base_ns
