@@ -8,6 +8,8 @@ few dozen boxes all pairs are tested for distance instead (cheaper than a tree).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -34,14 +36,21 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     n = x.size
     if y.size != n or yaw.size != n:
         raise ValueError("x, y and yaw must have the same length")
-    hl = 0.5 * (np.broadcast_to(np.asarray(length, dtype=float), (n,)) + margin)
-    hw = 0.5 * (np.broadcast_to(np.asarray(width, dtype=float), (n,)) + margin)
     empty = np.empty(0, dtype=np.int64)
-    if n < 2:
-        return empty, empty.copy()
     # Two boxes can only touch when their centres are within the sum of
     # their half diagonals; a tiny slack keeps exact contact a candidate.
-    radius = 2.0 * float(np.max(np.hypot(hl, hw))) * (1 + 1e-9) + 1e-12
+    if np.ndim(length) == 0 and np.ndim(width) == 0 and np.ndim(margin) == 0:  # one size for all: scalars
+        hl = 0.5 * (float(length) + float(margin))
+        hw = 0.5 * (float(width) + float(margin))
+        if n < 2:
+            return empty, empty.copy()
+        radius = 2.0 * math.hypot(hl, hw) * (1 + 1e-9) + 1e-12
+    else:
+        hl = 0.5 * (np.broadcast_to(np.asarray(length, dtype=float), (n,)) + margin)
+        hw = 0.5 * (np.broadcast_to(np.asarray(width, dtype=float), (n,)) + margin)
+        if n < 2:
+            return empty, empty.copy()
+        radius = 2.0 * float(np.max(np.hypot(hl, hw))) * (1 + 1e-9) + 1e-12
     if group is None and n <= _ALL_PAIRS_MAX:
         # few boxes (a lab fleet): every pair within the radius, without building a tree;
         # pairs come in (i, j) order
@@ -94,7 +103,11 @@ def _sat(x, y, yaw, hl, hw, i, j):
     # Dot products between the unit axes of the two boxes.
     c_ll = np.abs(ci * cj + si * sj)  # long_i . long_j  == width_i . width_j
     c_lw = np.abs(-ci * sj + si * cj)  # long_i . width_j == width_i . long_j
-    hli, hwi, hlj, hwj = hl[i], hw[i], hl[j], hw[j]
+    if np.ndim(hl):
+        hli, hwi, hlj, hwj = hl[i], hw[i], hl[j], hw[j]
+    else:  # one box size for all
+        hli = hlj = hl
+        hwi = hwj = hw
     ok = np.abs(dx * ci + dy * si) <= hli + hlj * c_ll + hwj * c_lw
     ok &= np.abs(-dx * si + dy * ci) <= hwi + hlj * c_lw + hwj * c_ll
     ok &= np.abs(dx * cj + dy * sj) <= hlj + hli * c_ll + hwi * c_lw

@@ -85,8 +85,11 @@ def curvature(sample: HermiteSample) -> np.ndarray:
     Large float64 inputs are processed in cache-sized blocks with reused
     scratch (the same operations element by element, so the same bits).
     """
-    v = sample.velocity
-    a = sample.acceleration
+    return _curvature(sample.velocity, sample.acceleration)
+
+
+def _curvature(v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``curvature`` of velocity and acceleration arrays (..., 2)."""
     vx = v[..., 0]
     vy = v[..., 1]
     if vx.size > BLOCK and v.shape == a.shape and v.dtype == np.float64 and a.dtype == np.float64:
@@ -146,6 +149,12 @@ def hermite(p0, v0, p1, v1, dt_s, tau) -> HermiteSample:
     Works per component on (...)-shaped arrays: broadcasting against a
     trailing axis of length 2 would make numpy's inner loops 2 long (slow).
     """
+    return HermiteSample(*_hermite(p0, v0, p1, v1, dt_s, tau, (True, True, True, True)))
+
+
+def _hermite(p0, v0, p1, v1, dt_s, tau, fields) -> list:
+    """``hermite``'s fields where ``fields`` (4 bools: position, velocity, acceleration, jerk)
+    says so (None elsewhere); the same operations as for all four, so the same bits."""
     p0 = np.asarray(p0, dtype=np.float64)
     v0 = np.asarray(v0, dtype=np.float64)
     p1 = np.asarray(p1, dtype=np.float64)
@@ -153,33 +162,43 @@ def hermite(p0, v0, p1, v1, dt_s, tau) -> HermiteSample:
     dt = np.asarray(dt_s, dtype=np.float64)
     t = np.asarray(tau, dtype=np.float64)
     shape = np.broadcast_shapes(p0.shape[:-1], v0.shape[:-1], p1.shape[:-1], v1.shape[:-1], dt.shape, t.shape)
+    want_p, want_v, want_a, want_j = fields
 
     t2 = t * t
-    t3 = t2 * t
-    h01 = 3.0 * t2 - 2.0 * t3
-    h00 = 1.0 - h01
-    h10 = t3 - 2.0 * t2 + t
-    h11 = t3 - t2
     inv = 1.0 / dt
+    if want_p:
+        t3 = t2 * t
+        h01 = 3.0 * t2 - 2.0 * t3
+        h00 = 1.0 - h01
+        h10 = t3 - 2.0 * t2 + t
+        h11 = t3 - t2
     # tau-derivatives of the basis; m = v dt, so dt cancels on the v0/v1 terms
-    dh01 = (6.0 * (t - t2)) * inv
-    dh10 = 3.0 * t2 - 4.0 * t + 1.0
-    dh11 = 3.0 * t2 - 2.0 * t
-    ddh01 = (6.0 - 12.0 * t) * (inv * inv)
-    ddh10 = (6.0 * t - 4.0) * inv
-    ddh11 = (6.0 * t - 2.0) * inv
-    j_d = -12.0 * inv * inv * inv
-    j_v = 6.0 * inv * inv
+    if want_v:
+        dh01 = (6.0 * (t - t2)) * inv
+        dh10 = 3.0 * t2 - 4.0 * t + 1.0
+        dh11 = 3.0 * t2 - 2.0 * t
+    if want_a:
+        ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+        ddh10 = (6.0 * t - 4.0) * inv
+        ddh11 = (6.0 * t - 2.0) * inv
+    if want_j:
+        j_d = -12.0 * inv * inv * inv
+        j_v = 6.0 * inv * inv
 
     out = np.empty((4, 2) + shape)  # component-major, returned as views
     for k in range(2):  # x and y components
         x0, x1, u0, u1 = p0[..., k], p1[..., k], v0[..., k], v1[..., k]
         d = x1 - x0
-        out[0, k] = h00 * x0 + h01 * x1 + dt * (h10 * u0 + h11 * u1)
-        out[1, k] = dh01 * d + dh10 * u0 + dh11 * u1
-        out[2, k] = ddh01 * d + ddh10 * u0 + ddh11 * u1
-        out[3, k] = j_d * d + j_v * (u0 + u1)
-    return HermiteSample(*(np.moveaxis(f, 0, -1) for f in out))
+        if want_p:
+            out[0, k] = h00 * x0 + h01 * x1 + dt * (h10 * u0 + h11 * u1)
+        if want_v:
+            out[1, k] = dh01 * d + dh10 * u0 + dh11 * u1
+        if want_a:
+            out[2, k] = ddh01 * d + ddh10 * u0 + ddh11 * u1
+        if want_j:
+            out[3, k] = j_d * d + j_v * (u0 + u1)
+    axes = (*range(1, len(shape) + 1), 0)  # component axis last (np.moveaxis, without its overhead)
+    return [f.transpose(axes) if w else None for f, w in zip(out, fields)]
 
 
 def segment_coefficients(t_ns, pv) -> tuple[np.ndarray, np.ndarray]:

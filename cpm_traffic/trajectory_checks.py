@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .hermite import MIN_SPEED_FOR_CURVATURE, curvature, evaluate, hermite
+from .hermite import MIN_SPEED_FOR_CURVATURE, _curvature, _hermite, curvature, evaluate, hermite  # noqa: F401
 from .trajectory_store import TrajectoryError, validate_points
 
 __all__ = [
@@ -188,8 +188,9 @@ def _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment):
         return np.zeros(0), np.zeros(0)
     grid = np.linspace(0.0, 1.0, max(int(samples_per_segment), 2))
     tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), _curvature_candidates(c)], axis=1)
-    smp = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau)
-    k = np.abs(curvature(smp))
+    _, vel, acc, _ = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau,
+                              (False, True, True, False))
+    k = np.abs(_curvature(vel, acc))
     k[np.isnan(k)] = np.inf  # overflow from absurd values is a violation, not a pass
     j = np.argmax(k, axis=1)
     rows = np.arange(s)
@@ -205,11 +206,41 @@ def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
     """
     p0, v0, p1, v1 = (np.asarray(a, dtype=np.float64) for a in (p0, v0, p1, v1))
     dt = np.asarray(dt_s, dtype=np.float64)
+    # Segments are independent. The fleet runner checks each new segment as it sends it and
+    # the car checks it again on receipt: the rows of the last call are remembered (keyed by
+    # their exact bytes), so the second check only computes segments not seen just before.
+    s = dt.shape[0] if dt.ndim == 1 else -1
+    if s > 0 and all(a.shape == (s, 2) for a in (p0, v0, p1, v1)):
+        rows = np.concatenate([p0, v0, p1, v1, dt[:, None]], axis=1)
+        keys = rows.view(np.dtype((np.void, rows.itemsize * 9))).ravel().tolist()
+        last = _LAST_MAXIMA.get(samples_per_segment)
+        hit = [last[0].get(key, -1) for key in keys] if last is not None else [-1] * s
+        miss = [i for i, h in enumerate(hit) if h < 0]
+        if len(miss) < s:
+            k, a = np.empty(s), np.empty(s)
+            found = [i for i, h in enumerate(hit) if h >= 0]
+            k[found] = last[1][[hit[i] for i in found]]
+            a[found] = last[2][[hit[i] for i in found]]
+            if miss:
+                k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+        else:
+            k, a = _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
+        _LAST_MAXIMA[samples_per_segment] = ({key: i for i, key in enumerate(keys)}, k.copy(), a.copy())
+        return k, a
+    return _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+#: samples_per_segment -> ({row bytes: index}, k, a) of the last segment_maxima call
+_LAST_MAXIMA: dict = {}
+
+
+def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
     with np.errstate(over="ignore", invalid="ignore"):
         c = _tau_polys(p0, v0, p1, v1, dt)
         k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment)
-        ends = hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]))
-        a = np.hypot(ends.acceleration[..., 0], ends.acceleration[..., 1]).max(axis=1) if len(dt) else np.zeros(0)
+        acc = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]),
+                       (False, False, True, False))[2]
+        a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1) if len(dt) else np.zeros(0)
     a = np.where(np.isnan(a), np.inf, a)
     return k, a
 
@@ -223,8 +254,9 @@ def _segment_acceleration(t, p):
     dt, ok, _ = _segment_polys(t, p)
     tau = np.array([0.0, 1.0])
     with np.errstate(over="ignore", invalid="ignore"):
-        smp = hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau)
-    a = np.hypot(smp.acceleration[..., 0], smp.acceleration[..., 1])
+        acc = _hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau,
+                       (False, False, True, False))[2]
+    a = np.hypot(acc[..., 0], acc[..., 1])
     a[np.isnan(a)] = np.inf  # overflow from absurd values is a violation, not a pass
     a[~ok] = 0.0
     j = np.argmax(a, axis=1)

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from cpm_traffic import collisions as C
+from cpm_traffic import hermite as H
+from cpm_traffic import trajectory_checks as TC
 from cpm_traffic.controllers import Reference, TrajectoryTracker, predict_through_delay, stop_throttle, wrap
 from cpm_traffic.dynamics import DEFAULT_PARAMETERS, DT, DT_NS, FleetDynamics, ModelParameters
 from cpm_traffic.positioning import Positioning, PositioningConfig, StateEstimator
@@ -120,6 +122,57 @@ class OldTracker:
         hold = ~moving & (np.abs(pv) < 0.02) & ~slow
         throttle = np.where(hold, stop_throttle(pv), throttle)
         return np.clip(throttle, -1.0, 1.0), np.clip(servo, -1.0, 1.0), np.hypot(ex, ey)
+
+
+def old_hermite(p0, v0, p1, v1, dt_s, tau):
+    """Evaluate cubic Hermite segments (reference section 4, basis form).
+
+    ``p0, v0, p1, v1`` have shape (..., 2); ``dt_s`` (segment duration in s)
+    and ``tau`` (normalised time in [0, 1], extrapolates outside) have shape
+    (...). Everything broadcasts, e.g. segments (S, 1, 2) against query times
+    (S, M) or (1, M). The basis form reproduces p0/v0 at tau=0 and p1/v1 at
+    tau=1 exactly (the non-zero basis weight there is exactly 1).
+
+    Works per component on (...)-shaped arrays: broadcasting against a
+    trailing axis of length 2 would make numpy's inner loops 2 long (slow).
+    """
+    p0 = np.asarray(p0, dtype=np.float64)
+    v0 = np.asarray(v0, dtype=np.float64)
+    p1 = np.asarray(p1, dtype=np.float64)
+    v1 = np.asarray(v1, dtype=np.float64)
+    dt = np.asarray(dt_s, dtype=np.float64)
+    t = np.asarray(tau, dtype=np.float64)
+    shape = np.broadcast_shapes(p0.shape[:-1], v0.shape[:-1], p1.shape[:-1], v1.shape[:-1], dt.shape, t.shape)
+
+    t2 = t * t
+    t3 = t2 * t
+    h01 = 3.0 * t2 - 2.0 * t3
+    h00 = 1.0 - h01
+    h10 = t3 - 2.0 * t2 + t
+    h11 = t3 - t2
+    inv = 1.0 / dt
+    # tau-derivatives of the basis; m = v dt, so dt cancels on the v0/v1 terms
+    dh01 = (6.0 * (t - t2)) * inv
+    dh10 = 3.0 * t2 - 4.0 * t + 1.0
+    dh11 = 3.0 * t2 - 2.0 * t
+    ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+    ddh10 = (6.0 * t - 4.0) * inv
+    ddh11 = (6.0 * t - 2.0) * inv
+    j_d = -12.0 * inv * inv * inv
+    j_v = 6.0 * inv * inv
+
+    out = np.empty((4, 2) + shape)  # component-major, returned as views
+    for k in range(2):  # x and y components
+        x0, x1, u0, u1 = p0[..., k], p1[..., k], v0[..., k], v1[..., k]
+        d = x1 - x0
+        out[0, k] = h00 * x0 + h01 * x1 + dt * (h10 * u0 + h11 * u1)
+        out[1, k] = dh01 * d + dh10 * u0 + dh11 * u1
+        out[2, k] = ddh01 * d + ddh10 * u0 + ddh11 * u1
+        out[3, k] = j_d * d + j_v * (u0 + u1)
+    return H.HermiteSample(*(np.moveaxis(f, 0, -1) for f in out))
+
+
+
 
 
 class OldPositioning:
@@ -311,3 +364,44 @@ def test_all_pairs_overlaps_equal_tree_overlaps():
         finally:
             C._ALL_PAIRS_MAX = limit
         assert same(a[0], b[0]) and same(a[1], b[1])
+
+
+def test_hermite_fields_and_segment_maxima_equal_full_evaluation():
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        s = int(rng.integers(1, 25))
+        p0, v0 = rng.normal(size=(2, s, 2))
+        p1, v1 = p0 + 0.2 * v0 + rng.normal(0, 0.05, (s, 2)), v0 + rng.normal(0, 0.3, (s, 2))
+        dt = rng.uniform(0.1, 0.4, s)
+        tau = rng.uniform(-0.2, 1.2, (s, 7))
+        new, old = H.hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau), \
+            old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau)
+        assert all(same(a, b) for a, b in zip(new, old))
+        k, a = TC.segment_maxima(p0, v0, p1, v1, dt)
+        c = TC._tau_polys(p0, v0, p1, v1, dt)
+        grid = np.linspace(0.0, 1.0, 16)
+        taus = np.concatenate([np.broadcast_to(grid, (s, 16)), TC._curvature_candidates(c)], axis=1)
+        smp = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], taus)
+        k_ref = np.abs(H.curvature(smp)).max(axis=1)
+        ends = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]))
+        a_ref = np.hypot(ends.acceleration[..., 0], ends.acceleration[..., 1]).max(axis=1)
+        assert same(k, k_ref) and same(a, a_ref)
+
+
+def test_segment_maxima_reuses_the_last_calls_rows_exactly():
+    rng = np.random.default_rng(12)
+    s = 30
+    p0, v0 = rng.normal(size=(2, s, 2))
+    p1, v1 = p0 + 0.2 * v0, v0 + rng.normal(0, 0.5, (s, 2))
+    dt = np.full(s, 0.2)
+    p1[3] = np.nan
+    full = TC._segment_maxima(p0, v0, p1, v1, dt, 16)
+    assert all(same(a, b) for a, b in zip(TC.segment_maxima(p0, v0, p1, v1, dt), full))
+    pick = rng.permutation(s)[:12]
+    sub = TC.segment_maxima(p0[pick], v0[pick], p1[pick], v1[pick], dt[pick])  # all remembered
+    assert same(sub[0], full[0][pick]) and same(sub[1], full[1][pick])
+    v1b = v1.copy()
+    v1b[pick[:4]] += 1e-3  # some rows new
+    mixed = TC.segment_maxima(p0[pick], v0[pick], p1[pick], v1b[pick], dt[pick])
+    ref = TC._segment_maxima(p0[pick], v0[pick], p1[pick], v1b[pick], dt[pick], 16)
+    assert same(mixed[0], ref[0]) and same(mixed[1], ref[1])
