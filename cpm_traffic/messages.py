@@ -6,7 +6,9 @@ the ``vehicle_id`` key marked, fields in the lab's order. Construction
 validates what the lab's firmware would choke on (non-finite numbers,
 throttle/servo outside [-1, 1], ids outside 0..255, timestamps outside
 uint64, trajectories longer than the RTI default bound) and raises
-:class:`MessageError` naming the field and the value.
+:class:`MessageError` naming the field and the value. ``deserialize`` of
+bytes that are not a sample of the type (truncated, corrupted, not bytes at
+all) raises :class:`MessageError` too, naming the field it could not read.
 """
 
 import math
@@ -35,7 +37,10 @@ def _check_float(obj: Any, name: str, lo: float = -math.inf, hi: float = math.in
     value = getattr(obj, name)
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise MessageError(f"{_where(obj, name)} must be a number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise MessageError(f"{_where(obj, name)} = {value!r} is beyond the float64 range") from None
     if not math.isfinite(value):
         raise MessageError(f"{_where(obj, name)} must be finite, got {value!r}")
     if not lo <= value <= hi:
@@ -292,6 +297,12 @@ class ReadyStatus(IdlStruct, typename="ReadyStatus"):
 
     def __post_init__(self) -> None:
         _check_type(self, "source_id", str)
+        try:  # CDR strings are UTF-8 and end at the first NUL
+            self.source_id.encode("utf-8")
+        except UnicodeEncodeError:  # lone surrogates
+            raise MessageError(f"ReadyStatus.source_id = {self.source_id!r} is not UTF-8 text") from None
+        if "\x00" in self.source_id:
+            raise MessageError(f"ReadyStatus.source_id = {self.source_id!r} contains a NUL character")
         if len(self.source_id) > 255:
             raise MessageError(f"ReadyStatus.source_id has {len(self.source_id)} characters; the lab accepts at most 255")
         _check_type(self, "next_start_stamp", TimeStamp)
@@ -316,6 +327,45 @@ ALL_TYPES = (
 COMMAND_TYPES = (
     VehicleCommandDirect, VehicleCommandSpeedCurvature, VehicleCommandPathTracking, VehicleCommandTrajectory,
 )
+
+
+def _failed_field(tb) -> str:
+    """``Type.field[i].field...`` where the decoder stopped, from the traceback of its failure.
+
+    The decoder (cyclonedds' struct and sequence machines) keeps the member
+    being read in ``member`` and the sequence index in ``i``; should that
+    change, the error names the type only.
+    """
+    path = ""
+    while tb is not None:
+        frame, tb = tb.tb_frame, tb.tb_next
+        code, local = frame.f_code, frame.f_locals
+        if code.co_name == "deserialize" and type(local.get("self")).__name__ == "StructMachine" and "member" in local:
+            path += ("" if path else f"{local['self'].type.__name__}") + f".{local['member']}"
+        elif code.co_name == "<listcomp>" and isinstance(local.get("i"), int) and path:
+            path += f"[{local['i']}]"
+    return path
+
+
+def _deserialize(cls, data, has_header: bool = True, use_version_2: bool | None = None):
+    """``IdlStruct.deserialize`` that raises only :class:`MessageError` (naming the field) on bad bytes."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise MessageError(f"{cls.__name__}: a sample must be bytes, got {type(data).__name__}")
+    if not data:  # cyclonedds would decode a zeroed buffer of its own
+        raise MessageError(f"{cls.__name__} encapsulation header: an empty sample is not a {cls.__name__}")
+    try:
+        return cls.__idl__.deserialize(bytes(data), has_header=has_header, use_version_2=use_version_2)
+    except MessageError:
+        raise
+    except Exception as error:  # struct.error, UnicodeDecodeError, ...: not a sample of this type
+        where = _failed_field(error.__traceback__) or (
+            f"{cls.__name__} encapsulation header" if has_header and len(data) < 4 else cls.__name__)
+        raise MessageError(f"{where}: cannot decode {len(data)} bytes as a {cls.__name__} sample "
+                           f"({type(error).__name__}: {error})") from None
+
+
+for _cls in ALL_TYPES:
+    _cls.deserialize = classmethod(_deserialize)
 
 
 def field_names(cls: type) -> list[str]:
