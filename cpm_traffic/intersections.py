@@ -237,6 +237,8 @@ class IntersectionManager:
         for asked, vid in sorted(requests):
             c = self.cars[vid]
             ext = self._next_connection(c)
+            if ext is None and self._arrives(c):
+                continue  # its route ends on the lane it owns: SUMO takes it out there
             if ext is not None and self._free(c, ext):
                 self._grant(c, ext)
             elif self.reroute_after is not None and time - asked >= self.reroute_after and self._detour(c):
@@ -364,6 +366,11 @@ class IntersectionManager:
         if ok is None:
             ok = self._stop_ok_cache[key] = bool(self.stop_ok(*key))
         return ok
+
+    def _arrives(self, c: _Car) -> bool:
+        last = c.lanes[c.end_idx]
+        return last not in self.internal and sumo.vehicle.getRoute(c.vid)[-1] == self.edge_of[last] \
+            and self.edge_of[last] in sumo.vehicle.getRoute(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
 
     def _detour(self, c: _Car) -> bool:
         """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""

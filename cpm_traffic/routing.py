@@ -129,6 +129,7 @@ class SumoWorld:
         self.controlled_type = controlled_type
         self.controlled: list[str] = []
         self.background: list[str] = []
+        self._taken_out: list[str] = []
         self.edges = self._drivable_edges()
         if not self.edges:
             self.close()
@@ -343,10 +344,53 @@ class SumoWorld:
                         continue
                     r = sumo.simulation.findRoute(last, dest, vType=CONTROLLED_TYPE)
                     if r.edges and len(r.edges) >= 2:
-                        sumo.vehicle.setRoute(v, list(route[idx:]) + list(r.edges[1:]))
+                        try:  # SUMO refuses routes that clash with its stops or closed lanes
+                            sumo.vehicle.setRoute(v, list(route[idx:]) + list(r.edges[1:]))
+                        except sumo.TraCIException:
+                            continue
                         n += 1
                         break
         return n
+
+    def repair_routes(self, ids) -> tuple[list[str], list[str]]:
+        """Routes that can no longer be driven (a lane closed under them): the fastest way to the
+        same destination, else to another reachable one. Returns (rerouted, unreachable)."""
+        rerouted, unreachable = [], []
+        for v in ids:
+            if v not in self.present or sumo.vehicle.isRouteValid(v):
+                continue
+            route = list(sumo.vehicle.getRoute(v))
+            idx = max(sumo.vehicle.getRouteIndex(v), 0)
+            vtype = sumo.vehicle.getTypeID(v)
+            dests = [route[-1]] + [self.edges[k] for k in self.rng.permutation(len(self.edges))[:20]]
+            done = False
+            for dest in dests:
+                if dest == route[idx]:
+                    continue
+                try:
+                    edges = list(sumo.simulation.findRoute(route[idx], dest, vType=vtype).edges)
+                    if len(edges) < 2:
+                        continue
+                    sumo.vehicle.setRoute(v, edges)
+                except sumo.TraCIException:
+                    continue
+                if sumo.vehicle.isRouteValid(v):
+                    done = True
+                    break
+            (rerouted if done else unreachable).append(v)
+        return rerouted, unreachable
+
+    def remove(self, vehicle_id: str) -> None:
+        """Take a vehicle out of SUMO. Unsubscribe first: libsumo 1.28 fails every later step
+        ("Vehicle ... is not known") when a subscribed vehicle is removed through the API."""
+        sumo.vehicle.unsubscribe(vehicle_id)
+        sumo.vehicle.remove(vehicle_id)
+        self._taken_out.append(vehicle_id)  # (SUMO's arrived list does not show these)
+
+    def sumo_events(self) -> tuple[list[str], list[str]]:
+        """Vehicles SUMO teleported and vehicles it removed (or that arrived) in the last step."""
+        out, self._taken_out = self._taken_out, []
+        return list(sumo.simulation.getStartingTeleportIDList()), list(sumo.simulation.getArrivedIDList()) + out
 
     # --- stepping ------------------------------------------------------------------
 

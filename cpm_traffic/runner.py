@@ -40,7 +40,7 @@ from .trajectory_checks import segment_maxima
 from .network import NetworkSpec, resolve_network
 from .planner import Agent, PlanBuffer, PlannerConfig
 from .positioning import NOISELESS, PositioningConfig
-from .recorder import Recorder
+from .recorder import EVENT_TELEPORT, Recorder
 from .routing import SumoWorld, VehicleType
 from .scenario import Scenario, ScenarioError
 from .vehicle_sim import SimulatedFleet
@@ -107,7 +107,7 @@ class FleetRunner:
         self.step_ns = _ns(sc.step_length)
         self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
-                          emergency_stops=0,
+                          emergency_stops=0, sumo_events={},
                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
                           min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                           tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
@@ -158,6 +158,7 @@ class FleetRunner:
         self.world.hold(self.sumo_ids, False)
         self.world.hold(self.world.background, False)  # insertion held them too
         self.held = np.zeros(sc.vehicles, dtype=bool)
+        self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
         # intersection manager reserves space first come, first served (as the lab's central
         # routing does). It handles single-lane edges, which the lab map and grids have.
@@ -360,6 +361,40 @@ class FleetRunner:
             self.plan.append(_ns(world.time_s), self.agent.plan(world.controlled_state))
         if rel_sumo % S_NS == 0:
             world.extend_routes(self.sumo_ids)
+            live = [v for k, v in enumerate(self.sumo_ids) if not self.held[k]]
+            rerouted, unreachable = world.repair_routes(live)
+            if rerouted:
+                self.agent.route_changed(rerouted)
+            for v in rerouted:
+                self._sumo_event(v, "reroute", "its route could no longer be driven (closed lane); rerouted",
+                             stop=False)
+            for v in unreachable:
+                self._sumo_event(v, "unreachable", "no drivable route from where it is; brought to a stop")
+        teleported, removed = world.sumo_events()
+        for v in teleported:
+            self._sumo_event(v, EVENT_TELEPORT, "SUMO teleported it")
+        for v in removed:
+            self._sumo_event(v, "removed", "left the simulation (arrived, or removed by SUMO)")
+
+    def _sumo_event(self, sumo_id: str, kind: str, text: str, stop: bool = True) -> None:
+        """Count a SUMO-side fault; with ``stop``, a controlled car it hits is stopped where it is (its
+        twin in SUMO jumped, left or has nowhere to go) and the cars whose trajectories lead into it
+        stop too."""
+        self.stats["sumo_events"][kind] = self.stats["sumo_events"].get(kind, 0) + 1
+        t = self.fleet.t_ns
+        row = self._row_of.get(sumo_id)
+        vid = int(self.vehicle_ids[row]) if row is not None else -1
+        if self.recorder is not None:
+            self.recorder.record_event(t, vid, kind, 0.0, f"{sumo_id}: {text}")
+        if not stop or row is None or self.held[row]:
+            return
+        self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(t), 0.0, 0.0))
+        newly = np.zeros_like(self.held)
+        newly[row] = True
+        while newly.any():
+            self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
+            self.held |= newly
+            newly = self._stop_followers(newly, self.recorder)
 
     def _send(self, rec, t):
         # the stopped cars against the plans about to be sent (a stopped car may still have
