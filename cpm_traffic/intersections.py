@@ -95,16 +95,36 @@ class ConflictMap:
             d = np.hypot(*(pts[pairs[:, 0]] - pts[pairs[:, 1]]).T)
             pairs = pairs[d <= conflict_distance + point_slack[pairs[:, 0]] + point_slack[pairs[:, 1]]]
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
-        raw: dict[tuple[str, str], list[tuple[float, float]]] = {}
-        for i, j in pairs:
-            a, b = self.lanes[lane_idx[i]], self.lanes[lane_idx[j]]
-            sa, sb = pos[i], pos[j]
-            if self._follows(reach, a, sa, b, sb, follow_distance) or self._follows(reach, b, sb, a, sa, follow_distance):
-                continue
-            raw.setdefault((a, b), []).append((sa, sb))
-            raw.setdefault((b, a), []).append((sb, sa))
+        # Vectorised over all point pairs (the same decisions as ``_follows`` pair by pair):
+        # lane pairs as codes a * L + b, reach offsets looked up by code.
+        n_lanes = len(self.lanes)
+        index = {l: k for k, l in enumerate(self.lanes)}
+        r_code = np.array([index[a] * n_lanes + index[b] for a in self.lanes for b in reach[a]], dtype=np.int64)
+        r_off = np.array([off for a in self.lanes for off in reach[a].values()], dtype=float)
+        order = np.argsort(r_code, kind="stable")
+        r_code, r_off = r_code[order], r_off[order]
+        la, lb = lane_idx[pairs[:, 0]].astype(np.int64), lane_idx[pairs[:, 1]].astype(np.int64)
+        sa, sb = pos[pairs[:, 0]], pos[pairs[:, 1]]
+
+        def follows(code, s_from, s_to):  # _follows: b reachable from a with off + sb - sa in [-1e-6, limit]
+            k = np.minimum(np.searchsorted(r_code, code), max(r_code.size - 1, 0))
+            found = r_code[k] == code if r_code.size else np.zeros(code.shape, dtype=bool)
+            d = (r_off[k] if r_code.size else np.zeros(code.shape)) + s_to - s_from
+            return found & (-1e-6 <= d) & (d <= follow_distance)
+
+        keep = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
+        la, lb, sa, sb = la[keep], lb[keep], sa[keep], sb[keep]
+        # both directions; sorted by (lane a, lane b) (lane indices follow the sorted names), then positions
+        code = np.concatenate([la * n_lanes + lb, lb * n_lanes + la])
+        first = np.concatenate([sa, sb])
+        second = np.concatenate([sb, sa])
+        order = np.lexsort((second, first, code))
+        code, both = code[order], np.column_stack([first[order], second[order]])
+        starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, dtype=np.int64)
+        ends = np.r_[starts[1:], code.size]
         #: (lane a, lane b) -> (n, 2) array of conflicting (position on a, position on b)
-        self.pairs = {k: np.array(sorted(v)) for k, v in sorted(raw.items())}
+        self.pairs = {(self.lanes[c // n_lanes], self.lanes[c % n_lanes]): both[i:j]
+                      for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist())}
         self.partners: dict[str, list[str]] = {}
         for a, b in self.pairs:
             self.partners.setdefault(a, []).append(b)
