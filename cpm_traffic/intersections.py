@@ -181,12 +181,14 @@ class IntersectionManager:
 
     def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
                  horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
-                 reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None):
+                 reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None,
+                 chain_patience: float = 10.0):
         self.conflict_distance, self.follow_distance = conflict_distance, follow_distance
         #: ``slack``: lane -> how far driven paths may lie off its shape (widens its conflicts).
         #: ``stop_ok(incoming lane, port)``: may a car stand at the end of this short port when it
         #: came in on that lane? (``None``: everywhere.) Where not, grants chain on to the next port.
         self.stop_ok = stop_ok
+        self.chain_patience = chain_patience
         self._stop_ok_cache: dict[tuple[str, str], bool] = {}
         self.margin, self.horizon, self.decel = margin, horizon, decel
         self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
@@ -256,7 +258,9 @@ class IntersectionManager:
                 requests.append((c.asked_at, vid))
         for asked, vid in sorted(requests):
             c = self.cars[vid]
-            ext = self._next_connection(c)
+            # chained through curves first; after `chain_patience` the next port will do (a car may
+            # then stand in a curve, which beats waiting in a ring of chains forever)
+            ext = self._next_connection(c, chain=time - asked < self.chain_patience)
             if ext is None and self._arrives(c):
                 continue  # its route ends on the lane it owns: SUMO takes it out there
             if ext is not None and self._free(c, ext):
@@ -352,7 +356,7 @@ class IntersectionManager:
             out.append((c.lanes[k], max(0.0, rear - a), c._len[k] if k <= c.end_idx else c.front - a))
         return out
 
-    def _next_connection(self, c: _Car) -> list[str] | None:
+    def _next_connection(self, c: _Car, chain: bool = True) -> list[str] | None:
         last = c.lanes[c.end_idx]
         if last in self.internal:
             return None
@@ -368,7 +372,7 @@ class IntersectionManager:
             return None
         ext = self.chain.get((last, route[j]))
         # a car must not stand where starting again would curve too tightly: chain on through it
-        while ext is not None and j + 1 < len(route) and not self._may_stop(c, ext):
+        while chain and ext is not None and j + 1 < len(route) and not self._may_stop(c, ext):
             more = self.chain.get((ext[-1], route[j + 1]))
             if more is None:
                 break
