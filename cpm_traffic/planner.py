@@ -61,12 +61,13 @@ def _heading(shape: np.ndarray, at_end: bool) -> float:
 
 def _densify_straights(pts: np.ndarray, longer: float = 0.15, step: float = 0.05) -> np.ndarray:
     """Subdivide polyline segments longer than ``longer`` (straight roads) so the cubic keeps them straight."""
-    out = [pts[:1]]
-    for a, b in zip(pts[:-1], pts[1:]):
-        d = float(np.hypot(*(b - a)))
-        n = int(np.ceil(d / step)) if d > longer else 1
-        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
-    return np.concatenate(out)
+    a, d_ab = pts[:-1], pts[1:] - pts[:-1]
+    d = np.hypot(d_ab[:, 0], d_ab[:, 1])
+    n = np.where(d > longer, np.ceil(d / step), 1).astype(np.int64)  # points per segment (its end included)
+    first = np.cumsum(n) - n
+    k = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(first, n) + 1  # 1..n within each segment
+    frac = k / np.repeat(n, n)
+    return np.concatenate([pts[:1], np.repeat(a, n, axis=0) + np.repeat(d_ab, n, axis=0) * frac[:, None]])
 
 
 class LaneGeometry:
@@ -200,33 +201,8 @@ class LaneGeometry:
         Returns (xy, heading, curvature, deviation, spacing, back, ratio) at
         the entry's samples (the first back/spacing of them lie before the lane).
         """
-        p2, p1, lane, n1, n2 = key
-        before = [l for l in (p2, p1) if l in self.shapes]
-        after = [l for l in (n1, n2) if l in self.shapes]
-        # fill missing context with the straightest continuation
-        reach = lambda ls: sum(_length(self.shapes[l]) for l in ls)  # noqa: E731
-        if reach(before) < self.context:
-            start = before[0] if before else lane
-            before = self._chain(start, False, self.context - reach(before))[::-1] + before
-        if reach(after) < self.context:
-            start = after[-1] if after else lane
-            after = after + self._chain(start, True, self.context - reach(after))
-        shape = self.shapes[lane]
-        parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
-        pts = _densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
-        u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
-        keep = np.concatenate([[True], np.diff(u) > 1e-9])
-        pts, u = pts[keep], u[keep]
-        lb = reach(before)
-        ll = _length(shape)
-        grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
-        if len(u) >= 3:
-            # a local cubic through the vertices recovers the curve a coarse polyline samples
-            # (netconvert's junction curves have vertices ~10 cm apart); modified Akima does not
-            # overshoot at real corners, where the Gaussian below rounds it off
-            raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
-        else:
-            raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
+        lane = key[2]
+        before, after, shape, lb, ll, grid, raw = self._raw(key)
         if sigma is None and self.sigma > 0:
             sm = self._variable_smooth(raw, grid, [l for l in before] + [lane] + [l for l in after], override)
         elif sigma:
@@ -251,6 +227,51 @@ class LaneGeometry:
         k = np.interp(q, grid, kappa)
         dev = float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0
         return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
+
+    #: contexts whose resampled centre line ``_raw`` keeps (the smoothing-width searches build
+    #: each context several times, with different widths, shortly one after the other)
+    RAW_CACHE = 4096
+
+    def _raw(self, key: tuple):
+        """The part of ``_build`` that depends on ``key`` alone: the context's lanes, its
+        densified polyline through a local cubic on a 1 cm grid, where the lane starts, its length."""
+        cache = self.__dict__.setdefault("_raw_cache", {})
+        got = cache.pop(key, None)
+        if got is None:
+            p2, p1, lane, n1, n2 = key
+            before = [l for l in (p2, p1) if l in self.shapes]
+            after = [l for l in (n1, n2) if l in self.shapes]
+            # fill missing context with the straightest continuation
+            reach = lambda ls: sum(_length(self.shapes[l]) for l in ls)  # noqa: E731
+            if reach(before) < self.context:
+                start = before[0] if before else lane
+                before = self._chain(start, False, self.context - reach(before))[::-1] + before
+            if reach(after) < self.context:
+                start = after[-1] if after else lane
+                after = after + self._chain(start, True, self.context - reach(after))
+            shape = self.shapes[lane]
+            parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
+            pts = _densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
+            u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+            keep = np.concatenate([[True], np.diff(u) > 1e-9])
+            pts, u = pts[keep], u[keep]
+            lb = reach(before)
+            ll = _length(shape)
+            grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
+            if len(u) >= 3:
+                # a local cubic through the vertices recovers the curve a coarse polyline samples
+                # (netconvert's junction curves have vertices ~10 cm apart); modified Akima does not
+                # overshoot at real corners, where the Gaussian below rounds it off
+                raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
+            else:
+                raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
+            for arr in (grid, raw):
+                arr.setflags(write=False)  # shared by every build of this context
+            got = (before, after, shape, lb, ll, grid, raw)
+            if len(cache) >= self.RAW_CACHE:
+                del cache[next(iter(cache))]  # the least recently used
+        cache[key] = got  # (re)inserted last: most recently used
+        return got
 
     def _variable_smooth(self, raw: np.ndarray, grid: np.ndarray, lanes: list[str],
                          override: dict[str, float] | None = None) -> np.ndarray:
