@@ -64,6 +64,8 @@ except ImportError:  # pragma: no cover
 
 __all__ = ["IntersectionManager", "ConflictMap"]
 
+_CHUNK = 1 << 21  #: point pairs per block while building a ConflictMap (bounds its temporaries)
+
 
 class ConflictMap:
     """Geometric conflicts between points of different lanes (see module docstring)."""
@@ -90,41 +92,64 @@ class ConflictMap:
         lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
         point_slack = lane_slack[lane_idx]
         pairs = cKDTree(pts).query_pairs(conflict_distance + 2 * lane_slack.max(initial=0.0), output_type="ndarray")
-        pairs = pairs[lane_idx[pairs[:, 0]] != lane_idx[pairs[:, 1]]]
-        if lane_slack.any():
-            d = np.hypot(*(pts[pairs[:, 0]] - pts[pairs[:, 1]]).T)
-            pairs = pairs[d <= conflict_distance + point_slack[pairs[:, 0]] + point_slack[pairs[:, 1]]]
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
-        # Vectorised over all point pairs (the same decisions as ``_follows`` pair by pair):
-        # lane pairs as codes a * L + b, reach offsets looked up by code.
+        # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), in
+        # chunks so that temporaries stay small next to the table: lane pairs as codes
+        # a * L + b, reach offsets looked up by code.
         n_lanes = len(self.lanes)
         index = {l: k for k, l in enumerate(self.lanes)}
         r_code = np.array([index[a] * n_lanes + index[b] for a in self.lanes for b in reach[a]], dtype=np.int64)
         r_off = np.array([off for a in self.lanes for off in reach[a].values()], dtype=float)
         order = np.argsort(r_code, kind="stable")
         r_code, r_off = r_code[order], r_off[order]
-        la, lb = lane_idx[pairs[:, 0]].astype(np.int64), lane_idx[pairs[:, 1]].astype(np.int64)
-        sa, sb = pos[pairs[:, 0]], pos[pairs[:, 1]]
 
         def follows(code, s_from, s_to):  # _follows: b reachable from a with off + sb - sa in [-1e-6, limit]
-            k = np.minimum(np.searchsorted(r_code, code), max(r_code.size - 1, 0))
-            found = r_code[k] == code if r_code.size else np.zeros(code.shape, dtype=bool)
-            d = (r_off[k] if r_code.size else np.zeros(code.shape)) + s_to - s_from
-            return found & (-1e-6 <= d) & (d <= follow_distance)
+            if not r_code.size:
+                return np.zeros(code.shape, dtype=bool)
+            k = np.minimum(np.searchsorted(r_code, code), r_code.size - 1)
+            d = r_off[k] + s_to - s_from
+            return (r_code[k] == code) & (-1e-6 <= d) & (d <= follow_distance)
 
-        keep = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
-        la, lb, sa, sb = la[keep], lb[keep], sa[keep], sb[keep]
-        # both directions; sorted by (lane a, lane b) (lane indices follow the sorted names), then positions
-        code = np.concatenate([la * n_lanes + lb, lb * n_lanes + la])
-        first = np.concatenate([sa, sb])
-        second = np.concatenate([sb, sa])
-        order = np.lexsort((second, first, code))
-        code, both = code[order], np.column_stack([first[order], second[order]])
-        starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, dtype=np.int64)
-        ends = np.r_[starts[1:], code.size]
+        kept = []
+        for c0 in range(0, len(pairs), _CHUNK):
+            i, j = pairs[c0 : c0 + _CHUNK, 0], pairs[c0 : c0 + _CHUNK, 1]
+            m = lane_idx[i] != lane_idx[j]
+            i, j = i[m], j[m]
+            if lane_slack.any():
+                d = np.hypot(*(pts[i] - pts[j]).T)
+                m = d <= conflict_distance + point_slack[i] + point_slack[j]
+                i, j = i[m], j[m]
+            la, lb = lane_idx[i].astype(np.int64), lane_idx[j].astype(np.int64)
+            sa, sb = pos[i], pos[j]
+            m = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
+            kept.append((la[m].astype(np.int32), lb[m].astype(np.int32), sa[m], sb[m]))
+        del pairs
+        la, lb, sa, sb = (np.concatenate([c[k] for c in kept]) if kept else np.zeros(0, dt)
+                          for k, dt in enumerate((np.int32, np.int32, float, float)))
+        del kept
+        # Both directions of every pair, sorted by (lane a, lane b) (lane indices follow the
+        # sorted names), then positions; built a block of lanes a at a time.
+        o1, o2 = np.argsort(la, kind="stable"), np.argsort(lb, kind="stable")
+        e1 = np.searchsorted(la[o1], np.arange(n_lanes + 1))  # o1[e1[a]:e1[a+1]]: pairs with la == a
+        e2 = np.searchsorted(lb[o2], np.arange(n_lanes + 1))
         #: (lane a, lane b) -> (n, 2) array of conflicting (position on a, position on b)
-        self.pairs = {(self.lanes[c // n_lanes], self.lanes[c % n_lanes]): both[i:j]
-                      for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist())}
+        self.pairs = {}
+        per = e1[1:] - e1[:-1] + e2[1:] - e2[:-1]  # directed entries per lane a
+        bounds = np.searchsorted(np.cumsum(per), np.arange(0, int(per.sum()), _CHUNK), side="right")
+        lanes_at = np.unique(np.r_[0, bounds, n_lanes])
+        for a0, a1 in zip(lanes_at[:-1].tolist(), lanes_at[1:].tolist()):
+            d1, d2 = o1[e1[a0] : e1[a1]], o2[e2[a0] : e2[a1]]
+            code = np.concatenate([la[d1].astype(np.int64) * n_lanes + lb[d1], lb[d2].astype(np.int64) * n_lanes + la[d2]])
+            first = np.concatenate([sa[d1], sb[d2]])
+            second = np.concatenate([sb[d1], sa[d2]])
+            order = np.lexsort((second, first, code))
+            code, both = code[order], np.column_stack([first[order], second[order]])
+            if not code.size:
+                continue
+            starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
+            ends = np.r_[starts[1:], code.size]
+            for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist()):
+                self.pairs[(self.lanes[c // n_lanes], self.lanes[c % n_lanes])] = both[i:j]
         self.partners: dict[str, list[str]] = {}
         for a, b in self.pairs:
             self.partners.setdefault(a, []).append(b)
