@@ -23,7 +23,11 @@ and logged) when:
 A deactivation holds until a new trajectory is accepted; the take-over
 check then applies again. A command that fails validation is not applied;
 the car's state for that command type is cleared, so it never drives on in
-that mode, and the rejection is logged and raised to the sender.
+that mode, and the rejection is logged and raised to the sender. Validation
+happens on reception, also for a command valid only later; message objects
+are checked again (their fields may have been assigned after construction),
+and limits or samples that overflow count as beyond the limits (a path's
+spline is sampled at reception, at most ``MAX_PATH_SAMPLES`` points).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import heapq
 import itertools
 import logging
 import math
+import operator
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Sequence
@@ -53,11 +58,12 @@ from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, _clip
 from .hermite import hermite
 from .positioning import wrap
 from .trajectory_checks import check_takeover, max_acceleration, max_curvature, segment_maxima
-from .trajectory_store import TrajectoryError, TrajectoryStore
+from .trajectory_store import PAD_NS, TrajectoryError, TrajectoryStore, validate_points
 
 log = logging.getLogger(__name__)
 
 NONE_NS = -(2**62)  #: "no sample" stamp
+MAX_PATH_SAMPLES = 4096  #: a longer path is sampled more coarsely than ``path_sample_spacing``
 CRAWL_LOOKAHEAD_NS = 400_000_000  #: where a crawling reference goes, for the tracker's heading
 
 
@@ -89,6 +95,32 @@ _NOT_DEACTIVATED = int(Deactivation.NONE)
 
 class CommandRejected(ValueError):
     """A command the stack refused; the message names vehicle, field and value."""
+
+
+_KIND_OF = ((m.VehicleCommandDirect, "direct"), (m.VehicleCommandSpeedCurvature, "speed_curvature"),
+            (m.VehicleCommandPathTracking, "path_tracking"), (m.VehicleCommandTrajectory, "trajectory"))
+
+
+def _per_car(pv, k: int) -> np.ndarray:
+    """``pv`` as an array whose rows are the cars' windows; windows of unequal shape (checked per car) as objects."""
+    try:
+        return np.asarray(pv)
+    except ValueError as error:  # inhomogeneous
+        if not isinstance(pv, (list, tuple)) or len(pv) != k:
+            raise ValueError(f"pv: not one (m, 4) window per vehicle id ({error})") from None
+        rows = np.empty(k, dtype=object)
+        for i, row in enumerate(pv):
+            rows[i] = row
+        return rows
+
+
+def _valid_after(value) -> int:
+    """A valid_after stamp as int: integer nanoseconds in [0, int64 max) (ValueError naming it if not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"valid_after = {value!r} is not integer nanoseconds")
+    if not 0 <= value < PAD_NS:
+        raise ValueError(f"valid_after = {value} ns is outside [0, 2**63 - 1)")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -168,7 +200,12 @@ class CommandStack:
     # --- reception -------------------------------------------------------------------
 
     def _row(self, vehicle_id: int) -> int:
-        row = self.row_of.get(int(vehicle_id))
+        try:
+            if isinstance(vehicle_id, bool):
+                raise TypeError
+            row = self.row_of.get(operator.index(vehicle_id))
+        except TypeError:
+            raise CommandRejected(f"vehicle_id {vehicle_id!r} is not an integer") from None
         if row is None:
             raise CommandRejected(f"vehicle_id {vehicle_id} is not in this fleet ({len(self.row_of)} cars)")
         return row
@@ -190,18 +227,26 @@ class CommandStack:
         return CommandRejected(text)
 
     def receive(self, msg, t_now_ns: int) -> None:
-        """Take any command message (a ``messages`` object) addressed to a car of this fleet."""
-        if isinstance(msg, m.VehicleCommandDirect):
-            kind, payload = "direct", (msg.motor_throttle, msg.steering_servo)
-        elif isinstance(msg, m.VehicleCommandSpeedCurvature):
-            kind, payload = "speed_curvature", (msg.speed, msg.curvature)
-        elif isinstance(msg, m.VehicleCommandPathTracking):
-            kind, payload = "path_tracking", (*m.path_arrays(msg), msg.speed)
-        elif isinstance(msg, m.VehicleCommandTrajectory):
-            kind, payload = "trajectory", m.trajectory_arrays(msg)
-        else:
+        """Take any command message (a ``messages`` object) addressed to a car of this fleet.
+
+        The message's checks run again (its fields may have been assigned since it was built).
+        """
+        kind = next((k for cls, k in _KIND_OF if isinstance(msg, cls)), None)
+        if kind is None:
             raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
-        row = self._row(msg.vehicle_id)
+        row = self._row(getattr(msg, "vehicle_id", None))
+        try:
+            m.check(msg)
+            if kind == "direct":
+                payload = (msg.motor_throttle, msg.steering_servo)
+            elif kind == "speed_curvature":
+                payload = (msg.speed, msg.curvature)
+            elif kind == "path_tracking":
+                payload = (*m.path_arrays(msg), msg.speed)
+            else:
+                payload = m.trajectory_arrays(msg)
+        except m.MessageError as error:
+            raise self._reject(row, kind, t_now_ns, error) from None
         self._dispatch(row, kind, payload, msg.header.valid_after_stamp.nanoseconds, t_now_ns)
 
     def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> None:
@@ -216,14 +261,24 @@ class CommandStack:
         segments that changed are checked again. Returns the rejections (the
         other cars are served regardless).
         """
-        ids = np.asarray(vehicle_ids, dtype=np.int64)
-        bad = (ids < 0) | (ids >= self._lut.size)
-        rows = np.where(bad, -1, self._lut[np.clip(ids, 0, self._lut.size - 1)])
-        errors = [CommandRejected(f"vehicle_id {int(v)} is not in this fleet ({self.n} cars)") for v in ids[rows < 0]]
-        keep = rows >= 0
-        rows, pv = rows[keep], np.asarray(pv)[keep]
+        rows, keep, errors = self._rows_of(vehicle_ids)
+        try:
+            valid_after_ns = _valid_after(valid_after_ns)
+            pv = _per_car(pv, keep.size)
+            if pv.ndim < 1 or pv.shape[0] != keep.size:
+                raise ValueError(f"pv: expected shape ({keep.size}, m, 4) (one window per vehicle id), got {pv.shape}")
+        except (ValueError, TypeError) as error:  # nothing to give any car
+            return errors + [self._reject(int(row), "trajectory", t_now_ns, error) for row in rows]
+        pv = pv[keep]
         done = np.zeros(rows.size, dtype=bool)
-        if valid_after_ns <= t_now_ns:
+        try:
+            t = np.asarray(t_ns)
+            # the fast path takes real numbers and int64 times only (the others get the precise error below)
+            fast = (t.ndim == 1 and t.size > 0 and t.dtype.kind in "iu" and int(t.max()) < PAD_NS
+                    and pv.dtype.kind in "fiu")
+        except (ValueError, TypeError):
+            fast = False
+        if fast and valid_after_ns <= t_now_ns:
             done, changed = self.store.receive_window(rows, t_ns, pv, t_now_ns)
         for i in np.flatnonzero(~done):
             try:
@@ -243,11 +298,12 @@ class CommandStack:
             dt = (t[s_i + 1] - t[s_i]) / 1e9
             k, a = segment_maxima(pd[r_i, s_i, :2], pd[r_i, s_i, 2:], pd[r_i, s_i + 1, :2], pd[r_i, s_i + 1, 2:], dt)
             c = self.config
-            for j in np.flatnonzero((k > c.curvature_deactivate) | (a > c.acceleration_deactivate)):
+            # not (<= limit): a segment whose maxima overflowed to NaN is beyond the limits too
+            for j in np.flatnonzero(~((k <= c.curvature_deactivate) & (a <= c.acceleration_deactivate))):
                 row = int(d[r_i[j]])
                 if self.deactivated[row] in (Deactivation.CURVATURE_LIMIT, Deactivation.ACCELERATION_LIMIT):
                     continue
-                if k[j] > c.curvature_deactivate:
+                if not k[j] <= c.curvature_deactivate:
                     self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, k[j], c.curvature_deactivate,
                                      f"segment starting t={int(t[s_i[j]])}ns has curvature {k[j]:.4g}/m")
                 else:
@@ -258,9 +314,38 @@ class CommandStack:
             self._check_limits(int(row), t_now_ns)
         return errors
 
+    def _rows_of(self, vehicle_ids):
+        """(rows of the fleet's cars among ``vehicle_ids``, mask of those ids, rejections of the others)."""
+        try:
+            ids = np.asarray(vehicle_ids)
+        except (ValueError, TypeError):
+            ids = None
+        if ids is not None and ids.ndim == 1 and ids.dtype.kind in "iu":
+            bad = (ids >= self._lut.size) if ids.dtype.kind == "u" else (ids < 0) | (ids >= self._lut.size)
+            safe = np.where(bad, 0, ids).astype(np.int64)
+            rows = np.where(bad, -1, self._lut[safe])
+            keep = rows >= 0
+            errors = [CommandRejected(f"vehicle_id {int(v)} is not in this fleet ({self.n} cars)") for v in ids[~keep]]
+            return rows[keep], keep, errors
+        if (ids is not None and ids.ndim == 1 and ids.dtype.kind == "O") or isinstance(vehicle_ids, (list, tuple)):
+            rows, keep, errors = [], [], []
+            for v in vehicle_ids:
+                try:
+                    rows.append(self._row(v))
+                    keep.append(True)
+                except CommandRejected as exc:
+                    errors.append(exc)
+                    keep.append(False)
+            return np.array(rows, dtype=np.int64), np.array(keep, dtype=bool), errors
+        return (np.zeros(0, dtype=np.int64), np.zeros(np.size(ids) if ids is not None else 0, dtype=bool),
+                [CommandRejected(f"vehicle_ids must be a sequence of integer ids, got {vehicle_ids!r}")])
+
     def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
         try:
+            valid_after_ns = _valid_after(valid_after_ns)
             payload = self._validate(kind, payload)
+            if kind == "trajectory" and valid_after_ns > t_now_ns:
+                payload = validate_points(*payload)  # now, so that the sender hears of it
         except (ValueError, TypeError) as error:
             raise self._reject(row, kind, t_now_ns, error) from None
         if valid_after_ns > t_now_ns:
@@ -293,13 +378,19 @@ class CommandStack:
             if bad.any():
                 i = int(np.argmax(bad))
                 raise ValueError(f"path[{i}] is not finite: s={s[i]!r}, pose={pose[i].tolist()}")
-            ds = np.diff(s)
+            with np.errstate(over="ignore", invalid="ignore"):
+                ds = np.diff(s)
             if (ds <= 0).any():
                 i = int(np.argmax(ds <= 0)) + 1
                 raise ValueError(f"path[{i}].s = {s[i]!r} does not increase (previous {s[i - 1]!r})")
+            if not math.isfinite(float(s[-1]) - float(s[0])):
+                raise ValueError(f"path s runs from {s[0]!r} to {s[-1]!r}: not a finite length")
             if not math.isfinite(float(speed)):
                 raise ValueError(f"speed = {speed!r} is not finite")
-            return s, pose, float(speed)
+            xy, yaw = self._sample_path(s, pose)
+            if not (np.isfinite(xy).all() and np.isfinite(yaw).all()):
+                raise ValueError("path: its spline overflows (coordinates or s too large)")
+            return xy, yaw, float(speed)
         t_ns, pv = payload
         return t_ns, pv  # the store validates (it must leave the row unchanged on error)
 
@@ -313,8 +404,8 @@ class CommandStack:
             self.sc_va[row] = valid_after_ns
             self.sc[row] = (np.clip(v, -c.max_speed, c.max_speed), np.clip(k, -c.max_curvature, c.max_curvature))
         elif kind == "path_tracking":
-            s, pose, speed = payload
-            self._store_path(row, s, pose)
+            xy, yaw, speed = payload
+            self._store_path(row, xy, yaw)
             self.path_va[row] = valid_after_ns
             self.path_speed[row] = np.clip(speed, -c.max_speed, c.max_speed)
         else:
@@ -326,18 +417,20 @@ class CommandStack:
             self.traj_va[row] = valid_after_ns
             self._check_limits(row, t_now_ns)
 
-    def _store_path(self, row: int, s, pose) -> None:
-        """Sample the path's Hermite spline (arc length as parameter) densely for the tracker."""
+    def _sample_path(self, s, pose):
+        """The path's Hermite spline (arc length as parameter) sampled densely for the tracker: (xy, yaw)."""
         spacing = self.config.path_sample_spacing
         total = s[-1] - s[0]
-        q = np.linspace(s[0], s[-1], max(2, int(math.ceil(total / spacing)) + 1))
+        q = np.linspace(s[0], s[-1], min(MAX_PATH_SAMPLES, max(2, int(math.ceil(total / spacing)) + 1)))
         seg = np.clip(np.searchsorted(s, q, side="right") - 1, 0, s.size - 2)
         ds = s[seg + 1] - s[seg]
         tau = (q - s[seg]) / ds
         tangent = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
-        h = hermite(pose[seg, :2], tangent[seg], pose[seg + 1, :2], tangent[seg + 1], ds, tau)
-        xy = h.position
-        yaw = np.arctan2(h.velocity[:, 1], h.velocity[:, 0])
+        with np.errstate(over="ignore", invalid="ignore"):
+            h = hermite(pose[seg, :2], tangent[seg], pose[seg + 1, :2], tangent[seg + 1], ds, tau)
+            return h.position, np.arctan2(h.velocity[:, 1], h.velocity[:, 0])
+
+    def _store_path(self, row: int, xy, yaw) -> None:
         need = xy.shape[0]
         if need > self.path_xy.shape[1]:
             grow = np.full((self.n, need, 2), np.nan)
@@ -360,10 +453,11 @@ class CommandStack:
             return
         kmax, kseg = max_curvature(t_ns, pv)
         amax, aseg = max_acceleration(t_ns, pv)
-        if kmax > c.curvature_deactivate:
+        # not (<= limit): maxima that overflowed to NaN are beyond the limits too
+        if not kmax <= c.curvature_deactivate:
             self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, kmax, c.curvature_deactivate,
                              f"segment starting t={int(t_ns[kseg])}ns has curvature {kmax:.4g}/m")
-        elif amax > c.acceleration_deactivate:
+        elif not amax <= c.acceleration_deactivate:
             self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, amax, c.acceleration_deactivate,
                              f"segment starting t={int(t_ns[aseg])}ns has acceleration {amax:.4g} m/s^2")
         elif self.deactivated[row] != Deactivation.NONE:

@@ -368,6 +368,20 @@ for _cls in ALL_TYPES:
     _cls.deserialize = classmethod(_deserialize)
 
 
+def check(msg: Any) -> None:
+    """Run the construction checks of ``msg`` and of every message inside it again.
+
+    Message fields can be assigned after construction; a receiver that must not
+    trust its input calls this. Raises :class:`MessageError` naming the field.
+    """
+    msg.__post_init__()
+    for name in field_names(type(msg)):
+        value = getattr(msg, name)
+        for item in value if isinstance(value, list) else (value,):
+            if isinstance(item, IdlStruct):
+                check(item)
+
+
 def field_names(cls: type) -> list[str]:
     """The IDL field names of a message type, in order."""
     return [f.name for f in fields(cls)]
