@@ -32,6 +32,7 @@ Relative paths are relative to the scenario file.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -40,6 +41,9 @@ from typing import Any
 
 class ScenarioError(ValueError):
     """A scenario file or option that cannot be used; the message names the key."""
+
+
+_AGENT = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")  #: module:Class
 
 
 @dataclass(frozen=True)
@@ -71,7 +75,7 @@ class Scenario:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
                 raise ScenarioError(f"scenario key {name!r} must be {'an integer' if integer else 'a number'}, got {value!r}")
-            if not (math.isfinite(value) and lo <= value <= hi):
+            if not (lo <= value <= hi and math.isfinite(value)):  # range first: math.isfinite(10**400) overflows
                 raise ScenarioError(f"scenario key {name!r} = {value!r} is outside [{lo}, {hi}]")
 
         number("scale", 1e-4, 1e4)
@@ -98,8 +102,10 @@ class Scenario:
             raise ScenarioError("scenario key 'dds_peers' is for real cars; spawned cars (dds_spawn = true) are on loopback")
         if not isinstance(self.network, str) or not self.network:
             raise ScenarioError(f"scenario key 'network' must be a name or a path, got {self.network!r}")
-        if self.intersection_manager not in ("auto", True, False):
+        if self.intersection_manager != "auto" and not isinstance(self.intersection_manager, bool):  # 1 == True
             raise ScenarioError(f"scenario key 'intersection_manager' = {self.intersection_manager!r}; use \"auto\", true or false")
+        if not isinstance(self.agent, str) or not (self.agent == "default" or _AGENT.fullmatch(self.agent)):
+            raise ScenarioError(f"scenario key 'agent' = {self.agent!r}; use \"default\" or \"module:Class\"")
         for name in ("positioning_noise", "record_states"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")
@@ -145,13 +151,19 @@ def load(path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"scenario file {path} is not valid TOML: arrays or tables nested too deeply") from None
+    except OSError as exc:
+        raise ScenarioError(f"scenario file {path} cannot be read: {exc}") from None
     return from_dict(data, base_dir=path.parent)
 
 
 def from_dict(data: dict, base_dir: Path = Path(".")) -> Scenario:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"a scenario is a table of keys, got {type(data).__name__}")
     if "scenario" in data and isinstance(data["scenario"], dict) and len(data) == 1:
         data = data["scenario"]
-    unknown = sorted(set(data) - set(KEYS))
+    unknown = sorted(set(data) - set(KEYS), key=repr)
     if unknown:
         raise ScenarioError(f"unknown scenario key(s) {', '.join(map(repr, unknown))}; known keys: {', '.join(KEYS)}")
     try:
