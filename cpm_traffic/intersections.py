@@ -436,8 +436,13 @@ class IntersectionManager:
             return False
         planned = route[ridx + k + 1] if ridx + k + 1 < len(route) else None
         dest = route[-1]
-        for (lane, nxt), ext in sorted(self.chain.items()):
-            if lane != last or nxt == planned or not self._free(c, ext):
+        by_lane = self.__dict__.get("_chain_by_lane")
+        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
+            by_lane = self._chain_by_lane = {}
+            for (lane, nxt), ext in sorted(self.chain.items()):
+                by_lane.setdefault(lane, []).append((nxt, ext))
+        for nxt, ext in by_lane.get(last, ()):
+            if nxt == planned or not self._free(c, ext):
                 continue
             tail = [nxt]
             if dest != nxt:
