@@ -466,10 +466,10 @@ class IntersectionManager:
         short = self.length[stop_at] < 2 * need
         passed = {l for l in ext[:-1] if l not in self.internal}  # ports a chain drives through
         pending = 0
-        for oid in sorted(self.cars):
+        # (the result is a conjunction over the other cars: their order does not matter)
+        for oid, o in self.cars.items():
             if oid == c.vid:
                 continue
-            o = self.cars[oid]
             end = o.lanes[o.end_idx]
             if end in passed:  # someone will stand on a port this car must drive through
                 return False
@@ -482,10 +482,13 @@ class IntersectionManager:
                      for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
             if min(rears + [self.length[stop_at]]) < need * (pending + 1):
                 return False
-        for oid in sorted(self.cars):
-            if oid == c.vid:
+        # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
+        # a car owns stretches of its own lanes only
+        near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
+        for oid, o in self.cars.items():
+            if oid == c.vid or near.isdisjoint(o.lanes):
                 continue
-            for lane_o, b0, b1 in self.owned(self.cars[oid]):
+            for lane_o, b0, b1 in self.owned(o):
                 for lane in ext:
                     if lane == lane_o:
                         continue
