@@ -258,7 +258,8 @@ class IntersectionManager:
         present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
         if self.only is not None:
             present = [v for v in present if v in self.only]
-        for vid in [v for v in self.cars if v not in set(present)]:
+        here = set(present)
+        for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
         new = [v for v in present if v not in self.cars]
         placed = []
