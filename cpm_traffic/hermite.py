@@ -326,8 +326,9 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
         return np.zeros(shape, dtype=bool), _sample_from(out, shape)
 
     _, coef = segment_coefficients(t_ns, pv)
-    valid = q_all >= t_ns[0]
-    valid &= q_all <= t_ns[-1]
+    t_first, t_last = t_ns[0], t_ns[-1]
+    valid = np.empty(m, dtype=bool)
+    any_invalid = False
     locate = _Locator(t_ns)
     runs = m > 1 and bool((t_ns[1:] >= t_ns[:-1]).all())  # knots in order: sorted blocks take the run path
     scratch = np.empty((11, min(BLOCK, m)))  # reused by every block
@@ -337,7 +338,14 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
         k = b - a
         q = q_all[a:b]
         d = ds[:k]
+        v = valid[a:b]
         if runs and k > 1 and bool((q[1:] >= q[:-1]).all()):
+            if q[0] >= t_first and q[-1] <= t_last:  # sorted: the ends tell
+                v.fill(True)
+            else:
+                np.greater_equal(q, t_first, out=v)
+                v &= q <= t_last
+                any_invalid = True
             # sorted queries: each segment's queries are one run; find the runs with one
             # searchsorted of the knots into the block and repeat each segment's coefficients
             lo, hi = np.searchsorted(t_ns, (q[0], q[-1]), side="right") - 1
@@ -347,13 +355,16 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
             g = np.repeat(coef[:, lo : hi + 1], counts, axis=1)
             np.subtract(q, np.repeat(t_ns[lo : hi + 1], counts), out=d)
         else:
+            np.greater_equal(q, t_first, out=v)
+            v &= q <= t_last
+            any_invalid = True  # (maybe: checked below)
             idx = locate(q)
             g = scratch[3:11, :k]
             np.take(coef, idx, axis=1, out=g, mode="clip")  # one gather for all coefficients (idx in range)
             np.subtract(q, np.take(t_ns, idx, mode="clip"), out=d)
         horner(g, d, out[:, :, a:b], scratch)
 
-    if not valid.all():
+    if any_invalid and not valid.all():
         out[:, :, ~valid] = np.nan
     return valid.reshape(shape), _sample_from(out, shape)
 
