@@ -522,6 +522,8 @@ class Agent:
 
 
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
+BALANCE_KNOTS = True
+BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing direction
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 
 
@@ -574,6 +576,16 @@ class PlanBuffer:
                     if slow_stop.any():
                         want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
                         self._point_along(prev, slow_stop, want, prev_speed)
+                # a knot between two moving ones: the direction that balances the curvature of the
+                # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
+                # balance of the two, for small angles, is their sum), not the path's tangent: one
+                # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
+                if BALANCE_KNOTS and self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
+                    if mid.any():
+                        want = 6.0 * (points[mid, :2] - before[mid, :2]) - 2.0 * dt * (points[mid, 2:] + before[mid, 2:])
+                        self._point_along(prev, mid, want, prev_speed)
                 # coming to rest: onto the last moving point's tangent
                 stop = rest & ~prev_rest
                 if stop.any():
