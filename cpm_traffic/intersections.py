@@ -282,6 +282,7 @@ class IntersectionManager:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
+        self._index()
         for asked, vid in sorted(requests):
             c = self.cars[vid]
             # chained through curves first; after `chain_patience` the next port will do (a car may
@@ -295,6 +296,7 @@ class IntersectionManager:
                 self.stats["detours"] += 1
             else:
                 self._deny(c)
+        self._ends = self._on = None  # (rebuilt for the next step's requests)
 
     # --- bookkeeping -----------------------------------------------------------------------
 
@@ -459,25 +461,39 @@ class IntersectionManager:
             return True
         return False
 
+    def _index(self) -> None:
+        """Cars by the lane their authority ends on and by the lanes on their path (kept up to date
+        by :meth:`_grant` while requests are served), so a request looks at nearby cars only."""
+        self._ends: dict[str, set[str]] = {}
+        self._on: dict[str, set[str]] = {}
+        for vid, o in self.cars.items():
+            self._index_car(o, True)
+
+    def _index_car(self, o: _Car, add: bool) -> None:
+        if getattr(self, "_ends", None) is None:
+            return
+        for index, lanes in ((self._ends, (o.lanes[o.end_idx],)), (self._on, o.lanes)):
+            for l in lanes:
+                if add:
+                    index.setdefault(l, set()).add(o.vid)
+                else:
+                    index.get(l, set()).discard(o.vid)
+
     def _free(self, c: _Car, ext: list[str]) -> bool:
         """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
         m = self.margin
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
-        passed = {l for l in ext[:-1] if l not in self.internal}  # ports a chain drives through
-        pending = 0
-        # (the result is a conjunction over the other cars: their order does not matter)
-        for oid, o in self.cars.items():
-            if oid == c.vid:
-                continue
-            end = o.lanes[o.end_idx]
-            if end in passed:  # someone will stand on a port this car must drive through
+        if getattr(self, "_ends", None) is None:
+            self._index()
+        # (every test below is a conjunction over the other cars: their order does not matter)
+        for l in ext[:-1]:  # someone will stand on a port this car must drive through
+            if l not in self.internal and self._ends.get(l, set()) - {c.vid}:
                 return False
-            if end == stop_at:
-                if short:  # one car per stop point on a port: the next would have to stop short, inside
-                    return False
-                pending += 1
+        pending = len(self._ends.get(stop_at, set()) - {c.vid})
+        if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
+            return False
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
             rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v)
                      for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
@@ -486,8 +502,9 @@ class IntersectionManager:
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
-        for oid, o in self.cars.items():
-            if oid == c.vid or near.isdisjoint(o.lanes):
+        for oid in set().union(*(self._on.get(l, ()) for l in near)):
+            o = self.cars[oid]
+            if oid == c.vid:
                 continue
             for lane_o, b0, b1 in self.owned(o):
                 for lane in ext:
@@ -498,6 +515,7 @@ class IntersectionManager:
         return True
 
     def _grant(self, c: _Car, ext: list[str]) -> None:
+        self._index_car(c, False)
         del c.lanes[c.end_idx + 1 :], c.start[c.end_idx + 1 :], c._len[c.end_idx + 1 :]  # (lanes it is already on)
         base = c.start[c.end_idx] + c._len[c.end_idx]
         for l in ext:
@@ -507,6 +525,7 @@ class IntersectionManager:
             base += self.length[l]
         c.end_idx = len(c.lanes) - 1
         c.asked_at = None
+        self._index_car(c, True)
         self.stats["grants"] += 1
         if c.stop is not None:
             edge, pos = c.stop
