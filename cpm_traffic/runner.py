@@ -112,6 +112,7 @@ class FleetRunner:
                           min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                           tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
         self._interrupted = False
+        self._reported: set = set()  # (row, segment start) of the limit violations reported
 
     # --- set-up --------------------------------------------------------------------
 
@@ -406,10 +407,10 @@ class FleetRunner:
             newly = self._stop_followers(newly, rec)
         first, last = self.plan.window(t, self.planner.max_points)
         last = min(last, self.plan.t_ns.size - 1)  # the newest point is still tentative (PlanBuffer)
+        if last - first < 2:
+            return
         t_w = self.plan.t_ns[first:last]
         pts = self.plan.points[first:last]
-        if t_w.size < 2:
-            return
         self._check_message(t, t_w, pts, rec)
         live = ~self.held & np.isfinite(pts).all(axis=(0, 2))
         for exc in self.fleet.send_trajectories(self.vehicle_ids[live], t_w, pts[:, live].transpose(1, 0, 2),
@@ -428,18 +429,25 @@ class FleetRunner:
         st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
         st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
         st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
-        # The newest segment is new in this message; older ones were checked before.
-        p0, p1 = pts[-2], pts[-1]
-        dt = (int(t_w[-1]) - int(t_w[-2])) / S_NS
-        k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.full(p0.shape[0], dt))
+        # Every segment of the message: the plan buffer revises the newest points, and a revision
+        # may reshape a segment that was sent before. Each bad segment is reported once.
+        n = pts.shape[1]
+        p0, p1 = pts[:-1].reshape(-1, 4), pts[1:].reshape(-1, 4)
+        dt = np.repeat(np.diff(t_w) / S_NS, n)
+        k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
         st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
         st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
         bad = (k >= 3.0) | (a >= 5.0)
-        for i in np.flatnonzero(bad):
+        for row in np.flatnonzero(bad):
+            j, i = divmod(int(row), n)
+            key = (i, int(t_w[j]))
+            if key in self._reported:
+                continue
+            self._reported.add(key)
             st["limit_violations"] += 1
             if rec is not None:
-                rec.record_event(int(t_w[-2]), int(self.vehicle_ids[i]), "limit_violation", float(max(k[i] / 3.0, a[i] / 5.0)),
-                                 f"segment t={int(t_w[-2])}ns: curvature {k[i]:.3f}/m (limit 3), acceleration {a[i]:.3f} m/s^2 (limit 5)")
+                rec.record_event(int(t_w[j]), int(self.vehicle_ids[i]), "limit_violation", float(max(k[row] / 3.0, a[row] / 5.0)),
+                                 f"segment t={int(t_w[j])}ns: curvature {k[row]:.3f}/m (limit 3), acceleration {a[row]:.3f} m/s^2 (limit 5)")
 
     def _check_collisions(self, rec, t):
         d = self.fleet.dynamics
