@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
@@ -39,13 +40,16 @@ import numpy as np
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
-from . import _tools, geometry as geo
+from . import NetworkError, _tools, geometry as geo
 
 __all__ = ["Lanelet", "read_lanelets", "convert", "main"]
 
 PORT_TOL = 1e-3  # lanelet end points closer than this are the same port
 OVERLAP_AREA = 2e-4
 MIN_SPACING = 0.105  # just above SUMO's POSITION_EPS (0.1 m), see _sparse  # m^2; lanelets sharing only a border overlap far less
+MAX_COORD = 1e9  # m; larger coordinates are no map (and overflow the geometry)
+MAX_INTERNAL_VERTICES = 2000  # a longer junction lane gets vertices further apart than MIN_SPACING
+MIN_BOUND_LENGTH = 1e-6  # m
 
 
 @dataclass
@@ -74,29 +78,83 @@ class Lanelet:
 
 
 def read_lanelets(path: str | Path) -> dict[int, Lanelet]:
-    """Parse the lanelets of a CommonRoad 2018b XML file."""
-    root = ET.parse(path).getroot()
+    """Parse the lanelets of a CommonRoad 2018b XML file.
 
-    def bound(el) -> np.ndarray:
-        return np.array([[float(p.findtext("x")), float(p.findtext("y"))] for p in el.findall("point")])
+    Raises :class:`NetworkError` naming the file and the element for anything
+    that is no usable lanelet map: XML errors, missing or non-integer ids and
+    references, references to lanelets the file does not have or that the other
+    lanelet does not return (successor / predecessor), ids used twice,
+    bounds with fewer than two points or of length 0, coordinates that are not
+    finite numbers (or beyond ``MAX_COORD``).
+    """
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise NetworkError(f"CommonRoad file {path} is not valid XML: {exc}") from None
+    except OSError as exc:
+        raise NetworkError(f"cannot read CommonRoad file {path}: {exc}") from None
 
-    def adj(el):
-        return None if el is None else (int(el.get("ref")), el.get("drivingDir"))
+    def integer(el, attr: str, where: str) -> int:
+        text = el.get(attr)
+        try:
+            return int(text)
+        except (TypeError, ValueError):
+            raise NetworkError(f"{where}: {attr}={text!r} is not a lanelet id") from None
+
+    def coordinate(point, axis: str, where: str) -> float:
+        text = point.findtext(axis)
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise NetworkError(f"{where}: <{axis}> is {text!r}, not a number") from None
+        if not (math.isfinite(value) and abs(value) <= MAX_COORD):
+            raise NetworkError(f"{where}: <{axis}> = {text!r} is not a coordinate within +-{MAX_COORD:g} m")
+        return value
+
+    def bound(la, tag: str, where: str) -> np.ndarray:
+        el = la.find(tag)
+        if el is None:
+            raise NetworkError(f"{where} has no <{tag}>")
+        points = el.findall("point")
+        if len(points) < 2:
+            raise NetworkError(f"{where}: <{tag}> has {len(points)} <point>(s), at least 2 are needed")
+        xy = np.array([[coordinate(p, axis, f"{where} <{tag}> <point> {k}") for axis in ("x", "y")]
+                       for k, p in enumerate(points)])
+        if geo.arc_length(xy)[-1] < MIN_BOUND_LENGTH:
+            raise NetworkError(f"{where}: <{tag}> has length 0")
+        return xy
+
+    def adj(el, where: str):
+        return None if el is None else (integer(el, "ref", f"{where} <{el.tag}>"), el.get("drivingDir"))
 
     out: dict[int, Lanelet] = {}
     for la in root.iter("lanelet"):
-        i = int(la.get("id"))
+        i = integer(la, "id", f"{path}: <lanelet>")
+        where = f"{path}: lanelet {i}"
+        if i in out:
+            raise NetworkError(f"{where} is defined twice")
         out[i] = Lanelet(
             id=i,
-            left=bound(la.find("leftBound")),
-            right=bound(la.find("rightBound")),
-            pred=[int(p.get("ref")) for p in la.findall("predecessor")],
-            succ=[int(p.get("ref")) for p in la.findall("successor")],
-            adj_left=adj(la.find("adjacentLeft")),
-            adj_right=adj(la.find("adjacentRight")),
+            left=bound(la, "leftBound", where),
+            right=bound(la, "rightBound", where),
+            pred=[integer(p, "ref", f"{where} <predecessor>") for p in la.findall("predecessor")],
+            succ=[integer(p, "ref", f"{where} <successor>") for p in la.findall("successor")],
+            adj_left=adj(la.find("adjacentLeft"), where),
+            adj_right=adj(la.find("adjacentRight"), where),
         )
     if not out:
-        raise ValueError(f"{path}: no <lanelet> elements")
+        raise NetworkError(f"CommonRoad file {path} has no <lanelet> elements")
+    for i, la in out.items():
+        for what, refs in (("predecessor", la.pred), ("successor", la.succ)):
+            for r in refs:
+                if r not in out:
+                    raise NetworkError(f"{path}: lanelet {i}: <{what}> {r} is not a lanelet of the file")
+        for s in la.succ:  # the converter follows both directions: they must agree
+            if i not in out[s].pred:
+                raise NetworkError(f"{path}: lanelet {i}: <successor> {s} does not name {i} as its <predecessor>")
+        for q in la.pred:
+            if i not in out[q].succ:
+                raise NetworkError(f"{path}: lanelet {i}: <predecessor> {q} does not name {i} as its <successor>")
     return out
 
 
@@ -131,10 +189,12 @@ def _sparse(line: np.ndarray, spacing: float) -> np.ndarray:
     """Resample to vertices at least ``spacing`` apart, ends kept exactly.
 
     netconvert drops internal-lane vertices closer than POSITION_EPS (0.1 m),
-    which at lab scale would cut corners; evenly spaced vertices survive.
+    which at lab scale would cut corners; evenly spaced vertices survive. At
+    most ``MAX_INTERNAL_VERTICES`` (a stray coordinate made millions, on which
+    netconvert ran for ever).
     """
     s = geo.arc_length(line)
-    n = max(2, int(s[-1] // spacing) + 1)
+    n = min(MAX_INTERNAL_VERTICES, max(2, int(s[-1] // spacing) + 1))
     t = np.linspace(0.0, s[-1], n)
     return np.column_stack([np.interp(t, s, line[:, 0]), np.interp(t, s, line[:, 1])])
 
@@ -159,8 +219,19 @@ class _Plan:
     lanelet_lane: dict[int, tuple[str, str]]  # lanelet -> (from edge, to edge) or (edge, "")
 
 
-def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 0.1) -> _Plan:
-    """Group lanelets into junctions and lay out nodes, edges and connections."""
+def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 0.1,
+         source: str | Path = "") -> _Plan:
+    """Group lanelets into junctions and lay out nodes, edges and connections.
+
+    Raises :class:`NetworkError` naming the lanelet (and ``source``, the file, if given).
+    """
+    try:
+        return _plan(lanelets, speed, port_length)
+    except NetworkError as exc:
+        raise NetworkError(f"{source}: {exc}" if source else str(exc)) from None
+
+
+def _plan(lanelets: dict[int, Lanelet], speed: float, port_length: float) -> _Plan:
     ids = sorted(lanelets)
     # ports: shared end points
     ports: list[np.ndarray] = []
@@ -177,7 +248,7 @@ def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 
     for i in ids:
         for s in lanelets[i].succ:
             if start[s] != end[i]:
-                raise ValueError(f"lanelet {i} -> successor {s}: end and start do not meet")
+                raise NetworkError(f"lanelet {i} -> successor {s}: end and start do not meet")
 
     uf = _UnionFind(ids)
     polys = {i: lanelets[i].polygon for i in ids}
@@ -294,7 +365,7 @@ def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 
                 if inner:
                     for s in inner:
                         if s in path:
-                            raise ValueError(f"lanelet cycle inside junction {gname[g]}: {path + [s]}")
+                            raise NetworkError(f"lanelet cycle inside junction {gname[g]}: {path + [s]}")
                         stack.append(path + [s])
                     continue
                 frm = port_edge.get(start[first]) or _single(
@@ -317,13 +388,16 @@ def plan(lanelets: dict[int, Lanelet], speed: float = 1.0, port_length: float = 
         for i in in_lanes[k]:
             for s in lanelets[i].succ:
                 connections.append(dict(frm=gname[group_of[i]], to=gname[group_of[s]], shape=None, lanelets=[]))
+    lost = sorted(set(ids) - set(lanelet_lane))
+    if lost:  # e.g. inside a junction and on no path from an entry to an exit
+        raise NetworkError(f"lanelet {lost[0]} is on no lane of the network (lanelets without one: {lost})")
     return _Plan(nodes=nodes, edges=edges, connections=connections, lanelet_lane=lanelet_lane)
 
 
 def _single(names: list[str], lanelet: int, what: str) -> str:
     names = sorted(set(names))
     if len(names) != 1:
-        raise ValueError(f"lanelet {lanelet}: expected one {what} edge, found {names}")
+        raise NetworkError(f"lanelet {lanelet}: expected one {what} edge, found {names}")
     return names[0]
 
 
@@ -367,16 +441,22 @@ def write_plain(p: _Plan, prefix: Path) -> tuple[Path, Path, Path]:
 
 def convert(src: str | Path, outdir: str | Path, *, speed: float = 1.0, port_length: float = 0.1,
             name: str = "cpm_lab") -> Path:
-    """Convert ``src`` (CommonRoad XML) into ``outdir/NAME.net.xml`` + ``lanelet_map.json``."""
+    """Convert ``src`` (CommonRoad XML) into ``outdir/NAME.net.xml`` + ``lanelet_map.json``.
+
+    Raises :class:`NetworkError` naming ``src`` (and the lanelet where known) if it cannot.
+    """
     src, outdir = Path(src), Path(outdir)
     lanelets = read_lanelets(src)
-    p = plan(lanelets, speed=speed, port_length=port_length)
+    p = plan(lanelets, speed=speed, port_length=port_length, source=src)
     outdir.mkdir(parents=True, exist_ok=True)
     net = outdir / f"{name}.net.xml"
-    with tempfile.TemporaryDirectory() as tmp:
-        nod, edg, con = write_plain(p, Path(tmp) / name)
-        _tools.run("netconvert", ["-n", nod, "-e", edg, "-x", con, *NETCONVERT_OPTIONS], net, str(src))
-    lane_map = _lane_ids(net, p)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            nod, edg, con = write_plain(p, Path(tmp) / name)
+            _tools.run("netconvert", ["-n", nod, "-e", edg, "-x", con, *NETCONVERT_OPTIONS], net, str(src))
+        lane_map = _lane_ids(net, p)
+    except RuntimeError as exc:  # netconvert failed, or dropped a connection of the plan
+        raise NetworkError(f"{src}: {exc}") from exc
     (outdir / "lanelet_map.json").write_text(json.dumps(lane_map, indent=1, sort_keys=True) + "\n")
     return net
 
@@ -405,7 +485,7 @@ def _match_internal(n, p: _Plan, out: dict) -> dict:
         conns = n.getEdge(c["frm"]).getLane(0).getOutgoing()
         via = [x for x in conns if x.getTo().getID() == c["to"]]
         if not via:
-            raise RuntimeError(f"netconvert dropped connection {c['frm']} -> {c['to']}")
+            raise RuntimeError(f"netconvert dropped connection {c['frm']} -> {c['to']} (lanelets {c['lanelets']})")
         chain = _via_chain(n, via[0].getViaLaneID())
         for lid in c["lanelets"]:
             if out.get(str(lid)):
