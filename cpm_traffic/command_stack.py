@@ -391,8 +391,13 @@ class CommandStack:
             if not (np.isfinite(xy).all() and np.isfinite(yaw).all()):
                 raise ValueError("path: its spline overflows (coordinates or s too large)")
             return xy, yaw, float(speed)
-        t_ns, pv = payload
-        return t_ns, pv  # the store validates (it must leave the row unchanged on error)
+        arrays = []
+        for name, x in zip(("t_ns", "pv"), payload):
+            try:
+                arrays.append(np.asarray(x))
+            except (ValueError, TypeError) as error:  # e.g. ragged lists: numpy's message names no field
+                raise ValueError(f"{name}: not an array ({error})") from None
+        return tuple(arrays)  # the store validates the values (it must leave the row unchanged on error)
 
     def _apply(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
         c = self.config

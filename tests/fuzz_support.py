@@ -18,6 +18,12 @@ from cpm_traffic import messages as m
 
 U64 = m.UINT64_MAX
 
+
+def weighted(*options):
+    """One of the strategies, each as likely as listed (st.one_of flattens nested one_ofs, so a
+    strategy made of many alternatives would otherwise crowd out a single one)."""
+    return st.sampled_from(range(len(options))).flatmap(lambda i: options[i])
+
 #: Numbers that break naive code: non-finite, extreme, just outside integer ranges.
 EXTREME_NUMBERS = st.sampled_from([
     math.nan, math.inf, -math.inf, 1e308, -1e308, 1.7976931348623157e308, 5e-324, -0.0, 1e19, -1.0,
@@ -36,7 +42,7 @@ WRONG_TYPES = st.one_of(
     st.lists(st.integers(0, 3), max_size=3), st.dictionaries(st.text(max_size=2), st.integers(), max_size=2),
     st.just(object()), st.just(np.zeros(2)), st.just("nan"), st.just("1.0"),
 )
-HOSTILE = st.one_of(NUMBERS, WRONG_TYPES)
+HOSTILE = weighted(EXTREME_NUMBERS, EXTREME_NUMBERS, NUMBERS, WRONG_TYPES, WRONG_TYPES)
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 unit = st.floats(-1.0, 1.0)
@@ -114,6 +120,10 @@ def hostile_sequence(element):
 def hostile_for(cls, name):
     if name in SEQUENCE_ELEMENT:
         return st.one_of(hostile_sequence(SEQUENCE_ELEMENT[name]), HOSTILE)
+    if name == "source_id":  # strings the wire cannot carry, too long, or not strings
+        return weighted(st.text(st.characters(blacklist_categories=()), min_size=1, max_size=6),
+                        st.builds(lambda a, b: a + "\x00" + b, st.text(max_size=3), st.text(max_size=3)),
+                        st.text(min_size=256, max_size=300), HOSTILE)
     nested = {c for c in VALID_FIELDS}
     alt = st.sampled_from(sorted(nested, key=lambda c: c.__name__)).flatmap(valid)  # a message of another type
     return st.one_of(HOSTILE, alt)
@@ -124,7 +134,8 @@ def field_values(draw, cls):  # noqa: D103 - see the module docstring
     """(kwargs, perturbed field names): a constructor call with some fields hostile."""
     spec = VALID_FIELDS[cls]
     names = list(spec)
-    perturbed = draw(st.sets(st.sampled_from(names), min_size=1, max_size=len(names)))
+    k = min(draw(st.sampled_from([1, 1, 1, 2, 3])), len(names))  # mostly one: each hostile value on its own
+    perturbed = draw(st.sets(st.sampled_from(names), min_size=1, max_size=k))
     kwargs = {}
     for name in names:
         kwargs[name] = draw(hostile_for(cls, name) if name in perturbed else spec[name])

@@ -20,14 +20,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings, strategies as st
+from hypothesis import event, example, given, settings, strategies as st
 
 from cpm_traffic import messages as m
 from cpm_traffic import reference_trajectories as refs
 from cpm_traffic.command_stack import CommandRejected, Mode
 from cpm_traffic.positioning import NOISELESS
 from cpm_traffic.vehicle_sim import SimulatedFleet
-from fuzz_support import EXTREME_NUMBERS, HOSTILE, NUMBERS, WRONG_TYPES
+from fuzz_support import EXTREME_NUMBERS, HOSTILE, NUMBERS, WRONG_TYPES, weighted
 
 S = 1_000_000_000
 MS = 1_000_000
@@ -107,6 +107,7 @@ def check_outcome(fleet, kind, rejections, vid_ok=True):
         if vid_ok:
             assert f"vehicle {CAR}" in text, text
     rejected = bool(rejections)
+    event(f"{kind}: {'rejected' if rejected else 'accepted'}")
     if rejected and vid_ok:
         assert [e.kind for e in fleet.stack.events if e.vehicle_id == CAR][-1:] == ["rejected"]
     d = fleet.dynamics
@@ -120,6 +121,8 @@ def check_outcome(fleet, kind, rejections, vid_ok=True):
         assert (np.abs(fleet.throttle) <= 1).all() and (np.abs(fleet.servo) <= 1).all()
         assert np.isfinite(d.x).all() and np.isfinite(d.y).all() and np.isfinite(d.v).all()
     assert fleet.mode[1] == Mode.TRAJECTORY and d.v[1] > 0.5, "the other car was disturbed"
+    if deactivated:
+        event(f"{kind}: accepted and deactivated")
     if (rejected and vid_ok) or deactivated:
         assert fleet.mode[0] == Mode.STOP and abs(d.v[0]) < 0.01, "car drives on after a rejected command"
     for _ in range(5):  # back on the 200 ms grid of the senders
@@ -145,78 +148,124 @@ def raw(cls, **values):
     return msg
 
 
-def maybe(valid, hostile, p_hostile=0.3):
-    return st.one_of(valid, hostile) if p_hostile >= 0.5 else st.one_of(valid, valid, hostile)
-
-
 big = st.one_of(EXTREME_NUMBERS, st.floats(allow_nan=True, allow_infinity=True))
+finite_big = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                       st.sampled_from([1e308, -1e308, 1e300, 5e-324, -0.0]))
 stamp = st.one_of(st.integers(0, 20 * S), st.integers(0, m.UINT64_MAX), st.integers(-(2**70), 2**70), WRONG_TYPES)
 
 
 @st.composite
-def timestamps(draw, t_now):
-    """Times around now: ordered, unordered, duplicated, or anything."""
-    n = draw(st.one_of(st.integers(0, 12), st.integers(0, 150)))
-    base = [t_now - 200 * MS + k * 200 * MS for k in range(n)]
-    how = draw(st.sampled_from(["ordered", "shuffled", "duplicates", "perturbed", "anything"]))
-    if how == "shuffled":
-        base = draw(st.permutations(base))
-    elif how == "duplicates" and n:
-        base = [base[draw(st.integers(0, n - 1))] for _ in range(n)]
-    elif how == "perturbed" and n:
-        for _ in range(draw(st.integers(1, 3))):
-            base[draw(st.integers(0, n - 1))] = draw(stamp)
-    elif how == "anything":
-        base = draw(st.lists(stamp, max_size=12))
-    return base
+def corrupted(draw, fields):
+    """The fields to corrupt: none (a third of the cases), one or two."""
+    n = draw(st.sampled_from([0, 1, 1, 2]))
+    return set(draw(st.lists(st.sampled_from(fields), min_size=n, max_size=n)))
 
 
 @st.composite
-def point_values(draw, n, width=4):
-    """(n, width) values: a plausible straight drive (px, py, vx, vy or x, y, yaw) with some hostile entries."""
-    rows = [[0.1 * k, 0.0, 0.5, 0.0] if width == 4 else [0.1 * k, 0.0, 0.0] for k in range(n)]
-    for _ in range(draw(st.integers(0, 3))):
-        if n:
-            rows[draw(st.integers(0, n - 1))][draw(st.integers(0, width - 1))] = draw(maybe(big, HOSTILE))
-    return rows
+def window_points(draw, t_now, bad: bool):
+    """(times, rows) near car 5's reference: in order or not, repeated, shifted, stretched, too many;
+    `bad`: with NaN/inf/wrong-typed entries, conflicting repeats, times out of range, or empty."""
+    t, pv = refs.window(CAR_T, CAR_PV, t_now, 1600 * MS)
+    t, rows = [int(x) for x in t], pv.tolist()
+    how = draw(st.sampled_from(["as is", "shuffled", "repeated", "shifted", "fast", "far", "long", "short"]))
+    if how == "shuffled":
+        order = draw(st.permutations(range(len(t))))
+        t, rows = [t[i] for i in order], [rows[i] for i in order]
+    elif how == "repeated":
+        k = draw(st.integers(0, len(t) - 1))
+        t, rows = t + [t[k]], rows + [list(rows[k])]
+    elif how == "shifted":
+        dt, dx = draw(st.integers(-3 * S, 3 * S)), draw(st.floats(-2, 2))
+        t, rows = [x + dt for x in t], [[r[0] + dx, *r[1:]] for r in rows]
+    elif how == "fast":  # beyond the limits
+        f = draw(st.floats(2, 1e6))
+        rows = [[r[0] * f, r[1], r[2] * f, r[3]] for r in rows]
+    elif how == "far":  # finite but far away or huge
+        off = draw(finite_big)
+        rows = [[r[0] + off, r[1], r[2], r[3]] for r in rows]
+    elif how == "long":  # more than a message may hold (100), more than the store holds (128)
+        n = draw(st.integers(101, 140))
+        t = [t[0] + k * 100 * MS for k in range(n)]
+        rows = [[0.8 * (x - S) / S, 0.0, 0.8, 0.0] for x in t]
+    elif how == "short":
+        t, rows = t[:1], rows[:1]
+    if bad:
+        what = draw(st.sampled_from(["value", "value", "time", "conflict", "empty"]))
+        if what == "value":
+            rows[draw(st.integers(0, len(rows) - 1))][draw(st.integers(0, 3))] = draw(st.one_of(big, HOSTILE))
+        elif what == "time":
+            t[draw(st.integers(0, len(t) - 1))] = draw(stamp)
+        elif what == "conflict":
+            t, rows = t + [t[-1]], rows + [[rows[-1][0] + 1.0, *rows[-1][1:]]]
+        else:
+            t, rows = [], []
+    return t, rows
 
 
-def header_field(t_now):
-    valid = st.builds(m.header, st.just(t_now), st.sampled_from([t_now, t_now + 100 * MS, t_now - 500 * MS]))
+def header_field(t_now, bad):
+    if not bad:
+        return st.builds(m.header, st.just(t_now), st.sampled_from([t_now, t_now + 100 * MS, t_now - 500 * MS]))
     mutated = st.builds(lambda va: raw(m.Header, create_stamp=m.TimeStamp(t_now), valid_after_stamp=va),
                         st.one_of(st.builds(lambda ns: raw(m.TimeStamp, nanoseconds=ns), stamp), HOSTILE))
-    return maybe(valid, st.one_of(mutated, HOSTILE))
+    return st.one_of(mutated, HOSTILE, st.builds(m.header, st.just(t_now), st.integers(2**63, m.UINT64_MAX)))
+
+
+FIELDS_OF = {"direct": ["vehicle_id", "header", "motor_throttle", "steering_servo"],
+             "speed_curvature": ["vehicle_id", "header", "speed", "curvature"],
+             "path_tracking": ["vehicle_id", "header", "path", "speed"],
+             "trajectory": ["vehicle_id", "header", "trajectory_points"]}
+
+
+@st.composite
+def path_points(draw, bad):
+    n = draw(st.sampled_from([2, 20, 100]))
+    spacing = draw(st.sampled_from([0.1, 0.001, 10.0, 1e6]))
+    off = draw(st.sampled_from([0.0, 0.0, 1e6, 1e300]))
+    bend = draw(st.sampled_from([0.0, 0.3]))
+    s = [spacing * i for i in range(n)]
+    poses = [[off + spacing * i, 0.0, bend * math.sin(i)] for i in range(n)]
+    if bad:
+        what = draw(st.sampled_from(["value", "value", "s", "count", "element", "container"]))
+        if what == "value":
+            poses[draw(st.integers(0, n - 1))][draw(st.integers(0, 2))] = draw(st.one_of(big, HOSTILE))
+        elif what == "s":
+            s[draw(st.integers(1, n - 1))] = draw(st.one_of(st.just(s[0]), big, HOSTILE))
+        elif what == "count":
+            k = draw(st.sampled_from([0, 1, 101, 120]))
+            s, poses = [0.1 * i for i in range(k)], [[0.1 * i, 0.0, 0.0] for i in range(k)]
+    pts = [raw(m.PathPoint, pose=raw(m.Pose2D, x=p[0], y=p[1], yaw=p[2]), s=si) for p, si in zip(poses, s)]
+    if bad and what == "element":
+        pts[draw(st.integers(0, len(pts) - 1))] = draw(st.one_of(HOSTILE, st.just(m.Pose2D(0, 0, 0))))
+    if bad and what == "container":
+        return draw(st.one_of(HOSTILE, st.just(tuple(pts)), st.just(iter(pts))))
+    return pts
 
 
 @st.composite
 def hostile_commands(draw, kind, t_now):
-    vid = draw(maybe(st.just(CAR), st.one_of(HOSTILE, st.just(CAR + 0.0), st.just(np.uint8(CAR))), 0.1))
-    hdr = draw(header_field(t_now))
+    """A command of `kind` for car 5, with a few (or no) fields corrupted, built without the constructor's checks."""
+    bad = draw(corrupted(FIELDS_OF[kind]))
+    vid = draw(st.one_of(HOSTILE, st.just(CAR + 0.0)) if "vehicle_id" in bad else st.sampled_from([CAR, np.uint8(CAR)]))
+    hdr = draw(header_field(t_now, "header" in bad))
+
+    def number(name, valid):
+        return draw(HOSTILE if name in bad else valid)
+
     if kind == "direct":
-        f, s = draw(maybe(st.floats(-1, 1), HOSTILE, 0.5)), draw(maybe(st.floats(-1, 1), HOSTILE, 0.5))
-        return raw(m.VehicleCommandDirect, vehicle_id=vid, header=hdr, motor_throttle=f, steering_servo=s)
+        unit = st.one_of(st.floats(-1, 1), st.sampled_from([-1.0, 1.0, 0]))
+        return raw(m.VehicleCommandDirect, vehicle_id=vid, header=hdr, motor_throttle=number("motor_throttle", unit),
+                   steering_servo=number("steering_servo", unit))
     if kind == "speed_curvature":
-        v, k = draw(maybe(big, HOSTILE, 0.5)), draw(maybe(big, HOSTILE, 0.5))
-        return raw(m.VehicleCommandSpeedCurvature, vehicle_id=vid, header=hdr, speed=v, curvature=k)
+        return raw(m.VehicleCommandSpeedCurvature, vehicle_id=vid, header=hdr, speed=number("speed", finite_big),
+                   curvature=number("curvature", finite_big))
     if kind == "path_tracking":
-        n = draw(st.one_of(st.integers(0, 6), st.integers(0, 130)))
-        s = draw(st.one_of(st.just([0.1 * i for i in range(n)]), st.lists(big, min_size=n, max_size=n),
-                           st.just([0.0] * n), st.just([-0.1 * i for i in range(n)])))
-        poses = draw(point_values(n, width=3))
-        pts = [raw(m.PathPoint, pose=raw(m.Pose2D, x=p[0], y=p[1], yaw=p[2]), s=si) for p, si in zip(poses, s)]
-        path = draw(maybe(st.just(pts), st.one_of(HOSTILE, st.just(pts + [None]), st.just(tuple(pts)))))
-        speed = draw(maybe(st.floats(-3, 3), big))
-        return raw(m.VehicleCommandPathTracking, vehicle_id=vid, header=hdr, path=path, speed=speed)
-    t = draw(timestamps(t_now))
-    pv = draw(point_values(len(t)))
-    stamps = [m.TimeStamp(ti) if type(ti) is int and 0 <= ti <= m.UINT64_MAX else raw(m.TimeStamp, nanoseconds=ti)
-              for ti in t]
-    for _ in range(draw(st.integers(0, 1))):
-        if stamps:
-            stamps[draw(st.integers(0, len(stamps) - 1))] = draw(HOSTILE)
-    pts = [raw(m.TrajectoryPoint, t=ti, px=p[0], py=p[1], vx=p[2], vy=p[3]) for ti, p in zip(stamps, pv)]
-    points = draw(maybe(st.just(pts), st.one_of(HOSTILE, st.just(pts + ["x"]))))
-    return raw(m.VehicleCommandTrajectory, vehicle_id=vid, header=hdr, trajectory_points=points)
+        return raw(m.VehicleCommandPathTracking, vehicle_id=vid, header=hdr, path=draw(path_points("path" in bad)),
+                   speed=number("speed", st.one_of(st.floats(-3, 3), finite_big)))
+    t, rows = draw(window_points(t_now, "trajectory_points" in bad))
+    stamps = [m.TimeStamp(x) if type(x) is int and 0 <= x <= m.UINT64_MAX else raw(m.TimeStamp, nanoseconds=x)
+              for x in t]
+    pts = [raw(m.TrajectoryPoint, t=ts, px=r[0], py=r[1], vx=r[2], vy=r[3]) for ts, r in zip(stamps, rows)]
+    return raw(m.VehicleCommandTrajectory, vehicle_id=vid, header=hdr, trajectory_points=pts)
 
 
 def _vid_ok(msg):
@@ -290,26 +339,33 @@ def test_hostile_command_message_is_rejected_naming_the_field_and_the_car_stops(
 
 @st.composite
 def array_windows(draw):
-    t = draw(timestamps(T_AT))
-    as_array = draw(st.sampled_from(["list", "int64", "uint64", "float", "object"]))
-    if as_array != "list":
+    """(t_ns, pv) as lists or arrays; clean, or with bad values, a bad time dtype or a bad pv container."""
+    mode = draw(st.sampled_from(["clean", "clean", "values", "t dtype", "pv form"]))
+    t, rows = draw(window_points(T_AT, mode == "values"))
+    as_t = draw(st.sampled_from(["float", "object", "uint64"] if mode == "t dtype" else ["list", "int64"]))
+    if as_t != "list":
         try:
-            t = np.array(t, dtype={"int64": np.int64, "uint64": np.uint64, "float": float, "object": object}[as_array])
+            t = np.array(t, dtype={"int64": np.int64, "uint64": np.uint64, "float": float, "object": object}[as_t])
         except (OverflowError, ValueError, TypeError):
             pass
-    n = len(t) if hasattr(t, "__len__") else 0
-    pv = draw(st.one_of(
-        point_values(n).map(lambda r: np.array(r, dtype=object)),
-        point_values(n).map(lambda r: np.array([[float(x) if isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                 and abs(x) < 1e308 else math.nan for x in row] for row in r])),
-        st.just(np.zeros((n, 3))), st.just(np.zeros((max(n - 1, 0), 4))), HOSTILE,
-        st.just([[0.0, 0.0, 0.5]] * n),  # ragged
-    ))
-    return t, pv
+    as_pv = draw(st.sampled_from(["object", "wrong shape", "hostile"] if mode == "pv form" else ["list", "array"]))
+    if as_pv == "array":
+        try:
+            rows = np.array(rows, dtype=float)
+        except (OverflowError, ValueError, TypeError):
+            pass
+    elif as_pv == "object":
+        rows = np.array(rows, dtype=object) if rows else np.zeros((0, 4), dtype=object)
+    elif as_pv == "wrong shape":
+        rows = draw(st.sampled_from([np.zeros((len(rows), 3)), np.zeros((len(rows) + 1, 4)), np.zeros(4),
+                                     [[0.0, 0.0, 0.5]] * len(rows)]))
+    elif as_pv == "hostile":
+        rows = draw(HOSTILE)
+    return t, rows
 
 
-valid_after = st.one_of(st.just(T_AT), st.just(T_AT + 100 * MS), st.just(np.int64(T_AT)), stamp, NUMBERS)
-vehicle_ids = st.one_of(st.just(CAR), st.just(CAR), st.just(CAR), st.just(np.int64(CAR)), HOSTILE)
+valid_after = weighted(*[st.just(T_AT)] * 3, st.just(T_AT + 100 * MS), st.just(np.int64(T_AT)), stamp, NUMBERS)
+vehicle_ids = weighted(*[st.just(CAR)] * 3, st.just(np.int64(CAR)), HOSTILE)
 
 
 def _vid_is_car(v):
@@ -374,7 +430,7 @@ _T_OK, _PV_OK = refs.window(CAR_T, CAR_PV, T_AT, 1600 * MS)
 
 
 @settings(max_examples=90, deadline=None)
-@given(case=fleet_windows(), va=st.one_of(st.just(T_AT), valid_after))
+@given(case=fleet_windows(), va=weighted(st.just(T_AT), valid_after))
 # ids that are no int64: OverflowError, ValueError from np.asarray(ids, dtype=int64); 5.7 drove car 5
 @example(case=([CAR, 2**70], _T_OK, np.stack([_PV_OK, _PV_OK]), False, 1), va=T_AT)
 @example(case=([CAR, "x"], _T_OK, np.stack([_PV_OK, _PV_OK]), False, 1), va=T_AT)
