@@ -459,6 +459,15 @@ class Agent:
                 # under a moving car would jump its points), the next lane starts the new path
                 self.paths[i] = self.paths[i][: int(self.path_index[i]) + 1]
 
+    def moved(self, vehicle_ids) -> None:
+        """Vehicles put elsewhere in SUMO (``moveToXY``): their paths are rebuilt from where they are."""
+        index = {v: i for i, v in enumerate(self.world.controlled)}
+        for v in vehicle_ids:
+            i = index.get(v)
+            if i is not None:
+                self.paths[i], self.path_index[i], self.lane_now[i] = [], 0, ""
+                self.prev_entries[i] = -1
+
     def _update_paths(self, state: VehicleArrays) -> None:
         import libsumo
 

@@ -34,7 +34,7 @@ import libsumo
 from . import messages as m_
 from .collisions import find_overlaps
 from .intersections import IntersectionManager
-from .command_stack import MODE_NAMES, Mode, StackConfig
+from .command_stack import MODE_NAMES, Deactivation, Mode, StackConfig
 from .dynamics import DT_NS
 from .trajectory_checks import segment_maxima
 from .network import NetworkSpec, resolve_network
@@ -48,6 +48,9 @@ from .vehicle_sim import SimulatedFleet
 log = logging.getLogger(__name__)
 S_NS = 1_000_000_000
 STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
+RESUME_AFTER_NS = 2 * S_NS  #: a held car that stood still this long drives on
+#: cars out of trajectory mode for these reasons are resumed: not deactivated, or a segment beyond a limit
+RESUMABLE = (int(Deactivation.NONE), int(Deactivation.CURVATURE_LIMIT), int(Deactivation.ACCELERATION_LIMIT))
 STOP_CURVATURE = 1.7  #: 1/m; a port is a place to stand only where the path around the car is straighter
 
 
@@ -107,7 +110,7 @@ class FleetRunner:
         self.step_ns = _ns(sc.step_length)
         self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
-                          emergency_stops=0, sumo_events={},
+                          emergency_stops=0, resumed=0, sumo_events={},
                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
                           min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                           tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
@@ -159,6 +162,10 @@ class FleetRunner:
         self.world.hold(self.sumo_ids, False)
         self.world.hold(self.world.background, False)  # insertion held them too
         self.held = np.zeros(sc.vehicles, dtype=bool)
+        self.standing_since = np.full(sc.vehicles, -1, dtype=np.int64)  # held cars: when they stood still
+        self.no_resume = np.zeros(sc.vehicles, dtype=bool)  # unreachable or gone from SUMO: stays held
+        self.replaced = np.zeros(sc.vehicles, dtype=bool)  # a car that stays held: its twin put back once
+        self.settle_at = np.full(sc.vehicles, -1, dtype=np.int64)  # resuming: when its twin was put back
         self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
         # intersection manager reserves space first come, first served (as the lab's central
@@ -294,6 +301,10 @@ class FleetRunner:
         # cars whose trajectories (already sent, SUMO runs ahead) lead into it must stop too.
         off = mode != Mode.TRAJECTORY
         newly = off & ~self.held
+        if newly.any():  # blind, taken over or off its track: not resumed (the lab's operator decides)
+            why = getattr(fleet.stack, "deactivated", None)
+            if why is not None:
+                self.no_resume |= newly & ~np.isin(np.asarray(why), RESUMABLE)
         while newly.any():
             world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
             self.held |= newly
@@ -387,6 +398,8 @@ class FleetRunner:
         vid = int(self.vehicle_ids[row]) if row is not None else -1
         if self.recorder is not None:
             self.recorder.record_event(t, vid, kind, 0.0, f"{sumo_id}: {text}")
+        if stop and row is not None and kind in ("unreachable", "removed"):
+            self.no_resume[row] = True
         if not stop or row is None or self.held[row]:
             return
         self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(t), 0.0, 0.0))
@@ -397,7 +410,72 @@ class FleetRunner:
             self.held |= newly
             newly = self._stop_followers(newly, self.recorder)
 
+    def _resume_held(self, rec, t) -> None:
+        """Held cars that have stood still ``RESUME_AFTER_NS`` drive on, in two steps. First their SUMO
+        twins are put back where the cars stand (a held twin stopped up to the lead ahead of its car;
+        put back together, the twins keep the cars' own order) and stay held there for a lead. Then
+        the car's points, from the newest past one on, creep from where the car stands onto its
+        twin's (a few millimetres per point: the twin stands on the smoothed lane, the car within
+        its tracking error of it), and SUMO drives it on (a new trajectory within the limits also
+        lifts a deactivation)."""
+        d = self.fleet.dynamics
+        standing = self.held & (np.abs(d.v) < 1e-3)
+        self.standing_since[~standing] = -1
+        self.standing_since[standing & (self.standing_since < 0)] = t
+        half = self.world.controlled_type.length / 2
+        first = max(int(np.searchsorted(self.plan.t_ns, t, side="right")) - 1, 0)
+        # second step: the plan now follows the put-back twin; creep onto it and release
+        ready = (self.settle_at >= 0) & (t - self.settle_at >= self.sumo_lead_ns + self.planner.period_ns)
+        for i in np.flatnonzero(ready):
+            sid = self.sumo_ids[i]
+            self.settle_at[i] = -1
+            rows = self.plan.points[first:, i]
+            if not standing[i] or sid not in self.world.present or not np.isfinite(rows).all():
+                continue  # (it was moved meanwhile, or SUMO lost it: it stays held, tried again later)
+            w = np.linspace(0.0, 1.0, rows.shape[0])[:, None]
+            rows[:, :2] = (1 - w) * np.array([d.x[i], d.y[i]]) + w * rows[-1, :2]
+            rows[:, 2:] = 0.0
+            self.plan.rest_offset[i] = 0.0
+            self.held[i] = False
+            self.standing_since[i] = -1
+            self.world.hold([sid], False)
+            self.stats["resumed"] += 1
+            if rec is not None:
+                rec.record_event(t, int(self.vehicle_ids[i]), "resumed", 0.0, "stood still while held; drives on from where it stands")
+        # a car that stays held: its twin once back where it stands, so SUMO queues the others behind it
+        for i in np.flatnonzero(standing & self.no_resume & ~self.replaced):
+            self.replaced[i] = self._move_twin(i, half) or self.sumo_ids[i] not in self.world.present
+        due = standing & ~self.no_resume & (self.settle_at < 0) & (t - self.standing_since >= RESUME_AFTER_NS)
+        if not due.any():
+            return
+        # a car queued right behind one that stays held waits (it would be stopped again at once)
+        stay = np.flatnonzero(self.held & self.no_resume)
+        if stay.size:
+            go = np.flatnonzero(due)
+            both = np.concatenate([go, stay])
+            i, j = find_overlaps(d.x[both], d.y[both], d.yaw[both], margin=2 * STOP_MARGIN)
+            blocked = np.concatenate([i[(i < go.size) & (j >= go.size)], j[(j < go.size) & (i >= go.size)]])
+            due[go[blocked]] = False
+        for i in np.flatnonzero(due):  # first step: the twin back to the car, still held
+            if self.sumo_ids[i] not in self.world.present:
+                self.no_resume[i] = True
+            elif self._move_twin(i, half):
+                self.settle_at[i] = t
+
+    def _move_twin(self, i: int, half: float) -> bool:
+        """Put car ``i``'s SUMO twin (front bumper) where the car is; False if SUMO refuses."""
+        d = self.fleet.dynamics
+        x, y, yaw = float(d.x[i]), float(d.y[i]), float(d.yaw[i])
+        try:
+            libsumo.vehicle.moveToXY(self.sumo_ids[i], "", -1, x + half * np.cos(yaw), y + half * np.sin(yaw),
+                                     float((90.0 - np.degrees(yaw)) % 360.0), keepRoute=1)
+        except libsumo.TraCIException:
+            return False
+        self.agent.moved([self.sumo_ids[i]])
+        return True
+
     def _send(self, rec, t):
+        self._resume_held(rec, t)
         # the stopped cars against the plans about to be sent (a stopped car may still have
         # been braking when it stopped; later plans reach further)
         newly = self._stop_followers(self.held.copy(), rec) if self.held.any() else None
@@ -411,8 +489,8 @@ class FleetRunner:
             return
         t_w = self.plan.t_ns[first:last]
         pts = self.plan.points[first:last]
-        self._check_message(t, t_w, pts, rec)
         live = ~self.held & np.isfinite(pts).all(axis=(0, 2))
+        self._check_message(t, t_w, pts, rec, live)
         for exc in self.fleet.send_trajectories(self.vehicle_ids[live], t_w, pts[:, live].transpose(1, 0, 2),
                                                valid_after_ns=t):
             log.warning("%s", exc)  # recorded as a "rejected" event by the stack
@@ -423,7 +501,7 @@ class FleetRunner:
             pv = pts[:, live].transpose(1, 0, 2).reshape(-1, 4)
             rec.record_commands(t, ids, tt, pv)
 
-    def _check_message(self, t, t_w, pts, rec):
+    def _check_message(self, t, t_w, pts, rec, live):
         st = self.stats
         spacing = np.diff(t_w) / 1e6
         st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
@@ -431,15 +509,21 @@ class FleetRunner:
         st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
         # Every segment of the message: the plan buffer revises the newest points, and a revision
         # may reshape a segment that was sent before. Each bad segment is reported once.
-        n = pts.shape[1]
-        p0, p1 = pts[:-1].reshape(-1, 4), pts[1:].reshape(-1, 4)
+        # (only the cars it is sent to: a held car's plan follows a twin that may be put back)
+        cars = np.flatnonzero(live)
+        n = cars.size
+        if not n:
+            return
+        sent = pts[:, cars]
+        p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
         dt = np.repeat(np.diff(t_w) / S_NS, n)
         k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
         st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
         st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
         bad = (k >= 3.0) | (a >= 5.0)
         for row in np.flatnonzero(bad):
-            j, i = divmod(int(row), n)
+            j, c = divmod(int(row), n)
+            i = int(cars[c])
             key = (i, int(t_w[j]))
             if key in self._reported:
                 continue

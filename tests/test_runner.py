@@ -264,18 +264,24 @@ def test_a_car_that_stops_on_its_own_stops_the_cars_behind_it(tmp_path):
     for _ in range(3):  # straight on where possible: the two cars share every lane
         nxt = sorted(net.getEdge(route[-1]).getOutgoing(), key=lambda e: e.getID())
         route.append(nxt[0].getID())
-    sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=20.0, routes=[route, route], seed=0)
+    sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=30.0, routes=[route, route], seed=0)
     r = FleetRunner(sc, tmp_path, progress=False)
     r.start()
     r.step(150)  # both cars under way, the second behind the first on the same lanes
     lead = int(np.argmax(r.fleet.dynamics.odometer))
     r.fleet.positioning.blind[lead] = True
-    r.step(500)
+    r.step(300)
+    stopped_at = r.fleet.dynamics.odometer[1 - lead]
+    r.step(600)
+    assert r.fleet.dynamics.odometer[1 - lead] > stopped_at + 0.2  # resumed, it queued up behind
     result = r.finish()
     live = result.summary["live"]
     assert live["deactivations"] == 1 and live["collisions"] == 0
-    assert live["emergency_stops"] == 1
     events = read_csv(tmp_path / "events.csv")
-    assert list(events["kind"]) == ["deactivation", "emergency_stop"]
+    assert list(events["kind"][:2]) == ["deactivation", "emergency_stop"]
     assert "position_stale" in events["detail"][0]
+    # the blind leader stays held (its twin put back where it stands); the follower, stopped
+    # behind it, drives on after standing 2 s and SUMO queues it behind the leader: no new stop
+    assert list(events["kind"][2:]) == ["resumed"] and int(events["vehicle_id"][2]) != lead
+    assert r.held[lead] and not r.held[1 - lead]
     assert abs(r.fleet.dynamics.v).max() < 0.02  # both stand
