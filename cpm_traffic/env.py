@@ -225,6 +225,7 @@ def _make_runner_classes():
             self.violations = np.zeros(n, dtype=np.int64)
             if self.low:
                 self.held[:] = True  # no trajectories: the cars are driven directly
+                self.resume_held = False
             else:
                 self.agent.steer[:] = True
             self.agent_half = self.world.controlled_type.length / 2
@@ -269,8 +270,8 @@ def _make_runner_classes():
                 if b < n:
                     self.collided[b] = True
 
-        def _check_message(self, t, t_w, pts, rec):
-            super()._check_message(t, t_w, pts, rec)
+        def _check_message(self, t, t_w, pts, rec, live):
+            super()._check_message(t, t_w, pts, rec, live)
             p0, p1 = pts[-2], pts[-1]
             dt = (int(t_w[-1]) - int(t_w[-2])) / 1e9
             k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.full(p0.shape[0], dt))

@@ -166,6 +166,7 @@ class FleetRunner:
         self.no_resume = np.zeros(sc.vehicles, dtype=bool)  # unreachable or gone from SUMO: stays held
         self.replaced = np.zeros(sc.vehicles, dtype=bool)  # a car that stays held: its twin put back once
         self.settle_at = np.full(sc.vehicles, -1, dtype=np.int64)  # resuming: when its twin was put back
+        self.resume_held = True  #: (off where cars are held on purpose: the env's low action mode)
         self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
         # intersection manager reserves space first come, first served (as the lab's central
@@ -418,6 +419,8 @@ class FleetRunner:
         twin's (a few millimetres per point: the twin stands on the smoothed lane, the car within
         its tracking error of it), and SUMO drives it on (a new trajectory within the limits also
         lifts a deactivation)."""
+        if not self.resume_held:
+            return
         d = self.fleet.dynamics
         standing = self.held & (np.abs(d.v) < 1e-3)
         self.standing_since[~standing] = -1
