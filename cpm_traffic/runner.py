@@ -50,6 +50,7 @@ S_NS = 1_000_000_000
 STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
 RESUME_AFTER_NS = 2 * S_NS  #: a held car that stood still this long drives on
 #: cars out of trajectory mode for these reasons are resumed: not deactivated, or a segment beyond a limit
+MAX_RESUMES = 1  #: a car deactivated again after this many resumes stays held
 RESUMABLE = (int(Deactivation.NONE), int(Deactivation.CURVATURE_LIMIT), int(Deactivation.ACCELERATION_LIMIT))
 STOP_CURVATURE = 1.7  #: 1/m; a port is a place to stand only where the path around the car is straighter
 
@@ -166,6 +167,7 @@ class FleetRunner:
         self.no_resume = np.zeros(sc.vehicles, dtype=bool)  # unreachable or gone from SUMO: stays held
         self.replaced = np.zeros(sc.vehicles, dtype=bool)  # a car that stays held: its twin put back once
         self.settle_at = np.full(sc.vehicles, -1, dtype=np.int64)  # resuming: when its twin was put back
+        self.resumes = np.zeros(sc.vehicles, dtype=np.int64)
         self.resume_held = True  #: (off where cars are held on purpose: the env's low action mode)
         self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
@@ -306,6 +308,9 @@ class FleetRunner:
             why = getattr(fleet.stack, "deactivated", None)
             if why is not None:
                 self.no_resume |= newly & ~np.isin(np.asarray(why), RESUMABLE)
+            # a car that keeps deactivating where it is resumed (a corner too tight to drive) stays
+            self.no_resume |= newly & (self.resumes >= MAX_RESUMES) & (np.asarray(why) != int(Deactivation.NONE)) \
+                if why is not None else newly & (self.resumes >= MAX_RESUMES)
         while newly.any():
             world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
             self.held |= newly
@@ -443,6 +448,7 @@ class FleetRunner:
             self.standing_since[i] = -1
             self.world.hold([sid], False)
             self.stats["resumed"] += 1
+            self.resumes[i] += 1
             if rec is not None:
                 rec.record_event(t, int(self.vehicle_ids[i]), "resumed", 0.0, "stood still while held; drives on from where it stands")
         # a car that stays held: its twin once back where it stands, so SUMO queues the others behind it
