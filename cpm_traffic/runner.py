@@ -50,6 +50,7 @@ S_NS = 1_000_000_000
 STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
 RESUME_AFTER_NS = 2 * S_NS  #: a held car that stood still this long drives on
 #: cars out of trajectory mode for these reasons are resumed: not deactivated, or a segment beyond a limit
+MOVE_TOLERANCE = 0.10  #: m; a twin put back farther from its car than this is put back again, its car stays held
 MAX_RESUMES = 1  #: a car deactivated again after this many resumes stays held
 RESUMABLE = (int(Deactivation.NONE), int(Deactivation.CURVATURE_LIMIT), int(Deactivation.ACCELERATION_LIMIT))
 STOP_CURVATURE = 1.7  #: 1/m; a port is a place to stand only where the path around the car is straighter
@@ -111,7 +112,7 @@ class FleetRunner:
         self.step_ns = _ns(sc.step_length)
         self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
-                          emergency_stops=0, resumed=0, sumo_events={},
+                          emergency_stops=0, resumed=0, resume_failed=0, sumo_events={},
                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
                           min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                           tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
@@ -168,6 +169,7 @@ class FleetRunner:
         self.replaced = np.zeros(sc.vehicles, dtype=bool)  # a car that stays held: its twin put back once
         self.settle_at = np.full(sc.vehicles, -1, dtype=np.int64)  # resuming: when its twin was put back
         self.resumes = np.zeros(sc.vehicles, dtype=np.int64)
+        self._moving: dict = {}  # twins put back this step: row -> ((lane, pos) before, asked front x, y)
         self.resume_held = True  #: (off where cars are held on purpose: the env's low action mode)
         self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
@@ -368,6 +370,8 @@ class FleetRunner:
         world = self.world
         self.agent.before_step(world)
         world.step()
+        if self._moving:
+            self._check_moves()
         if self.intersections is not None:
             self.intersections.step(world)
             if self.intersections.rerouted:
@@ -440,6 +444,10 @@ class FleetRunner:
             rows = self.plan.points[first:, i]
             if not standing[i] or sid not in self.world.present or not np.isfinite(rows).all():
                 continue  # (it was moved meanwhile, or SUMO lost it: it stays held, tried again later)
+            if np.hypot(rows[-1, 0] - d.x[i], rows[-1, 1] - d.y[i]) > MOVE_TOLERANCE:
+                self.no_resume[i], self.replaced[i] = True, True  # its twin's path does not start at it
+                self.stats["resume_failed"] += 1
+                continue
             w = np.linspace(0.0, 1.0, rows.shape[0])[:, None]
             rows[:, :2] = (1 - w) * np.array([d.x[i], d.y[i]]) + w * rows[-1, :2]
             rows[:, 2:] = 0.0
@@ -474,14 +482,40 @@ class FleetRunner:
     def _move_twin(self, i: int, half: float) -> bool:
         """Put car ``i``'s SUMO twin (front bumper) where the car is; False if SUMO refuses."""
         d = self.fleet.dynamics
+        sid = self.sumo_ids[i]
         x, y, yaw = float(d.x[i]), float(d.y[i]), float(d.yaw[i])
+        fx, fy = x + half * np.cos(yaw), y + half * np.sin(yaw)
         try:
-            libsumo.vehicle.moveToXY(self.sumo_ids[i], "", -1, x + half * np.cos(yaw), y + half * np.sin(yaw),
-                                     float((90.0 - np.degrees(yaw)) % 360.0), keepRoute=1)
+            was = (libsumo.vehicle.getLaneID(sid), libsumo.vehicle.getLanePosition(sid))
+            libsumo.vehicle.moveToXY(sid, "", -1, fx, fy, float((90.0 - np.degrees(yaw)) % 360.0), keepRoute=1)
         except libsumo.TraCIException:
             return False
-        self.agent.moved([self.sumo_ids[i]])
+        self._moving[i] = (was, fx, fy)  # checked after the next SUMO step (see _check_moves)
+        self.agent.moved([sid])
         return True
+
+    def _check_moves(self) -> None:
+        """A twin SUMO put somewhere else than asked (the lab map's lanes lie a car's width apart, and
+        its route may pass close by twice) goes back where it was; its car is not resumed."""
+        for i, ((lane, pos), fx, fy) in sorted(self._moving.items()):
+            sid = self.sumo_ids[i]
+            if sid not in self.world.present:
+                continue
+            px, py = libsumo.vehicle.getPosition(sid)
+            if np.hypot(px - fx, py - fy) <= MOVE_TOLERANCE:
+                continue
+            try:
+                libsumo.vehicle.moveTo(sid, lane, pos)
+            except libsumo.TraCIException:
+                pass
+            self.agent.moved([sid])
+            self.no_resume[i], self.replaced[i], self.settle_at[i] = True, True, -1
+            self.stats["resume_failed"] += 1
+            if self.recorder is not None:
+                self.recorder.record_event(self.fleet.t_ns, int(self.vehicle_ids[i]), "resume_failed",
+                                           float(np.hypot(px - fx, py - fy)),
+                                           "SUMO put its twin elsewhere; it stays held")
+        self._moving = {}
 
     def _send(self, rec, t):
         self._resume_held(rec, t)
