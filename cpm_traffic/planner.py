@@ -490,6 +490,8 @@ class Agent:
                     old = path[max(0, j0 - 1):]
                     connected = old and lane in self.geometry.successors.get(old[-1], [])
                     behind = old[-2:] if connected else ([self.lane_now[i]] if self.lane_now[i] else [])
+                    if not behind:  # (moved here: the centre may still be on a lane before this one)
+                        behind = sorted(self.geometry.predecessors.get(lane, []))[:1]
                 path = behind + [lane] + self._lanes_ahead(lane, route, max(r, 0))
                 j = len(behind)
                 self.paths[i] = path

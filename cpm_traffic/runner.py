@@ -376,6 +376,8 @@ class FleetRunner:
             self.intersections.step(world)
             if self.intersections.rerouted:
                 self.agent.route_changed(sorted(self.intersections.rerouted))
+        if self.resume_held and self.held.any():  # (a grant of the intersection manager releases its
+            world.hold([self.sumo_ids[i] for i in np.flatnonzero(self.held)])  # own holds: keep ours)
         self._record_bg()
         self.stats["sumo_collisions"] += len(world.collisions())
         rel_sumo = _ns(world.time_s) - self.t0_ns
@@ -444,9 +446,13 @@ class FleetRunner:
             rows = self.plan.points[first:, i]
             if not standing[i] or sid not in self.world.present or not np.isfinite(rows).all():
                 continue  # (it was moved meanwhile, or SUMO lost it: it stays held, tried again later)
-            if np.hypot(rows[-1, 0] - d.x[i], rows[-1, 1] - d.y[i]) > MOVE_TOLERANCE:
+            off = float(np.hypot(rows[-1, 0] - d.x[i], rows[-1, 1] - d.y[i]))
+            if off > MOVE_TOLERANCE:
                 self.no_resume[i], self.replaced[i] = True, True  # its twin's path does not start at it
                 self.stats["resume_failed"] += 1
+                if rec is not None:
+                    rec.record_event(t, int(self.vehicle_ids[i]), "resume_failed", off,
+                                     "its twin's points start too far from it; it stays held")
                 continue
             w = np.linspace(0.0, 1.0, rows.shape[0])[:, None]
             rows[:, :2] = (1 - w) * np.array([d.x[i], d.y[i]]) + w * rows[-1, :2]
