@@ -214,6 +214,7 @@ class IntersectionManager:
         #: came in on that lane? (``None``: everywhere.) Where not, grants chain on to the next port.
         self.stop_ok = stop_ok
         self.chain_patience = chain_patience
+        self.rebook_after = 30.0  #: s a request without a next connection waits before the car is booked anew
         self._stop_ok_cache: dict[tuple[str, str], bool] = {}
         self.margin, self.horizon, self.decel = margin, horizon, decel
         self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
@@ -290,6 +291,17 @@ class IntersectionManager:
             ext = self._next_connection(c, chain=time - asked < self.chain_patience)
             if ext is None and self._arrives(c):
                 continue  # its route ends on the lane it owns: SUMO takes it out there
+            if ext is None and time - asked >= self.rebook_after:
+                # its bookkeeping lost its route (a twin put back by moveToXY, a route changed
+                # under it): start over from where it is, keeping its holds and its place in line
+                stop, held = c.stop, c.speed_held
+                self._index_car(c, False)
+                self._add(vid, sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid))
+                c = self.cars[vid]
+                c.stop, c.speed_held, c.asked_at = stop, held, time  # (booked anew at most every rebook_after)
+                self._index_car(c, True)
+                self.stats["rebooked"] = self.stats.get("rebooked", 0) + 1
+                ext = self._next_connection(c, chain=False)
             if ext is not None and self._free(c, ext):
                 self._grant(c, ext)
             elif self.reroute_after is not None and time - asked >= self.reroute_after and self._detour(c):
