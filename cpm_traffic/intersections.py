@@ -249,6 +249,7 @@ class IntersectionManager:
         self._types: set[str] = set()
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
         self.rerouted: set[str] = set()  #: vehicles whose route changed in the last step (planners re-read it)
+        self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
 
     # --- per step --------------------------------------------------------------------------
 
@@ -340,18 +341,21 @@ class IntersectionManager:
             c.lanes.append(p)
             c.start.append(-self.length[p])
             c._len.append(self.length[p])
-        base = 0.0
-        for l in seq:
-            c.lanes.append(l)
-            c.start.append(base)
-            c._len.append(self.length[l])
-            base += self.length[l]
+        self._extend(c, seq, 0.0)
         c.idx = len(c.lanes) - 1
         c.end_idx = len(tails)  # authority ends at the end of the entry (behind the front if inside)
         c.front = c.start[c.idx] + pos
         self.cars[vid] = c
         if c.end < c.front:
             self.stats["forced"] += 1
+
+    def _extend(self, c: _Car, lanes, base: float) -> None:
+        """Append ``lanes`` to ``c``'s path, the first starting at path position ``base``."""
+        for l in lanes:
+            c.lanes.append(l)
+            c.start.append(base)
+            c._len.append(self.length[l])
+            base += self.length[l]
 
     def _advance(self, c: _Car, lane: str, pos: float) -> None:
         if c.lanes[c.idx] != lane:
@@ -363,12 +367,7 @@ class IntersectionManager:
                 ext = self._next_connection(c) if c.idx >= c.end_idx else None
                 if ext and lane in ext and len(c.lanes) == c.end_idx + 1:
                     # crept past the end of its authority (a stop is met a hair late): note where it is
-                    base = c.end
-                    for l in ext[: ext.index(lane) + 1]:
-                        c.lanes.append(l)
-                        c.start.append(base)
-                        c._len.append(self.length[l])
-                        base += self.length[l]
+                    self._extend(c, ext[: ext.index(lane) + 1], c.end)
                     c.idx = len(c.lanes) - 1
                 else:  # off its path (route changed under it): start over from here, keep its holds
                     stop, held = c.stop, c.speed_held
@@ -482,7 +481,7 @@ class IntersectionManager:
             self._index_car(o, True)
 
     def _index_car(self, o: _Car, add: bool) -> None:
-        if getattr(self, "_ends", None) is None:
+        if self._ends is None:
             return
         for index, lanes in ((self._ends, (o.lanes[o.end_idx],)), (self._on, o.lanes)):
             for l in lanes:
@@ -497,7 +496,7 @@ class IntersectionManager:
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
-        if getattr(self, "_ends", None) is None:
+        if self._ends is None:
             self._index()
         # (every test below is a conjunction over the other cars: their order does not matter)
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
@@ -529,12 +528,7 @@ class IntersectionManager:
     def _grant(self, c: _Car, ext: list[str]) -> None:
         self._index_car(c, False)
         del c.lanes[c.end_idx + 1 :], c.start[c.end_idx + 1 :], c._len[c.end_idx + 1 :]  # (lanes it is already on)
-        base = c.start[c.end_idx] + c._len[c.end_idx]
-        for l in ext:
-            c.lanes.append(l)
-            c.start.append(base)
-            c._len.append(self.length[l])
-            base += self.length[l]
+        self._extend(c, ext, c.start[c.end_idx] + c._len[c.end_idx])
         c.end_idx = len(c.lanes) - 1
         c.asked_at = None
         self._index_car(c, True)

@@ -533,7 +533,6 @@ class Agent:
 
 
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
-BALANCE_KNOTS = True
 BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing direction
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 
@@ -591,7 +590,7 @@ class PlanBuffer:
                 # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
                 # balance of the two, for small angles, is their sum), not the path's tangent: one
                 # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
-                if BALANCE_KNOTS and self.points.shape[0] >= 2:
+                if self.points.shape[0] >= 2:
                     before = self.points[-2]
                     mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
                     if mid.any():

@@ -311,10 +311,14 @@ class FleetRunner:
             if why is not None:
                 self.no_resume |= newly & ~np.isin(np.asarray(why), RESUMABLE)
             # a car that keeps deactivating where it is resumed (a corner too tight to drive) stays
-            self.no_resume |= newly & (self.resumes >= MAX_RESUMES) & (np.asarray(why) != int(Deactivation.NONE)) \
-                if why is not None else newly & (self.resumes >= MAX_RESUMES)
+            again = newly & (self.resumes >= MAX_RESUMES)
+            self.no_resume |= again if why is None else again & (np.asarray(why) != int(Deactivation.NONE))
+        self._hold(newly, rec)
+
+    def _hold(self, newly: np.ndarray, rec) -> None:
+        """Hold the cars ``newly`` (their SUMO twins stop), then in turn the cars whose trajectories lead into them."""
         while newly.any():
-            world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
+            self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
             self.held |= newly
             newly = self._stop_followers(newly, rec)
 
@@ -417,10 +421,7 @@ class FleetRunner:
         self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(t), 0.0, 0.0))
         newly = np.zeros_like(self.held)
         newly[row] = True
-        while newly.any():
-            self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
-            self.held |= newly
-            newly = self._stop_followers(newly, self.recorder)
+        self._hold(newly, self.recorder)
 
     def _resume_held(self, rec, t) -> None:
         """Held cars that have stood still ``RESUME_AFTER_NS`` drive on, in two steps. First their SUMO
@@ -527,11 +528,8 @@ class FleetRunner:
         self._resume_held(rec, t)
         # the stopped cars against the plans about to be sent (a stopped car may still have
         # been braking when it stopped; later plans reach further)
-        newly = self._stop_followers(self.held.copy(), rec) if self.held.any() else None
-        while newly is not None and newly.any():
-            self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(newly)])
-            self.held |= newly
-            newly = self._stop_followers(newly, rec)
+        if self.held.any():
+            self._hold(self._stop_followers(self.held.copy(), rec), rec)
         first, last = self.plan.window(t, self.planner.max_points)
         last = min(last, self.plan.t_ns.size - 1)  # the newest point is still tentative (PlanBuffer)
         if last - first < 2:
@@ -556,14 +554,16 @@ class FleetRunner:
         st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
         st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
         st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
-        # Every segment of the message: the plan buffer revises the newest points, and a revision
-        # may reshape a segment that was sent before. Each bad segment is reported once.
-        # (only the cars it is sent to: a held car's plan follows a twin that may be put back)
+        # The newest segment, and the one before it: appending a point may also revise the point
+        # sent last (PlanBuffer), which reshapes that segment. Older segments do not change
+        # (checking every segment found the same counts). Each bad segment is reported once,
+        # for the cars the message goes to (a held car's plan follows a twin that may be put back).
         cars = np.flatnonzero(live)
         n = cars.size
         if not n:
             return
-        sent = pts[:, cars]
+        t_w = t_w[-3:]
+        sent = pts[-3:, cars]
         p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
         dt = np.repeat(np.diff(t_w) / S_NS, n)
         k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
