@@ -27,6 +27,7 @@ from scipy.interpolate import Akima1DInterpolator
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
+from .trajectory_checks import _segment_maxima
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
 FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
@@ -535,6 +536,9 @@ class Agent:
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
 BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing direction
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
+GUARD_CURVATURE = 2.85  #: 1/m; a segment beyond this (limit 3) makes PlanBuffer search the free knot
+GUARD_ACCEL = 4.6  #: m/s^2; the same for acceleration (limit 5)
+GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
 
 
 class PlanBuffer:
@@ -637,8 +641,75 @@ class PlanBuffer:
                     points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
                 self.rest_offset[~rest] = 0.0
                 del standing
+                if self.points.shape[0] >= 2:
+                    self._guard(self.points[-2], prev, points, (int(self.t_ns[-1]) - int(self.t_ns[-2])) * 1e-9, dt)
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
         self.points = np.concatenate([self.points, points[None]])[-self.capacity :]
+
+    def _guard(self, before: np.ndarray, prev: np.ndarray, new: np.ndarray, dt1: float, dt2: float) -> None:
+        """Last resort for the rules above: where a segment beside the unsent knot ``prev`` is still
+        near a limit, that knot's velocity (direction and speed) is searched for the one that keeps
+        both its segments furthest inside the limits. Positions stay SUMO's, except that a first
+        moving knot turns about its rest point and a rest point follows the tangent of the knot
+        before it. It runs for the few cars near a limit. (Searching the knot sent last as well,
+        which resending may still overwrite, found nothing more on the lab map: what is left is
+        braking to a stop, or starting, in curves of 2.75/m, where no single knot helps.)"""
+        self._search(before, prev, new, dt1, dt2, np.arange(prev.shape[0]), stop_follow=True)
+
+    def _search(self, left: np.ndarray, knot: np.ndarray, right: np.ndarray, dt1: float, dt2: float,
+                rows: np.ndarray, stop_follow: bool) -> np.ndarray:
+        """Search ``knot``'s velocity for ``rows`` whose segments left-knot-right are near a limit;
+        returns the rows still near one."""
+        sl, sk, sr = (np.hypot(a[rows, 2], a[rows, 3]) for a in (left, knot, right))
+        ok = (sk > 0) & np.isfinite(left[rows]).all(axis=1) & np.isfinite(knot[rows]).all(axis=1) \
+            & np.isfinite(right[rows]).all(axis=1) & (stop_follow | (sr > 0))
+        cand = rows[ok]
+        if not cand.size:
+            return cand
+        stopping = sr[ok] == 0  # right is a rest point: it follows knot's tangent
+        starting = sl[ok] == 0  # knot is the first moving one: it turns about its rest point
+        dist = np.hypot(*(right[cand, :2] - knot[cand, :2]).T)
+        dist0 = np.hypot(*(knot[cand, :2] - left[cand, :2]).T)
+
+        def score(v: np.ndarray, i: np.ndarray) -> np.ndarray:  # v (m, C, 2) for the rows cand[i] -> (m, C)
+            m, c = v.shape[:2]
+            r = cand[i]
+            u = v / np.maximum(np.hypot(v[..., 0], v[..., 1]), 1e-12)[..., None]
+            p1 = np.where(starting[i, None, None], left[r, None, :2] + dist0[i, None, None] * u, knot[r, None, :2])
+            p2 = np.where(stopping[i, None, None], p1 + dist[i, None, None] * u, right[r, None, :2])
+            v2 = np.broadcast_to(right[r, None, 2:], v.shape)
+            p0 = np.broadcast_to(left[r, None, :2], v.shape)
+            v0 = np.broadcast_to(left[r, None, 2:], v.shape)
+            flat = lambda a: np.ascontiguousarray(a).reshape(-1, 2)
+            k1, a1 = _segment_maxima(flat(p0), flat(v0), flat(p1), flat(v), np.full(m * c, dt1), 16)
+            k2, a2 = _segment_maxima(flat(p1), flat(v), flat(p2), flat(v2), np.full(m * c, dt2), 16)
+            return np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE,
+                                      a2 / GUARD_ACCEL]).reshape(m, c)
+
+        now = score(knot[cand, None, 2:], np.arange(cand.size))[:, 0]
+        bad = np.flatnonzero(now > 1.0)
+        if not bad.size:
+            return bad
+        ang, scale = np.meshgrid(np.deg2rad(np.arange(-30.0, 30.5, 2.0)), GUARD_SCALES)
+        ang, scale = ang.ravel(), scale.ravel()
+        c, s = np.cos(ang), np.sin(ang)
+        v = knot[cand[bad], 2:]
+        rot = np.stack([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=-1) * scale[:, None]
+        j = score(rot, bad) + 1e-3 * (np.abs(ang) + np.abs(scale - 1.0))
+        best = np.argmin(j, axis=1)
+        sel = np.arange(bad.size)
+        better = j[sel, best] < now[bad]
+        i = bad[better]
+        r = cand[i]
+        knot[r, 2:] = rot[sel[better], best[better]]
+        u = knot[r, 2:] / np.hypot(knot[r, 2], knot[r, 3])[:, None]
+        go = starting[i]
+        knot[r[go], :2] = left[r[go], :2] + dist0[i[go], None] * u[go]
+        st = stopping[i]
+        target = knot[r[st], :2] + dist[i[st], None] * u[st]
+        self.rest_offset[r[st]] += target - right[r[st], :2]
+        right[r[st], :2] = target
+        return cand[bad][j[sel, best] > 1.0]
 
     @staticmethod
     def _point_along(p: np.ndarray, rows: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> None:

@@ -126,3 +126,59 @@ def test_segment_maxima_matches_closed_forms():
     # uniform acceleration from 0 to 1 m/s in 1 s along x: a = 1 m/s^2 everywhere
     k, a = segment_maxima(np.zeros((1, 2)), np.zeros((1, 2)), np.array([[0.5, 0]]), np.array([[1.0, 0]]), np.array([1.0]))
     assert a[0] == pytest.approx(1.0)
+
+
+def _segments(t_ns, pv):
+    dt = np.diff(t_ns) / S
+    return segment_maxima(pv[:-1, :2], pv[:-1, 2:], pv[1:, :2], pv[1:, 2:], dt)
+
+
+def test_a_stop_sharper_than_a_cubic_allows_is_reshaped_within_the_acceleration_limit():
+    # SUMO's own speeds (measured on the lab map): 0.72 -> 0.48 -> 0 m/s, the last 0.2 s covering
+    # 6.9 cm. A cubic ending at rest over that distance needs 5.5 m/s^2, so the knot at 0.48 m/s
+    # (not yet sent) is the one to change.
+    t = np.arange(5) * 0.2
+    x = np.array([0.0, 0.12, 0.189, 0.189, 0.189])
+    v = np.array([0.72, 0.48, 0.0, 0.0, 0.0])
+    pts = np.stack([x, np.zeros(5), v, np.zeros(5)], 1)
+    raw = _segments((t * S).astype(np.int64), pts)[1]
+    assert raw.max() > 5.0
+    t_ns, pv = shaped(t, pts)
+    k, a = _segments(t_ns, pv)
+    assert a.max() < 5.0 and k.max() < 1e-6
+    assert np.allclose(pv[:, 1], 0.0) and np.allclose(pv[2:, :2], pv[2, :2])  # stops on the line, stays
+    assert abs(pv[2, 0] - 0.189) < 0.005  # where SUMO stopped, within millimetres
+
+
+@settings(max_examples=80, deadline=None)
+@given(turn=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       speed=st.lists(st.floats(0.12, 1.0), min_size=3, max_size=3), stop=st.booleans())
+def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop):
+    from cpm_traffic.planner import GUARD_ACCEL, GUARD_CURVATURE
+
+    heading = np.cumsum(turn)
+    sp = np.array(speed)
+    if stop:
+        sp[2] = 0.0
+    step = np.array([0.0, sp[0] + sp[1], max(sp[1], 0.02)]) * 0.1
+    xy = np.cumsum(np.stack([np.cos(heading) * step, np.sin(heading) * step], 1), axis=0)
+    pts = np.concatenate([xy, np.stack([np.cos(heading), np.sin(heading)], 1) * sp[:, None]], 1)
+    if stop:  # as the rules leave it: the rest point on the tangent of the knot before it
+        pts[2, :2] = pts[1, :2] + step[2] * np.array([np.cos(heading[1]), np.sin(heading[1])])
+
+    def score(p):
+        k, a = segment_maxima(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], np.full(2, 0.2))
+        return max((k / GUARD_CURVATURE).max(), (a / GUARD_ACCEL).max())
+
+    buf = PlanBuffer(1, capacity=10)
+    left, knot, right = (pts[i : i + 1].copy() for i in range(3))
+    still = buf._search(left, knot, right, 0.2, 0.2, np.arange(1), stop_follow=True)
+    before, after = score(pts), score(np.concatenate([left, knot, right]))
+    assert after <= before + 1e-9
+    assert (still.size == 1) == (after > 1.0)
+    assert np.array_equal(left, pts[:1])  # the sent knot is never touched
+    if stop:  # the rest point stays on the (new) tangent, the same distance on
+        d = right[0, :2] - knot[0, :2]
+        assert abs(d[0] * knot[0, 3] - d[1] * knot[0, 2]) < 1e-9 and np.hypot(*d) == pytest.approx(step[2])
+    else:
+        assert np.array_equal(right, pts[2:])
