@@ -102,7 +102,7 @@ class SumoWorld:
 
     def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, action_step_s: float | None = None, seed: int = 0,
                  controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
-                 extra_args: tuple[str, ...] = ()):
+                 extra_args: tuple[str, ...] = (), time_to_teleport: float = -1.0):
         if SumoWorld._running:
             raise RuntimeError("libsumo runs one simulation per process; close the other SumoWorld first "
                                "(or run this one in a worker process, as cpm_traffic.env does)")
@@ -113,7 +113,7 @@ class SumoWorld:
         args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
                 "--no-step-log", "true", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
-                "--time-to-teleport", "-1", "--default.action-step-length", f"{action_step_s or step_s}",
+                "--time-to-teleport", f"{time_to_teleport:g}", "--default.action-step-length", f"{action_step_s or step_s}",
                 "--lanechange.duration", "2.0",
                 ]
         if net.route_files:

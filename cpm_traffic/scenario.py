@@ -25,6 +25,8 @@ A scenario is one flat TOML table; every key is optional::
                                  # central routing does; "auto": on for nets of single-lane edges
                                  # (the lab map, the grids), where SUMO's own right of way gridlocks
                                  # or starves minor roads
+    time_to_teleport = -1        # SUMO's --time-to-teleport, s; -1: off. With it on, SUMO jumps a car
+                                 # stuck that long; a controlled car it jumps is stopped (event "teleport")
 
 Relative paths are relative to the scenario file.
 """
@@ -68,6 +70,7 @@ class Scenario:
     agent: str = "default"
     record_states: bool = True
     intersection_manager: Any = "auto"
+    time_to_teleport: float = -1.0
     base_dir: Path = field(default=Path("."), compare=False)
 
     def __post_init__(self) -> None:
@@ -88,6 +91,7 @@ class Scenario:
         number("lead", 1.1, 10.0)
         number("max_speed", 0.05, 3.0)
         number("lateral_accel", 0.1, 5.0)
+        number("time_to_teleport", -1.0, 1e7)
         if self.transport not in ("sim", "dds"):
             raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
         if self.transport == "dds" and self.vehicles > 256:

@@ -51,6 +51,7 @@ PLAUSIBLE = {
     "lateral_accel": st.floats(0, 6), "positioning_noise": st.booleans(),
     "agent": st.sampled_from(["default", "agents.platoon:Platoon", "x", "a:", ":b", "1a:B"]),
     "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
+    "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
 }
 assert set(PLAUSIBLE) == set(KEYS)
 near_valid = st.fixed_dictionaries({}, optional={k: st.one_of(v, v, v, toml_values) for k, v in PLAUSIBLE.items()})

@@ -87,3 +87,29 @@ def test_a_background_car_that_leaves_is_counted(runner, tmp_path, how):
     with open(tmp_path / "events.csv") as f:
         assert any(line.split(",")[2] == "removed" and f"{bg}:" in line for line in f)
     assert res.ok
+
+
+def test_a_background_car_sumo_teleports_is_counted_and_the_run_goes_on(tmp_path):
+    # SUMO's teleports are off by default; a user's time_to_teleport turns them on. A background car
+    # stopped in the road is then jumped on by SUMO after that time.
+    r = FleetRunner(scn.Scenario(network="grid:3x3", vehicles=4, background=3, duration=60.0, seed=4,
+                                 time_to_teleport=3.0), tmp_path, progress=False)
+    r.start()
+    r.step(2 * TICKS_PER_S)
+    bg = r.world.background[0]
+    libsumo.vehicle.setSpeed(bg, 0.0)
+    for _ in range(30):
+        r.step(TICKS_PER_S)
+        if r.stats["sumo_events"].get("teleport", 0):
+            break
+    assert r.stats["sumo_events"].get("teleport", 0) >= 1
+    odo = r.fleet.dynamics.odometer.copy()
+    r.step(2 * TICKS_PER_S)
+    moving = ~r.held
+    assert moving.any() and (r.fleet.dynamics.odometer[moving] > odo[moving]).all()  # the run goes on
+    res = r.finish()
+    assert res.summary["events_by_kind"]["teleport"] == r.stats["sumo_events"]["teleport"]
+    assert res.summary["collisions"]["events"] == 0
+    with open(tmp_path / "events.csv") as f:
+        rows = [line for line in f if line.split(",")[2] == "teleport"]
+    assert any(f"{bg}:" in line for line in rows)
