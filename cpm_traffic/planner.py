@@ -27,7 +27,7 @@ from scipy.interpolate import Akima1DInterpolator
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
-from .trajectory_checks import _segment_maxima
+from .trajectory_checks import _segment_maxima, sampled_maxima
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
 FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
@@ -538,7 +538,12 @@ BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing 
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 GUARD_CURVATURE = 2.85  #: 1/m; a segment beyond this (limit 3) makes PlanBuffer search the free knot
 GUARD_ACCEL = 4.6  #: m/s^2; the same for acceleration (limit 5)
+SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 17 samples is < 10 % higher)
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
+
+
+def _screen(p0, v0, p1, v1, dt, samples):
+    return sampled_maxima(p0, v0, p1, v1, dt, samples + 1)
 
 
 class PlanBuffer:
@@ -671,7 +676,7 @@ class PlanBuffer:
         dist = np.hypot(*(right[cand, :2] - knot[cand, :2]).T)
         dist0 = np.hypot(*(knot[cand, :2] - left[cand, :2]).T)
 
-        def score(v: np.ndarray, i: np.ndarray) -> np.ndarray:  # v (m, C, 2) for the rows cand[i] -> (m, C)
+        def score(v: np.ndarray, i: np.ndarray, maxima=_segment_maxima) -> np.ndarray:  # v (m, C, 2), rows cand[i]
             m, c = v.shape[:2]
             r = cand[i]
             u = v / np.maximum(np.hypot(v[..., 0], v[..., 1]), 1e-12)[..., None]
@@ -681,12 +686,17 @@ class PlanBuffer:
             p0 = np.broadcast_to(left[r, None, :2], v.shape)
             v0 = np.broadcast_to(left[r, None, 2:], v.shape)
             flat = lambda a: np.ascontiguousarray(a).reshape(-1, 2)
-            k1, a1 = _segment_maxima(flat(p0), flat(v0), flat(p1), flat(v), np.full(m * c, dt1), 16)
-            k2, a2 = _segment_maxima(flat(p1), flat(v), flat(p2), flat(v2), np.full(m * c, dt2), 16)
+            k1, a1 = maxima(flat(p0), flat(v0), flat(p1), flat(v), np.full(m * c, dt1), 16)
+            k2, a2 = maxima(flat(p1), flat(v), flat(p2), flat(v2), np.full(m * c, dt2), 16)
             return np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE,
                                       a2 / GUARD_ACCEL]).reshape(m, c)
 
-        now = score(knot[cand, None, 2:], np.arange(cand.size))[:, 0]
+        # screen with samples (a lower bound), then the exact maxima for the rows near a limit
+        near = np.flatnonzero(score(knot[cand, None, 2:], np.arange(cand.size), _screen)[:, 0] > SCREEN)
+        if not near.size:
+            return near
+        now = np.zeros(cand.size)
+        now[near] = score(knot[cand[near], None, 2:], near)[:, 0]
         bad = np.flatnonzero(now > 1.0)
         if not bad.size:
             return bad

@@ -245,6 +245,21 @@ def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
     return k, a
 
 
+def sampled_maxima(p0, v0, p1, v1, dt_s, samples: int = 17):
+    """Max |curvature| at ``samples`` evenly spaced points and max |acceleration| (exact: it is
+    linear along a cubic, so at an end) of many segments: a cheap lower bound of
+    :func:`segment_maxima`, for screening which segments need the exact check."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        dt = np.asarray(dt_s, dtype=np.float64)[:, None]
+        tau = np.linspace(0.0, 1.0, samples)
+        _, vel, acc, _ = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt, tau,
+                                  (False, True, True, False))
+        k = np.abs(_curvature(vel, acc))
+        k = np.where(np.isnan(k), np.inf, k).max(axis=1)
+        a = np.hypot(acc[:, [0, -1], 0], acc[:, [0, -1], 1]).max(axis=1)
+    return k, np.where(np.isnan(a), np.inf, a)
+
+
 def _segment_acceleration(t, p):
     """Max |a| per segment (exact: at an endpoint), its tau, the ok mask.
 
