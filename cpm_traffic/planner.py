@@ -538,6 +538,7 @@ BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing 
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 GUARD_CURVATURE = 2.85  #: 1/m; a segment beyond this (limit 3) makes PlanBuffer search the free knot
 GUARD_ACCEL = 4.6  #: m/s^2; the same for acceleration (limit 5)
+GUARD_EXACT = 8  #: candidates (best sampled) the search checks exactly
 SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 17 samples is < 10 % higher)
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
 
@@ -705,10 +706,17 @@ class PlanBuffer:
         c, s = np.cos(ang), np.sin(ang)
         v = knot[cand[bad], 2:]
         rot = np.stack([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=-1) * scale[:, None]
-        j = score(rot, bad) + 1e-3 * (np.abs(ang) + np.abs(scale - 1.0))
-        best = np.argmin(j, axis=1)
+        penalty = 1e-3 * (np.abs(ang) + np.abs(scale - 1.0))  # the smallest change among equals
+        # every candidate sampled, the best few exactly
+        top = np.argsort(score(rot, bad, _screen) + penalty, axis=1, kind="stable")[:, :GUARD_EXACT]
         sel = np.arange(bad.size)
-        better = j[sel, best] < now[bad]
+        rot = rot[sel[:, None], top]
+        j = score(rot, bad) + penalty[top]
+        best = np.argmin(j, axis=1)
+        found = np.minimum(j[sel, best], now[bad])
+        rested, rest_score = self._rest_instead(left, knot, right, dt1, dt2, cand[bad], stopping[bad], starting[bad],
+                                                found)
+        better = (j[sel, best] < now[bad]) & ~rested
         i = bad[better]
         r = cand[i]
         knot[r, 2:] = rot[sel[better], best[better]]
@@ -719,7 +727,31 @@ class PlanBuffer:
         target = knot[r[st], :2] + dist[i[st], None] * u[st]
         self.rest_offset[r[st]] += target - right[r[st], :2]
         right[r[st], :2] = target
-        return cand[bad][j[sel, best] > 1.0]
+        return cand[bad][np.where(rested, rest_score, np.minimum(j[sel, best], now[bad])) > 1.0]
+
+    def _rest_instead(self, left, knot, right, dt1, dt2, rows, stopping, starting, found):
+        """A car starting: its first moving knot, made a rest point where that beats ``found`` (the
+        car starts one knot later, from the tangent of the knot after it, after a crawl of a few
+        millimetres). The starting segment is then straight. Returns the rows changed and their
+        scores. (Stopping one knot earlier the same way made the car overshoot its stop by ~1 cm in
+        a junction, and in two lab-map runs collide with a crossing car, so stops are not changed.)"""
+        sr = np.hypot(right[rows, 2], right[rows, 3])
+        go = starting & ~stopping & (sr > 0)
+        out = np.zeros(rows.size, dtype=bool)
+        score = np.full(rows.size, np.inf)
+        if not go.any():
+            return out, score
+        r = rows[go]
+        d1 = np.hypot(*(right[r, :2] - knot[r, :2]).T)
+        p = right[r, :2] - d1[:, None] * right[r, 2:] / sr[go, None]
+        zero = np.zeros_like(p)
+        k1, a1 = _segment_maxima(left[r, :2], left[r, 2:], p, zero, np.full(r.size, dt1), 16)
+        k2, a2 = _segment_maxima(p, zero, right[r, :2], right[r, 2:], np.full(r.size, dt2), 16)
+        score[go] = np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE, a2 / GUARD_ACCEL])
+        out[go] = score[go] < found[go]
+        take = out[go]
+        knot[r[take], :2], knot[r[take], 2:] = p[take], 0.0
+        return out, score
 
     @staticmethod
     def _point_along(p: np.ndarray, rows: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> None:

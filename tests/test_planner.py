@@ -152,8 +152,8 @@ def test_a_stop_sharper_than_a_cubic_allows_is_reshaped_within_the_acceleration_
 
 @settings(max_examples=80, deadline=None)
 @given(turn=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
-       speed=st.lists(st.floats(0.12, 1.0), min_size=3, max_size=3), stop=st.booleans())
-def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop):
+       speed=st.lists(st.floats(0.12, 1.0), min_size=3, max_size=3), stop=st.booleans(), start=st.booleans())
+def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop, start):
     from cpm_traffic.planner import GUARD_ACCEL, GUARD_CURVATURE
 
     heading = np.cumsum(turn)
@@ -165,6 +165,10 @@ def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop):
     pts = np.concatenate([xy, np.stack([np.cos(heading), np.sin(heading)], 1) * sp[:, None]], 1)
     if stop:  # as the rules leave it: the rest point on the tangent of the knot before it
         pts[2, :2] = pts[1, :2] + step[2] * np.array([np.cos(heading[1]), np.sin(heading[1])])
+    if start:  # and the first moving knot heading along its chord from the rest point
+        chord = pts[1, :2] - pts[0, :2]
+        pts[0, 2:] = 0.0
+        pts[1, 2:] = chord / np.hypot(*chord) * sp[1]
 
     def score(p):
         k, a = segment_maxima(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], np.full(2, 0.2))
@@ -177,6 +181,9 @@ def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop):
     assert after <= before + 1e-9
     assert (still.size == 1) == (after > 1.0)
     assert np.array_equal(left, pts[:1])  # the sent knot is never touched
+    if start and knot[0, 2:].any():  # still a straight start: along the chord from the rest point
+        chord = knot[0, :2] - left[0, :2]
+        assert abs(chord[0] * knot[0, 3] - chord[1] * knot[0, 2]) < 1e-9
     if stop:  # the rest point stays on the (new) tangent, the same distance on
         d = right[0, :2] - knot[0, :2]
         assert abs(d[0] * knot[0, 3] - d[1] * knot[0, 2]) < 1e-9 and np.hypot(*d) == pytest.approx(step[2])
