@@ -538,6 +538,8 @@ BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing 
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature
 GUARD_CURVATURE = 2.85  #: 1/m; a segment beyond this (limit 3) makes PlanBuffer search the free knot
 GUARD_ACCEL = 4.6  #: m/s^2; the same for acceleration (limit 5)
+FINE_ANGLES = np.deg2rad([-1.0, -0.5, 0.5, 1.0])  #: then around the best: these turns ...
+FINE_SCALES = np.array([0.95, 1.0, 1.05])  #: ... times these speed factors
 GUARD_EXACT = 8  #: candidates (best sampled) the search checks exactly
 SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 17 samples is < 10 % higher)
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
@@ -713,6 +715,19 @@ class PlanBuffer:
         rot = rot[sel[:, None], top]
         j = score(rot, bad) + penalty[top]
         best = np.argmin(j, axis=1)
+        # then finer, around the best
+        pen = penalty[top][sel, best]
+        c, s = np.cos(FINE_ANGLES), np.sin(FINE_ANGLES)
+        v = rot[sel, best]
+        fine = np.stack([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=-1)
+        fine = np.concatenate([fine[:, None] * FINE_SCALES[None, :, None, None]], axis=1).reshape(bad.size, -1, 2)
+        fine_pen = 1e-3 * (np.abs(FINE_ANGLES)[None, :] + np.abs(FINE_SCALES - 1.0)[:, None]).ravel()
+        jf = score(fine, bad) + pen[:, None] + fine_pen
+        bf = np.argmin(jf, axis=1)
+        finer = jf[sel, bf] < j[sel, best]
+        rot = np.concatenate([rot, fine], axis=1)
+        j = np.concatenate([j, jf], axis=1)
+        best = np.where(finer, rot.shape[1] - fine.shape[1] + bf, best)
         found = np.minimum(j[sel, best], now[bad])
         rested, rest_score = self._rest_instead(left, knot, right, dt1, dt2, cand[bad], stopping[bad], starting[bad],
                                                 found)
