@@ -659,10 +659,16 @@ class PlanBuffer:
         near a limit, that knot's velocity (direction and speed) is searched for the one that keeps
         both its segments furthest inside the limits. Positions stay SUMO's, except that a first
         moving knot turns about its rest point and a rest point follows the tangent of the knot
-        before it. It runs for the few cars near a limit. (Searching the knot sent last as well,
-        which resending may still overwrite, found nothing more on the lab map: what is left is
-        braking to a stop, or starting, in curves of 2.75/m, where no single knot helps.)"""
-        self._search(before, prev, new, dt1, dt2, np.arange(prev.shape[0]), stop_follow=True)
+        before it. Where that is not enough, the knot sent last (``before``: 1.4 s ahead, so
+        resending overwrites it before any car uses it) is searched the same way, then ``prev``
+        again. It runs for the few cars near a limit."""
+        rows = self._search(before, prev, new, dt1, dt2, np.arange(prev.shape[0]), stop_follow=True)
+        if rows.size and self.points.shape[0] >= 3:
+            older = self.points[-3]
+            dt0 = (int(self.t_ns[-2]) - int(self.t_ns[-3])) * 1e-9
+            moving = rows[np.hypot(prev[rows, 2], prev[rows, 3]) > 0]
+            if self._search(older, before, prev, dt0, dt1, moving, stop_follow=False).size < moving.size:
+                self._search(before, prev, new, dt1, dt2, rows, stop_follow=True)
 
     def _search(self, left: np.ndarray, knot: np.ndarray, right: np.ndarray, dt1: float, dt2: float,
                 rows: np.ndarray, stop_follow: bool) -> np.ndarray:

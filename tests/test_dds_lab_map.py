@@ -59,8 +59,6 @@ def test_four_dds_cars_follow_the_fleet_runner_on_the_lab_map(lab_runs):
     assert live["limit_violations"] == sim.summary["live"]["limit_violations"]
 
 
-@pytest.mark.xfail(strict=True, reason="planner: on the lab map some sent segments bend more than 3/m "
-                                       "(seed 0, 40 s: 4 segments, curvature up to 4.12/m), in-process as well as over DDS")
 def test_lab_map_trajectories_stay_within_the_limits(lab_runs):
     _, dds, _ = lab_runs
     assert dds.summary["live"]["limit_violations"] == 0, dds.violations
