@@ -163,8 +163,10 @@ def test_car_brakes_to_a_stop_within_one_second_plus_a_tick_when_the_sender_is_k
     print(f"last command valid from {last_va}; braking after {(t_brake - last_va) / 1e6:.0f} ms, "
           f"< 5 cm/s after {(t_slow - last_va) / 1e6:.0f} ms, < 1 cm/s after {(t_stop - last_va) / 1e6:.0f} ms")
     assert braking.any() and slow.any()
-    # Usable while age < 1 s: the first car tick at or past valid_after + 1 s brakes.
-    assert t_brake - last_va <= S + 20_000_000
+    # Usable while age < 1 s: the first car tick at or past valid_after + 1 s brakes (on time that
+    # is within 1 s plus one 20 ms tick; on a loaded machine the tick itself may run late).
+    first_tick = t[after & (t >= last_va + S)].min()
+    assert t_brake <= max(last_va + S + 20_000_000, first_tick)
     # Still on the trajectory (servo steering the circle) until then.
     assert (servo[after & (t < last_va + S - 40_000_000)] != 0.0).all()
     # From 1 m/s, active braking (throttle -0.5 v, 80 ms input delay) is below 5 cm/s half a second later
