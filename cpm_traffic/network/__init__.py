@@ -21,13 +21,16 @@ is built once.
 from __future__ import annotations
 
 import hashlib
+import logging
 import re
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import _tools
+from . import _tools, labscale
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["NetworkSpec", "NetworkError", "resolve_network", "NETWORKS_DIR", "CPM_LAB_NET"]
 
@@ -164,7 +167,8 @@ def _scale_tree(path: Path, f: float, default_width: float) -> None:
 
 
 LAB_TURN_RADIUS = 0.45  #: m; with the lane offsets it keeps junction turns below 3/m
-_SCALE_RECIPE = "v2: lab turn radius, no internal junctions"  #: part of the cache key of scaled nets
+#: part of the cache key of scaled nets
+_SCALE_RECIPE = "v3: lab turn radius, no internal junctions, bends rounded, arc turns, tight turns deleted"
 
 
 def _clamp_node_radius(path: Path, radius: float) -> None:
@@ -178,7 +182,14 @@ def _clamp_node_radius(path: Path, radius: float) -> None:
 
 
 def _scaled(net: Path, scale: float, workdir: Path) -> Path:
-    """A copy of ``net`` with all lengths and speeds multiplied by ``scale`` (cached in workdir)."""
+    """A copy of ``net`` with all lengths and speeds multiplied by ``scale`` (cached in workdir).
+
+    Scaled down (``scale < 1``), the corners netconvert leaves sharp are made drivable
+    (:mod:`.labscale`): bends at two-road nodes and inside edges become arcs, every
+    turn becomes a circular arc, and turns that stay tighter than the cars can drive
+    (turnarounds, sharp turns) are deleted with a warning naming them, so that SUMO
+    routes around them.
+    """
     digest = hashlib.sha1(net.read_bytes() + _SCALE_RECIPE.encode()).hexdigest()[:12]
     out = workdir / f"{net.name.removesuffix('.net.xml')}_x{scale:.6g}_{digest}.net.xml"
     if out.exists():
@@ -205,9 +216,28 @@ def _scaled(net: Path, scale: float, workdir: Path) -> Path:
                  "--default.connection.cont-pos", "0",
                  "--internal-junctions.vehicle-width", f"{1.8 * scale:.6g}",
                  "--no-warnings", "true"]
+        tmp_out = Path(tmp) / out.name
         if scale < 1:
             _clamp_node_radius(files[".nod.xml"], LAB_TURN_RADIUS)
-        tmp_out = Path(tmp) / out.name
-        _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
+            labscale.round_corners(files[".nod.xml"], files[".edg.xml"], LAB_TURN_RADIUS)
+            # netconvert guesses the connections of an edge left with none: no turnarounds then
+            args += ["--no-turnarounds", "true"]
+            _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
+            deleted = labscale.shape_connections(tmp_out, files[".con.xml"])
+            for _ in range(3):
+                _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
+                tight = labscale.tight_connections(tmp_out)
+                if not tight:
+                    break
+                deleted += tight
+                tree = ET.parse(files[".con.xml"])
+                labscale.delete_connections(tree, tight)
+                tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
+            if deleted:
+                _log.warning("%s at scale %.6g: %d turn(s) tighter than %.3g/m deleted (SUMO routes around them): %s",
+                             net.name, scale, len(deleted), labscale.DRIVABLE_CURVATURE,
+                             ", ".join(f"{f}_{i}->{t}_{j} ({k:.1f}/m)" for f, t, i, j, k in sorted(deleted)))
+        else:
+            _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
         tmp_out.replace(out)
     return out
