@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import re
 import tempfile
 import xml.etree.ElementTree as ET
@@ -167,17 +168,41 @@ def _scale_tree(path: Path, f: float, default_width: float) -> None:
 
 
 LAB_TURN_RADIUS = 0.45  #: m; with the lane offsets it keeps junction turns below 3/m
+#: m; junctions whose roads are long enough get up to this radius: their right turns (the tightest)
+#: then fit arcs below labscale.DRIVABLE_CURVATURE (at 0.45 m netgenerate's spider and random nets
+#: lose 35 and 37 right turns to the check, at 0.75 m 0 and 6), while short blocks keep room
+LAB_TURN_RADIUS_MAX = 0.75
+_RADIUS_SHARE = 0.25  #: the most of its shortest road a junction's radius may take
 #: part of the cache key of scaled nets
-_SCALE_RECIPE = "v3: lab turn radius, no internal junctions, bends rounded, arc turns, tight turns deleted"
+_SCALE_RECIPE = "v3: lab turn radius by road length, no internal junctions, bends rounded, arc turns, " \
+                "tight turns deleted"
 
 
-def _clamp_node_radius(path: Path, radius: float) -> None:
-    """Raise per-node junction radii of a scaled plain node file to at least ``radius``."""
+def _clamp_node_radius(path: Path, radius: float, edges: Path | None = None, most: float | None = None) -> None:
+    """Raise per-node junction radii of a scaled plain node file to at least ``radius``.
+
+    With ``edges`` (the plain edge file), nodes without a radius of their own get
+    ``_RADIUS_SHARE`` of their shortest road's length, between ``radius`` and ``most``.
+    """
     tree = ET.parse(path)
+    shortest: dict[str, float] = {}
+    if edges is not None and most is not None:
+        nodes = {el.get("id"): (float(el.get("x")), float(el.get("y"))) for el in tree.getroot().iter("node")}
+        for e in ET.parse(edges).getroot().iter("edge"):
+            a, b = nodes.get(e.get("from")), nodes.get(e.get("to"))
+            if a is None or b is None:
+                continue
+            length = float(e.get("length", "-1"))
+            if length <= 0:
+                length = math.dist(a, b)
+            for n in (e.get("from"), e.get("to")):
+                shortest[n] = min(shortest.get(n, math.inf), length)
     for el in tree.getroot().iter("node"):
         r = el.get("radius")
         if r is not None and 0 <= float(r) < radius:
             el.set("radius", f"{radius:.6g}")
+        elif r is None and el.get("id") in shortest:
+            el.set("radius", f"{min(max(_RADIUS_SHARE * shortest[el.get('id')], radius), most):.6g}")
     tree.write(path, encoding="UTF-8", xml_declaration=True)
 
 
@@ -190,7 +215,8 @@ def _scaled(net: Path, scale: float, workdir: Path) -> Path:
     (turnarounds, sharp turns) are deleted with a warning naming them, so that SUMO
     routes around them.
     """
-    digest = hashlib.sha1(net.read_bytes() + _SCALE_RECIPE.encode()).hexdigest()[:12]
+    recipe = f"{_SCALE_RECIPE} r={LAB_TURN_RADIUS}..{LAB_TURN_RADIUS_MAX} k={labscale.DRIVABLE_CURVATURE}"
+    digest = hashlib.sha1(net.read_bytes() + recipe.encode()).hexdigest()[:12]
     out = workdir / f"{net.name.removesuffix('.net.xml')}_x{scale:.6g}_{digest}.net.xml"
     if out.exists():
         return out
@@ -218,21 +244,25 @@ def _scaled(net: Path, scale: float, workdir: Path) -> Path:
                  "--no-warnings", "true"]
         tmp_out = Path(tmp) / out.name
         if scale < 1:
-            _clamp_node_radius(files[".nod.xml"], LAB_TURN_RADIUS)
+            _clamp_node_radius(files[".nod.xml"], LAB_TURN_RADIUS, files[".edg.xml"], LAB_TURN_RADIUS_MAX)
             labscale.round_corners(files[".nod.xml"], files[".edg.xml"], LAB_TURN_RADIUS)
             # netconvert guesses the connections of an edge left with none: no turnarounds then
             args += ["--no-turnarounds", "true"]
             _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
             deleted = labscale.shape_connections(tmp_out, files[".con.xml"])
-            for _ in range(3):
+            for attempt in range(4):  # a deletion can change its junction's other turns
                 _tools.run("netconvert", args, tmp_out, f"scaling {net} by {scale}")
                 tight = labscale.tight_connections(tmp_out)
-                if not tight:
+                if not tight or attempt == 3:
                     break
                 deleted += tight
                 tree = ET.parse(files[".con.xml"])
                 labscale.delete_connections(tree, tight)
                 tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
+            if tight:
+                _log.warning("%s at scale %.6g: %d turn(s) still tighter than %.3g/m: %s", net.name, scale,
+                             len(tight), labscale.DRIVABLE_CURVATURE,
+                             ", ".join(f"{f}_{i}->{t}_{j} ({k:.1f}/m)" for f, t, i, j, k in tight))
             if deleted:
                 _log.warning("%s at scale %.6g: %d turn(s) tighter than %.3g/m deleted (SUMO routes around them): %s",
                              net.name, scale, len(deleted), labscale.DRIVABLE_CURVATURE,
