@@ -15,7 +15,7 @@ import sumolib
 from shapely.geometry import LineString, Point
 from shapely.ops import substring
 
-from cpm_traffic.network import CPM_LAB_NET, NetworkError, NetworkSpec, resolve_network
+from cpm_traffic.network import CPM_LAB_NET, LAB_TURN_RADIUS_MAX, NetworkError, NetworkSpec, resolve_network
 from cpm_traffic.network import commonroad, geometry as geo
 from cpm_traffic.network._tools import tool
 from cpm_traffic.network.grid import MAX_CURVATURE, generate_grid
@@ -324,12 +324,58 @@ def test_netgenerate_nets_scale_to_lab_size(tmp_path, kind):
     e = next(iter(full.getEdges()))
     f = lab.getEdge(e.getID())
     assert f.getSpeed() == pytest.approx(e.getSpeed() / 18, rel=1e-3)
-    # junctions get at least the lab's turning radius (0.45 m instead of 4 m / 18), so an edge
-    # loses up to 2 x (0.45 - 0.22) m at its ends
-    assert e.getLength() / 18 - 0.5 <= f.getLength() <= e.getLength() / 18 * 1.05 + 0.1
+    # junctions get the lab's turning radius, up to LAB_TURN_RADIUS_MAX on long roads, instead of
+    # 4 m / 18, so an edge loses up to 2 x (LAB_TURN_RADIUS_MAX - 0.22) m at its ends
+    lost = 2 * (LAB_TURN_RADIUS_MAX - 0.22) + 0.01
+    assert e.getLength() / 18 - lost <= f.getLength() <= e.getLength() / 18 * 1.05 + 0.1
     assert f.getLane(0).getWidth() == pytest.approx(e.getLane(0).getWidth() / 18, rel=1e-3)
     with sumo(spec.net_file) as t:
         assert len([x for x in t.edge.getIDList() if not x.startswith(":")]) == len(full.getEdges())
+
+
+NETGENERATE = {  # full-size nets as a user brings them: 60 m blocks, or netgenerate's random net
+    "grid": ["--grid", "--grid.number", "3", "--grid.length", "60"],
+    "rand": ["--rand", "--rand.iterations", "40"],
+    "spider": ["--spider", "--spider.arm-number", "5", "--spider.circle-number", "3"],
+}
+
+
+@pytest.mark.parametrize("kind", sorted(NETGENERATE))
+def test_netgenerate_net_at_1_18_is_drivable_by_the_fleet(tmp_path, kind, caplog):
+    """Bends (two-road nodes), turnarounds and netconvert's Bezier turns are each about 10/m at
+    1/18; scaled, every lane and every connection a car can drive stays below 3/m, the lanes
+    join without gaps (SUMO's positions would jump), and a short run keeps the invariants."""
+    import logging
+
+    from cpm_traffic import scenario as scn
+    from cpm_traffic.network import labscale
+    from cpm_traffic.runner import run
+
+    src = tmp_path / f"{kind}.net.xml"
+    subprocess.run([tool("netgenerate"), *NETGENERATE[kind], "--seed", "5", "--default.speed", "13.9",
+                    "-o", str(src)], check=True, capture_output=True)
+    with caplog.at_level(logging.WARNING, logger="cpm_traffic.network"):
+        spec = resolve_network(str(src), scale=1 / 18, workdir=tmp_path / "wd")
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "deleted" in warned and f"{src.name}" in warned  # the turnarounds, by name
+    net = sumolib.net.readNet(str(spec.net_file), withInternal=True)
+    cons = [c for e in net.getEdges(withInternal=False) for ln in e.getLanes() for c in ln.getOutgoing()]
+    assert cons and not [c for c in cons if c.getDirection() == "t"]
+    assert labscale.tight_connections(spec.net_file, limit=3.0) == []
+    lanes = [ln for e in net.getEdges() for ln in e.getLanes()]
+    worst = max(lanes, key=lambda ln: geo.max_curvature(ln.getShape()))
+    assert geo.max_curvature(worst.getShape()) < 3.0, worst.getID()
+    for ln in lanes:  # SUMO's length is the shape's: a car's speed along its points is SUMO's
+        assert LineString(ln.getShape()).length == pytest.approx(ln.getLength(), rel=0.01, abs=0.005), ln.getID()
+        for c in ln.getOutgoing():
+            nxt = net.getLane(c.getViaLaneID()) if c.getViaLaneID() else c.getToLane()
+            assert np.hypot(*np.subtract(nxt.getShape()[0], ln.getShape()[-1])) < 0.01, (ln.getID(), nxt.getID())
+    sc = scn.Scenario(network=str(src), scale=1 / 18, vehicles=6, duration=40.0, seed=2)
+    live = run(sc, tmp_path / "out", progress=False, workdir=tmp_path / "wd").summary["live"]
+    assert live["collisions"] == 0 and live["limit_violations"] == 0 and live["deactivations"] == 0
+    assert live["max_curvature"] < 3.0 and live["max_acceleration"] < 5.0
+    assert live["tracking_error_mean"] < 0.02 and live["tracking_error_max"] < 0.05
+    assert live["distance_per_car_min"] > 5.0  # every car keeps driving (0.77 m/s at most)
 
 
 def test_sumocfg_gives_net_and_routes(tmp_path):
