@@ -279,8 +279,9 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
     fits between the same lane ends (see the module doc); a turn whose circle is still
     tighter than ``limit`` (turnarounds, sharp turns) is deleted instead, so that
     SUMO routes around it. Connections that already have a custom shape, turn by
-    less than ``min_deflection`` or bridge less than ``min_gap`` m keep theirs. Returns the deleted connections as
-    (from edge, to edge, from lane, to lane, curvature of the best arc 1/m).
+    less than ``min_deflection`` or bridge less than ``min_gap`` m keep theirs.
+    Returns the deleted connections as (from edge, to edge, from lane, to lane,
+    curvature of the best arc 1/m).
     """
     import sumolib
 
@@ -309,6 +310,8 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
                 continue  # an S-bend or a lane shift: netconvert's curve, checked afterwards
             # a turnaround: at best a half circle across the gap
             k = 2.0 / max(float(np.hypot(*(sb[0] - sa[-1]))), 1e-9)
+            if k <= limit:
+                continue  # a road wide enough to turn on: netconvert's curve, checked afterwards
         else:
             pts, r = got
             k = 1.0 / r
