@@ -149,9 +149,9 @@ class LaneGeometry:
         time until every context it can be driven in (each predecessor x each successor, smoothed as a
         field with the neighbours' base widths) stays below ``curvature_limit``. Both checks matter:
         on the lab map a 0.1 m port between two tight junction curves is straight in its straightest
-        context (1.4/m) and 3.8/m in the one cars drive. Imported nets have corners tighter than
-        the cars can drive (netconvert does not round two-edge corners); smoothing more cuts
-        them, which ``deviation`` reports."""
+        context (1.4/m) and 3.8/m in the one cars drive. Smoothing cuts corners, which
+        ``deviation`` reports, by at most ``max_deviation``. (Curvature here is per metre of the
+        lane; along a cut corner's shorter line it is up to ~8 % higher: p34 2.63 -> 2.86/m.)"""
         got = self._required.get(lane)
         if got is None:
             base = self._base_sigma(lane)

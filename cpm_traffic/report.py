@@ -218,7 +218,7 @@ def _analyse(out_dir):
     s = _by_vehicle_time(states)
     vid, t = s["vehicle_id"], s["t_ns"]
     vehicles = np.unique(vid)
-    first = np.r_[True, vid[1:] != vid[:-1]]
+    first = np.r_[True, vid[1:] != vid[:-1]][: vid.size]  # (no states: record_states = false)
     step = np.hypot(np.diff(s["x"], prepend=np.nan), np.diff(s["y"], prepend=np.nan))
     step[first] = 0.0
     veh_idx = np.searchsorted(vehicles, vid)

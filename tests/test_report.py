@@ -183,3 +183,16 @@ def test_reference_matches_brute_force_merge():
             p0, p1 = np.array(pts[t0]), np.array(pts[t1])
             want = hermite_pos(p0[:2], p0[2:], p1[:2], p1[2:], (t1 - t0) * 1e-9, (qt[q] - t0) / (t1 - t0))
             assert np.allclose(ref[q], want, rtol=0, atol=1e-9)
+
+
+def test_a_run_without_states_still_gets_its_summary(tmp_path):
+    # record_states = false: states.csv holds its header only; the summary says what the
+    # commands and events show and leaves the per-tick figures empty
+    with Recorder(tmp_path) as rec:
+        rec.write_metadata({"scenario": "synthetic", "wall_time_s": 1.0})
+        tp = np.arange(7) * 200 * MS
+        rec.record_commands(0, np.zeros(7, dtype=int), tp, np.column_stack((tp / 2e9, np.zeros(7), np.full(7, 0.5), np.zeros(7))))
+        rec.record_event(10**9, 0, "limit_violation", 1.1, "segment")
+    summ = report(tmp_path)
+    assert summ["vehicles"] == 0 and summ["tracking_error"]["rows"] == 0
+    assert summ["events_by_kind"]["limit_violation"] == 1
