@@ -407,7 +407,21 @@ class Agent:
         self.prev_entries = np.full(n, -1, dtype=np.int64)
         self.prev_length = np.zeros(n)
         self._lengths = lengths
+        # the lateral offset the points use: SUMO's, filtered along the distance driven (SUMO's
+        # continuous lane change moves sideways at a constant speed, even standing: a kink in
+        # heading the cars cannot drive)
+        self.lat = np.zeros(n)
+        self.dlat = np.zeros(n)  # d lat / d s
+        self.lat_sumo = np.zeros(n)  # SUMO's offset at the last plan, on ``lat_lane``
+        self.lat_lane = [""] * n
         self._limit_lane_speeds(world, config)
+        self.lane_changes = any(libsumo.edge.getLaneNumber(e) > 1 for e in libsumo.edge.getIDList() if not e.startswith(":"))
+        if self.lane_changes:  # SUMO keeps lateral gaps for a box that does not turn: a car changing
+            # lanes is yawed by up to atan(LAT_SPEED_FACTOR), its corners that much further out
+            from .routing import CONTROLLED_TYPE
+
+            t = world.controlled_type
+            libsumo.vehicletype.setWidth(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
 
     def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
         """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound."""
@@ -468,6 +482,7 @@ class Agent:
             if i is not None:
                 self.paths[i], self.path_index[i], self.lane_now[i] = [], 0, ""
                 self.prev_entries[i] = -1
+                self.lat_lane[i] = ""
 
     def _update_paths(self, state: VehicleArrays) -> None:
         import libsumo
@@ -490,8 +505,10 @@ class Agent:
                 else:  # not on the path: it skipped past its end (short lanes) or changed lanes
                     old = path[max(0, j0 - 1):]
                     connected = old and lane in self.geometry.successors.get(old[-1], [])
-                    behind = old[-2:] if connected else ([self.lane_now[i]] if self.lane_now[i] else [])
-                    if not behind:  # (moved here: the centre may still be on a lane before this one)
+                    successor = self.lane_now[i] and lane in self.geometry.successors.get(self.lane_now[i], [])
+                    behind = old[-2:] if connected else ([self.lane_now[i]] if successor else [])
+                    if not behind:  # changed lanes (or moved here): a lane that leads into this one, not
+                        # the one beside it (chained end to start, the two made a path doubling back)
                         behind = sorted(self.geometry.predecessors.get(lane, []))[:1]
                 path = behind + [lane] + self._lanes_ahead(lane, route, max(r, 0))
                 j = len(behind)
@@ -508,7 +525,17 @@ class Agent:
                 self.prev_entries[i] = -1
 
     def before_step(self, world: SumoWorld) -> None:
-        """Called before every SUMO step; the default leaves SUMO to its own models."""
+        """Called before every SUMO step. The default leaves SUMO to its own models, except that
+        on nets with lane changes a car may move sideways only as fast as its heading allows
+        (SUMO's continuous lane change moves at a constant lateral speed, standing too)."""
+        if not self.lane_changes:
+            return
+        import libsumo
+
+        speed = np.nan_to_num(world.controlled_state.speed)
+        for i, v in enumerate(world.controlled):
+            if v in world.present:
+                libsumo.vehicle.setMaxSpeedLat(v, max(LAT_SPEED_STANDING, LAT_SPEED_FACTOR * float(speed[i])))
 
     def _centre(self, state: VehicleArrays):
         """Each car's centre on its path: on the lane its centre is on (the one before its front's,
@@ -519,12 +546,43 @@ class Agent:
         entries = np.where(back, self.prev_entries, self.entries)
         at = np.where(back, self.prev_length + pos - self.half_length, pos)
         behind = np.where(back, 0.0, self.half_length)
-        return self.geometry.locate(entries, at, state.lateral, behind, with_rate=True)
+        return self.geometry.locate(entries, at, self.lat, behind, with_rate=True)
+
+    def _follow_lateral(self, state: VehicleArrays) -> None:
+        """Move the points' lateral offset towards SUMO's, as a critically damped response over the
+        distance driven (length ``LANE_CHANGE_LENGTH``). SUMO's lateral speed is bounded by the
+        speed (:meth:`before_step`), so its offset changes at most ``LAT_SPEED_FACTOR`` per metre:
+        the response rounds the kinks at the start and end of a lane change to well below 1/m and
+        lags SUMO by at most 2 x length x factor (2.4 cm; a longer filter left cars that stopped
+        mid-change across the lane boundary their twins had crossed, and a car on the other lane
+        hit them). Standing, it stays. A lane change re-refers SUMO's offset to the new lane;
+        the filter's state is re-referred with it."""
+        lat = np.nan_to_num(state.lateral)
+        dt = self.config.period_ns * 1e-9
+        for i, lane in enumerate(state.lane):
+            old = self.lat_lane[i]
+            if lane == old or not lane:
+                continue
+            if not old:  # new, or put elsewhere: start where SUMO is
+                self.lat[i], self.dlat[i] = lat[i], 0.0
+            elif lane not in self.geometry.successors.get(old, []) and old not in self.geometry.successors.get(lane, []):
+                self.lat[i] += lat[i] - self.lat_sumo[i] - np.nan_to_num(state.lateral_speed[i]) * dt
+            self.lat_lane[i] = lane
+        self.lat_sumo = lat
+        ds = np.nan_to_num(state.speed) * dt
+        ell = LANE_CHANGE_LENGTH
+        e0, d0 = self.lat - lat, self.dlat
+        decay = np.exp(-ds / ell)
+        c = d0 + e0 / ell
+        self.lat = lat + (e0 + c * ds) * decay
+        self.dlat = (d0 - c * ds / ell) * decay
 
     def plan(self, state: VehicleArrays) -> np.ndarray:
         """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
+        self._follow_lateral(state)
         xy, tangent, normal, rate = self._centre(state)
-        v = tangent * (np.nan_to_num(state.speed) * rate)[:, None] + normal * np.nan_to_num(state.lateral_speed)[:, None]
+        speed = np.nan_to_num(state.speed) * rate
+        v = tangent * speed[:, None] + normal * (self.dlat * speed)[:, None]
         return np.concatenate([xy, v], axis=1)
 
     def heading(self, state: VehicleArrays) -> np.ndarray:
@@ -533,6 +591,9 @@ class Agent:
         return np.arctan2(tangent[:, 1], tangent[:, 0])
 
 
+LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this times its speed (8.5 deg off)
+LAT_SPEED_STANDING = 1e-3  #: m/s; (SUMO needs a positive bound)
+LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
 BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing direction
 SHAPE_SPEED = 0.15  #: m/s; slower knots next to a rest point get the direction of zero curvature

@@ -1,0 +1,68 @@
+"""Lane changes on a two-lane net (real netgenerate, netconvert and libsumo): SUMO's continuous
+lane change moves sideways at a constant lateral speed, even standing; the cars follow it only as
+fast as their heading allows, and smoothly."""
+
+import subprocess
+
+import libsumo
+import numpy as np
+import pytest
+
+from cpm_traffic import scenario as scn
+from cpm_traffic.network import resolve_network
+from cpm_traffic.network._tools import tool
+from cpm_traffic.planner import LAT_SPEED_FACTOR
+from cpm_traffic.runner import FleetRunner
+
+TICKS_PER_S = 50
+
+
+@pytest.fixture(scope="module")
+def two_lane_net(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lanes")
+    src = d / "grid2.net.xml"
+    subprocess.run([tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "60", "--default.lanenumber",
+                    "2", "--seed", "5", "--default.speed", "13.9", "-o", str(src)], check=True, capture_output=True)
+    resolve_network(str(src), scale=1 / 18, workdir=d / "wd")  # (scaled once, cached)
+    return src, d / "wd"
+
+
+@pytest.fixture(scope="module")
+def lane_change_run(two_lane_net, tmp_path_factory):
+    src, wd = two_lane_net
+    sc = scn.Scenario(network=str(src), scale=1 / 18, vehicles=8, duration=60.0, seed=2)
+    r = FleetRunner(sc, tmp_path_factory.mktemp("run"), progress=False, workdir=wd)
+    r.start()
+    assert r.agent.lane_changes
+    changes, ratio = 0, []
+    lanes = {v: libsumo.vehicle.getLaneID(v) for v in r.sumo_ids}
+    speed = {v: libsumo.vehicle.getSpeed(v) for v in r.sumo_ids}
+    for _ in range(40 * 10):  # 40 s, one SUMO step (0.1 s) at a time
+        r.step(TICKS_PER_S // 10)
+        for v in r.sumo_ids:
+            lane = libsumo.vehicle.getLaneID(v)
+            if lane and lanes[v] and lane != lanes[v] and lane.rsplit("_", 1)[0] == lanes[v].rsplit("_", 1)[0]:
+                changes += 1  # same edge, other lane
+            lanes[v] = lane
+            # the bound for a step comes from the speed before it
+            ratio.append((speed[v], abs(libsumo.vehicle.getLateralSpeed(v))))
+            speed[v] = libsumo.vehicle.getSpeed(v)
+    return changes, np.array(ratio).T, r.finish().summary["live"]
+
+
+def test_cars_change_lanes_smoothly_and_never_sideways_standing(lane_change_run):
+    changes, (s, lat), live = lane_change_run
+    assert changes >= 2
+    assert (lat <= LAT_SPEED_FACTOR * s + 1.1e-3 + 1e-9).all()  # SUMO's twins: sideways only while driving
+    # (before: SUMO's twins slid sideways standing and the points doubled back across a lane
+    # change: 16 segments above the limits, 10 deactivations, curvature up to 21/m in 60 s)
+    assert live["deactivations"] == 0 and live["max_curvature"] < 4.5
+    assert live["tracking_error_max"] < 0.06
+
+
+@pytest.mark.xfail(strict=True, reason="multi-lane nets: SUMO's lane changes let a car cut in right behind a "
+                   "standing one (centres 0.218 m apart, boxes 0.22 m long, both yawed); the intersection "
+                   "manager is off on multi-lane nets")
+def test_lane_changes_keep_the_cars_apart(lane_change_run):
+    _, _, live = lane_change_run
+    assert live["collisions"] == 0
