@@ -14,11 +14,15 @@
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import DT, ModelParameters, _clip, _derivatives, derivatives  # noqa: F401 (derivatives: re-export)
+from . import _jit as _j
+from ._jit import njit
+from .dynamics import DT, ModelParameters, derivatives  # noqa: F401 (derivatives: re-export)
 from .positioning import wrap
 
 # --- speed controller -------------------------------------------------------------
@@ -134,35 +138,162 @@ class Reference:
     ahead: np.ndarray | None = None
 
 
-def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_flight, voltage):
-    """State after the inputs already commanded (d, n, 2), by the identified model at 20 ms."""
-    x, y, yaw, v = (np.array(a, dtype=float) for a in (x, y, yaw, v))
-    p = params
-    gain = p.p6 + p.p7 * voltage
-    d = inputs_in_flight.shape[0]
-    if d == 0:
-        return x, y, wrap(yaw), v
-    # ``derivatives`` step by step, with the parts that depend on the inputs alone computed
-    # for all inputs at once (the same operations on the same numbers, so the same bits)
-    f, s = inputs_in_flight[:, :, 0], inputs_in_flight[:, :, 1]
-    delta = s + p.p9
-    ground_f = 1.0 + p.p2 * delta * delta
-    turn = p.p3 * delta
-    motor = gain * np.sign(f) * np.abs(f) ** p.p8  # dv's input term, unless derating fades f
-    derate = p.derate_width > 0
-    for k in range(d):
-        ground = p.p1 * v * ground_f[k]
-        heading = yaw + turn[k] + p.p10
-        if derate and not (v <= p.derate_speed).all():
-            dv = _derivatives(p, yaw, v, f[k], s[k], gain)[3]
-        else:
-            dv = p.p5 * v + motor[k]
-        dyaw = p.p4 * v * delta[k]
-        x += ground * np.cos(heading) * DT
-        y += ground * np.sin(heading) * DT
+# Model parameters and tracker gains as flat float arrays for the kernels (index constants below).
+_P1, _P2, _P3, _P4, _P5, _P6, _P7, _P8, _P9, _P10, _DERATE_SPEED, _DERATE_WIDTH, _MOTOR_GAIN, _INV_P8, _P4_SQ, \
+    _TWO_P1 = range(16)
+_MIN_SPEED, _W_SQ, _TWO_Z_W, _TWO_MIN_SPEED, _KP_LONG, _KV_LONG, _MAX_K, _MAX_A, _CREEP = range(9)
+
+
+@functools.lru_cache(maxsize=64)
+def _model_array(p: ModelParameters) -> np.ndarray:
+    """The parameters a kernel uses, with the constants the numpy code computed in Python (same bits)."""
+    a = np.array([p.p1, p.p2, p.p3, p.p4, p.p5, p.p6, p.p7, p.p8, p.p9, p.p10, p.derate_speed, p.derate_width,
+                  p.motor_gain, 1.0 / p.p8, p.p4**2, 2.0 * p.p1])
+    return a
+
+
+@functools.lru_cache(maxsize=64)
+def _gain_array(g: TrackerGains) -> np.ndarray:
+    w, z = g.lateral_omega, g.lateral_zeta
+    a = np.array([g.min_speed, w * w, 2 * z * w, 2 * g.min_speed, g.kp_long, g.kv_long, g.max_curvature_command,
+                  g.max_accel_command, g.creep_speed])
+    return a
+
+
+@njit
+def _predict_car(pp, x, y, yaw, v, inputs, i, gain):
+    """One car through its inputs in flight (d, n, 2) by the model at 20 ms; yaw not wrapped.
+
+    The numpy code's operations in its order: ``derivatives`` step by step.
+    """
+    derate = pp[_DERATE_WIDTH] > 0
+    for k in range(inputs.shape[0]):
+        f, s = inputs[k, i, 0], inputs[k, i, 1]
+        delta = s + pp[_P9]
+        ground = pp[_P1] * v * (1.0 + pp[_P2] * delta * delta)
+        heading = yaw + pp[_P3] * delta + pp[_P10]
+        if derate and not v <= pp[_DERATE_SPEED]:  # below it the fade is exactly 1
+            fade = _j.clip(1.0 - (v - pp[_DERATE_SPEED]) / pp[_DERATE_WIDTH], 0.0, 1.0)
+            if f > 0:
+                f = f * fade
+        dv = pp[_P5] * v + gain * _j.sign(f) * abs(f) ** pp[_P8]
+        dyaw = pp[_P4] * v * delta
+        x += ground * math.cos(heading) * DT
+        y += ground * math.sin(heading) * DT
         yaw += dyaw * DT
         v += dv * DT
-    return x, y, wrap(yaw), v
+    return x, y, yaw, v
+
+
+@njit
+def _predict_kernel(pp, x, y, yaw, v, inputs, voltage, out):
+    for i in range(x.shape[0]):
+        gain = pp[_P6] + pp[_P7] * voltage[i]
+        px, py, pyaw, pv = _predict_car(pp, x[i], y[i], yaw[i], v[i], inputs, i, gain)
+        out[0, i], out[1, i], out[2, i], out[3, i] = px, py, _j.wrap(pyaw), pv
+
+
+def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_flight, voltage):
+    """State after the inputs already commanded (d, n, 2), by the identified model at 20 ms."""
+    x, y, yaw, v = (np.asarray(a, dtype=float) for a in (x, y, yaw, v))
+    out = np.empty((4, x.size))
+    volt = np.asarray(voltage, dtype=float)
+    if volt.shape != x.shape:
+        volt = np.broadcast_to(volt, x.shape).copy()
+    _predict_kernel(_model_array(params), x.ravel(), y.ravel(), yaw.ravel(), v.ravel(),
+                    np.asarray(inputs_in_flight, dtype=float), volt.ravel(), out)
+    return tuple(out[k].reshape(x.shape) for k in range(4))
+
+
+@njit
+def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, has_ahead, out):
+    """The tracker for every car (see ``TrajectoryTracker.control``); out (3, n): throttle, servo, error.
+
+    Per car, the operations of the vectorised code in its order (its branches were masks).
+    """
+    d = inputs.shape[0]
+    min_speed, max_k, max_a, kv = gg[_MIN_SPEED], gg[_MAX_K], gg[_MAX_A], gg[_KV_LONG]
+    for i in range(x.shape[0]):
+        gain = pp[_P6] + pp[_P7] * voltage[i]
+        px, py, pyaw, pv = _predict_car(pp, x[i], y[i], yaw[i], v[i], inputs, i, gain)
+        pyaw = _j.wrap(pyaw)
+        servo_now = inputs[d - 1, i, 1] if d else 0.0
+        delta = servo_now + pp[_P9]
+        ground_factor = pp[_P1] * (1.0 + pp[_P2] * delta * delta)
+        heading = pyaw + pp[_P3] * delta + pp[_P10]  # direction of motion over ground
+
+        rvx, rvy = vel[i, 0], vel[i, 1]
+        v_ref = math.hypot(rvx, rvy)
+        moving = v_ref > min_speed
+        # Reference frame: its tangent where it moves; where it crawls, the direction it
+        # crawls in (towards its later position); where it stands, the car's heading.
+        if moving:
+            v_div = _j.maximum(v_ref, 1e-9)
+            tx, ty = rvx / v_div, rvy / v_div
+        else:
+            tx, ty = math.cos(heading), math.sin(heading)
+        crawl = False
+        if has_ahead and not moving:
+            dx = _j.nan_to_num(ahead[i, 0] - pos[i, 0])
+            dy = _j.nan_to_num(ahead[i, 1] - pos[i, 1])
+            dn = math.hypot(dx, dy)
+            crawl = dn > 0.002
+            if crawl:
+                dn_div = _j.maximum(dn, 1e-9)
+                tx, ty = dx / dn_div, dy / dn_div
+        ex, ey = px - pos[i, 0], py - pos[i, 1]
+        e_long = ex * tx + ey * ty
+        e_lat = -ex * ty + ey * tx  # positive: car left of the reference
+        rax, ray = acc[i, 0], acc[i, 1]
+        a_t = rax * tx + ray * ty
+        a_n = -rax * ty + ray * tx
+        if moving:
+            vm = _j.maximum(v_ref, min_speed)
+            k_ref = a_n / (vm * vm)
+        else:
+            k_ref = 0.0
+        e_head = _j.wrap(heading - math.atan2(ty, tx))
+
+        # steer while the reference or (crawling behind it) the car moves
+        fade = _j.clip(_j.maximum(v_ref, abs(pv) if crawl else 0.0) / gg[_TWO_MIN_SPEED], 0.0, 1.0)
+        # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
+        k_cmd = k_ref - fade * (gg[_W_SQ] * e_lat + gg[_TWO_Z_W] * math.sin(e_head)) / _j.maximum(math.cos(e_head), 0.3)
+        k_cmd = _j.clip(k_cmd, -max_k, max_k)
+
+        ground_speed = pv * ground_factor
+        a_cmd = a_t - kv * (ground_speed - v_ref * math.cos(e_head)) - gg[_KP_LONG] * e_long
+        a_cmd = _j.clip(a_cmd, -max_a, max_a)
+        # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
+        # most ``creep_speed``; the law above is for a reference that moves.
+        slow = False
+        if not moving:
+            tgx, tgy = pos[i, 0], pos[i, 1]
+            if has_ahead:
+                if ahead[i, 0] == ahead[i, 0]:
+                    tgx = ahead[i, 0]
+                if ahead[i, 1] == ahead[i, 1]:
+                    tgy = ahead[i, 1]
+            dx, dy = tgx - px, tgy - py
+            dist = math.hypot(dx, dy)
+            slow = dist > 0.01
+            if slow:
+                alpha = _j.wrap(math.atan2(dy, dx) - heading)
+                ahead_ok = math.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
+                k_cmd = _j.clip(2.0 * math.sin(alpha) / _j.maximum(dist, 0.05), -max_k, max_k)
+                v_creep = _j.minimum(gg[_CREEP], 2.0 * dist * math.cos(alpha)) if ahead_ok else 0.0
+                a_cmd = _j.clip(-kv * (ground_speed - v_creep), -max_a, max_a)
+        # ModelParameters.throttle_for_acceleration and servo_for_curvature
+        u = (a_cmd / ground_factor - pp[_P5] * pv) / pp[_MOTOR_GAIN]
+        throttle = _j.sign(u) * abs(u) ** pp[_INV_P8]
+        pk = pp[_P1] * k_cmd
+        disc = math.sqrt(pp[_P4_SQ] - 4.0 * (pk * pk) * pp[_P2])
+        servo = pp[_TWO_P1] * k_cmd / (pp[_P4] + disc) - pp[_P9]
+        # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
+        if not moving and abs(pv) < 0.02 and not slow:
+            throttle = _j.clip(-0.5 * pv, -1.0, 1.0)  # stop_throttle
+        out[0, i] = _j.clip(throttle, -1.0, 1.0)
+        out[1, i] = _j.clip(servo, -1.0, 1.0)
+        out[2, i] = math.hypot(ex, ey)
 
 
 class TrajectoryTracker:
@@ -178,85 +309,12 @@ class TrajectoryTracker:
         ``x, y, yaw, v`` are the car's estimate now; ``ref`` is sampled at
         now + the input delay (the time the new inputs start to act).
         """
-        p, g = self.params, self.gains
-        px, py, pyaw, pv = predict_through_delay(p, x, y, yaw, v, inputs_in_flight, voltage)
-        servo_now = inputs_in_flight[-1, :, 1] if inputs_in_flight.shape[0] else np.zeros_like(px)
-        delta = servo_now + p.p9
-        ground_factor = p.p1 * (1.0 + p.p2 * delta * delta)
-        heading = pyaw + p.p3 * delta + p.p10  # direction of motion over ground
-
-        rv = ref.velocity
-        v_ref = np.hypot(rv[:, 0], rv[:, 1])
-        moving = v_ref > g.min_speed
-        still = ~moving
-        any_still = bool(still.any())
-        # Reference frame: its tangent where it moves; where it crawls, the direction it
-        # crawls in (towards its later position); where it stands, the car's heading.
-        # (Branches no car takes are skipped: np.where would return the other operand.)
-        v_div = np.maximum(v_ref, 1e-9)
-        if any_still:
-            tx = np.where(moving, rv[:, 0] / v_div, np.cos(heading))
-            ty = np.where(moving, rv[:, 1] / v_div, np.sin(heading))
-        else:
-            tx = rv[:, 0] / v_div
-            ty = rv[:, 1] / v_div
-        crawl = None
-        any_crawl = False
-        if ref.ahead is not None and any_still:
-            d = ref.ahead - ref.position
-            if not np.isfinite(d).all():
-                d = np.nan_to_num(d)
-            dn = np.hypot(d[:, 0], d[:, 1])
-            crawl = still & (dn > 0.002)
-            any_crawl = bool(crawl.any())
-            if any_crawl:
-                dn_div = np.maximum(dn, 1e-9)
-                tx = np.where(crawl, d[:, 0] / dn_div, tx)
-                ty = np.where(crawl, d[:, 1] / dn_div, ty)
-        ex, ey = px - ref.position[:, 0], py - ref.position[:, 1]
-        e_long = ex * tx + ey * ty
-        e_lat = -ex * ty + ey * tx  # positive: car left of the reference
-        ra = ref.acceleration
-        a_t = ra[:, 0] * tx + ra[:, 1] * ty
-        a_n = -ra[:, 0] * ty + ra[:, 1] * tx
-        k_ref = a_n / np.maximum(v_ref, g.min_speed) ** 2
-        if any_still:
-            k_ref = np.where(moving, k_ref, 0.0)
-        e_head = wrap(heading - np.arctan2(ty, tx))
-
-        w, z = g.lateral_omega, g.lateral_zeta
-        # steer while the reference or (crawling behind it) the car moves
-        fade = _clip(np.maximum(v_ref, np.where(crawl, np.abs(pv), 0.0) if any_crawl else 0.0) / (2 * g.min_speed),
-                     0.0, 1.0)
-        # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
-        k_cmd = k_ref - fade * (w * w * e_lat + 2 * z * w * np.sin(e_head)) / np.maximum(np.cos(e_head), 0.3)
-        k_cmd = _clip(k_cmd, -g.max_curvature_command, g.max_curvature_command)
-
-        ground_speed = pv * ground_factor
-        a_cmd = a_t - g.kv_long * (ground_speed - v_ref * np.cos(e_head)) - g.kp_long * e_long
-        a_cmd = _clip(a_cmd, -g.max_accel_command, g.max_accel_command)
-        # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
-        # most ``creep_speed``; the law above is for a reference that moves.
-        slow = None
-        if any_still:
-            target = ref.position if ref.ahead is None else np.where(np.isnan(ref.ahead), ref.position, ref.ahead)
-            dx, dy = target[:, 0] - px, target[:, 1] - py
-            dist = np.hypot(dx, dy)
-            slow = still & (dist > 0.01)
-            if slow.any():
-                alpha = wrap(np.arctan2(dy, dx) - heading)
-                ahead_ok = np.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
-                k_pp = _clip(2.0 * np.sin(alpha) / np.maximum(dist, 0.05), -g.max_curvature_command,
-                             g.max_curvature_command)
-                v_creep = np.where(ahead_ok, np.minimum(g.creep_speed, 2.0 * dist * np.cos(alpha)), 0.0)
-                a_pp = _clip(-g.kv_long * (ground_speed - v_creep), -g.max_accel_command, g.max_accel_command)
-                k_cmd = np.where(slow, k_pp, k_cmd)
-                a_cmd = np.where(slow, a_pp, a_cmd)
-        throttle = p.throttle_for_acceleration(a_cmd / ground_factor, pv)
-        servo = p.servo_for_curvature(k_cmd)
-        # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
-        if any_still:
-            hold = still & (np.abs(pv) < 0.02) & ~slow
-            if hold.any():
-                throttle = np.where(hold, _clip(-0.5 * pv, -1.0, 1.0), throttle)  # stop_throttle
-        return _clip(throttle, -1.0, 1.0), _clip(servo, -1.0, 1.0), np.hypot(ex, ey)
+        n = np.shape(x)[0]
+        out = np.empty((3, n))
+        ahead = ref.ahead
+        if np.ndim(voltage) == 0:
+            voltage = np.full(n, float(voltage))
+        _track_kernel(_model_array(self.params), _gain_array(self.gains), x, y, yaw, v, inputs_in_flight,
+                      voltage, ref.position, ref.velocity, ref.acceleration,
+                      ref.position if ahead is None else ahead, ahead is not None, out)
+        return out[0], out[1], out[2]

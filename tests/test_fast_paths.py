@@ -1,9 +1,12 @@
-"""The fast paths of the control tick against the straightforward code they replaced: same bits.
+"""The fast paths of the control tick against the straightforward code they replaced.
 
 The reference implementations below are the previous versions (np.roll delay lines, per-tick
 random draws, every branch of the tracker computed for every car, a k-d tree for every
-collision check); the optimised code must reproduce them exactly, since runs with the same
-seed must write byte-identical CSVs.
+collision check); the optimised code must reproduce them exactly (same bits) where it does the
+same operations. The compiled kernels (``cpm_traffic._jit``) do the same arithmetic in the same
+order but call the C library's atan2, pow, sinh where numpy may use its own SIMD versions (its
+AVX-512 builds): they are compared within 1e-12 relative (bit for bit when numpy runs without
+them: ``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"``).
 """
 
 import numpy as np
@@ -225,6 +228,19 @@ def same(a, b):
     return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
 
+def close(a, b, rtol=1e-12):
+    """Equal within ``rtol`` relative to the larger magnitude (NaN where the other is NaN); same shape, dtype."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind != "f":
+        return same(a, b)
+    scale = np.maximum(np.abs(a), np.abs(b))
+    with np.errstate(invalid="ignore"):
+        ok = (a == b) | (np.abs(a - b) <= rtol * scale) | (np.isnan(a) & np.isnan(b))
+    return bool(ok.all())
+
+
 # --- tests ---------------------------------------------------------------------------
 
 
@@ -292,7 +308,7 @@ def test_predict_through_delay_equals_per_step_derivatives():
         volt = rng.uniform(7, 8.4, n)
         a = predict_through_delay(p, x, y, yaw, v, inputs, volt)
         b = old_predict_through_delay(p, x, y, yaw, v, inputs, volt)
-        assert all(same(u, w) for u, w in zip(a, b))
+        assert all(close(u, w) for u, w in zip(a, b))
 
 
 def test_tracker_equals_previous_tracker_on_all_branches():
@@ -320,7 +336,7 @@ def test_tracker_equals_previous_tracker_on_all_branches():
         with np.errstate(over="ignore"):  # the inf case
             a = new.control(x, y, yaw, v, inputs, volt, ref)
             b = old.control(x, y, yaw, v, inputs, volt, ref)
-        assert all(same(u, w) for u, w in zip(a, b)), trial
+        assert all(close(u, w) for u, w in zip(a, b)), trial
 
 
 def test_locate_hint_equals_bisection():
