@@ -22,7 +22,10 @@ import numpy as np
 
 from . import _jit as _j
 from ._jit import njit
-from .dynamics import DT, ModelParameters, derivatives  # noqa: F401 (derivatives: re-export)
+from .dynamics import (  # noqa: F401 (derivatives: re-export)
+    DT, P1, P2, P3, P6, P7, P9, P10, ModelParameters, derivatives, derivatives_car, model_array,
+    servo_for_curvature_car, throttle_for_acceleration_car,
+)
 from .positioning import wrap
 
 # --- speed controller -------------------------------------------------------------
@@ -138,18 +141,9 @@ class Reference:
     ahead: np.ndarray | None = None
 
 
-# Model parameters and tracker gains as flat float arrays for the kernels (index constants below).
-_P1, _P2, _P3, _P4, _P5, _P6, _P7, _P8, _P9, _P10, _DERATE_SPEED, _DERATE_WIDTH, _MOTOR_GAIN, _INV_P8, _P4_SQ, \
-    _TWO_P1 = range(16)
+# Tracker gains as one float array for the kernel, indexed by these constants (with the constants
+# the numpy code computed in Python, so the same bits).
 _MIN_SPEED, _W_SQ, _TWO_Z_W, _TWO_MIN_SPEED, _KP_LONG, _KV_LONG, _MAX_K, _MAX_A, _CREEP = range(9)
-
-
-@functools.lru_cache(maxsize=64)
-def _model_array(p: ModelParameters) -> np.ndarray:
-    """The parameters a kernel uses, with the constants the numpy code computed in Python (same bits)."""
-    a = np.array([p.p1, p.p2, p.p3, p.p4, p.p5, p.p6, p.p7, p.p8, p.p9, p.p10, p.derate_speed, p.derate_width,
-                  p.motor_gain, 1.0 / p.p8, p.p4**2, 2.0 * p.p1])
-    return a
 
 
 @functools.lru_cache(maxsize=64)
@@ -162,24 +156,11 @@ def _gain_array(g: TrackerGains) -> np.ndarray:
 
 @njit
 def _predict_car(pp, x, y, yaw, v, inputs, i, gain):
-    """One car through its inputs in flight (d, n, 2) by the model at 20 ms; yaw not wrapped.
-
-    The numpy code's operations in its order: ``derivatives`` step by step.
-    """
-    derate = pp[_DERATE_WIDTH] > 0
+    """Car i through its inputs in flight (d, n, 2) by the model at 20 ms; yaw not wrapped."""
     for k in range(inputs.shape[0]):
-        f, s = inputs[k, i, 0], inputs[k, i, 1]
-        delta = s + pp[_P9]
-        ground = pp[_P1] * v * (1.0 + pp[_P2] * delta * delta)
-        heading = yaw + pp[_P3] * delta + pp[_P10]
-        if derate and not v <= pp[_DERATE_SPEED]:  # below it the fade is exactly 1
-            fade = _j.clip(1.0 - (v - pp[_DERATE_SPEED]) / pp[_DERATE_WIDTH], 0.0, 1.0)
-            if f > 0:
-                f = f * fade
-        dv = pp[_P5] * v + gain * _j.sign(f) * abs(f) ** pp[_P8]
-        dyaw = pp[_P4] * v * delta
-        x += ground * math.cos(heading) * DT
-        y += ground * math.sin(heading) * DT
+        dx, dy, dyaw, dv = derivatives_car(pp, yaw, v, inputs[k, i, 0], inputs[k, i, 1], gain)
+        x += dx * DT
+        y += dy * DT
         yaw += dyaw * DT
         v += dv * DT
     return x, y, yaw, v
@@ -188,7 +169,7 @@ def _predict_car(pp, x, y, yaw, v, inputs, i, gain):
 @njit
 def _predict_kernel(pp, x, y, yaw, v, inputs, voltage, out):
     for i in range(x.shape[0]):
-        gain = pp[_P6] + pp[_P7] * voltage[i]
+        gain = pp[P6] + pp[P7] * voltage[i]
         px, py, pyaw, pv = _predict_car(pp, x[i], y[i], yaw[i], v[i], inputs, i, gain)
         out[0, i], out[1, i], out[2, i], out[3, i] = px, py, _j.wrap(pyaw), pv
 
@@ -200,7 +181,7 @@ def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_fligh
     volt = np.asarray(voltage, dtype=float)
     if volt.shape != x.shape:
         volt = np.broadcast_to(volt, x.shape).copy()
-    _predict_kernel(_model_array(params), x.ravel(), y.ravel(), yaw.ravel(), v.ravel(),
+    _predict_kernel(model_array(params), x.ravel(), y.ravel(), yaw.ravel(), v.ravel(),
                     np.asarray(inputs_in_flight, dtype=float), volt.ravel(), out)
     return tuple(out[k].reshape(x.shape) for k in range(4))
 
@@ -214,13 +195,13 @@ def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, h
     d = inputs.shape[0]
     min_speed, max_k, max_a, kv = gg[_MIN_SPEED], gg[_MAX_K], gg[_MAX_A], gg[_KV_LONG]
     for i in range(x.shape[0]):
-        gain = pp[_P6] + pp[_P7] * voltage[i]
+        gain = pp[P6] + pp[P7] * voltage[i]
         px, py, pyaw, pv = _predict_car(pp, x[i], y[i], yaw[i], v[i], inputs, i, gain)
         pyaw = _j.wrap(pyaw)
         servo_now = inputs[d - 1, i, 1] if d else 0.0
-        delta = servo_now + pp[_P9]
-        ground_factor = pp[_P1] * (1.0 + pp[_P2] * delta * delta)
-        heading = pyaw + pp[_P3] * delta + pp[_P10]  # direction of motion over ground
+        delta = servo_now + pp[P9]
+        ground_factor = pp[P1] * (1.0 + pp[P2] * delta * delta)
+        heading = pyaw + pp[P3] * delta + pp[P10]  # direction of motion over ground
 
         rvx, rvy = vel[i, 0], vel[i, 1]
         v_ref = math.hypot(rvx, rvy)
@@ -282,12 +263,8 @@ def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, h
                 k_cmd = _j.clip(2.0 * math.sin(alpha) / _j.maximum(dist, 0.05), -max_k, max_k)
                 v_creep = _j.minimum(gg[_CREEP], 2.0 * dist * math.cos(alpha)) if ahead_ok else 0.0
                 a_cmd = _j.clip(-kv * (ground_speed - v_creep), -max_a, max_a)
-        # ModelParameters.throttle_for_acceleration and servo_for_curvature
-        u = (a_cmd / ground_factor - pp[_P5] * pv) / pp[_MOTOR_GAIN]
-        throttle = _j.sign(u) * abs(u) ** pp[_INV_P8]
-        pk = pp[_P1] * k_cmd
-        disc = math.sqrt(pp[_P4_SQ] - 4.0 * (pk * pk) * pp[_P2])
-        servo = pp[_TWO_P1] * k_cmd / (pp[_P4] + disc) - pp[_P9]
+        throttle = throttle_for_acceleration_car(pp, a_cmd / ground_factor, pv)
+        servo = servo_for_curvature_car(pp, k_cmd)
         # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
         if not moving and abs(pv) < 0.02 and not slow:
             throttle = _j.clip(-0.5 * pv, -1.0, 1.0)  # stop_throttle
@@ -314,7 +291,7 @@ class TrajectoryTracker:
         ahead = ref.ahead
         if np.ndim(voltage) == 0:
             voltage = np.full(n, float(voltage))
-        _track_kernel(_model_array(self.params), _gain_array(self.gains), x, y, yaw, v, inputs_in_flight,
+        _track_kernel(model_array(self.params), _gain_array(self.gains), x, y, yaw, v, inputs_in_flight,
                       voltage, ref.position, ref.velocity, ref.acceleration,
                       ref.position if ahead is None else ahead, ahead is not None, out)
         return out[0], out[1], out[2]

@@ -8,9 +8,14 @@ commanded, as on the real car.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from . import _jit as _j
+from ._jit import njit
 
 try:  # the clip ufunc itself: np.clip's Python wrapper costs more than the clipping of a fleet's row
     from numpy._core.umath import clip as _clip
@@ -60,40 +65,113 @@ class ModelParameters:
     def servo_for_curvature(self, curvature: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`curvature`: the servo that yields a path curvature (unclamped)."""
         k = np.asarray(curvature, dtype=float)
-        # p1 k p2 d^2 - p4 d + p1 k = 0; the small root in its cancellation-free form
-        # (p2 < 0 keeps the discriminant positive).
-        disc = np.sqrt(self.p4**2 - 4.0 * (self.p1 * k) ** 2 * self.p2)
-        delta = 2.0 * self.p1 * k / (self.p4 + disc)
-        return delta - self.p9
+        out = np.empty(k.shape)
+        _servo_for_curvature_kernel(model_array(self), k.ravel(), out.reshape(-1))
+        return out
 
     def throttle_for_acceleration(self, accel: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Inverse of the speed equation: the throttle giving dv/dt = accel at this speed (unclamped)."""
-        u = (np.asarray(accel, dtype=float) - self.p5 * np.asarray(speed, dtype=float)) / self.motor_gain
-        return np.sign(u) * np.abs(u) ** (1.0 / self.p8)
+        a, v = np.broadcast_arrays(np.asarray(accel, dtype=float), np.asarray(speed, dtype=float))
+        out = np.empty(a.shape)
+        _throttle_for_acceleration_kernel(model_array(self), a.ravel(), v.ravel(), out.reshape(-1))
+        return out
 
 
 DEFAULT_PARAMETERS = ModelParameters()
 
+# The parameters as one float array for the kernels (``model_array``), indexed by these constants;
+# the last four are constants the numpy code computed in Python (so the same bits).
+P1, P2, P3, P4, P5, P6, P7, P8, P9, P10, DERATE_SPEED, DERATE_WIDTH, MOTOR_GAIN, INV_P8, P4_SQ, TWO_P1 = range(16)
+
+
+@functools.lru_cache(maxsize=64)
+def model_array(p: ModelParameters) -> np.ndarray:
+    """``p`` as the kernels take it (see the index constants)."""
+    return np.array([p.p1, p.p2, p.p3, p.p4, p.p5, p.p6, p.p7, p.p8, p.p9, p.p10, p.derate_speed, p.derate_width,
+                     p.motor_gain, 1.0 / p.p8, p.p4**2, 2.0 * p.p1])
+
+
+@njit
+def derivatives_car(pp, yaw, v, f, s, motor_gain):
+    """dx/dt, dy/dt, dyaw/dt, dv/dt of one car (``motor_gain`` = p6 + p7 voltage)."""
+    delta = s + pp[P9]
+    ground = pp[P1] * v * (1.0 + pp[P2] * delta * delta)
+    heading = yaw + pp[P3] * delta + pp[P10]
+    # derating: positive throttle fades linearly above the derating speed (below it the fade is exactly 1)
+    if pp[DERATE_WIDTH] > 0 and not v <= pp[DERATE_SPEED] and f > 0:
+        f = f * _j.clip(1.0 - (v - pp[DERATE_SPEED]) / pp[DERATE_WIDTH], 0.0, 1.0)
+    dv = pp[P5] * v + motor_gain * _j.sign(f) * abs(f) ** pp[P8]
+    return ground * math.cos(heading), ground * math.sin(heading), pp[P4] * v * delta, dv
+
+
+@njit
+def throttle_for_acceleration_car(pp, accel, speed):
+    """The throttle giving dv/dt = accel at this speed (unclamped)."""
+    u = (accel - pp[P5] * speed) / pp[MOTOR_GAIN]
+    return _j.sign(u) * abs(u) ** pp[INV_P8]
+
+
+@njit
+def servo_for_curvature_car(pp, k):
+    """The servo that yields path curvature k (unclamped)."""
+    # p1 k p2 d^2 - p4 d + p1 k = 0; the small root in its cancellation-free form
+    # (p2 < 0 keeps the discriminant positive).
+    pk = pp[P1] * k
+    disc = math.sqrt(pp[P4_SQ] - 4.0 * (pk * pk) * pp[P2])
+    return pp[TWO_P1] * k / (pp[P4] + disc) - pp[P9]
+
+
+@njit
+def _servo_for_curvature_kernel(pp, k, out):
+    for i in range(k.shape[0]):
+        out[i] = servo_for_curvature_car(pp, k[i])
+
+
+@njit
+def _throttle_for_acceleration_kernel(pp, a, v, out):
+    for i in range(a.shape[0]):
+        out[i] = throttle_for_acceleration_car(pp, a[i], v[i])
+
+
+@njit
+def _derivatives_kernel(pp, yaw, v, f, s, voltage, out):
+    for i in range(yaw.shape[0]):
+        out[0, i], out[1, i], out[2, i], out[3, i] = derivatives_car(pp, yaw[i], v[i], f[i], s[i],
+                                                                     pp[P6] + pp[P7] * voltage[i])
+
 
 def derivatives(params: ModelParameters, yaw, v, throttle, servo, voltage):
     """dx/dt, dy/dt, dyaw/dt, dv/dt of the model for arrays of cars."""
-    return _derivatives(params, yaw, v, throttle, servo, params.p6 + params.p7 * voltage)
+    args = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (yaw, v, throttle, servo, voltage)))
+    out = np.empty((4, args[0].size))
+    _derivatives_kernel(model_array(params), *(np.ascontiguousarray(a).ravel() for a in args), out)
+    return tuple(out[k].reshape(args[0].shape)[()] for k in range(4))
 
 
-def _derivatives(p: ModelParameters, yaw, v, throttle, servo, motor_gain):
-    """``derivatives`` with ``motor_gain`` = p6 + p7 voltage given (callers that step repeatedly compute it once)."""
-    delta = servo + p.p9
-    ground = p.p1 * v * (1.0 + p.p2 * delta * delta)
-    heading = yaw + p.p3 * delta + p.p10
-    f = throttle
-    if p.derate_width > 0:
-        below = v <= p.derate_speed
-        # below the derating speed the fade is exactly 1 (and f * 1.0 == f): skip it then
-        if not (below.all() if isinstance(below, np.ndarray) else below):
-            fade = _clip(1.0 - (v - p.derate_speed) / p.derate_width, 0.0, 1.0)
-            f = np.where(f > 0, f * fade, f)
-    dv = p.p5 * v + motor_gain * np.sign(f) * np.abs(f) ** p.p8
-    return ground * np.cos(heading), ground * np.sin(heading), p.p4 * v * delta, dv
+@njit
+def _step_kernel(pp, pending, applied, throttle, servo, x, y, yaw, v, odometer, voltage, yaw_out, v_out, accel_out,
+                 yaw_rate_out):
+    """One Euler step of every car: the delay line shifted in place, the new command in at its end."""
+    d = pending.shape[0]
+    for i in range(x.shape[0]):
+        if d > 0:
+            applied[i, 0], applied[i, 1] = pending[0, i, 0], pending[0, i, 1]
+            for k in range(d - 1):
+                pending[k, i, 0], pending[k, i, 1] = pending[k + 1, i, 0], pending[k + 1, i, 1]
+            pending[d - 1, i, 0] = _j.clip(throttle[i], -1.0, 1.0)
+            pending[d - 1, i, 1] = _j.clip(servo[i], -1.0, 1.0)
+        else:
+            applied[i, 0] = _j.clip(throttle[i], -1.0, 1.0)
+            applied[i, 1] = _j.clip(servo[i], -1.0, 1.0)
+        dx, dy, dyaw, dv = derivatives_car(pp, yaw[i], v[i], applied[i, 0], applied[i, 1],
+                                           pp[P6] + pp[P7] * voltage[i])
+        x[i] += dx * DT
+        y[i] += dy * DT
+        yaw_out[i] = _j.wrap(yaw[i] + dyaw * DT)
+        odometer[i] += abs(v[i]) * DT
+        v_out[i] = v[i] + dv * DT
+        accel_out[i] = dv
+        yaw_rate_out[i] = dyaw
 
 
 class FleetDynamics:
@@ -123,24 +201,19 @@ class FleetDynamics:
 
     def step(self, throttle: np.ndarray, servo: np.ndarray) -> None:
         """Command inputs now (they act after the delay) and advance one Euler step."""
-        if self.params.delay_steps > 0:
-            # shift the delay line in place (oldest out, the new command in at the end)
-            self.applied = self.pending[0].copy()
-            self.pending[:-1] = self.pending[1:]
-            cmd = self.pending[-1]
-        else:
-            cmd = self.applied = np.empty((self.n, 2))
-        _clip(throttle, -1.0, 1.0, out=cmd[:, 0])
-        _clip(servo, -1.0, 1.0, out=cmd[:, 1])
-        f, s = self.applied[:, 0], self.applied[:, 1]
-        dx, dy, dyaw, dv = derivatives(self.params, self.yaw, self.v, f, s, self.voltage)
-        self.x += dx * DT
-        self.y += dy * DT
-        self.yaw = np.mod(self.yaw + dyaw * DT + np.pi, 2 * np.pi) - np.pi
-        self.odometer += np.abs(self.v) * DT
-        self.v = self.v + dv * DT
-        self.accel_forward = dv
-        self.yaw_rate = dyaw
+        n = self.n
+        throttle = np.asarray(throttle, dtype=float)
+        servo = np.asarray(servo, dtype=float)
+        if throttle.shape != (n,):
+            throttle = np.broadcast_to(throttle, (n,)).copy()
+        if servo.shape != (n,):
+            servo = np.broadcast_to(servo, (n,)).copy()
+        # the arrays the step replaces are new (callers may hold the previous tick's)
+        self.applied = np.empty((n, 2))
+        yaw, v, self.accel_forward, self.yaw_rate = np.empty((4, n))
+        _step_kernel(model_array(self.params), self.pending, self.applied, throttle, servo, self.x, self.y, self.yaw,
+                     self.v, self.odometer, self.voltage, yaw, v, self.accel_forward, self.yaw_rate)
+        self.yaw, self.v = yaw, v
 
     @property
     def inputs_in_flight(self) -> np.ndarray:

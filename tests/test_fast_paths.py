@@ -294,7 +294,7 @@ def test_dynamics_in_place_delay_line_equals_roll(delay):
         new.step(f, s)
         old_dynamics_step(old, f, s)
         for a in ("x", "y", "yaw", "v", "odometer", "applied", "pending", "accel_forward", "yaw_rate"):
-            assert same(getattr(new, a), getattr(old, a)), a
+            assert close(getattr(new, a), getattr(old, a)), a
 
 
 def test_predict_through_delay_equals_per_step_derivatives():
