@@ -10,10 +10,13 @@ array; the noise comes from one seeded generator so runs repeat exactly.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import _jit as _j
+from ._jit import njit
 from .dynamics import DT, DT_NS
 
 NO_FIX_AGE_NS = 2**63 - 1
@@ -131,41 +134,68 @@ class StateEstimator:
 
     def predict(self, speed, yaw_rate) -> None:
         """Dead-reckon one tick with the odometer speed and the IMU yaw rate."""
-        self.v = np.asarray(speed, dtype=float).copy()
-        self.x += self.v * np.cos(self.yaw) * DT
-        self.y += self.v * np.sin(self.yaw) * DT
-        self.yaw = wrap(self.yaw + yaw_rate * DT)
+        n = self.n
+        speed = np.asarray(speed, dtype=float)
+        yaw_rate = np.asarray(yaw_rate, dtype=float)
+        if speed.shape != (n,):
+            speed = np.broadcast_to(speed, (n,)).copy()
+        if yaw_rate.shape != (n,):
+            yaw_rate = np.broadcast_to(yaw_rate, (n,)).copy()
         self._head = (self._head + 1) % self._hist.shape[0]
-        self._push()
-
-    def _push(self) -> None:
-        h = self._hist[self._head]
-        h[:, 0], h[:, 1], h[:, 2] = self.x, self.y, self.yaw
+        self.v, yaw = np.empty((2, n))  # new arrays (callers may hold the previous tick's)
+        _predict_kernel(speed, yaw_rate, self.x, self.y, self.yaw, self.v, yaw, self._hist, self._head)
+        self.yaw = yaw
 
     def correct(self, valid, fixes, stamp_ns: int) -> None:
         """Pull the estimate towards the fixes, each compared with the estimate of its time.
 
         Call after :meth:`predict`. The correction shifts the remembered past
         estimates too, so a later fix is not compared with an estimate that
-        an earlier fix already corrected.
+        an earlier fix already corrected. The first fix of a car places its estimate.
         """
-        g = self.config.fusion_gain
-        new = valid & ~self.initialised
-        if new.any():  # the first fix places the estimate
-            self.x[new], self.y[new], self.yaw[new] = fixes[new, 0], fixes[new, 1], fixes[new, 2]
-            self._hist[:, new, 0], self._hist[:, new, 1], self._hist[:, new, 2] = self.x[new], self.y[new], self.yaw[new]
-            self.initialised |= new
-        upd = valid & ~new
-        if upd.any():
-            past = self._hist[(self._head + 1) % self._hist.shape[0], upd]  # the estimate of the fix's time
-            d = np.stack([fixes[upd, 0] - past[:, 0], fixes[upd, 1] - past[:, 1], wrap(fixes[upd, 2] - past[:, 2])], -1) * g
-            self.x[upd] += d[:, 0]
-            self.y[upd] += d[:, 1]
-            self.yaw[upd] = wrap(self.yaw[upd] + d[:, 2])
-            self._hist[:, upd] += d[None]
-            self._hist[:, upd, 2] = wrap(self._hist[:, upd, 2])
-        self.last_fix_ns[valid] = stamp_ns
+        _correct_kernel(np.asarray(valid, dtype=np.bool_), np.asarray(fixes, dtype=float), int(stamp_ns),
+                        self.config.fusion_gain, self.x, self.y, self.yaw, self._hist, self._head, self.initialised,
+                        self.last_fix_ns)
 
     def fix_age_ns(self, t_now_ns: int) -> np.ndarray:
         """Age of the newest fix the car used (huge where it never had one)."""
         return np.where(self.last_fix_ns < 0, NO_FIX_AGE_NS, t_now_ns - self.last_fix_ns)
+
+
+@njit
+def _predict_kernel(speed, yaw_rate, x, y, yaw, v_out, yaw_out, hist, head):
+    """Dead reckoning of every car; this tick's estimate into ring slot ``head``."""
+    for i in range(x.shape[0]):
+        v = speed[i]
+        v_out[i] = v
+        x[i] += v * math.cos(yaw[i]) * DT
+        y[i] += v * math.sin(yaw[i]) * DT
+        yaw_out[i] = _j.wrap(yaw[i] + yaw_rate[i] * DT)
+        hist[head, i, 0], hist[head, i, 1], hist[head, i, 2] = x[i], y[i], yaw_out[i]
+
+
+@njit
+def _correct_kernel(valid, fixes, stamp_ns, gain, x, y, yaw, hist, head, initialised, last_fix_ns):
+    """Fusion of the arriving fixes: each against the estimate of its time (the ring's oldest slot)."""
+    slots = hist.shape[0]
+    past = (head + 1) % slots
+    for i in range(x.shape[0]):
+        if not valid[i]:
+            continue
+        if not initialised[i]:  # the first fix places the estimate
+            x[i], y[i], yaw[i] = fixes[i, 0], fixes[i, 1], fixes[i, 2]
+            for k in range(slots):
+                hist[k, i, 0], hist[k, i, 1], hist[k, i, 2] = x[i], y[i], yaw[i]
+            initialised[i] = True
+        else:
+            dx = (fixes[i, 0] - hist[past, i, 0]) * gain
+            dy = (fixes[i, 1] - hist[past, i, 1]) * gain
+            dyaw = _j.wrap(fixes[i, 2] - hist[past, i, 2]) * gain
+            x[i] += dx
+            y[i] += dy
+            yaw[i] = _j.wrap(yaw[i] + dyaw)
+            for k in range(slots):
+                hist[k, i, 0] += dx
+                hist[k, i, 1] += dy
+                hist[k, i, 2] = _j.wrap(hist[k, i, 2] + dyaw)
+        last_fix_ns[i] = stamp_ns
