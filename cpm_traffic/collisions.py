@@ -2,7 +2,7 @@
 
 Candidate pairs come from a k-d tree (centres closer than the largest box
 diagonal), so cost grows with the number of cars, not its square; the exact
-separating-axis test then runs on all candidates in one numpy pass. For a
+separating-axis test then runs on all candidates in one compiled loop. For a
 few dozen boxes all pairs are tested for distance instead (cheaper than a tree).
 """
 
@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from ._jit import njit
 
 CAR_LENGTH = 0.22
 CAR_WIDTH = 0.108
@@ -51,17 +53,14 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
         if n < 2:
             return empty, empty.copy()
         radius = 2.0 * float(np.max(np.hypot(hl, hw))) * (1 + 1e-9) + 1e-12
+    hl = np.full(1, hl) if np.ndim(hl) == 0 else np.ascontiguousarray(hl)  # one size for all: one entry
+    hw = np.full(1, hw) if np.ndim(hw) == 0 else np.ascontiguousarray(hw)
     if group is None and n <= _ALL_PAIRS_MAX:
         # few boxes (a lab fleet): every pair within the radius, without building a tree;
         # pairs come in (i, j) order
-        i, j = _all_pairs(n)
-        dx, dy = x[j] - x[i], y[j] - y[i]
-        near = np.flatnonzero(dx * dx + dy * dy <= radius * radius)
-        if near.size == 0:
-            return empty, empty.copy()
-        i, j = i[near], j[near]
-        hit = _sat(x, y, yaw, hl, hw, i, j)
-        return i[hit], j[hit]
+        out = np.empty((2, n * (n - 1) // 2), dtype=np.int64)
+        k = _all_pairs_kernel(x, y, yaw, hl, hw, radius, out)
+        return out[0, :k].copy(), out[1, :k].copy()
     if group is None:
         pts = np.column_stack((x, y))
     else:
@@ -74,9 +73,10 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     pairs = cKDTree(pts).query_pairs(radius, output_type="ndarray")
     if pairs.size == 0:
         return empty, empty.copy()
-    i = pairs[:, 0].astype(np.int64)
-    j = pairs[:, 1].astype(np.int64)
-    hit = _sat(x, y, yaw, hl, hw, i, j)
+    i = np.ascontiguousarray(pairs[:, 0], dtype=np.int64)
+    j = np.ascontiguousarray(pairs[:, 1], dtype=np.int64)
+    hit = np.empty(i.size, dtype=np.bool_)
+    _sat_kernel(x, y, yaw, hl, hw, i, j, hit)
     i, j = i[hit], j[hit]
     order = np.lexsort((j, i))
     return i[order], j[order]
@@ -84,35 +84,55 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
 
 #: Up to this many boxes, candidate pairs come from all pairs (cheaper than a k-d tree).
 _ALL_PAIRS_MAX = 64
-_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    p = _PAIRS.get(n)
-    if p is None:
-        i, j = np.triu_indices(n, 1)
-        p = _PAIRS[n] = (i.astype(np.int64), j.astype(np.int64))
-    return p
-
-
-def _sat(x, y, yaw, hl, hw, i, j):
-    """Separating-axis test for box pairs (i, j): True where no axis separates."""
-    ci, si = np.cos(yaw[i]), np.sin(yaw[i])
-    cj, sj = np.cos(yaw[j]), np.sin(yaw[j])
+@njit
+def _sat(x, y, c, s, hl, hw, i, j):
+    """Separating-axis test for boxes i and j (c, s: cos and sin of the yaws): True where no axis separates."""
+    ci, si, cj, sj = c[i], s[i], c[j], s[j]
     dx, dy = x[j] - x[i], y[j] - y[i]
     # Dot products between the unit axes of the two boxes.
-    c_ll = np.abs(ci * cj + si * sj)  # long_i . long_j  == width_i . width_j
-    c_lw = np.abs(-ci * sj + si * cj)  # long_i . width_j == width_i . long_j
-    if np.ndim(hl):
+    c_ll = abs(ci * cj + si * sj)  # long_i . long_j  == width_i . width_j
+    c_lw = abs(-ci * sj + si * cj)  # long_i . width_j == width_i . long_j
+    if hl.shape[0] > 1:
         hli, hwi, hlj, hwj = hl[i], hw[i], hl[j], hw[j]
     else:  # one box size for all
-        hli = hlj = hl
-        hwi = hwj = hw
-    ok = np.abs(dx * ci + dy * si) <= hli + hlj * c_ll + hwj * c_lw
-    ok &= np.abs(-dx * si + dy * ci) <= hwi + hlj * c_lw + hwj * c_ll
-    ok &= np.abs(dx * cj + dy * sj) <= hlj + hli * c_ll + hwi * c_lw
-    ok &= np.abs(-dx * sj + dy * cj) <= hwj + hli * c_lw + hwi * c_ll
-    return ok
+        hli = hlj = hl[0]
+        hwi = hwj = hw[0]
+    return (abs(dx * ci + dy * si) <= hli + hlj * c_ll + hwj * c_lw
+            and abs(-dx * si + dy * ci) <= hwi + hlj * c_lw + hwj * c_ll
+            and abs(dx * cj + dy * sj) <= hlj + hli * c_ll + hwi * c_lw
+            and abs(-dx * sj + dy * cj) <= hwj + hli * c_lw + hwi * c_ll)
+
+
+@njit
+def _cos_sin(yaw):
+    c, s = np.empty(yaw.shape[0]), np.empty(yaw.shape[0])
+    for k in range(yaw.shape[0]):
+        c[k], s[k] = math.cos(yaw[k]), math.sin(yaw[k])
+    return c, s
+
+
+@njit
+def _all_pairs_kernel(x, y, yaw, hl, hw, radius, out):
+    """Pairs (i, j), i < j, in (i, j) order, with centres within ``radius`` that touch: into out (2, m); their number."""
+    c, s = _cos_sin(yaw)
+    r2 = radius * radius
+    n, k = x.shape[0], 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[j] - x[i], y[j] - y[i]
+            if dx * dx + dy * dy <= r2 and _sat(x, y, c, s, hl, hw, i, j):
+                out[0, k], out[1, k] = i, j
+                k += 1
+    return k
+
+
+@njit
+def _sat_kernel(x, y, yaw, hl, hw, i, j, hit):
+    c, s = _cos_sin(yaw)
+    for k in range(i.shape[0]):
+        hit[k] = _sat(x, y, c, s, hl, hw, i[k], j[k])
 
 
 def box_corners(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH):
