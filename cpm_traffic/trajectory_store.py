@@ -1,8 +1,7 @@
 """The trajectory every vehicle of the fleet currently follows, as flat arrays.
 
 One row per vehicle so that the 50 Hz control step can look up every car's
-current Hermite segment with a handful of numpy calls instead of a Python
-loop over vehicles. Merge semantics follow ``vehicle_commands.md`` and the
+current Hermite segment in one compiled loop over the vehicles. Merge semantics follow ``vehicle_commands.md`` and the
 reference's section 3 (points in any order, repeated timestamps overwrite,
 old points dropped, current segment = (newest t <= now, oldest t > now)).
 """
@@ -13,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .dynamics import _clip
-from .hermite import HermiteSample, _sample_from, horner, segment_coefficients
+from ._jit import njit
+from .hermite import _NS_PER_S, HermiteSample, _sample_from, segment_coefficients  # noqa: F401 (HermiteSample)
 
 __all__ = ["TrajectoryError", "ReceiveResult", "TrajectoryStore", "validate_points", "PAD_NS"]
 
@@ -99,17 +98,6 @@ class TrajectoryStore:
         # step with the points so segment_at is one gather plus Horner; the
         # 8 coefficients of a segment share one 64-byte cache line
         self._coef = np.zeros((n_vehicles * capacity, 8))
-        self._row_base = np.arange(n_vehicles, dtype=np.int64) * capacity
-        # bisection steps for locate: 2^p, ..., 2, 1 with 2^(p+1) - 1 >= K - 1
-        self._steps = []
-        step = 1
-        while step * 2 <= capacity - 1:
-            step *= 2
-        while step >= 1:
-            self._steps.append(step)
-            step //= 2
-        # only when K - 1 is not 2^j - 1 can a step overshoot the row
-        self._needs_clip = sum(self._steps) > capacity - 1
         self._hint = None  # locate's last answer (checked before it is used again)
 
     def _row(self, row) -> int:
@@ -253,6 +241,27 @@ class TrajectoryStore:
         n = int(self.count[r])
         return self.t_ns[r, :n].copy(), self.pv[r, :n].copy()
 
+    def _query(self, query_ns) -> np.ndarray:
+        q = np.asarray(query_ns)
+        if q.dtype.kind not in "iu":
+            raise TypeError(f"query_ns must be integer nanoseconds, got dtype {q.dtype}")
+        q = q.astype(np.int64, copy=False)
+        if q.ndim not in (1, 2) or q.shape[0] != self.n_vehicles:
+            raise ValueError(f"query_ns: expected shape ({self.n_vehicles},) or ({self.n_vehicles}, M), got {q.shape}")
+        return q
+
+    def _locate(self, q: np.ndarray):
+        """(valid, start) for int64 queries (N,) or (N, M), and the hint for the next call."""
+        hint = self._hint
+        use_hint = hint is not None and hint.shape == q.shape
+        start = np.empty(q.shape, dtype=np.int64)
+        valid = np.empty(q.shape, dtype=np.bool_)
+        q2 = q.reshape(self.n_vehicles, -1)
+        _locate_kernel(self.t_ns, self.count, q2, hint.reshape(q2.shape) if use_hint else start.reshape(q2.shape),
+                       use_hint, start.reshape(q2.shape), valid.reshape(q2.shape))
+        self._hint = start.copy()
+        return valid, start
+
     def locate(self, query_ns) -> tuple[np.ndarray, np.ndarray]:
         """Current segment of every vehicle: ``(valid, start_index)``.
 
@@ -261,50 +270,11 @@ class TrajectoryStore:
         (i, i+1) and valid means that point i+1 (t > q) exists. Where invalid,
         start_index is clipped into [0, K-2] and meaningless.
 
-        Branch-free bisection over all rows at once (log2 K gathers), since
-        numpy's searchsorted works on one sorted array only.
+        A compiled loop over the queries; the control step asks for nearly the same times
+        every tick, so each query first tries the answer of the last call (right iff
+        t[i] <= q < t[i+1] in the current, sorted row), else bisects its row.
         """
-        q = np.asarray(query_ns)
-        if q.dtype.kind not in "iu":
-            raise TypeError(f"query_ns must be integer nanoseconds, got dtype {q.dtype}")
-        q = q.astype(np.int64, copy=False)
-        if q.ndim not in (1, 2) or q.shape[0] != self.n_vehicles:
-            raise ValueError(f"query_ns: expected shape ({self.n_vehicles},) or ({self.n_vehicles}, M), got {q.shape}")
-        base = self._row_base if q.ndim == 1 else self._row_base[:, None]
-        flat = self.t_ns.reshape(-1)
-        k = self.capacity
-        count = self.count if q.ndim == 1 else self.count[:, None]
-        # The control step asks for nearly the same times every tick: first try the answer of
-        # the last call. It is right iff t[i] <= q < t[i+1] in the current (sorted) row.
-        hint = self._hint
-        if hint is not None and hint.shape == q.shape:
-            f = base + hint
-            if ((flat[f] <= q) & (q < flat[f + 1])).all():
-                return hint < count - 1, hint.copy()  # n_le = hint + 1 >= 1
-        # f = flat index of the newest point with t <= q (base - 1 if none).
-        # Bisection over the first K - 1 points (candidates clamped to point
-        # K - 2, needed only if K - 1 != 2^j - 1), then one comparison adds
-        # point K - 1. Indices never leave the row.
-        f = np.empty(q.shape, dtype=np.int64)
-        f[...] = base - 1
-        cand = np.empty_like(f)
-        hit = np.empty(q.shape, dtype=bool)
-        last = base + (k - 2)
-        for step in self._steps:  # log2(K) rounds, each over all vehicles
-            np.add(f, step, out=cand)
-            if self._needs_clip:
-                np.minimum(cand, last, out=cand)
-            np.less_equal(flat[cand], q, out=hit)
-            np.copyto(f, cand, where=hit)
-        np.add(f, 1, out=cand)
-        np.less_equal(flat[cand], q, out=hit)
-        f += hit
-        n_le = f - base + 1  # number of points with t <= q
-        valid = (n_le >= 1) & (n_le < count)
-        start = n_le - 1
-        _clip(start, 0, k - 2, out=start)
-        self._hint = start.copy()
-        return valid, start
+        return self._locate(self._query(query_ns))
 
     def segment_at(self, query_ns, return_index: bool = False):
         """Hermite sample of every vehicle's current segment at ``query_ns``.
@@ -312,20 +282,65 @@ class TrajectoryStore:
         Returns ``(valid, HermiteSample)`` (plus the start index from
         ``locate`` if ``return_index``); fields have shape (N, 2) or
         (N, M, 2). Invalid entries (no segment around q: the car must brake
-        and stop) are NaN. Same cubic as ``hermite.hermite`` (power form).
+        and stop) are NaN. Same cubic as ``hermite.hermite`` (power form,
+        evaluated as ``hermite.horner`` does).
         """
-        valid, i = self.locate(query_ns)
-        q = np.asarray(query_ns).astype(np.int64, copy=False)
-        base = self._row_base if q.ndim == 1 else self._row_base[:, None]
-        fi = (base + i).reshape(-1)
-        ds = q.reshape(-1) - self.t_ns.reshape(-1)[fi]  # exact int64; junk if invalid
-        g = np.ascontiguousarray(self._coef[fi].T)  # (8, m)
-        out = np.empty((4, 2, fi.size))
-        with np.errstate(invalid="ignore", over="ignore"):
-            horner(g, ds, out)
-        if not valid.all():
-            out[:, :, ~valid.reshape(-1)] = np.nan
+        q = self._query(query_ns)
+        valid, i = self._locate(q)
+        out = np.empty((4, 2, q.size))
+        _sample_kernel(self.t_ns, self._coef, q.reshape(self.n_vehicles, -1), i.reshape(self.n_vehicles, -1),
+                       valid.reshape(self.n_vehicles, -1), out)
         sample = _sample_from(out, q.shape)
         if return_index:
             return valid, sample, i
         return valid, sample
+
+
+@njit
+def _locate_kernel(t_ns, count, q, hint, use_hint, start, valid):
+    """Per query (row r, column c): n_le = the number of points of row r with t <= q (the hint
+    if it is right, else by bisection); valid = 1 <= n_le < count; start = n_le - 1 clipped to
+    [0, K - 2]."""
+    k = t_ns.shape[1]
+    for r in range(q.shape[0]):
+        for c in range(q.shape[1]):
+            qq = q[r, c]
+            h = hint[r, c]
+            if use_hint and t_ns[r, h] <= qq and qq < t_ns[r, h + 1]:
+                n_le = h + 1
+            else:  # rows are sorted (padding PAD_NS last)
+                lo, hi = 0, k
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if t_ns[r, mid] <= qq:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                n_le = lo
+            valid[r, c] = n_le >= 1 and n_le < count[r]
+            start[r, c] = min(max(n_le - 1, 0), k - 2)
+
+
+@njit
+def _sample_kernel(t_ns, coef, q, start, valid, out):
+    """Power-form cubic of each query's segment, as ``hermite.horner`` evaluates it, into out (4, 2, N * M)
+    (position, velocity, acceleration, jerk; x and y); NaN where invalid."""
+    k, m = t_ns.shape[1], q.shape[1]
+    for r in range(q.shape[0]):
+        for c in range(m):
+            j = r * m + c
+            if not valid[r, c]:
+                for f in range(4):
+                    out[f, 0, j] = out[f, 1, j] = np.nan
+                continue
+            i = start[r, c]
+            s = (q[r, c] - t_ns[r, i]) * (1.0 / _NS_PER_S)  # small exact int64 difference -> s
+            s3 = s * 3.0
+            s6 = s3 + s3
+            row = r * k + i
+            for a in range(2):  # x, y
+                c0, c1, c2, c3 = coef[row, a], coef[row, 2 + a], coef[row, 4 + a], coef[row, 6 + a]
+                out[0, a, j] = ((c3 * s + c2) * s + c1) * s + c0
+                out[1, a, j] = (c3 * s3 + c2 + c2) * s + c1
+                out[2, a, j] = c3 * s6 + c2 + c2
+                out[3, a, j] = c3 * 6.0
