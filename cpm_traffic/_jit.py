@@ -3,9 +3,11 @@
 At a fleet of 20 cars a numpy call costs ~1 µs whatever it computes, and a tick was ~300 of
 them; the kernels loop over the cars instead, in one compiled call per stage.
 
-- ``njit``: ``numba.njit(cache=True)``, no fastmath (IEEE order of operations as written, so
-  a kernel repeats its results exactly run after run). Compiled code is cached beside the
-  sources (``__pycache__``), so only the first process after a change compiles.
+- ``kernel(signature)``: ``numba.njit(signature, cache=True)`` for the kernels called from
+  Python (one compiled version each, loaded at import); ``njit`` for the scalar helpers they
+  call. No fastmath: IEEE operations in the order written, so a kernel repeats its results
+  exactly run after run. Compiled code is cached on disk (``__pycache__/numba-<hash>``, see
+  ``KERNEL_SOURCES``), so only the first process after a change compiles.
 - The helpers reproduce the numpy ufuncs the vectorised code used, element by element
   (NaN propagation of ``maximum``/``minimum``/``clip``, ``sign(0) == 0``, ``np.mod``'s
   floor-modulo for :func:`wrap`). Arithmetic is in the same order as the numpy code, so
@@ -16,11 +18,34 @@ them; the kernels loop over the cars instead, in one compiled call per stage.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+from pathlib import Path
 
 import numba
+from numba import types
 
-__all__ = ["njit", "clip", "maximum", "minimum", "sign", "wrap", "nan_to_num"]
+__all__ = ["njit", "kernel", "clip", "maximum", "minimum", "sign", "wrap", "nan_to_num"]
+
+#: The files whose code or constants the kernels compile in. Numba checks only the file that
+#: defines a cached function, not the helpers and constants it uses from other files; so the
+#: cache lives in a directory named by a hash of all of them, and an edit of any recompiles
+#: every kernel (~6 s once) instead of leaving a kernel with a stale helper.
+KERNEL_SOURCES = ("_jit.py", "dynamics.py", "controllers.py", "positioning.py", "collisions.py",
+                  "trajectory_store.py", "hermite.py")
+
+
+def _cache_dir() -> str:
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in KERNEL_SOURCES:
+        h.update((here / name).read_bytes())
+    return str(here / "__pycache__" / f"numba-{h.hexdigest()[:16]}")
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):  # a directory the user chose is used as it is
+    numba.config.CACHE_DIR = _cache_dir()
 
 TWO_PI = 2 * math.pi
 PI = math.pi
@@ -28,8 +53,32 @@ _FLOAT_MAX = 1.7976931348623157e308
 
 
 def njit(fn):
-    """``numba.njit(cache=True)``: compiled on first call, cached on disk, no fastmath."""
+    """``numba.njit(cache=True)`` for the scalar helpers: compiled with the kernels that call them."""
     return numba.njit(cache=True, nogil=True)(fn)
+
+
+def _array(dtype, ndim, writeable):
+    return types.Array(dtype, ndim, "A", readonly=not writeable)
+
+
+# Argument types of the kernels: any layout (views need no copy), inputs read-only (so read-only
+# arrays are taken too), outputs writeable (suffix W).
+F1, F2, F3 = (_array(types.float64, d, False) for d in (1, 2, 3))
+F1W, F2W, F3W = (_array(types.float64, d, True) for d in (1, 2, 3))
+I1, I2 = (_array(types.int64, d, False) for d in (1, 2))
+I1W, I2W = (_array(types.int64, d, True) for d in (1, 2))
+B1, B2 = (_array(types.boolean, d, False) for d in (1, 2))
+B1W, B2W = (_array(types.boolean, d, True) for d in (1, 2))
+f8, i8, b1, void = types.float64, types.int64, types.boolean, types.void
+
+
+def kernel(signature):
+    """A kernel called from Python: ``numba.njit(signature, cache=True)``, one compiled version.
+
+    With its signature given it is compiled (or loaded from the disk cache) at import, never
+    again for other argument types (arguments convert to the signature's types or are refused).
+    """
+    return numba.njit(signature, cache=True, nogil=True)
 
 
 @njit

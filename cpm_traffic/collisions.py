@@ -13,7 +13,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._jit import njit
+from ._jit import B1W, F1, I1, I2W, f8, i8, kernel, njit, void
 
 CAR_LENGTH = 0.22
 CAR_WIDTH = 0.108
@@ -113,7 +113,7 @@ def _cos_sin(yaw):
     return c, s
 
 
-@njit
+@kernel(i8(F1, F1, F1, F1, F1, f8, I2W))
 def _all_pairs_kernel(x, y, yaw, hl, hw, radius, out):
     """Pairs (i, j), i < j, in (i, j) order, with centres within ``radius`` that touch: into out (2, m); their number."""
     c, s = _cos_sin(yaw)
@@ -128,7 +128,7 @@ def _all_pairs_kernel(x, y, yaw, hl, hw, radius, out):
     return k
 
 
-@njit
+@kernel(void(F1, F1, F1, F1, F1, I1, I1, B1W))
 def _sat_kernel(x, y, yaw, hl, hw, i, j, hit):
     c, s = _cos_sin(yaw)
     for k in range(i.shape[0]):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit as _j
-from ._jit import njit
+from ._jit import F1, F2, F2W, F3, b1, kernel, njit, void
 from .dynamics import (  # noqa: F401 (derivatives: re-export)
     DT, P1, P2, P3, P6, P7, P9, P10, ModelParameters, derivatives, derivatives_car, model_array,
     servo_for_curvature_car, throttle_for_acceleration_car,
@@ -166,7 +166,7 @@ def _predict_car(pp, x, y, yaw, v, inputs, i, gain):
     return x, y, yaw, v
 
 
-@njit
+@kernel(void(F1, F1, F1, F1, F1, F3, F1, F2W))
 def _predict_kernel(pp, x, y, yaw, v, inputs, voltage, out):
     for i in range(x.shape[0]):
         gain = pp[P6] + pp[P7] * voltage[i]
@@ -186,7 +186,7 @@ def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_fligh
     return tuple(out[k].reshape(x.shape) for k in range(4))
 
 
-@njit
+@kernel(void(F1, F1, F1, F1, F1, F1, F3, F1, F2, F2, F2, F2, b1, F2W))
 def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, has_ahead, out):
     """The tracker for every car (see ``TrajectoryTracker.control``); out (3, n): throttle, servo, error.
 

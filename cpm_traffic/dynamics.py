@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit as _j
-from ._jit import njit
+from ._jit import F1, F1W, F2W, F3W, kernel, njit, void
 
 try:  # the clip ufunc itself: np.clip's Python wrapper costs more than the clipping of a fleet's row
     from numpy._core.umath import clip as _clip
@@ -121,19 +121,19 @@ def servo_for_curvature_car(pp, k):
     return pp[TWO_P1] * k / (pp[P4] + disc) - pp[P9]
 
 
-@njit
+@kernel(void(F1, F1, F1W))
 def _servo_for_curvature_kernel(pp, k, out):
     for i in range(k.shape[0]):
         out[i] = servo_for_curvature_car(pp, k[i])
 
 
-@njit
+@kernel(void(F1, F1, F1, F1W))
 def _throttle_for_acceleration_kernel(pp, a, v, out):
     for i in range(a.shape[0]):
         out[i] = throttle_for_acceleration_car(pp, a[i], v[i])
 
 
-@njit
+@kernel(void(F1, F1, F1, F1, F1, F1, F2W))
 def _derivatives_kernel(pp, yaw, v, f, s, voltage, out):
     for i in range(yaw.shape[0]):
         out[0, i], out[1, i], out[2, i], out[3, i] = derivatives_car(pp, yaw[i], v[i], f[i], s[i],
@@ -148,7 +148,7 @@ def derivatives(params: ModelParameters, yaw, v, throttle, servo, voltage):
     return tuple(out[k].reshape(args[0].shape)[()] for k in range(4))
 
 
-@njit
+@kernel(void(F1, F3W, F2W, F1, F1, F1W, F1W, F1, F1, F1W, F1, F1W, F1W, F1W, F1W))
 def _step_kernel(pp, pending, applied, throttle, servo, x, y, yaw, v, odometer, voltage, yaw_out, v_out, accel_out,
                  yaw_rate_out):
     """One Euler step of every car: the delay line shifted in place, the new command in at its end."""

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit as _j
-from ._jit import njit
+from ._jit import B1, B1W, F1, F1W, F2, F3W, I1W, f8, i8, kernel, void
 from .dynamics import DT, DT_NS
 
 NO_FIX_AGE_NS = 2**63 - 1
@@ -162,7 +162,7 @@ class StateEstimator:
         return np.where(self.last_fix_ns < 0, NO_FIX_AGE_NS, t_now_ns - self.last_fix_ns)
 
 
-@njit
+@kernel(void(F1, F1, F1W, F1W, F1, F1W, F1W, F3W, i8))
 def _predict_kernel(speed, yaw_rate, x, y, yaw, v_out, yaw_out, hist, head):
     """Dead reckoning of every car; this tick's estimate into ring slot ``head``."""
     for i in range(x.shape[0]):
@@ -174,7 +174,7 @@ def _predict_kernel(speed, yaw_rate, x, y, yaw, v_out, yaw_out, hist, head):
         hist[head, i, 0], hist[head, i, 1], hist[head, i, 2] = x[i], y[i], yaw_out[i]
 
 
-@njit
+@kernel(void(B1, F2, i8, f8, F1W, F1W, F1W, F3W, i8, B1W, I1W))
 def _correct_kernel(valid, fixes, stamp_ns, gain, x, y, yaw, hist, head, initialised, last_fix_ns):
     """Fusion of the arriving fixes: each against the estimate of its time (the ring's oldest slot)."""
     slots = hist.shape[0]

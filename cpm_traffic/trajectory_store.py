@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import B2, B2W, F2, F3W, I1, I2, I2W, b1, kernel, void
 from .hermite import _NS_PER_S, HermiteSample, _sample_from, segment_coefficients  # noqa: F401 (HermiteSample)
 
 __all__ = ["TrajectoryError", "ReceiveResult", "TrajectoryStore", "validate_points", "PAD_NS"]
@@ -296,7 +296,7 @@ class TrajectoryStore:
         return valid, sample
 
 
-@njit
+@kernel(void(I2, I1, I2, I2, b1, I2W, B2W))
 def _locate_kernel(t_ns, count, q, hint, use_hint, start, valid):
     """Per query (row r, column c): n_le = the number of points of row r with t <= q (the hint
     if it is right, else by bisection); valid = 1 <= n_le < count; start = n_le - 1 clipped to
@@ -321,7 +321,7 @@ def _locate_kernel(t_ns, count, q, hint, use_hint, start, valid):
             start[r, c] = min(max(n_le - 1, 0), k - 2)
 
 
-@njit
+@kernel(void(I2, F2, I2, I2, B2, F3W))
 def _sample_kernel(t_ns, coef, q, start, valid, out):
     """Power-form cubic of each query's segment, as ``hermite.horner`` evaluates it, into out (4, 2, N * M)
     (position, velocity, acceleration, jerk; x and y); NaN where invalid."""
