@@ -369,6 +369,7 @@ class IntersectionManager:
                     # crept past the end of its authority (a stop is met a hair late): note where it is
                     self._extend(c, ext[: ext.index(lane) + 1], c.end)
                     c.idx = len(c.lanes) - 1
+                    self.stats["overruns"] = self.stats.get("overruns", 0) + 1
                 else:  # off its path (route changed under it): start over from here, keep its holds
                     stop, held = c.stop, c.speed_held
                     self._add(c.vid, lane, pos)
@@ -376,8 +377,8 @@ class IntersectionManager:
                     return
         c.front = c.start[c.idx] + pos
         rear = c.front - c.length - self.margin
-        drop = 0
-        while drop < c.idx and c.start[drop] + c._len[drop] < rear - 1e-9:
+        drop = 0  # (the lane its authority ends on stays: a car that crept past it still asks from there)
+        while drop < min(c.idx, c.end_idx) and c.start[drop] + c._len[drop] < rear - 1e-9:
             drop += 1
         if drop:
             del c.lanes[:drop], c.start[:drop], c._len[:drop]

@@ -162,3 +162,35 @@ def test_lab_map_20_cars_10_minutes_keep_driving_without_collisions():
     assert collisions == 0
     assert teleports == 0
     assert d.min() >= 100.0, f"min distance {d.min():.1f} m (mean {d.mean():.1f} m)"
+
+
+def test_a_car_past_its_authority_end_asks_from_there(cross_net):
+    # cpm_1 waits at the end of WC (cpm_0 stands on CE, where it must leave the junction), then
+    # is found inside the junction, its rear already off WC (it ran past its stop: a stop SUMO
+    # could not brake for, or a twin put back there). Its bookkeeping must keep WC as where its
+    # authority ends, so it keeps asking and drives on once CE is free (it used to stand until
+    # rebooked after rebook_after).
+    w = SumoWorld(cross_net)
+    try:
+        ids = w.add_controlled(2, routes=[["CE"], ["WC", "CE"]])
+        m = IntersectionManager(reroute_after=None)
+        w.hold(ids, False)
+        w.hold(ids[:1])
+        m.step(w)
+        for _ in range(100):
+            w.step()
+            m.step(w)
+        assert libsumo.vehicle.getLaneID("cpm_1") == "WC_0" and libsumo.vehicle.getSpeed("cpm_1") < 1e-3
+        inside = m.chain[("WC_0", "CE")][0]
+        libsumo.vehicle.moveTo("cpm_1", inside, m.length[inside] - 0.12)
+        w.hold(ids[:1], False)
+        lanes = []
+        for _ in range(100):  # 10 s, well before rebook_after
+            w.step()
+            m.step(w)
+            lanes.append(libsumo.vehicle.getLaneID("cpm_1") if "cpm_1" in w.present else "")
+        assert m.stats.get("overruns") == 1 and "rebooked" not in m.stats
+        assert "CE_0" in lanes or lanes[-1] == ""
+    finally:
+        w.close()
+
