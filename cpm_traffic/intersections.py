@@ -21,7 +21,8 @@ does the same on top of SUMO, every SUMO step:
   of different vehicles never conflict; on the *same* lane they may overlap
   (SUMO's car following keeps the cars apart there).
 * **Grants.** When a vehicle's front comes within its braking distance plus
-  ``horizon`` of its authority end, it asks to extend the authority by its next
+  ``horizon`` of its authority end (braking from its next action point: SUMO
+  vehicles change acceleration only every action step), it asks to extend the authority by its next
   connection (the internal lanes to the next port) plus that port. Requests
   are served first come, first served (time of the first request, then vehicle
   id); a request is granted if the extension conflicts with no other
@@ -276,11 +277,21 @@ class IntersectionManager:
                 self._advance(self.cars[vid], lane, pos)
         present = [v for v in placed if v in self.cars]
         requests = []
+        dt = sumo.simulation.getDeltaT()
         for vid in present:
             c = self.cars[vid]
             v = sumo.vehicle.getSpeed(vid)
             b = self.decel or sumo.vehicle.getDecel(vid)
-            if c.end - c.front <= v * v / (2 * b) + self.horizon + v * sumo.simulation.getDeltaT():
+            # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
+            # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
+            # enough to stop at the authority end from there (else SUMO drops the stop and the car
+            # runs into the junction)
+            act = sumo.vehicle.getActionStepLength(vid)
+            v1, reach = v, 0.0
+            if act > dt:
+                a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+                v1, reach = v + a * act, v * act + a * act * act / 2
+            if c.end - c.front <= reach + v1 * v1 / (2 * b) + self.horizon + v1 * dt:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))

@@ -194,3 +194,26 @@ def test_a_car_past_its_authority_end_asks_from_there(cross_net):
     finally:
         w.close()
 
+
+def test_cars_that_decide_every_period_still_stop_at_their_authority_end():
+    """The runner's SUMO vehicles change acceleration only every trajectory period (0.2 s): a car
+    must ask early enough to brake for a stop set then (else SUMO drops the stop and the car runs
+    into the junction; on this seed one did after 91 s)."""
+    w = SumoWorld(resolve_network("cpm_lab"), step_s=0.1, action_step_s=0.2, seed=0)
+    try:
+        ids = w.add_controlled(20)
+        w.align_actions(ids, 0.2)
+        m = IntersectionManager()
+        w.hold(ids, False)
+        m.step(w)
+        collisions = 0
+        for k in range(1200):
+            w.step()
+            m.step(w)
+            collisions += len(w.collisions())
+            if k % 10 == 0:
+                w.extend_routes(ids)
+    finally:
+        w.close()
+    assert collisions == 0
+    assert m.stats.get("overruns", 0) == 0
