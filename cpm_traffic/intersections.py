@@ -40,6 +40,9 @@ does the same on top of SUMO, every SUMO step:
   next connection takes another free connection from the port it stands at
   (``vehicle.setRoute``: that connection, then the fastest route on to its old
   destination). Without this, loops fill up one car per port and lock.
+* **Wait-for cycles.** Every ``cycle_every`` steps the denied requests of
+  standing cars form a graph (car -> the waiting cars its extension waits
+  for); in each cycle the youngest request gives way (see ``_break_cycles``).
 
 SUMO then only does car following: the managed vehicles' speed mode drops
 SUMO's right-of-way checks (``ignore_sumo_right_of_way``, default; with SUMO's
@@ -194,6 +197,7 @@ class _Car:
     asked_at: float | None = None  #: time of the first pending request (FCFS key)
     stop: tuple[str, float] | None = None  #: SUMO stop we set (edge, pos)
     speed_held: bool = False  #: held by setSpeed(0) (only a car first seen inside a junction)
+    unchained: bool = False  #: gave way in a wait-for cycle: asks for its next connection alone
 
     @property
     def end(self) -> float:
@@ -208,7 +212,7 @@ class IntersectionManager:
     def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
                  horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
                  reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None,
-                 chain_patience: float = 10.0):
+                 chain_patience: float = 10.0, cycle_every: int = 10):
         self.conflict_distance, self.follow_distance = conflict_distance, follow_distance
         #: ``slack``: lane -> how far driven paths may lie off its shape (widens its conflicts).
         #: ``stop_ok(incoming lane, port)``: may a car stand at the end of this short port when it
@@ -216,6 +220,9 @@ class IntersectionManager:
         self.stop_ok = stop_ok
         self.chain_patience = chain_patience
         self.rebook_after = 30.0  #: s a request without a next connection waits before the car is booked anew
+        self.cycle_every = cycle_every  #: steps between looks for wait-for cycles (0: never)
+        self.cycle_log: list[tuple[float, list[str]]] = []
+        self._steps = 0
         self._stop_ok_cache: dict[tuple[str, str], bool] = {}
         self.margin, self.horizon, self.decel = margin, horizon, decel
         self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
@@ -276,7 +283,7 @@ class IntersectionManager:
             else:
                 self._advance(self.cars[vid], lane, pos)
         present = [v for v in placed if v in self.cars]
-        requests = []
+        requests, waiting = [], {}
         dt = sumo.simulation.getDeltaT()
         for vid in present:
             c = self.cars[vid]
@@ -300,18 +307,14 @@ class IntersectionManager:
             c = self.cars[vid]
             # chained through curves first; after `chain_patience` the next port will do (a car may
             # then stand in a curve, which beats waiting in a ring of chains forever)
-            ext = self._next_connection(c, chain=time - asked < self.chain_patience)
+            ext = self._next_connection(c, chain=not c.unchained and time - asked < self.chain_patience)
             if ext is None and self._arrives(c):
                 continue  # its route ends on the lane it owns: SUMO takes it out there
             if ext is None and time - asked >= self.rebook_after:
                 # its bookkeeping lost its route (a twin put back by moveToXY, a route changed
-                # under it): start over from where it is, keeping its holds and its place in line
-                stop, held = c.stop, c.speed_held
-                self._index_car(c, False)
-                self._add(vid, sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid))
-                c = self.cars[vid]
-                c.stop, c.speed_held, c.asked_at = stop, held, time  # (booked anew at most every rebook_after)
-                self._index_car(c, True)
+                # under it): start over from where it is
+                c = self._rebook(c)
+                c.asked_at = time  # (booked anew at most every rebook_after)
                 self.stats["rebooked"] = self.stats.get("rebooked", 0) + 1
                 ext = self._next_connection(c, chain=False)
             if ext is not None and self._free(c, ext):
@@ -320,7 +323,101 @@ class IntersectionManager:
                 self.stats["detours"] += 1
             else:
                 self._deny(c)
+                if ext is not None and sumo.vehicle.getSpeed(vid) < 1e-3:
+                    waiting[vid] = ext
+        if self.cycle_every and self._steps % self.cycle_every == 0:
+            self._break_cycles(waiting, time)
+        self._steps += 1
         self._ends = self._on = None  # (rebuilt for the next step's requests)
+
+    # --- wait-for cycles -------------------------------------------------------------------
+
+    def wait_for(self, waiting: dict[str, list[str]]) -> dict[str, list[str]]:
+        """The wait-for graph among denied requests: car -> the waiting cars its extension waits for."""
+        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext) if o in waiting and o != vid})
+                for vid, ext in sorted(waiting.items())}
+
+    @staticmethod
+    def cycles(graph: dict[str, list[str]]) -> list[list[str]]:
+        """Strongly connected parts of ``graph`` with a cycle (Tarjan), each sorted, in sorted order."""
+        index, low, on, stack, out = {}, {}, set(), [], []
+        for root in sorted(graph):
+            if root in index:
+                continue
+            work = [(root, iter(graph.get(root, ())))]
+            index[root] = low[root] = len(index)
+            stack.append(root)
+            on.add(root)
+            while work:
+                v, it = work[-1]
+                for w in it:
+                    if w not in index:
+                        index[w] = low[w] = len(index)
+                        stack.append(w)
+                        on.add(w)
+                        work.append((w, iter(graph.get(w, ()))))
+                        break
+                    if w in on:
+                        low[v] = min(low[v], index[w])
+                else:
+                    work.pop()
+                    if work:
+                        low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                    if low[v] == index[v]:
+                        part = []
+                        while True:
+                            w = stack.pop()
+                            on.discard(w)
+                            part.append(w)
+                            if w == v:
+                                break
+                        if len(part) > 1:
+                            out.append(sorted(part))
+        return sorted(out)
+
+    def _break_cycles(self, waiting: dict[str, list[str]], time: float) -> None:
+        """Standing cars whose requests wait for each other in a ring wait forever (first come, first
+        served cannot order a ring). The youngest request of each ring gives way: a chained request
+        asks for its next connection alone from now on (a curve to stand in beats the ring); a
+        plain one is booked anew from where the car stands (drops bookings it no longer needs) and
+        takes that connection, or another one, if it is free now."""
+        if len(waiting) < 2:
+            return
+        for part in self.cycles(self.wait_for(waiting)):
+            self.stats["cycles"] = self.stats.get("cycles", 0) + 1
+            self.cycle_log.append((time, part))
+            vid = max(part, key=lambda v: (self.cars[v].asked_at, v))
+            c = self.cars[vid]
+            if not c.unchained and waiting[vid] != self._next_connection(c, chain=False):
+                c.unchained = True
+                self.stats["unchained"] = self.stats.get("unchained", 0) + 1
+                ext = self._next_connection(c, chain=False)
+            else:
+                c = self._rebook(c)
+                self.stats["rebooked"] = self.stats.get("rebooked", 0) + 1
+                ext = self._next_connection(c, chain=False)
+            if ext is not None and self._free(c, ext):
+                self._grant(c, ext)
+            elif self.reroute_after is not None and self._detour(c):
+                self.stats["detours"] += 1
+            else:
+                self._deny(c)
+
+    def _rebook(self, c: _Car) -> _Car:
+        """Start ``c`` over from where it is, keeping its place in line and a hold by speed. A SUMO
+        stop not at its new authority end is removed (``_deny`` sets the right one)."""
+        vid, asked, held, stop = c.vid, c.asked_at, c.speed_held, c.stop
+        self._index_car(c, False)
+        self._add(vid, sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid))
+        c = self.cars[vid]
+        c.asked_at, c.speed_held = asked, held
+        lane = c.lanes[c.end_idx]
+        if stop is not None and stop != (self.edge_of[lane], self.length[lane]):
+            self._unstop(c, stop)
+        else:
+            c.stop = stop
+        self._index_car(c, True)
+        return c
 
     # --- bookkeeping -----------------------------------------------------------------------
 
@@ -504,7 +601,11 @@ class IntersectionManager:
 
     def _free(self, c: _Car, ext: list[str]) -> bool:
         """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
-        m = self.margin
+        return next(self._blocking(c, ext), None) is None
+
+    def _blocking(self, c: _Car, ext: list[str]):
+        """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
+        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
@@ -512,30 +613,31 @@ class IntersectionManager:
             self._index()
         # (every test below is a conjunction over the other cars: their order does not matter)
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
-            if l not in self.internal and self._ends.get(l, set()) - {c.vid}:
-                return False
-        pending = len(self._ends.get(stop_at, set()) - {c.vid})
+            if l not in self.internal:
+                yield from self._ends.get(l, set()) - {c.vid}
+        pending = self._ends.get(stop_at, set()) - {c.vid}
         if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
-            return False
+            yield from pending
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
-            rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v)
-                     for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
-            if min(rears + [self.length[stop_at]]) < need * (pending + 1):
-                return False
+            on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
+            rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
+            if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
+                yield from set(on) | pending
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
         for oid in set().union(*(self._on.get(l, ()) for l in near)):
-            o = self.cars[oid]
-            if oid == c.vid:
-                continue
-            for lane_o, b0, b1 in self.owned(o):
-                for lane in ext:
-                    if lane == lane_o:
-                        continue
-                    if self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
-                        return False
-        return True
+            if oid != c.vid and self._conflicts(ext, self.cars[oid]):
+                yield oid
+
+    def _conflicts(self, ext: list[str], o: _Car) -> bool:
+        """Does driving ``ext`` conflict with what ``o`` owns?"""
+        m = self.margin
+        for lane_o, b0, b1 in self.owned(o):
+            for lane in ext:
+                if lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
+                    return True
+        return False
 
     def _grant(self, c: _Car, ext: list[str]) -> None:
         self._index_car(c, False)
@@ -543,21 +645,25 @@ class IntersectionManager:
         self._extend(c, ext, c.start[c.end_idx] + c._len[c.end_idx])
         c.end_idx = len(c.lanes) - 1
         c.asked_at = None
+        c.unchained = False
         self._index_car(c, True)
         self.stats["grants"] += 1
         if c.stop is not None:
-            edge, pos = c.stop
-            try:
-                if sumo.vehicle.isStopped(c.vid):
-                    sumo.vehicle.resume(c.vid)
-                else:
-                    sumo.vehicle.replaceStop(c.vid, 0, "")  # remove the pending stop
-            except sumo.TraCIException:
-                pass
-            c.stop = None
+            self._unstop(c, c.stop)
         if c.speed_held:
             sumo.vehicle.setSpeed(c.vid, -1.0)
             c.speed_held = False
+
+    @staticmethod
+    def _unstop(c: _Car, stop) -> None:
+        try:
+            if sumo.vehicle.isStopped(c.vid):
+                sumo.vehicle.resume(c.vid)
+            else:
+                sumo.vehicle.replaceStop(c.vid, 0, "")  # remove the pending stop
+        except sumo.TraCIException:
+            pass
+        c.stop = None
 
     def _deny(self, c: _Car) -> None:
         self.stats["denials"] += 1

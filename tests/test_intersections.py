@@ -217,3 +217,53 @@ def test_cars_that_decide_every_period_still_stop_at_their_authority_end():
         w.close()
     assert collisions == 0
     assert m.stats.get("overruns", 0) == 0
+
+
+@pytest.fixture(scope="module")
+def ring_net(tmp_path_factory) -> NetworkSpec:
+    """A one-way square ring of four short single-lane edges P0 -> P1 -> P2 -> P3 -> P0 (0.6 m sides)."""
+    d = tmp_path_factory.mktemp("ring")
+    (d / "n.nod.xml").write_text(
+        '<nodes><node id="N0" x="0" y="0" type="priority"/><node id="N1" x="0.6" y="0" type="priority"/>'
+        '<node id="N2" x="0.6" y="0.6" type="priority"/><node id="N3" x="0" y="0.6" type="priority"/></nodes>')
+    (d / "n.edg.xml").write_text(
+        "<edges>" + "".join(f'<edge id="P{k}" from="N{k}" to="N{(k + 1) % 4}" numLanes="1" speed="1" width="0.15"/>'
+                            for k in range(4)) + "</edges>")
+    net = d / "ring.net.xml"
+    subprocess.run(["netconvert", "-n", d / "n.nod.xml", "-e", d / "n.edg.xml", "-o", net, "--no-turnarounds", "true",
+                    "--default.lanewidth", "0.15", "--default.junctions.radius", "0.2", "--no-warnings", "true"],
+                   check=True, capture_output=True)
+    return NetworkSpec(net, (), 1.0, "ring")
+
+
+def _ring(net, seconds, **kw):
+    w = SumoWorld(net)
+    try:
+        ids = w.add_controlled(2, routes=[["P0", "P1", "P2", "P3"], ["P2", "P3", "P0", "P1"]])
+        # nobody may stand on P1 or P3: a car on P0 asks for P0 -> P2 at once, one on P2 for P2 -> P0
+        m = IntersectionManager(stop_ok=lambda incoming, port: port not in ("P1_0", "P3_0"), reroute_after=None,
+                                chain_patience=1e9, **kw)
+        w.hold(ids, False)
+        m.step(w)
+        edges, collisions = {v: set() for v in ids}, 0
+        for _ in range(int(seconds / w.step_s)):
+            w.step()
+            m.step(w)
+            collisions += len(w.collisions())
+            for v in ids:
+                if v in w.present:
+                    edges[v].add(libsumo.vehicle.getRoadID(v))
+        return edges, collisions, m
+    finally:
+        w.close()
+
+
+def test_a_ring_of_waiting_requests_is_broken(ring_net):
+    # each car's chained request ends where the other one stands: a wait-for cycle that first
+    # come, first served never serves (here nothing else ends it: no detours, no chain patience)
+    edges, collisions, m = _ring(ring_net, 20.0, cycle_every=0)
+    assert edges == {"cpm_0": {"P0"}, "cpm_1": {"P2"}} and collisions == 0
+    # found every second: the younger request asks for its next connection alone, and both drive on
+    edges, collisions, m = _ring(ring_net, 20.0)
+    assert collisions == 0 and m.stats["cycles"] >= 1 and m.stats["unchained"] >= 1
+    assert {"P2", "P3"} <= edges["cpm_0"] and {"P3", "P0"} <= edges["cpm_1"]
