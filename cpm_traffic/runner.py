@@ -469,7 +469,7 @@ class FleetRunner:
         # a car that stays held: its twin once back where it stands, so SUMO queues the others behind it
         for i in np.flatnonzero(standing & self.no_resume & ~self.replaced):
             self.replaced[i] = self._move_twin(i, half) or self.sumo_ids[i] not in self.world.present
-        due = standing & ~self.no_resume & (self.settle_at < 0) & (t - self.standing_since >= RESUME_AFTER_NS)
+        due = standing & self.held & ~self.no_resume & (self.settle_at < 0) & (t - self.standing_since >= RESUME_AFTER_NS)
         if not due.any():
             return
         # a car queued right behind one that stays held waits (it would be stopped again at once)

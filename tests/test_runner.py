@@ -284,4 +284,7 @@ def test_a_car_that_stops_on_its_own_stops_the_cars_behind_it(tmp_path):
     # behind it, drives on after standing 2 s and SUMO queues it behind the leader: no new stop
     assert list(events["kind"][2:]) == ["resumed"] and int(events["vehicle_id"][2]) != lead
     assert r.held[lead] and not r.held[1 - lead]
-    assert abs(r.fleet.dynamics.v).max() < 0.02  # both stand
+    # the leader stands; the follower is kept out of the junction the leader holds and, after
+    # waiting there, takes another free connection around it (intersection manager detour)
+    assert abs(r.fleet.dynamics.v[lead]) < 0.02
+    assert r.intersections.stats["detours"] >= 1
