@@ -162,3 +162,108 @@ def test_lab_map_20_cars_10_minutes_keep_driving_without_collisions():
     assert collisions == 0
     assert teleports == 0
     assert d.min() >= 100.0, f"min distance {d.min():.1f} m (mean {d.mean():.1f} m)"
+
+
+def test_a_car_past_its_authority_end_asks_from_there(cross_net):
+    # cpm_1 waits at the end of WC (cpm_0 stands on CE, where it must leave the junction), then
+    # is found inside the junction, its rear already off WC (it ran past its stop: a stop SUMO
+    # could not brake for, or a twin put back there). Its bookkeeping must keep WC as where its
+    # authority ends, so it keeps asking and drives on once CE is free (it used to stand until
+    # rebooked after rebook_after).
+    w = SumoWorld(cross_net)
+    try:
+        ids = w.add_controlled(2, routes=[["CE"], ["WC", "CE"]])
+        m = IntersectionManager(reroute_after=None)
+        w.hold(ids, False)
+        w.hold(ids[:1])
+        m.step(w)
+        for _ in range(100):
+            w.step()
+            m.step(w)
+        assert libsumo.vehicle.getLaneID("cpm_1") == "WC_0" and libsumo.vehicle.getSpeed("cpm_1") < 1e-3
+        inside = m.chain[("WC_0", "CE")][0]
+        libsumo.vehicle.moveTo("cpm_1", inside, m.length[inside] - 0.12)
+        w.hold(ids[:1], False)
+        lanes = []
+        for _ in range(100):  # 10 s, well before rebook_after
+            w.step()
+            m.step(w)
+            lanes.append(libsumo.vehicle.getLaneID("cpm_1") if "cpm_1" in w.present else "")
+        assert m.stats.get("overruns") == 1 and "rebooked" not in m.stats
+        assert "CE_0" in lanes or lanes[-1] == ""
+    finally:
+        w.close()
+
+
+def test_cars_that_decide_every_period_still_stop_at_their_authority_end():
+    """The runner's SUMO vehicles change acceleration only every trajectory period (0.2 s): a car
+    must ask early enough to brake for a stop set then (else SUMO drops the stop and the car runs
+    into the junction; on this seed one did after 91 s)."""
+    w = SumoWorld(resolve_network("cpm_lab"), step_s=0.1, action_step_s=0.2, seed=0)
+    try:
+        ids = w.add_controlled(20)
+        w.align_actions(ids, 0.2)
+        m = IntersectionManager()
+        w.hold(ids, False)
+        m.step(w)
+        collisions = 0
+        for k in range(1200):
+            w.step()
+            m.step(w)
+            collisions += len(w.collisions())
+            if k % 10 == 0:
+                w.extend_routes(ids)
+    finally:
+        w.close()
+    assert collisions == 0
+    assert m.stats.get("overruns", 0) == 0
+
+
+@pytest.fixture(scope="module")
+def ring_net(tmp_path_factory) -> NetworkSpec:
+    """A one-way square ring of four short single-lane edges P0 -> P1 -> P2 -> P3 -> P0 (0.6 m sides)."""
+    d = tmp_path_factory.mktemp("ring")
+    (d / "n.nod.xml").write_text(
+        '<nodes><node id="N0" x="0" y="0" type="priority"/><node id="N1" x="0.6" y="0" type="priority"/>'
+        '<node id="N2" x="0.6" y="0.6" type="priority"/><node id="N3" x="0" y="0.6" type="priority"/></nodes>')
+    (d / "n.edg.xml").write_text(
+        "<edges>" + "".join(f'<edge id="P{k}" from="N{k}" to="N{(k + 1) % 4}" numLanes="1" speed="1" width="0.15"/>'
+                            for k in range(4)) + "</edges>")
+    net = d / "ring.net.xml"
+    subprocess.run(["netconvert", "-n", d / "n.nod.xml", "-e", d / "n.edg.xml", "-o", net, "--no-turnarounds", "true",
+                    "--default.lanewidth", "0.15", "--default.junctions.radius", "0.2", "--no-warnings", "true"],
+                   check=True, capture_output=True)
+    return NetworkSpec(net, (), 1.0, "ring")
+
+
+def _ring(net, seconds, **kw):
+    w = SumoWorld(net)
+    try:
+        ids = w.add_controlled(2, routes=[["P0", "P1", "P2", "P3"], ["P2", "P3", "P0", "P1"]])
+        # nobody may stand on P1 or P3: a car on P0 asks for P0 -> P2 at once, one on P2 for P2 -> P0
+        m = IntersectionManager(stop_ok=lambda incoming, port: port not in ("P1_0", "P3_0"), reroute_after=None,
+                                chain_patience=1e9, **kw)
+        w.hold(ids, False)
+        m.step(w)
+        edges, collisions = {v: set() for v in ids}, 0
+        for _ in range(int(seconds / w.step_s)):
+            w.step()
+            m.step(w)
+            collisions += len(w.collisions())
+            for v in ids:
+                if v in w.present:
+                    edges[v].add(libsumo.vehicle.getRoadID(v))
+        return edges, collisions, m
+    finally:
+        w.close()
+
+
+def test_a_ring_of_waiting_requests_is_broken(ring_net):
+    # each car's chained request ends where the other one stands: a wait-for cycle that first
+    # come, first served never serves (here nothing else ends it: no detours, no chain patience)
+    edges, collisions, m = _ring(ring_net, 20.0, cycle_every=0)
+    assert edges == {"cpm_0": {"P0"}, "cpm_1": {"P2"}} and collisions == 0
+    # found every second: the younger request asks for its next connection alone, and both drive on
+    edges, collisions, m = _ring(ring_net, 20.0)
+    assert collisions == 0 and m.stats["cycles"] >= 1 and m.stats["unchained"] >= 1
+    assert {"P2", "P3"} <= edges["cpm_0"] and {"P3", "P0"} <= edges["cpm_1"]
