@@ -68,6 +68,7 @@ except ImportError:  # pragma: no cover
 
 __all__ = ["IntersectionManager", "ConflictMap"]
 
+HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
 _CHUNK = 1 << 21  #: point pairs per block while building a ConflictMap (bounds its temporaries)
 
 
@@ -76,11 +77,12 @@ class ConflictMap:
 
     def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
                  successors: dict[str, list[str]], *, conflict_distance: float = 0.125,
-                 follow_distance: float = 0.35, spacing: float = 0.02, slack: dict[str, float] | None = None):
+                 follow_distance: float = 0.35, spacing: float = 0.02, slack: dict[str, float] | None = None,
+                 heading_reach: float = HALF_LENGTH):
         self.lanes = sorted(shapes)
         self.lengths = {l: float(lengths[l]) for l in self.lanes}
         self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
-        pts, lane_idx, pos = [], [], []
+        pts, lane_idx, pos, heading = [], [], [], []
         for k, l in enumerate(self.lanes):
             shape = np.asarray(shapes[l], dtype=float)
             seg = np.hypot(*np.diff(shape, axis=0).T)
@@ -88,14 +90,20 @@ class ConflictMap:
             total = s[-1] if s[-1] > 0 else 1.0
             n = max(2, int(np.ceil(total / spacing)) + 1)
             t = np.linspace(0.0, total, n)
-            pts.append(np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])]))
+            xy = np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])])
+            pts.append(xy)
+            d = np.gradient(xy, axis=0) if n > 1 else np.zeros_like(xy)
+            heading.append(np.arctan2(d[:, 1], d[:, 0]))
             lane_idx.append(np.full(n, k))
             pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
-        pts, lane_idx, pos = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(pos)
+        pts, lane_idx, pos, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(pos), np.concatenate(heading)
         # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
         lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
         point_slack = lane_slack[lane_idx]
-        pairs = cKDTree(pts).query_pairs(conflict_distance + 2 * lane_slack.max(initial=0.0), output_type="ndarray")
+        # two cars side by side at a heading difference: the corner of one reaches
+        # heading_reach x |sin| further towards the other than its side does
+        pairs = cKDTree(pts).query_pairs(conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0),
+                                         output_type="ndarray")
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
         # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), in
         # chunks so that temporaries stay small next to the table: lane pairs as codes
@@ -119,9 +127,10 @@ class ConflictMap:
             i, j = pairs[c0 : c0 + _CHUNK, 0], pairs[c0 : c0 + _CHUNK, 1]
             m = lane_idx[i] != lane_idx[j]
             i, j = i[m], j[m]
-            if lane_slack.any():
+            if lane_slack.any() or heading_reach:
                 d = np.hypot(*(pts[i] - pts[j]).T)
-                m = d <= conflict_distance + point_slack[i] + point_slack[j]
+                m = d <= conflict_distance + point_slack[i] + point_slack[j] \
+                    + heading_reach * np.abs(np.sin(heading[i] - heading[j]))
                 i, j = i[m], j[m]
             la, lb = lane_idx[i].astype(np.int64), lane_idx[j].astype(np.int64)
             sa, sb = pos[i], pos[j]
