@@ -85,11 +85,30 @@ def test_conflict_map_unit_geometry():
     # two 1 m lanes crossing at their middles, and a successor of the first
     shapes = {"a": np.array([[0, 0.0], [1, 0]]), "b": np.array([[0.5, -0.5], [0.5, 0.5]]),
               "c": np.array([[1, 0.0], [2, 0]])}
-    cm = ConflictMap(shapes, {"a": 1, "b": 1, "c": 1}, {"a": ["c"]}, conflict_distance=0.1)
+    cm = ConflictMap(shapes, {"a": 1, "b": 1, "c": 1}, {"a": ["c"]}, conflict_distance=0.1, heading_reach=0.0)
     assert cm.conflict("a", 0.4, 0.6, "b", 0.4, 0.6)
     assert not cm.conflict("a", 0.0, 0.3, "b", 0.0, 1.0)  # the first 30 cm of a are 20 cm from b
     assert not cm.conflict("a", 0, 1, "c", 0, 1)  # successor: touching, but one after the other
     assert cm.partners["a"] == ["b"]
+    # crossing at right angles, a car's corner reaches half its length (default 0.11 m) further
+    cm = ConflictMap(shapes, {"a": 1, "b": 1, "c": 1}, {"a": ["c"]}, conflict_distance=0.1)
+    assert cm.conflict("a", 0.0, 0.3, "b", 0.0, 1.0)  # 20 cm < 0.1 + 0.11
+    assert not cm.conflict("a", 0.0, 0.28, "b", 0.0, 1.0)  # 22 cm
+
+
+def test_conflicts_between_side_by_side_lanes_grow_with_their_heading_difference():
+    # lanes 0.13 m apart: parallel, no conflict at 0.125 m; turned 0.36 rad (a merge on the lab
+    # map, where two cars' corners met), a conflict
+    straight = {"a": np.array([[0, 0.0], [1, 0]]), "b": np.array([[0, 0.13], [1, 0.13]])}
+    ang = 0.36
+    turned = {"a": straight["a"], "b": np.array([[0.5, 0.13], [0.5 + 0.3 * np.cos(ang), 0.13 + 0.3 * np.sin(ang)]])}
+    assert not ConflictMap(straight, {"a": 1, "b": 1}, {}, conflict_distance=0.125).conflict("a", 0, 1, "b", 0, 1)
+    cm = ConflictMap(turned, {"a": 1, "b": 0.3}, {}, conflict_distance=0.125)
+    assert cm.conflict("a", 0.3, 0.7, "b", 0.0, 0.1)  # 0.13 < 0.125 + 0.11 sin(0.36)
+    assert not cm.conflict("a", 0.3, 0.7, "b", 0.2, 0.3)  # further up b, it has turned away
+    # the same closest approach, counted without the heading: none
+    assert not ConflictMap(turned, {"a": 1, "b": 0.3}, {}, conflict_distance=0.125, heading_reach=0.0).conflict(
+        "a", 0.3, 0.7, "b", 0.0, 0.1)
 
 
 def test_crossing_cars_take_turns_at_the_crossing(cross_net):
