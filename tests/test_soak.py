@@ -56,8 +56,6 @@ def test_reduced_soak_keeps_the_safety_invariants(reduced):
     _check_safety(reduced, 240.0)
 
 
-@pytest.mark.xfail(strict=True, reason="#3 open: the lab map still sends a few segments above 3/m "
-                   "(starts from rest and short curvature peaks); strict, so it fails loudly once fixed")
 def test_reduced_soak_sends_no_segment_beyond_the_limits(reduced):
     assert not reduced["result"].summary["limit_violations"]
 
