@@ -41,7 +41,9 @@ def test_outputs_agree_with_the_live_figures(grid_run):
     result, out = grid_run
     s = json.loads((out / "summary.json").read_text())
     assert s["collisions"]["recomputed"] == 0 == s["collisions"]["events"]
-    assert s["tracking_error"]["max_m"] == pytest.approx(result.summary["live"]["tracking_error_max"], abs=2e-3)
+    # the car measures against its own estimate (positioning noise up to +-2 mm on x and y, so up to
+    # 2.8 mm off), the report against where the car was
+    assert s["tracking_error"]["max_m"] == pytest.approx(result.summary["live"]["tracking_error_max"], abs=3e-3)
     assert s["tracking_error"]["mean_m"] < 0.02
     states = read_csv(out / "states.csv")
     assert set(states) == {"t_ns", "vehicle_id", "x", "y", "yaw", "speed", "mode"}
