@@ -56,6 +56,7 @@ single-lane edges (as in the converted CommonRoad maps).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,7 +70,8 @@ except ImportError:  # pragma: no cover
 __all__ = ["IntersectionManager", "ConflictMap"]
 
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
-_CHUNK = 1 << 21  #: point pairs per block while building a ConflictMap (bounds its temporaries)
+_CHUNK = 1 << 21  #: table entries per block while sorting a ConflictMap (bounds its temporaries)
+_POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
 
 
 class ConflictMap:
@@ -96,14 +98,17 @@ class ConflictMap:
             heading.append(np.arctan2(d[:, 1], d[:, 0]))
             lane_idx.append(np.full(n, k))
             pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
-        pts, lane_idx, pos, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(pos), np.concatenate(heading)
+        pts, lane_idx, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(heading)
+        # positions in the table as float32 (a micrometre at 10 m; half the memory of the
+        # table, which at 3000 cars is the build's peak)
+        pos = np.concatenate(pos).astype(np.float32)
         # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
         lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
         point_slack = lane_slack[lane_idx]
         # two cars side by side at a heading difference: the corner of one reaches
         # heading_reach x |sin| further towards the other than its side does
-        pairs = cKDTree(pts).query_pairs(conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0),
-                                         output_type="ndarray")
+        radius = conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0)
+        tree = cKDTree(pts)
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
         # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), in
         # chunks so that temporaries stay small next to the table: lane pairs as codes
@@ -122,9 +127,18 @@ class ConflictMap:
             d = r_off[k] + s_to - s_from
             return (r_code[k] == code) & (-1e-6 <= d) & (d <= follow_distance)
 
+        def point_pairs():  # (i, j), i < j, within radius: a block of points at a time, so that the
+            # pair list never exists whole (at 3000 cars it was the build's peak memory)
+            for c0 in range(0, len(pts), _POINT_BLOCK):
+                nb = tree.query_ball_point(pts[c0 : c0 + _POINT_BLOCK], radius, return_sorted=True)
+                counts = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
+                j = np.fromiter(itertools.chain.from_iterable(nb), dtype=np.int64, count=int(counts.sum()))
+                i = np.repeat(np.arange(c0, c0 + len(nb), dtype=np.int64), counts)
+                m = i < j
+                yield i[m], j[m]
+
         kept = []
-        for c0 in range(0, len(pairs), _CHUNK):
-            i, j = pairs[c0 : c0 + _CHUNK, 0], pairs[c0 : c0 + _CHUNK, 1]
+        for i, j in point_pairs():
             m = lane_idx[i] != lane_idx[j]
             i, j = i[m], j[m]
             if lane_slack.any() or heading_reach:
@@ -136,9 +150,9 @@ class ConflictMap:
             sa, sb = pos[i], pos[j]
             m = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
             kept.append((la[m].astype(np.int32), lb[m].astype(np.int32), sa[m], sb[m]))
-        del pairs
+        del tree
         la, lb, sa, sb = (np.concatenate([c[k] for c in kept]) if kept else np.zeros(0, dt)
-                          for k, dt in enumerate((np.int32, np.int32, float, float)))
+                          for k, dt in enumerate((np.int32, np.int32, np.float32, np.float32)))
         del kept
         # Both directions of every pair, sorted by (lane a, lane b) (lane indices follow the
         # sorted names), then positions; built a block of lanes a at a time.
