@@ -556,7 +556,9 @@ class Agent:
         lags SUMO by at most 2 x length x factor (2.4 cm; a longer filter left cars that stopped
         mid-change across the lane boundary their twins had crossed, and a car on the other lane
         hit them). Standing, it stays. A lane change re-refers SUMO's offset to the new lane;
-        the filter's state is re-referred with it."""
+        the filter's state is re-referred with it. (Nets without lane changes: always 0.)"""
+        if not self.lane_changes:
+            return
         lat = np.nan_to_num(state.lateral)
         dt = self.config.period_ns * 1e-9
         for i, lane in enumerate(state.lane):

@@ -20,19 +20,25 @@ from cpm_traffic.routing import SumoWorld  # noqa: E402
 def cross_net(tmp_path_factory) -> NetworkSpec:
     """Two single-lane roads crossing at C: W->C->E and S->C->N, 2 m arms, lab-scale lanes."""
     d = tmp_path_factory.mktemp("cross")
-    (d / "n.nod.xml").write_text(
-        '<nodes><node id="W" x="-3" y="0"/><node id="E" x="3" y="0"/><node id="S" x="0" y="-3"/>'
-        '<node id="N" x="0" y="3"/><node id="C" x="0" y="0" type="priority"/></nodes>')
-    (d / "n.edg.xml").write_text(
-        '<edges><edge id="WC" from="W" to="C" numLanes="1" speed="1" width="0.15" priority="2"/>'
-        '<edge id="CE" from="C" to="E" numLanes="1" speed="1" width="0.15" priority="2"/>'
-        '<edge id="SC" from="S" to="C" numLanes="1" speed="1" width="0.15" priority="1"/>'
-        '<edge id="CN" from="C" to="N" numLanes="1" speed="1" width="0.15" priority="1"/></edges>')
-    net = d / "cross.net.xml"
+    return _plain_net(d, "cross",
+                      '<nodes><node id="W" x="-3" y="0"/><node id="E" x="3" y="0"/><node id="S" x="0" y="-3"/>'
+                      '<node id="N" x="0" y="3"/><node id="C" x="0" y="0" type="priority"/></nodes>',
+                      '<edges><edge id="WC" from="W" to="C" numLanes="1" speed="1" width="0.15" priority="2"/>'
+                      '<edge id="CE" from="C" to="E" numLanes="1" speed="1" width="0.15" priority="2"/>'
+                      '<edge id="SC" from="S" to="C" numLanes="1" speed="1" width="0.15" priority="1"/>'
+                      '<edge id="CN" from="C" to="N" numLanes="1" speed="1" width="0.15" priority="1"/></edges>',
+                      "--junctions.corner-detail", "0")
+
+
+def _plain_net(d, name: str, nodes: str, edges: str, *extra: str) -> NetworkSpec:
+    """A lab-scale SUMO net (0.15 m lanes, 0.2 m junction radius) from plain node and edge XML."""
+    (d / "n.nod.xml").write_text(nodes)
+    (d / "n.edg.xml").write_text(edges)
+    net = d / f"{name}.net.xml"
     subprocess.run(["netconvert", "-n", d / "n.nod.xml", "-e", d / "n.edg.xml", "-o", net, "--no-turnarounds", "true",
-                    "--default.lanewidth", "0.15", "--default.junctions.radius", "0.2", "--junctions.corner-detail", "0", "--no-warnings", "true"],
+                    "--default.lanewidth", "0.15", "--default.junctions.radius", "0.2", *extra, "--no-warnings", "true"],
                    check=True, capture_output=True)
-    return NetworkSpec(net, (), 1.0, "cross")
+    return NetworkSpec(net, (), 1.0, name)
 
 
 def _internal(lane: str) -> bool:
@@ -242,17 +248,11 @@ def test_cars_that_decide_every_period_still_stop_at_their_authority_end():
 def ring_net(tmp_path_factory) -> NetworkSpec:
     """A one-way square ring of four short single-lane edges P0 -> P1 -> P2 -> P3 -> P0 (0.6 m sides)."""
     d = tmp_path_factory.mktemp("ring")
-    (d / "n.nod.xml").write_text(
-        '<nodes><node id="N0" x="0" y="0" type="priority"/><node id="N1" x="0.6" y="0" type="priority"/>'
-        '<node id="N2" x="0.6" y="0.6" type="priority"/><node id="N3" x="0" y="0.6" type="priority"/></nodes>')
-    (d / "n.edg.xml").write_text(
-        "<edges>" + "".join(f'<edge id="P{k}" from="N{k}" to="N{(k + 1) % 4}" numLanes="1" speed="1" width="0.15"/>'
-                            for k in range(4)) + "</edges>")
-    net = d / "ring.net.xml"
-    subprocess.run(["netconvert", "-n", d / "n.nod.xml", "-e", d / "n.edg.xml", "-o", net, "--no-turnarounds", "true",
-                    "--default.lanewidth", "0.15", "--default.junctions.radius", "0.2", "--no-warnings", "true"],
-                   check=True, capture_output=True)
-    return NetworkSpec(net, (), 1.0, "ring")
+    return _plain_net(d, "ring",
+                      '<nodes><node id="N0" x="0" y="0" type="priority"/><node id="N1" x="0.6" y="0" type="priority"/>'
+                      '<node id="N2" x="0.6" y="0.6" type="priority"/><node id="N3" x="0" y="0.6" type="priority"/></nodes>',
+                      "<edges>" + "".join(f'<edge id="P{k}" from="N{k}" to="N{(k + 1) % 4}" numLanes="1" speed="1" '
+                                          'width="0.15"/>' for k in range(4)) + "</edges>")
 
 
 def _ring(net, seconds, **kw):
