@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import Akima1DInterpolator
+from scipy.optimize import minimize
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
@@ -606,6 +607,9 @@ FINE_SCALES = np.array([0.95, 1.0, 1.05])  #: ... times these speed factors
 GUARD_EXACT = 8  #: candidates (best sampled) the search checks exactly
 SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 17 samples is < 10 % higher)
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
+JOINT_KNOTS = 3  #: knots the last stage revises together (the newest in the buffer: sent at most 3 times, >= 1.2 s ahead)
+JOINT_TRIGGER = 2.95 / GUARD_CURVATURE  #: it runs where a segment is within ~2 % of a limit (relative to the guard's levels)
+JOINT_EVALS = 800  #: its budget of exact evaluations (Nelder-Mead), per car that needs it
 
 
 def _screen(p0, v0, p1, v1, dt, samples):
@@ -640,6 +644,7 @@ class PlanBuffer:
         self.t_ns = np.zeros(0, dtype=np.int64)
         self.points = np.zeros((0, n, 4))
         self.rest_offset = np.zeros((n, 2))  # shift of a standing car's position off its lane
+        self._hot = np.zeros(n, dtype=np.int64)  # appends left for which a car is a candidate of _joint
 
     def append(self, t_ns: int, points: np.ndarray) -> None:
         points = np.array(points, dtype=float)
@@ -732,6 +737,11 @@ class PlanBuffer:
             moving = rows[np.hypot(prev[rows, 2], prev[rows, 3]) > 0]
             if self._search(older, before, prev, dt0, dt1, moving, stop_follow=False).size < moving.size:
                 self._search(before, prev, new, dt1, dt2, rows, stop_follow=True)
+        # rows near a limit stay candidates of the last stage while their segments are revisable
+        self._hot[rows] = JOINT_KNOTS + 1
+        if self.points.shape[0] >= JOINT_KNOTS + 1 and self._hot.any():
+            self._joint(new, dt2, np.flatnonzero(self._hot))
+        np.maximum(self._hot - 1, 0, out=self._hot)
 
     def _search(self, left: np.ndarray, knot: np.ndarray, right: np.ndarray, dt1: float, dt2: float,
                 rows: np.ndarray, stop_follow: bool) -> np.ndarray:
@@ -812,6 +822,47 @@ class PlanBuffer:
         self.rest_offset[r[st]] += target - right[r[st], :2]
         right[r[st], :2] = target
         return cand[bad][np.where(rested, rest_score, np.minimum(j[sel, best], now[bad])) > 1.0]
+
+    def _joint(self, new: np.ndarray, dt_new: float, rows: np.ndarray) -> None:
+        """Last stage: where a segment of the revisable window (the ``JOINT_KNOTS`` newest knots
+        in the buffer, all still >= 1.2 s ahead, between the knot before them and ``new``) is still
+        near a limit, the velocities of its moving knots between moving neighbours are optimised
+        together (Nelder-Mead on the window's largest curvature/acceleration ratio). Where the
+        path itself bends at ~2.9/m, no single knot can keep a cubic below 3/m while the speed
+        changes along it (a start from rest in the lab map's tightest corner, p13/p34/p54/p75:
+        3.04/m); moving a few knots' directions by < 0.5 deg together can (2.94/m)."""
+        knots = np.concatenate([self.points[-(JOINT_KNOTS + 1):], new[None]])  # (W + 2, n, 4), a copy
+        dt = np.append(np.diff(self.t_ns[-(JOINT_KNOTS + 1):]) * 1e-9, dt_new)
+        moving = np.hypot(knots[..., 2], knots[..., 3]) > 0  # (W + 2, n)
+        free = moving[1:-1] & moving[:-2] & moving[2:]  # (W, n): knots whose segments both move
+        rows = rows[np.isfinite(knots[:, rows]).all(axis=(0, 2)) & free[:, rows].any(axis=0)]
+        if not rows.size:
+            return
+
+        def ratio(seq, maxima):  # seq (W + 2, m, 4) -> the window's largest ratio to the guard levels, (m,)
+            p0, p1 = seq[:-1].reshape(-1, 4), seq[1:].reshape(-1, 4)
+            k, a = maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.repeat(dt, seq.shape[1]), 16)
+            return np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).reshape(seq.shape[0] - 1, -1).max(axis=0)
+
+        rows = rows[ratio(knots[:, rows], _screen) > JOINT_TRIGGER * SCREEN]
+        if not rows.size:
+            return
+        rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
+        for r in rows:
+            cols = np.flatnonzero(free[:, r]) + 1
+            seq = knots[:, r].copy()
+            x0 = seq[cols, 2:].ravel()
+            size = np.repeat(np.hypot(seq[cols, 2], seq[cols, 3]), 2)
+
+            def score(x, seq=seq, cols=cols, x0=x0, size=size):
+                s = seq.copy()
+                s[cols, 2:] = x.reshape(-1, 2)
+                return float(ratio(s[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs((x - x0) / size).sum())
+
+            now = score(x0)
+            res = minimize(score, x0, method="Nelder-Mead", options=dict(maxfev=JOINT_EVALS, xatol=1e-6, fatol=1e-6))
+            if res.fun < now - 1e-4:
+                self.points[cols - (JOINT_KNOTS + 1), r, 2:] = res.x.reshape(-1, 2)
 
     def _rest_instead(self, left, knot, right, dt1, dt2, rows, stopping, starting, found):
         """A car starting: its first moving knot, made a rest point where that beats ``found`` (the

@@ -38,7 +38,7 @@ from .command_stack import MODE_NAMES, Deactivation, Mode, StackConfig
 from .dynamics import DT_NS
 from .trajectory_checks import segment_maxima
 from .network import NetworkSpec, resolve_network
-from .planner import Agent, PlanBuffer, PlannerConfig
+from .planner import JOINT_KNOTS, Agent, PlanBuffer, PlannerConfig
 from .positioning import NOISELESS, PositioningConfig
 from .recorder import EVENT_TELEPORT, Recorder
 from .routing import SumoWorld, VehicleType
@@ -554,16 +554,16 @@ class FleetRunner:
         st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
         st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
         st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
-        # The newest segment, and the one before it: appending a point may also revise the point
-        # sent last (PlanBuffer), which reshapes that segment. Older segments do not change
-        # (checking every segment found the same counts). Each bad segment is reported once,
-        # for the cars the message goes to (a held car's plan follows a twin that may be put back).
+        # The segments a new point can still reshape: appending one may revise the knots sent the
+        # last JOINT_KNOTS - 1 times (PlanBuffer). Older segments do not change (checking every
+        # segment found the same counts). Each bad segment is reported once, for the cars the
+        # message goes to (a held car's plan follows a twin that may be put back).
         cars = np.flatnonzero(live)
         n = cars.size
         if not n:
             return
-        t_w = t_w[-3:]
-        sent = pts[-3:, cars]
+        t_w = t_w[-(JOINT_KNOTS + 1):]
+        sent = pts[-(JOINT_KNOTS + 1):, cars]
         p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
         dt = np.repeat(np.diff(t_w) / S_NS, n)
         k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)

@@ -189,3 +189,83 @@ def test_the_knot_search_never_leaves_its_segments_worse(turn, speed, stop, star
         assert abs(d[0] * knot[0, 3] - d[1] * knot[0, 2]) < 1e-9 and np.hypot(*d) == pytest.approx(step[2])
     else:
         assert np.array_equal(right, pts[2:])
+
+
+#: A car of the default run (vehicle 3, t = 299.8..303.2 s) starting from rest in the lab map's
+#: tightest corner (lanelets 27 -> 32 through port p13, where the lanelets themselves bend at
+#: ~3/m): the agent's points (t, px, py, vx, vy), as SUMO drove it.
+TIGHT_START = np.array([
+    [299.8, 2.475393, 3.440304, 0.000000, 0.000000],
+    [300.0, 2.475393, 3.440304, 0.000000, 0.000000],
+    [300.2, 2.475393, 3.440304, 0.000000, 0.000000],
+    [300.4, 2.475393, 3.440304, 0.000000, 0.000000],
+    [300.6, 2.475393, 3.440304, 0.000000, 0.000000],
+    [300.8, 2.475393, 3.440304, 0.000000, 0.000000],
+    [301.0, 2.475393, 3.440304, 0.000000, 0.000000],
+    [301.2, 2.493449, 3.441864, 0.062302, 0.101461],
+    [301.4, 2.511163, 3.468018, 0.117646, 0.157807],
+    [301.6, 2.540673, 3.502592, 0.180222, 0.184875],
+    [301.8, 2.584605, 3.540533, 0.260806, 0.190061],
+    [302.0, 2.646522, 3.576850, 0.360315, 0.167094],
+    [302.2, 2.727867, 3.604533, 0.454134, 0.103247],
+    [302.4, 2.835421, 3.617291, 0.619351, 0.017053],
+    [302.6, 2.953163, 3.612461, 0.555240, -0.051597],
+    [302.8, 3.040500, 3.602970, 0.318080, -0.036021],
+    [303.0, 3.080369, 3.598662, 0.080474, -0.008072],
+    [303.2, 3.083089, 3.598386, 0.000000, 0.000000],
+])
+
+
+@pytest.mark.parametrize("joint", [True, False])
+def test_a_start_in_the_tightest_corner_stays_below_the_curvature_limit(joint, monkeypatch):
+    # The path bends at ~2.9/m while the car speeds up from 0.2 to 0.4 m/s: no single knot's
+    # velocity keeps every cubic below 3/m (the search alone leaves 3.04/m); revising the window
+    # of knots still >= 1.2 s ahead together does, by turning them < 1 deg.
+    import cpm_traffic.planner as planner
+
+    if not joint:
+        monkeypatch.setattr(planner.PlanBuffer, "_joint", lambda self, *a: None)
+    t, pts = TIGHT_START[:, 0], TIGHT_START[:, 1:]
+    t_ns, pv = shaped(t, pts)
+    k, a = _segments(t_ns, pv)
+    if not joint:
+        assert k.max() > 3.0  # what the single-knot search leaves
+        return
+    assert k.max() < 3.0 and a.max() < 5.0
+    moving = np.hypot(pts[:, 2], pts[:, 3]) > 0.15
+    turned = np.degrees(np.abs(np.arctan2(pv[:, 3], pv[:, 2]) - np.arctan2(pts[:, 3], pts[:, 2])))[moving]
+    assert turned.max() < 1.0
+    assert np.allclose(pv[moving][2:, :2], pts[moving][2:, :2])  # positions stay SUMO's
+
+
+@settings(max_examples=30, deadline=None)
+@given(curv=st.floats(2.0, 3.6), speed=st.lists(st.floats(0.12, 1.0), min_size=5, max_size=5),
+       turn=st.lists(st.floats(-0.05, 0.05), min_size=5, max_size=5), rest=st.sampled_from([None, 0, 4]))
+def test_the_joint_stage_never_leaves_its_window_worse(curv, speed, turn, rest):
+    from cpm_traffic.planner import GUARD_ACCEL, GUARD_CURVATURE, JOINT_KNOTS
+
+    # five knots on an arc of curvature `curv` at SUMO-like speeds, velocities a little off the tangent
+    sp = np.array(speed)
+    if rest is not None:
+        sp[rest] = 0.0
+    s = np.concatenate([[0.0], np.cumsum((sp[:-1] + sp[1:]) / 2 * 0.2)])
+    heading = curv * s
+    xy = np.stack([np.sin(heading), 1 - np.cos(heading)], 1) / curv
+    h = heading + np.array(turn)
+    pts = np.concatenate([xy, np.stack([np.cos(h), np.sin(h)], 1) * sp[:, None]], 1)
+
+    def score(p):
+        k, a = segment_maxima(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], np.full(len(p) - 1, 0.2))
+        return max((k / GUARD_CURVATURE).max(), (a / GUARD_ACCEL).max())
+
+    buf = PlanBuffer(1, capacity=10)
+    buf.t_ns = np.arange(JOINT_KNOTS + 1, dtype=np.int64) * 200_000_000
+    buf.points = pts[:-1, None].copy()
+    buf._joint(pts[-1:].copy(), 0.2, np.arange(1))
+    out = np.concatenate([buf.points[:, 0], pts[-1:]])
+    assert score(out) <= score(pts) + 1e-9
+    assert np.array_equal(out[:, :2], pts[:, :2])  # positions stay
+    assert np.array_equal(out[[0, -1]], pts[[0, -1]])  # the window's ends stay
+    if rest is not None:  # a rest point and the knots beside it keep their velocities
+        near = [i for i in (rest - 1, rest, rest + 1) if 0 <= i < 5]
+        assert np.array_equal(out[near], pts[near])
