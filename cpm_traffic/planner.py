@@ -609,6 +609,7 @@ SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 1
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
 JOINT_KNOTS = 3  #: knots the last stage revises together (the newest in the buffer: sent at most 3 times, >= 1.2 s ahead)
 JOINT_TRIGGER = 2.95 / GUARD_CURVATURE  #: it runs where a segment is within ~2 % of a limit (relative to the guard's levels)
+JOINT_STEP = 0.01  #: its first steps: 0.01 rad of turn, 1 % of speed
 JOINT_EVALS = 800  #: its budget of exact evaluations (Nelder-Mead), per car that needs it
 
 
@@ -824,22 +825,29 @@ class PlanBuffer:
         return cand[bad][np.where(rested, rest_score, np.minimum(j[sel, best], now[bad])) > 1.0]
 
     def _joint(self, new: np.ndarray, dt_new: float, rows: np.ndarray) -> None:
-        """Last stage: where a segment of the revisable window (the ``JOINT_KNOTS`` newest knots
-        in the buffer, all still >= 1.2 s ahead, between the knot before them and ``new``) is still
-        near a limit, the velocities of its moving knots between moving neighbours are optimised
-        together (Nelder-Mead on the window's largest curvature/acceleration ratio). Where the
-        path itself bends at ~2.9/m, no single knot can keep a cubic below 3/m while the speed
-        changes along it (a start from rest in the lab map's tightest corner, p13/p34/p54/p75:
-        3.04/m); moving a few knots' directions by < 0.5 deg together can (2.94/m)."""
-        knots = np.concatenate([self.points[-(JOINT_KNOTS + 1):], new[None]])  # (W + 2, n, 4), a copy
-        dt = np.append(np.diff(self.t_ns[-(JOINT_KNOTS + 1):]) * 1e-9, dt_new)
-        moving = np.hypot(knots[..., 2], knots[..., 3]) > 0  # (W + 2, n)
-        free = moving[1:-1] & moving[:-2] & moving[2:]  # (W, n): knots whose segments both move
-        rows = rows[np.isfinite(knots[:, rows]).all(axis=(0, 2)) & free[:, rows].any(axis=0)]
+        """Last stage: where a segment of the revisable window (the ``JOINT_KNOTS`` newest knots in
+        the buffer, all still >= 1.2 s ahead, and ``new``, between the knot before them and
+        ``new``) is still near a limit, its moving knots' velocities are optimised together
+        (Nelder-Mead on the window's largest curvature/acceleration ratio): a turn and a speed
+        factor for a knot between moving ones and for ``new``, a speed factor alone for a first
+        moving knot (it stays on the chord from its rest point). Where the path itself bends at
+        ~2.9/m, no single knot can keep a cubic below 3/m while the speed changes along it (a
+        start from rest in the lab map's tightest corner, p13/p34/p54/p75: 3.04/m); turning a few
+        knots by < 1 deg together can (2.94/m)."""
+        w = JOINT_KNOTS
+        knots = np.concatenate([self.points[-(w + 1):], new[None]])  # (w + 2, n, 4), a copy
+        dt = np.append(np.diff(self.t_ns[-(w + 1):]) * 1e-9, dt_new)
+        moving = np.hypot(knots[..., 2], knots[..., 3]) > 0  # (w + 2, n)
+        turn = np.zeros_like(moving)  # knots that may turn and change speed
+        turn[1:-1] = moving[1:-1] & moving[:-2] & moving[2:]
+        turn[-1] = moving[-1] & moving[-2]
+        scale = np.zeros_like(moving)  # first moving knots: speed only
+        scale[1:-1] = moving[1:-1] & ~moving[:-2] & moving[2:]
+        rows = rows[np.isfinite(knots[:, rows]).all(axis=(0, 2)) & (turn | scale)[:, rows].any(axis=0)]
         if not rows.size:
             return
 
-        def ratio(seq, maxima):  # seq (W + 2, m, 4) -> the window's largest ratio to the guard levels, (m,)
+        def ratio(seq, maxima):  # seq (w + 2, m, 4) -> the window's largest ratio to the guard levels, (m,)
             p0, p1 = seq[:-1].reshape(-1, 4), seq[1:].reshape(-1, 4)
             k, a = maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.repeat(dt, seq.shape[1]), 16)
             return np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).reshape(seq.shape[0] - 1, -1).max(axis=0)
@@ -849,20 +857,33 @@ class PlanBuffer:
             return
         rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
         for r in rows:
-            cols = np.flatnonzero(free[:, r]) + 1
             seq = knots[:, r].copy()
-            x0 = seq[cols, 2:].ravel()
-            size = np.repeat(np.hypot(seq[cols, 2], seq[cols, 3]), 2)
+            tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
+            nt = tc.size
 
-            def score(x, seq=seq, cols=cols, x0=x0, size=size):
-                s = seq.copy()
-                s[cols, 2:] = x.reshape(-1, 2)
-                return float(ratio(s[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs((x - x0) / size).sum())
+            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+                v = seq[:, 2:].copy()
+                c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
+                vt = seq[tc, 2:]
+                v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
+                v[sc] = seq[sc, 2:] * (1 + x[2 * nt:, None])
+                return v
 
+            def score(x, seq=seq):
+                s_ = seq.copy()
+                s_[:, 2:] = velocities(x)
+                return float(ratio(s_[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs(x).sum())
+
+            m = 2 * nt + sc.size
+            x0 = np.zeros(m)
             now = score(x0)
-            res = minimize(score, x0, method="Nelder-Mead", options=dict(maxfev=JOINT_EVALS, xatol=1e-6, fatol=1e-6))
+            simplex = np.vstack([x0, np.eye(m) * JOINT_STEP])
+            res = minimize(score, x0, method="Nelder-Mead",
+                           options=dict(maxfev=JOINT_EVALS, xatol=1e-6, fatol=1e-6, initial_simplex=simplex))
             if res.fun < now - 1e-4:
-                self.points[cols - (JOINT_KNOTS + 1), r, 2:] = res.x.reshape(-1, 2)
+                v = velocities(res.x)
+                self.points[-(w + 1):, r, 2:] = v[:-1]
+                new[r, 2:] = v[-1]
 
     def _rest_instead(self, left, knot, right, dt1, dt2, rows, stopping, starting, found):
         """A car starting: its first moving knot, made a rest point where that beats ``found`` (the

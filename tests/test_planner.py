@@ -261,11 +261,14 @@ def test_the_joint_stage_never_leaves_its_window_worse(curv, speed, turn, rest):
     buf = PlanBuffer(1, capacity=10)
     buf.t_ns = np.arange(JOINT_KNOTS + 1, dtype=np.int64) * 200_000_000
     buf.points = pts[:-1, None].copy()
-    buf._joint(pts[-1:].copy(), 0.2, np.arange(1))
-    out = np.concatenate([buf.points[:, 0], pts[-1:]])
+    new = pts[-1:].copy()
+    buf._joint(new, 0.2, np.arange(1))
+    out = np.concatenate([buf.points[:, 0], new])
     assert score(out) <= score(pts) + 1e-9
     assert np.array_equal(out[:, :2], pts[:, :2])  # positions stay
-    assert np.array_equal(out[[0, -1]], pts[[0, -1]])  # the window's ends stay
-    if rest is not None:  # a rest point and the knots beside it keep their velocities
-        near = [i for i in (rest - 1, rest, rest + 1) if 0 <= i < 5]
-        assert np.array_equal(out[near], pts[near])
+    assert np.array_equal(out[0], pts[0])  # the knot before the window stays
+    if rest is not None:  # a rest point and the knot before it keep their velocities ...
+        assert np.array_equal(out[max(rest - 1, 0) : rest + 1], pts[max(rest - 1, 0) : rest + 1])
+        if rest + 1 < 5:  # ... and the first moving knot its direction (along the chord from the rest point)
+            a, b = out[rest + 1, 2:], pts[rest + 1, 2:]
+            assert abs(a[0] * b[1] - a[1] * b[0]) < 1e-12 and a @ b > 0
