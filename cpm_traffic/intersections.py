@@ -60,7 +60,10 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import types
 from scipy.spatial import cKDTree
+
+from ._jit import b1, f8, kernel
 
 try:
     import libsumo as sumo
@@ -70,7 +73,6 @@ except ImportError:  # pragma: no cover
 __all__ = ["IntersectionManager", "ConflictMap"]
 
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
-_CHUNK = 1 << 21  #: table entries per block while sorting a ConflictMap (bounds its temporaries)
 _POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
 
 
@@ -84,7 +86,7 @@ class ConflictMap:
         self.lanes = sorted(shapes)
         self.lengths = {l: float(lengths[l]) for l in self.lanes}
         self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
-        pts, lane_idx, pos, heading = [], [], [], []
+        pts, lane_idx, pos, heading, counts_per_lane = [], [], [], [], []
         for k, l in enumerate(self.lanes):
             shape = np.asarray(shapes[l], dtype=float)
             seg = np.hypot(*np.diff(shape, axis=0).T)
@@ -97,10 +99,10 @@ class ConflictMap:
             d = np.gradient(xy, axis=0) if n > 1 else np.zeros_like(xy)
             heading.append(np.arctan2(d[:, 1], d[:, 0]))
             lane_idx.append(np.full(n, k))
+            counts_per_lane.append(n)
             pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
         pts, lane_idx, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(heading)
-        # positions in the table as float32 (a micrometre at 10 m; half the memory of the
-        # table, which at 3000 cars is the build's peak)
+        # positions in the table as float32 (a micrometre at 10 m)
         pos = np.concatenate(pos).astype(np.float32)
         # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
         lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
@@ -110,9 +112,9 @@ class ConflictMap:
         radius = conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0)
         tree = cKDTree(pts)
         reach = {l: self._reach(l, follow_distance) for l in self.lanes}
-        # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), in
-        # chunks so that temporaries stay small next to the table: lane pairs as codes
-        # a * L + b, reach offsets looked up by code.
+        # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), a
+        # block of points at a time, each block's conflicts kept as runs (below): lane pairs as
+        # codes a * L + b, reach offsets looked up by code.
         n_lanes = len(self.lanes)
         index = {l: k for k, l in enumerate(self.lanes)}
         r_code = np.array([index[a] * n_lanes + index[b] for a in self.lanes for b in reach[a]], dtype=np.int64)
@@ -127,58 +129,57 @@ class ConflictMap:
             d = r_off[k] + s_to - s_from
             return (r_code[k] == code) & (-1e-6 <= d) & (d <= follow_distance)
 
-        def point_pairs():  # (i, j), i < j, within radius: a block of points at a time, so that the
-            # pair list never exists whole (at 3000 cars it was the build's peak memory)
+        def point_pairs():  # (i, j) within radius, both orders: a block of points i at a time, so
+            # that the pair list never exists whole; j ascending for each i (the runs below need it)
             for c0 in range(0, len(pts), _POINT_BLOCK):
                 nb = tree.query_ball_point(pts[c0 : c0 + _POINT_BLOCK], radius, return_sorted=True)
                 counts = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
                 j = np.fromiter(itertools.chain.from_iterable(nb), dtype=np.int64, count=int(counts.sum()))
                 i = np.repeat(np.arange(c0, c0 + len(nb), dtype=np.int64), counts)
-                m = i < j
-                yield i[m], j[m]
+                yield i, j
 
         kept = []
         for i, j in point_pairs():
             m = lane_idx[i] != lane_idx[j]
             i, j = i[m], j[m]
             if lane_slack.any() or heading_reach:
-                d = np.hypot(*(pts[i] - pts[j]).T)
-                m = d <= conflict_distance + point_slack[i] + point_slack[j] \
-                    + heading_reach * np.abs(np.sin(heading[i] - heading[j]))
+                lo, hi = np.minimum(i, j), np.maximum(i, j)  # the pair's test in one order for both directions
+                d = np.hypot(*(pts[lo] - pts[hi]).T)
+                m = d <= conflict_distance + point_slack[lo] + point_slack[hi] \
+                    + heading_reach * np.abs(np.sin(heading[lo] - heading[hi]))
                 i, j = i[m], j[m]
             la, lb = lane_idx[i].astype(np.int64), lane_idx[j].astype(np.int64)
             sa, sb = pos[i], pos[j]
             m = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
-            kept.append((la[m].astype(np.int32), lb[m].astype(np.int32), sa[m], sb[m]))
-        del tree
-        la, lb, sa, sb = (np.concatenate([c[k] for c in kept]) if kept else np.zeros(0, dt)
-                          for k, dt in enumerate((np.int32, np.int32, np.float32, np.float32)))
-        del kept
-        # Both directions of every pair, sorted by (lane a, lane b) (lane indices follow the
-        # sorted names), then positions; built a block of lanes a at a time.
-        o1, o2 = np.argsort(la, kind="stable"), np.argsort(lb, kind="stable")
-        e1 = np.searchsorted(la[o1], np.arange(n_lanes + 1))  # o1[e1[a]:e1[a+1]]: pairs with la == a
-        e2 = np.searchsorted(lb[o2], np.arange(n_lanes + 1))
-        #: (lane a, lane b) -> (n, 2) array of conflicting (position on a, position on b)
-        self.pairs = {}
-        per = e1[1:] - e1[:-1] + e2[1:] - e2[:-1]  # directed entries per lane a
-        bounds = np.searchsorted(np.cumsum(per), np.arange(0, int(per.sum()), _CHUNK), side="right")
-        lanes_at = np.unique(np.r_[0, bounds, n_lanes])
-        for a0, a1 in zip(lanes_at[:-1].tolist(), lanes_at[1:].tolist()):
-            d1, d2 = o1[e1[a0] : e1[a1]], o2[e2[a0] : e2[a1]]
-            code = np.concatenate([la[d1].astype(np.int64) * n_lanes + lb[d1], lb[d2].astype(np.int64) * n_lanes + la[d2]])
-            first = np.concatenate([sa[d1], sb[d2]])
-            second = np.concatenate([sb[d1], sa[d2]])
-            order = np.lexsort((second, first, code))
-            code, both = code[order], np.column_stack([first[order], second[order]])
-            if not code.size:
+            i, j = i[m], j[m]
+            if not i.size:
                 continue
-            starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
-            ends = np.r_[starts[1:], code.size]
-            for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist()):
-                self.pairs[(self.lanes[c // n_lanes], self.lanes[c % n_lanes])] = both[i:j]
+            # runs: the points j of one lane that conflict with point i, one after the other
+            new = np.ones(i.size, dtype=bool)
+            new[1:] = (i[1:] != i[:-1]) | (j[1:] != j[:-1] + 1) | (lane_idx[j[1:]] != lane_idx[j[:-1]])
+            first = np.flatnonzero(new)
+            last = np.r_[first[1:] - 1, i.size - 1].astype(np.int64)
+            i, j0, j1 = i[first], j[first], j[last]
+            kept.append((lane_idx[i].astype(np.int64) * n_lanes + lane_idx[j0],
+                         np.column_stack([pos[i], pos[j0], pos[j1]])))
+        del tree
+        code = np.concatenate([c for c, _ in kept]) if kept else np.zeros(0, np.int64)
+        runs = np.concatenate([r for _, r in kept]) if kept else np.zeros((0, 3), np.float32)
+        del kept
+        order = np.argsort(code, kind="stable")  # by (lane a, lane b), then the point on a
+        code, self._runs = code[order], runs[order]
+        del runs
+        starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, np.int64)
+        ends = np.r_[starts[1:], code.size]
+        #: (lane a, lane b) -> (n, 3) float32 rows (position of a point on a, first and last position of
+        #: the points of b it conflicts with, a run of consecutive points of b): a view of one table
+        self.runs = {}
+        for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist()):
+            self.runs[(self.lanes[c // n_lanes], self.lanes[c % n_lanes])] = self._runs[i:j]
+        #: lane -> float32 positions of its points (the table's positions on that lane)
+        self.positions = {l: p for l, p in zip(self.lanes, np.split(pos, np.cumsum(counts_per_lane)[:-1]))}
         self.partners: dict[str, list[str]] = {}
-        for a, b in self.pairs:
+        for a, b in self.runs:
             self.partners.setdefault(a, []).append(b)
         self.partners = {a: sorted(set(bs)) for a, bs in self.partners.items()}
 
@@ -202,10 +203,35 @@ class ConflictMap:
 
     def conflict(self, a: str, a0: float, a1: float, b: str, b0: float, b1: float) -> bool:
         """Do the stretch [a0, a1] of lane ``a`` and [b0, b1] of lane ``b`` conflict?"""
-        p = self.pairs.get((a, b))
+        p = self.runs.get((a, b))
         if p is None:
             return False
-        return bool(np.any((p[:, 0] >= a0) & (p[:, 0] <= a1) & (p[:, 1] >= b0) & (p[:, 1] <= b1)))
+        # A run's points lie in order along b: if [b0, b1] holds a point of b at all, it holds one of
+        # the run's iff the run starts at or before b1 and ends at or after b0 (the comparisons are
+        # those of the point-by-point test, on the same float32 positions).
+        return _conflict_kernel(p, self.positions[b], _bound(a0), _bound(a1), _bound(b0), _bound(b1))
+
+
+def _bound(x) -> float:
+    """A stretch end as numpy compares it with the float32 table: a Python float or int is rounded
+    to float32 first (NumPy 2's weak scalars), a numpy float64 is compared in float64."""
+    return float(np.float32(x)) if type(x) in (float, int) else float(x)
+
+
+_F4_1, _F4_2 = (types.Array(types.float32, d, "A", readonly=True) for d in (1, 2))
+
+
+@kernel(b1(_F4_2, _F4_1, f8, f8, f8, f8))
+def _conflict_kernel(runs, pb, a0, a1, b0, b1):
+    """``ConflictMap.conflict`` on one lane pair's runs and lane b's point positions (float32
+    values compared in float64: exact)."""
+    for r in range(runs.shape[0]):
+        if runs[r, 0] >= a0 and runs[r, 0] <= a1 and runs[r, 1] <= b1 and runs[r, 2] >= b0:
+            for k in range(pb.shape[0]):  # (a stretch between two neighbouring points holds none)
+                if pb[k] >= b0 and pb[k] <= b1:
+                    return True
+            return False
+    return False
 
 
 @dataclass
