@@ -1,7 +1,8 @@
 """Hermite evaluation: position, velocity, acceleration and curvature for 10^6 query times.
 
 Vectorized: ``hermite.evaluate(t_ns, pv, q)`` (segment lookup + power-form
-Horner, blocks of 16384 queries) followed by ``hermite.curvature``, on a
+Horner, one compiled loop over the queries) followed by ``hermite.curvature``
+(compiled too), on a
 100-point trajectory (the runner's window) and 10^6 sorted query times
 over it. Baseline: a plain per-point Python loop (bisect for the segment,
 the cubic Hermite basis in scalar floats, curvature), timed on 10^4

@@ -5,14 +5,20 @@ A trajectory is ``t_ns`` (int64 absolute nanoseconds, shape ``(n,)``) and
 is done in float64 *seconds relative to a knot*, computed from int64
 differences: absolute epoch nanoseconds (~1.7e18) do not fit a float64 mantissa.
 
-All functions are vectorized; nothing loops over points or segments in Python.
+All functions are vectorized; nothing loops over points or segments in Python:
+the loops over query times (segment search, Horner, curvature) are compiled
+kernels (``_jit.kernel``) with the arithmetic of the numpy code they replaced,
+in its order, so the same bits.
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+
+from ._jit import B1W, F1, F1W, F2, F3W, I1, I1W, kernel, njit, void
 
 __all__ = [
     "MIN_SPEED_FOR_CURVATURE",
@@ -34,10 +40,7 @@ MIN_SPEED_FOR_CURVATURE = 1e-3
 
 _NS_PER_S = 1e9
 
-#: Queries are processed in blocks of this many so that the ~20 temporaries
-#: of a block stay in the CPU cache (measured ~1.5x faster than whole-array
-#: numpy on 1e6 queries). Each block is fully vectorized; blocks are chunks
-#: of queries, not a loop over points.
+#: Block size of the former numpy evaluation; the kernels need none (tests use it as a large size).
 BLOCK = 16384
 
 
@@ -89,47 +92,25 @@ def curvature(sample: HermiteSample) -> np.ndarray:
 
 
 def _curvature(v: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """``curvature`` of velocity and acceleration arrays (..., 2)."""
-    vx = v[..., 0]
-    vy = v[..., 1]
-    if vx.size > BLOCK and v.shape == a.shape and v.dtype == np.float64 and a.dtype == np.float64:
-        return _curvature_blocked(vx, vy, a[..., 0], a[..., 1])
-    num = vx * a[..., 1]
-    num -= vy * a[..., 0]
-    s2 = vx * vx
-    s2 += vy * vy
-    ok = s2 >= MIN_SPEED_FOR_CURVATURE**2
-    den = np.sqrt(s2)
-    den *= s2
-    out = np.zeros_like(num)
-    np.divide(num, den, out=out, where=ok)
+    """``curvature`` of velocity and acceleration arrays (..., 2), in float64."""
+    v = np.asarray(v, dtype=np.float64)
+    a = np.asarray(a, dtype=np.float64)
+    vx, vy, ax, ay = np.broadcast_arrays(v[..., 0], v[..., 1], a[..., 0], a[..., 1])
+    out = np.empty(vx.shape)
+    _curvature_kernel(vx.reshape(-1), vy.reshape(-1), ax.reshape(-1), ay.reshape(-1), out.reshape(-1))
     return out
 
 
-def _curvature_blocked(vx, vy, ax, ay) -> np.ndarray:
-    """``curvature`` on float64 arrays of one shape, BLOCK queries at a time."""
-    shape = vx.shape
-    vx, vy, ax, ay = (x.reshape(-1) for x in (vx, vy, ax, ay))
-    m = vx.size
-    out = np.zeros(m)
-    w = np.empty((3, BLOCK))
-    ok = np.empty(BLOCK, dtype=bool)
+@kernel(void(F1, F1, F1, F1, F1W))
+def _curvature_kernel(vx, vy, ax, ay, out):
+    """(vx ay - vy ax) / (sqrt(s2) s2) with s2 = vx^2 + vy^2 where s2 >= MIN_SPEED_FOR_CURVATURE^2,
+    else 0 (also for NaN); the numpy code's operations in its order."""
     lim = MIN_SPEED_FOR_CURVATURE**2
-    for a in range(0, m, BLOCK):
-        b = min(a + BLOCK, m)
-        num, s2, tmp, o = w[0, : b - a], w[1, : b - a], w[2, : b - a], ok[: b - a]
-        x, y = vx[a:b], vy[a:b]
-        np.multiply(x, ay[a:b], out=num)
-        np.multiply(y, ax[a:b], out=tmp)
-        num -= tmp
-        np.multiply(x, x, out=s2)
-        np.multiply(y, y, out=tmp)
-        s2 += tmp
-        np.greater_equal(s2, lim, out=o)
-        np.sqrt(s2, out=tmp)
-        tmp *= s2
-        np.divide(num, tmp, out=out[a:b], where=o)
-    return out.reshape(shape)
+    for j in range(out.shape[0]):
+        x, y = vx[j], vy[j]
+        num = x * ay[j] - y * ax[j]
+        s2 = x * x + y * y
+        out[j] = num / (math.sqrt(s2) * s2) if s2 >= lim else 0.0
 
 
 def yaw_rate(sample: HermiteSample) -> np.ndarray:
@@ -228,64 +209,45 @@ def segment_coefficients(t_ns, pv) -> tuple[np.ndarray, np.ndarray]:
     return dt, c.reshape(8, len(dt))
 
 
-class _Locator:
-    """Finds the segment of many query times on one sorted knot array.
+@njit
+def _segment(t_ns, q, i):
+    """The segment of query time q: i with t_i <= q < t_(i+1), clipped to [0, n - 2] (numpy's
+    ``clip(searchsorted(t, q, 'right') - 1, 0, n - 2)`` on sorted knots). ``i`` is a guess (the
+    previous query's segment): kept if right, else its successor if right, else bisection."""
+    last = t_ns.shape[0] - 2
+    if (i == 0 or t_ns[i] <= q) and (i == last or q < t_ns[i + 1]):
+        return i
+    if i < last and t_ns[i + 1] <= q and (i + 1 == last or q < t_ns[i + 2]):
+        return i + 1
+    lo, hi = 0, last + 2  # the number of knots <= q
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if t_ns[mid] <= q:
+            lo = mid + 1
+        else:
+            hi = mid
+    return min(max(lo - 1, 0), last)
 
-    With a uniform bucket table of width min(dt) each bucket holds at most one
-    knot, so its stored guess needs one comparison to fix. That is a cache-
-    friendly gather instead of a branchy binary search (~3x faster on random
-    queries). Falls back to searchsorted when knots are too unevenly spaced,
-    and for few queries (the table is built on the first call that uses it).
-    """
 
-    def __init__(self, t_ns: np.ndarray):
-        self.t = t_ns
-        self.table = None
-        self._built = False
-
-    def _build(self) -> None:
-        self._built = True
-        t_ns = self.t
-        n = len(t_ns)
-        if n >= 2:
-            w = int(np.min(t_ns[1:] - t_ns[:-1]))
-            span = int(t_ns[-1] - t_ns[0])
-            if w > 0 and span // w + 2 <= 16 * n + 4096:
-                starts = t_ns[0] + np.arange(span // w + 2, dtype=np.int64) * w
-                base = np.searchsorted(t_ns, starts, side="right") - 1
-                t_next = np.empty(n + 1, dtype=np.int64)
-                t_next[:n] = t_ns
-                t_next[n] = np.iinfo(np.int64).max
-                self.table = (w, base, t_next)
-
-    def __call__(self, q: np.ndarray) -> np.ndarray:
-        t = self.t
-        n = len(t)
-        if q.size > 8 * n and not self._built:
-            self._build()
-        if self.table is not None and q.size > 8 * n:
-            w, base, t_next = self.table
-            rel = np.clip(q, t[0], t[-1])
-            rel -= t[0]
-            rel //= w
-            idx = np.take(base, rel, mode="clip")  # rel is in range: "clip" only skips the bounds check
-            idx += np.take(t_next, idx + 1, mode="clip") <= q
-            np.minimum(idx, n - 2, out=idx)
-            return idx
-        idx = np.searchsorted(t, q, side="right")
-        idx -= 1
-        np.clip(idx, 0, max(n - 2, 0), out=idx)
-        return idx
+@kernel(void(I1, I1, I1W))
+def _segment_index_kernel(t_ns, q, out):
+    i = 0
+    for j in range(q.shape[0]):
+        i = _segment(t_ns, q[j], i)
+        out[j] = i
 
 
 def segment_index(t_ns, query_ns) -> np.ndarray:
-    """Index i with t_i <= q < t_(i+1), clipped to [0, n-2] (any query shape).
+    """Index i with t_i <= q < t_(i+1), clipped to [0, n-2] (any query shape; knots in order).
 
     Same as ``clip(searchsorted(t, q, 'right') - 1, 0, n - 2)``, faster.
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     q = np.asarray(query_ns, dtype=np.int64)
-    return _Locator(t_ns)(q.reshape(-1)).reshape(q.shape)
+    out = np.zeros(q.shape, dtype=np.int64)
+    if len(t_ns) >= 2:
+        _segment_index_kernel(t_ns, q.reshape(-1), out.reshape(-1))
+    return out
 
 
 def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
@@ -300,13 +262,11 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
     Uses the power form from ``segment_coefficients`` (mathematically the same
     cubic as ``hermite``; knot values agree to rounding, ~1e-16 relative).
     The sample arrays are views of component-major buffers (x and y each
-    contiguous), which keeps the arithmetic on contiguous memory.
+    contiguous).
 
-    Queries go in blocks of BLOCK. A sorted block (the common case: sampling
-    a time range) needs no per-query search: one searchsorted of the knots
-    into the block gives each segment's run of queries, and ``np.repeat``
-    lays out the coefficients. Other blocks use the bucket locator and a
-    gather. Both give the same bits.
+    One compiled loop over the queries: the segment search starts from the
+    previous query's segment (one comparison or two for sorted queries, the
+    common case of sampling a time range; bisection otherwise), then Horner.
     """
     t_ns = np.asarray(t_ns)
     if t_ns.dtype.kind not in "iu":
@@ -317,92 +277,42 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
         raise TypeError(f"query_ns must be integer nanoseconds, got dtype {query.dtype}")
     query = query.astype(np.int64, copy=False)
     shape = query.shape
-    q_all = query.reshape(-1)
-    n = len(t_ns)
-    m = q_all.size
+    m = query.size
     out = np.empty((4, 2, m))  # position, velocity, acceleration, jerk
-    if n < 2:
+    if len(t_ns) < 2:
         out.fill(np.nan)
         return np.zeros(shape, dtype=bool), _sample_from(out, shape)
-
     _, coef = segment_coefficients(t_ns, pv)
-    t_first, t_last = t_ns[0], t_ns[-1]
     valid = np.empty(m, dtype=bool)
-    any_invalid = False
-    locate = _Locator(t_ns)
-    runs = m > 1 and bool((t_ns[1:] >= t_ns[:-1]).all())  # knots in order: sorted blocks take the run path
-    scratch = np.empty((11, min(BLOCK, m)))  # reused by every block
-    ds = np.empty(min(BLOCK, m), dtype=np.int64)
-    for a in range(0, m, BLOCK):  # blocks of queries, for cache locality
-        b = min(a + BLOCK, m)
-        k = b - a
-        q = q_all[a:b]
-        d = ds[:k]
-        v = valid[a:b]
-        if runs and k > 1 and bool((q[1:] >= q[:-1]).all()):
-            if q[0] >= t_first and q[-1] <= t_last:  # sorted: the ends tell
-                v.fill(True)
-            else:
-                np.greater_equal(q, t_first, out=v)
-                v &= q <= t_last
-                any_invalid = True
-            # sorted queries: each segment's queries are one run; find the runs with one
-            # searchsorted of the knots into the block and repeat each segment's coefficients
-            lo, hi = np.searchsorted(t_ns, (q[0], q[-1]), side="right") - 1
-            lo, hi = min(max(int(lo), 0), n - 2), min(max(int(hi), 0), n - 2)
-            cuts = np.searchsorted(q, t_ns[lo + 1 : hi + 1], side="left")
-            counts = np.diff(cuts, prepend=0, append=k)
-            g = np.repeat(coef[:, lo : hi + 1], counts, axis=1)
-            np.subtract(q, np.repeat(t_ns[lo : hi + 1], counts), out=d)
-        else:
-            np.greater_equal(q, t_first, out=v)
-            v &= q <= t_last
-            any_invalid = True  # (maybe: checked below)
-            idx = locate(q)
-            g = scratch[3:11, :k]
-            np.take(coef, idx, axis=1, out=g, mode="clip")  # one gather for all coefficients (idx in range)
-            np.subtract(q, np.take(t_ns, idx, mode="clip"), out=d)
-        horner(g, d, out[:, :, a:b], scratch)
-
-    if any_invalid and not valid.all():
-        out[:, :, ~valid] = np.nan
+    _evaluate_kernel(t_ns, coef, query.reshape(-1), out, valid)
     return valid.reshape(shape), _sample_from(out, shape)
 
 
-def horner(g: np.ndarray, ds_ns: np.ndarray, out: np.ndarray, scratch=None) -> None:
-    """Kernel shared with the fleet store: power-form cubics at given offsets.
-
-    ``g`` (8, m): each query's segment coefficients (rows as returned by
-    ``segment_coefficients``), ``ds_ns`` (m,) int64 offset from the segment
-    start, ``out`` (4, 2, m) receives position, velocity, acceleration, jerk
-    (x, y rows). ``scratch`` (>= 3, m) avoids re-allocating temporaries.
-    """
-    m = ds_ns.shape[0]
-    if scratch is None:
-        scratch = np.empty((3, m))
-    s, s3, s6 = scratch[0, :m], scratch[1, :m], scratch[2, :m]
-    np.multiply(ds_ns, 1.0 / _NS_PER_S, out=s)  # small exact int64 diff -> s
-    np.multiply(s, 3.0, out=s3)
-    np.add(s3, s3, out=s6)
-    c0, c1, c2, c3 = g[0:2], g[2:4], g[4:6], g[6:8]  # x and y rows together
-    acc = out[2]
-    np.multiply(c3, s6, out=acc)
-    acc += c2
-    acc += c2
-    vel = out[1]
-    np.multiply(c3, s3, out=vel)
-    vel += c2
-    vel += c2
-    vel *= s
-    vel += c1
-    pos = out[0]
-    np.multiply(c3, s, out=pos)
-    pos += c2
-    pos *= s
-    pos += c1
-    pos *= s
-    pos += c0
-    np.multiply(c3, 6.0, out=out[3])
+@kernel(void(I1, F2, I1, F3W, B1W))
+def _evaluate_kernel(t_ns, coef, q, out, valid):
+    """Per query: valid = t_0 <= q <= t_last; its segment's power-form cubic (rows of ``coef`` as
+    ``segment_coefficients`` returns them) at s = (q - t_i) / 1e9 into out (4, 2, m): position,
+    velocity, acceleration, jerk of x and y; NaN where invalid."""
+    t_first, t_last = t_ns[0], t_ns[t_ns.shape[0] - 1]
+    i = 0
+    for j in range(q.shape[0]):
+        qq = q[j]
+        ok = t_first <= qq and qq <= t_last
+        valid[j] = ok
+        if not ok:
+            for f in range(4):
+                out[f, 0, j] = out[f, 1, j] = np.nan
+            continue
+        i = _segment(t_ns, qq, i)
+        s = (qq - t_ns[i]) * (1.0 / _NS_PER_S)  # small exact int64 difference -> s
+        s3 = s * 3.0
+        s6 = s3 + s3
+        for a in range(2):  # x, y
+            c0, c1, c2, c3 = coef[a, i], coef[2 + a, i], coef[4 + a, i], coef[6 + a, i]
+            out[0, a, j] = ((c3 * s + c2) * s + c1) * s + c0
+            out[1, a, j] = (c3 * s3 + c2 + c2) * s + c1
+            out[2, a, j] = c3 * s6 + c2 + c2
+            out[3, a, j] = c3 * 6.0
 
 
 def _sample_from(out: np.ndarray, shape: tuple) -> HermiteSample:

@@ -283,7 +283,7 @@ class TrajectoryStore:
         ``locate`` if ``return_index``); fields have shape (N, 2) or
         (N, M, 2). Invalid entries (no segment around q: the car must brake
         and stop) are NaN. Same cubic as ``hermite.hermite`` (power form,
-        evaluated as ``hermite.horner`` does).
+        evaluated as ``hermite.evaluate`` does).
         """
         q = self._query(query_ns)
         valid, i = self._locate(q)
@@ -323,7 +323,7 @@ def _locate_kernel(t_ns, count, q, hint, use_hint, start, valid):
 
 @kernel(void(I2, F2, I2, I2, B2, F3W))
 def _sample_kernel(t_ns, coef, q, start, valid, out):
-    """Power-form cubic of each query's segment, as ``hermite.horner`` evaluates it, into out (4, 2, N * M)
+    """Power-form cubic of each query's segment, as ``hermite._evaluate_kernel`` evaluates it, into out (4, 2, N * M)
     (position, velocity, acceleration, jerk; x and y); NaN where invalid."""
     k, m = t_ns.shape[1], q.shape[1]
     for r in range(q.shape[0]):

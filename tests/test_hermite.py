@@ -111,8 +111,8 @@ def test_segment_index_fast_path_equals_searchsorted():
 
 
 
-def test_sorted_run_path_equals_gather_path_bitwise():
-    # sorted blocks take the run path (repeat per segment), shuffled ones the gather path: same bits
+def test_sorted_and_shuffled_queries_equal_bitwise():
+    # sorted queries find their segment from the previous query's, shuffled ones mostly by bisection: same bits
     rng = np.random.default_rng(7)
     for n in (2, 3, 40):
         t, pv = trajectory(n, n)
@@ -125,7 +125,7 @@ def test_sorted_run_path_equals_gather_path_bitwise():
         assert np.array_equal(v1[perm], v2)
         for a, b in zip(s1, s2):
             assert np.array_equal(a[perm], b, equal_nan=True)
-        k1, k2 = H.curvature(s1), H.curvature(s2)  # blocked (> BLOCK queries) vs one pass
+        k1, k2 = H.curvature(s1), H.curvature(s2)  # large inputs vs slices of 1000
         k_small = np.concatenate([H.curvature(H.HermiteSample(*(f[i : i + 1000] for f in s1)))
                                   for i in range(0, q.size, 1000)])
         assert np.array_equal(k1[perm], k2, equal_nan=True) and np.array_equal(k1, k_small, equal_nan=True)
@@ -219,3 +219,49 @@ def test_many_segments_at_once_equal_one_by_one(n_seg, n_tau, seed):
             one = H.hermite(p0[i], v0[i], p1[i], v1[i], dt[i], tau[i, j])
             for a, b in zip(allat, one):
                 np.testing.assert_allclose(a[i, j], b, rtol=1e-13, atol=1e-13)
+
+
+def _plain(t, pv, q):
+    """One query in plain Python floats: the segment by linear search, the Hermite basis (not the
+    power form the kernel evaluates), curvature; None outside [t_0, t_last]."""
+    if not t[0] <= q <= t[-1]:
+        return None
+    i = max(k for k in range(len(t) - 1) if t[k] <= q) if q < t[-1] else len(t) - 2
+    dt = (t[i + 1] - t[i]) / 1e9
+    tau = (q - t[i]) / 1e9 / dt
+    (x0, y0, u0, w0), (x1, y1, u1, w1) = pv[i], pv[i + 1]
+    t2, t3 = tau * tau, tau ** 3
+    h = (2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2, t3 - 2 * t2 + tau, t3 - t2)
+    d = ((6 * t2 - 6 * tau) / dt, (-6 * t2 + 6 * tau) / dt, 3 * t2 - 4 * tau + 1, 3 * t2 - 2 * tau)
+    e = ((12 * tau - 6) / dt**2, (-12 * tau + 6) / dt**2, (6 * tau - 4) / dt, (6 * tau - 2) / dt)
+    j = (12 / dt**3, -12 / dt**3, 6 / dt**2, 6 / dt**2)
+    px, py = (h[0] * a + h[1] * b + dt * (h[2] * u + h[3] * w) for a, b, u, w in ((x0, x1, u0, u1), (y0, y1, w0, w1)))
+    vx, vy, ax, ay, jx, jy = (c[0] * a + c[1] * b + c[2] * u + c[3] * w
+                              for c in (d, e, j) for a, b, u, w in ((x0, x1, u0, u1), (y0, y1, w0, w1)))
+    s2 = vx * vx + vy * vy
+    k = (vx * ay - vy * ax) / s2**1.5 if s2 >= H.MIN_SPEED_FOR_CURVATURE**2 else 0.0
+    return (px, py), (vx, vy), (ax, ay), (jx, jy), k
+
+
+@settings(max_examples=60, deadline=None)
+@given(knot_sets, st.lists(st.floats(-0.1, 1.1), min_size=1, max_size=40), st.booleans())
+def test_evaluate_and_curvature_equal_the_plain_formula(ks, fracs, shuffle):
+    t, pv = _arrays(ks)
+    span = int(t[-1] - t[0])
+    q = np.array([int(t[0]) + int(f * span) for f in fracs] + list(t), dtype=np.int64)
+    if not shuffle:
+        q = np.sort(q)
+    valid, s = H.evaluate(t, pv, q)
+    k = H.curvature(s)
+    for n, qq in enumerate(q.tolist()):
+        ref = _plain(t.tolist(), pv.tolist(), qq)
+        assert valid[n] == (ref is not None)
+        if ref is None:
+            assert all(np.isnan(f[n]).all() for f in s) and k[n] == 0.0
+            continue
+        for field, want in zip(s, ref[:4]):
+            scale = 1 + np.abs(want).max()
+            np.testing.assert_allclose(field[n], want, rtol=1e-9, atol=1e-9 * scale * (1 + 1e9 / np.diff(t).min()))
+        if abs(ref[4]) > 0 or H.speed(s)[n] >= 2 * H.MIN_SPEED_FOR_CURVATURE:
+            v, a = np.hypot(*s.velocity[n]), np.hypot(*s.acceleration[n])
+            assert abs(k[n] - ref[4]) <= 1e-7 * (1 + abs(ref[4]) + a / max(v, 1e-3) ** 2)

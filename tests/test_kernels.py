@@ -2,7 +2,7 @@
 
 The references are the vectorised numpy code the kernels replaced (test_fast_paths keeps the
 tracker's and the model's; the estimator's, the separating-axis test's and the store's are
-below). Same arithmetic in the same order: equal within 1e-12 relative (numpy's AVX-512
+below, and the Hermite evaluation's). Same arithmetic in the same order: equal within 1e-12 relative (numpy's AVX-512
 atan2/pow/sinh differ from the C library's in the last bits), exactly where only +-*/, sqrt,
 sin, cos and mod are involved.
 """
@@ -15,10 +15,59 @@ from hypothesis import given, settings, strategies as st
 from cpm_traffic import collisions as C
 from cpm_traffic.controllers import Reference, TrajectoryTracker, predict_through_delay, wrap
 from cpm_traffic.dynamics import DT, FleetDynamics, ModelParameters, derivatives
-from cpm_traffic.hermite import horner
+from cpm_traffic import hermite as H
 from cpm_traffic.positioning import PositioningConfig, StateEstimator
 from cpm_traffic.trajectory_store import TrajectoryStore
 from test_fast_paths import OldTracker, close, old_derivatives, old_dynamics_step, old_predict_through_delay, same
+
+def horner(g, ds_ns, out):
+    """The numpy power-form Horner that hermite.evaluate and the fleet store used (g (8, m), out (4, 2, m))."""
+    s = ds_ns * (1.0 / 1e9)
+    s3 = s * 3.0
+    s6 = s3 + s3
+    c0, c1, c2, c3 = g[0:2], g[2:4], g[4:6], g[6:8]
+    out[2] = c3 * s6
+    out[2] += c2
+    out[2] += c2
+    out[1] = c3 * s3
+    out[1] += c2
+    out[1] += c2
+    out[1] *= s
+    out[1] += c1
+    out[0] = c3 * s
+    out[0] += c2
+    out[0] *= s
+    out[0] += c1
+    out[0] *= s
+    out[0] += c0
+    out[3] = c3 * 6.0
+
+
+def numpy_evaluate(t_ns, pv, q):
+    """hermite.evaluate's former gather path: searchsorted, coefficient gather, horner, NaN outside."""
+    n = len(t_ns)
+    idx = np.clip(np.searchsorted(t_ns, q, side="right") - 1, 0, n - 2)
+    _, coef = H.segment_coefficients(t_ns, pv)
+    out = np.empty((4, 2, q.size))
+    with np.errstate(invalid="ignore", over="ignore"):
+        horner(coef[:, idx], q - t_ns[idx], out)
+    valid = (q >= t_ns[0]) & (q <= t_ns[-1])
+    out[:, :, ~valid] = np.nan
+    return valid, out
+
+
+def numpy_curvature(v, a):
+    """hermite.curvature's former numpy code."""
+    num = v[..., 0] * a[..., 1]
+    num -= v[..., 1] * a[..., 0]
+    s2 = v[..., 0] * v[..., 0]
+    s2 += v[..., 1] * v[..., 1]
+    den = np.sqrt(s2)
+    den *= s2
+    out = np.zeros_like(num)
+    np.divide(num, den, out=out, where=s2 >= H.MIN_SPEED_FOR_CURVATURE**2)
+    return out
+
 
 SEED = st.integers(0, 2**32 - 1)
 CARS = st.integers(1, 40)
@@ -239,3 +288,25 @@ def test_kernel_helpers_follow_numpy():
         assert same(np.float64(J.nan_to_num(a)), np.nan_to_num(np.float64(a)))
         if np.isfinite(a):
             assert same(np.float64(J.wrap(a)), wrap(np.float64(a)))
+
+
+@EXAMPLES
+@given(st.integers(2, 60), st.integers(0, 3000), SEED, st.booleans(), st.booleans())
+def test_hermite_evaluate_and_curvature_equal_numpy(n, m, seed, repeated_knot, shuffled):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.integers(1, 400_000_000, n)).astype(np.int64) + 1_700_000_000_000_000_000
+    if repeated_knot and n > 2:  # an empty segment (dt = 0: infinite coefficients)
+        t[n // 2] = t[n // 2 - 1]
+    pv = rng.normal(0, 1, (n, 4))
+    pv[rng.random(n) < 0.2, 2:] = 0.0  # standing points: speeds below the curvature threshold
+    q = rng.integers(t[0] - 10**9, t[-1] + 10**9, m)
+    q = np.concatenate([q, t, t - 1, t + 1])
+    q = rng.permutation(q) if shuffled else np.sort(q)
+    valid, s = H.evaluate(t, pv, q)
+    ref_valid, ref = numpy_evaluate(t, pv, q)
+    assert same(valid, ref_valid)
+    for f, field in enumerate(s):
+        assert np.array_equal(field, ref[f].T, equal_nan=True)
+    with np.errstate(invalid="ignore", over="ignore"):
+        assert np.array_equal(H.curvature(s), numpy_curvature(s.velocity, s.acceleration), equal_nan=True)
+    assert same(H.segment_index(t, q), np.clip(np.searchsorted(t, q, side="right") - 1, 0, n - 2))
