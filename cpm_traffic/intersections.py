@@ -63,7 +63,7 @@ import numpy as np
 from numba import types
 from scipy.spatial import cKDTree
 
-from ._jit import b1, f8, kernel
+from ._jit import b1, f8, i8, kernel, njit
 
 try:
     import libsumo as sumo
@@ -166,22 +166,41 @@ class ConflictMap:
         code = np.concatenate([c for c, _ in kept]) if kept else np.zeros(0, np.int64)
         runs = np.concatenate([r for _, r in kept]) if kept else np.zeros((0, 3), np.float32)
         del kept
-        order = np.argsort(code, kind="stable")  # by (lane a, lane b), then the point on a
-        code, self._runs = code[order], runs[order]
-        del runs
-        starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, np.int64)
-        ends = np.r_[starts[1:], code.size]
-        #: (lane a, lane b) -> (n, 3) float32 rows (position of a point on a, first and last position of
-        #: the points of b it conflicts with, a run of consecutive points of b): a view of one table
-        self.runs = {}
-        for c, i, j in zip(code[starts].tolist(), starts.tolist(), ends.tolist()):
-            self.runs[(self.lanes[c // n_lanes], self.lanes[c % n_lanes])] = self._runs[i:j]
-        #: lane -> float32 positions of its points (the table's positions on that lane)
-        self.positions = {l: p for l, p in zip(self.lanes, np.split(pos, np.cumsum(counts_per_lane)[:-1]))}
+        # One table in CSR form, no object per lane pair (60 000 at grid:28x28): the runs sorted by
+        # lane pair code a * L + b (then the point on a), the codes present and where their runs start.
+        order = np.argsort(code, kind="stable")
+        code, self._table = code[order], runs[order]
+        del runs, order
+        first = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, np.int64)
+        self._codes = code[first]  #: lane pair codes with conflicts, ascending
+        self._starts = np.r_[first, code.size].astype(np.int64)  #: their runs: _table[_starts[k]:_starts[k + 1]]
+        del code
+        #: rows of _table: (position of a point on lane a, first and last position of a run of
+        #: consecutive points of lane b it conflicts with), float32
+        self._index = index
+        self._n_lanes = n_lanes
+        self._pos = pos  #: float32 positions of every lane's points, lane after lane
+        self._lane_starts = np.r_[0, np.cumsum(counts_per_lane)].astype(np.int64)
         self.partners: dict[str, list[str]] = {}
-        for a, b in self.runs:
-            self.partners.setdefault(a, []).append(b)
-        self.partners = {a: sorted(set(bs)) for a, bs in self.partners.items()}
+        for c in self._codes.tolist():  # ascending codes: partners in lane (name) order
+            self.partners.setdefault(self.lanes[c // n_lanes], []).append(self.lanes[c % n_lanes])
+
+    def positions(self, lane: str) -> np.ndarray:
+        """The float32 positions of ``lane``'s points (the table's positions on it)."""
+        k = self._index[lane]
+        return self._pos[self._lane_starts[k] : self._lane_starts[k + 1]]
+
+    def lane_pairs(self) -> list[tuple[str, str]]:
+        """The (lane a, lane b) pairs with conflicts (both orders), sorted."""
+        n = self._n_lanes
+        return [(self.lanes[c // n], self.lanes[c % n]) for c in self._codes.tolist()]
+
+    def runs(self, a: str, b: str) -> np.ndarray:
+        """(n, 3) float32 rows of lane pair (a, b): a point of a, the first and last point of a run of
+        consecutive points of b it conflicts with (positions along the lanes); n = 0 without conflicts."""
+        ka, kb = self._index.get(a), self._index.get(b)
+        k = -1 if ka is None or kb is None else _pair(self._codes, ka * self._n_lanes + kb)
+        return self._table[self._starts[k] : self._starts[k + 1]] if k >= 0 else self._table[:0]
 
     def _reach(self, lane: str, limit: float) -> dict[str, float]:
         """Lanes reachable from ``lane`` (offset of their start from ``lane``'s start), within ``limit`` of its end."""
@@ -203,13 +222,11 @@ class ConflictMap:
 
     def conflict(self, a: str, a0: float, a1: float, b: str, b0: float, b1: float) -> bool:
         """Do the stretch [a0, a1] of lane ``a`` and [b0, b1] of lane ``b`` conflict?"""
-        p = self.runs.get((a, b))
-        if p is None:
+        ka, kb = self._index.get(a), self._index.get(b)
+        if ka is None or kb is None:
             return False
-        # A run's points lie in order along b: if [b0, b1] holds a point of b at all, it holds one of
-        # the run's iff the run starts at or before b1 and ends at or after b0 (the comparisons are
-        # those of the point-by-point test, on the same float32 positions).
-        return _conflict_kernel(p, self.positions[b], _bound(a0), _bound(a1), _bound(b0), _bound(b1))
+        return _conflict_kernel(self._codes, self._starts, self._table, self._pos, self._lane_starts,
+                                ka * self._n_lanes + kb, kb, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
 
 
 def _bound(x) -> float:
@@ -219,20 +236,39 @@ def _bound(x) -> float:
 
 
 _F4_1, _F4_2 = (types.Array(types.float32, d, "A", readonly=True) for d in (1, 2))
+_I8_1 = types.Array(types.int64, 1, "A", readonly=True)
 
 
-@kernel(b1(_F4_2, _F4_1, f8, f8, f8, f8))
-def _conflict_kernel(runs, pb, a0, a1, b0, b1):
-    """``ConflictMap.conflict`` on one lane pair's runs and lane b's point positions (float32
-    values compared in float64: exact)."""
-    for r in range(runs.shape[0]):
-        if runs[r, 0] >= a0 and runs[r, 0] <= a1 and runs[r, 1] <= b1 and runs[r, 2] >= b0:
-            for k in range(pb.shape[0]):  # (a stretch between two neighbouring points holds none)
-                if pb[k] >= b0 and pb[k] <= b1:
+@njit
+def _pair(codes, code):
+    """Index of ``code`` in the ascending ``codes``, -1 if absent."""
+    lo, hi = 0, codes.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if codes[mid] < code:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < codes.shape[0] and codes[lo] == code else -1
+
+
+@kernel(b1(_I8_1, _I8_1, _F4_2, _F4_1, _I8_1, i8, i8, f8, f8, f8, f8))
+def _conflict_kernel(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
+    """``ConflictMap.conflict``: a run of lane pair ``code`` with its point of a in [a0, a1] that
+    starts at or before b1 and ends at or after b0 (a run's points lie in order along b), if
+    [b0, b1] holds a point of lane ``kb`` at all (a stretch between two neighbouring points holds
+    none). The comparisons are numpy's point-by-point ones on the same float32 positions (in
+    float64: exact; ``_bound`` rounds the stretch ends as numpy would)."""
+    k = _pair(codes, code)
+    if k < 0:
+        return False
+    for r in range(starts[k], starts[k + 1]):
+        if table[r, 0] >= a0 and table[r, 0] <= a1 and table[r, 1] <= b1 and table[r, 2] >= b0:
+            for j in range(lane_starts[kb], lane_starts[kb + 1]):
+                if pos[j] >= b0 and pos[j] <= b1:
                     return True
             return False
     return False
-
 
 @dataclass
 class _Car:

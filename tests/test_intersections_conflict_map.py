@@ -49,7 +49,7 @@ def _brute(cm: ConflictMap, shapes, spacing, conflict_distance, follow_distance,
         xy = np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])])
         d = np.gradient(xy, axis=0)
         pos = (t * cm.lengths[l] / total).astype(np.float32)
-        np.testing.assert_array_equal(cm.positions[l], pos)  # the table's points are these
+        np.testing.assert_array_equal(cm.positions(l), pos)  # the table's points are these
         samples[l] = (xy, np.arctan2(d[:, 1], d[:, 0]), pos)
     reach = {l: cm._reach(l, follow_distance) for l in cm.lanes}
     out = {}
@@ -74,8 +74,10 @@ def _brute(cm: ConflictMap, shapes, spacing, conflict_distance, follow_distance,
 def _expand(cm: ConflictMap):
     """The map's runs as point pairs, by index on each lane."""
     out = {}
-    for (a, b), rows in cm.runs.items():
-        pa, pb = cm.positions[a], cm.positions[b]
+    for a, b in cm.lane_pairs():
+        rows = cm.runs(a, b)
+        assert len(rows)
+        pa, pb = cm.positions(a), cm.positions(b)
         got = set()
         for x, y0, y1 in rows:
             i = int(np.searchsorted(pa, x))
@@ -104,7 +106,7 @@ def test_conflict_table_equals_brute_force_point_pairs(seed, heading_reach):
     pairs = sorted(ref) + [(a, b) for a in cm.lanes for b in cm.lanes if a != b and (a, b) not in ref][:5]
     answers = set()
     for a, b in pairs:
-        pa, pb = cm.positions[a], cm.positions[b]
+        pa, pb = cm.positions(a), cm.positions(b)
         hit = np.array(sorted(ref.get((a, b), ())), dtype=int).reshape(-1, 2)
         for _ in range(40):
             a0, a1 = np.sort(rng.uniform(-0.05, lengths[a] + 0.05, 2))
