@@ -423,6 +423,10 @@ class Agent:
 
             t = world.controlled_type
             libsumo.vehicletype.setWidth(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
+            for v in world.controlled:  # they stand until released: the bound of a standing car from now
+                # (the runner steps SUMO over the planning lead before the first before_step; at the
+                # type's lateral speed a held twin slid a whole lane away from its car)
+                libsumo.vehicle.setMaxSpeedLat(v, LAT_SPEED_STANDING)
 
     def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
         """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound."""
@@ -595,7 +599,7 @@ class Agent:
 
 
 LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this times its speed (8.5 deg off)
-LAT_SPEED_STANDING = 1e-3  #: m/s; (SUMO needs a positive bound)
+LAT_SPEED_STANDING = 1e-3  #: m/s; (0 leaves a car that must change lanes standing where it stands forever)
 LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
 BALANCE_SPEED = 0.3  #: m/s; faster knots between moving ones get the balancing direction

@@ -32,6 +32,24 @@ SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VA
               tc.VAR_LANEPOSITION_LAT, tc.VAR_SPEED_LAT, tc.VAR_ROAD_ID)
 
 
+LATERAL_RESOLUTION = 0.045  #: m, the sublane model's sublane width on multi-lane nets (a quarter of a 1/18 lane)
+
+
+def has_multilane_edges(net_file) -> bool:
+    """Does the SUMO net have a normal (not internal) edge with more than one lane?"""
+    import xml.etree.ElementTree as ET
+
+    try:
+        for _, el in ET.iterparse(str(net_file), events=("end",)):
+            if el.tag == "edge":
+                if el.get("function") != "internal" and len(el.findall("lane")) > 1:
+                    return True
+                el.clear()
+    except (OSError, ET.ParseError):
+        pass  # (SUMO reports the file it cannot load)
+    return False
+
+
 class RoutingError(ValueError):
     """A route cannot be found or the cars do not fit on the network."""
 
@@ -114,8 +132,13 @@ class SumoWorld:
                 "--no-step-log", "true", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
                 "--time-to-teleport", f"{time_to_teleport:g}", "--default.action-step-length", f"{action_step_s or step_s}",
-                "--lanechange.duration", "2.0",
                 ]
+        # Nets with multi-lane edges run SUMO's sublane model: it places each vehicle laterally and
+        # keeps lateral gaps (width, minGapLat) to every vehicle whose sublanes it shares, also while
+        # changing lanes. (Its continuous lane change without sublanes, --lanechange.duration, checks
+        # gaps on the lanes only: a car still half in a lane drove past a car standing in it.)
+        self.sublanes = has_multilane_edges(net.net_file)
+        args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"] if self.sublanes else ["--lanechange.duration", "2.0"]
         if net.route_files:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
         args += list(extra_args) or ["--no-warnings", "true"]
@@ -260,7 +283,7 @@ class SumoWorld:
                 sumo.route.add(rid, edges)
                 try:
                     sumo.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=depart_pos,
-                                     departSpeed="0", departLane="first")
+                                     departSpeed="0", departLane="best" if self.sublanes else "first")
                     return
                 except sumo.TraCIException as exc:  # e.g. a lane on the route is closed to this type
                     if routes:

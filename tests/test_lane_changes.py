@@ -1,6 +1,6 @@
-"""Lane changes on a two-lane net (real netgenerate, netconvert and libsumo): SUMO's continuous
-lane change moves sideways at a constant lateral speed, even standing; the cars follow it only as
-fast as their heading allows, and smoothly."""
+"""Lane changes on a two-lane net (real netgenerate, netconvert and libsumo; SUMO's sublane model):
+SUMO moves a car sideways even standing; the cars follow it only as fast as their heading allows,
+and smoothly, and SUMO keeps them apart."""
 
 import subprocess
 
@@ -60,9 +60,18 @@ def test_cars_change_lanes_smoothly_and_never_sideways_standing(lane_change_run)
     assert live["tracking_error_max"] < 0.06
 
 
-@pytest.mark.xfail(strict=True, reason="multi-lane nets: SUMO's lane changes let a car cut in right behind a "
-                   "standing one (centres 0.218 m apart, boxes 0.22 m long, both yawed); the intersection "
-                   "manager is off on multi-lane nets")
 def test_lane_changes_keep_the_cars_apart(lane_change_run):
+    # multi-lane nets run SUMO's sublane model, which keeps lateral gaps to a car still half in a
+    # lane (before, SUMO's continuous lane change drove car 1 past car 2 standing in the lane it was
+    # leaving: a collision at 21.3 s, and SUMO itself saw 9 steps of overlap)
     _, _, live = lane_change_run
-    assert live["collisions"] == 0
+    assert live["collisions"] == 0 and live["sumo_collisions"] == 0
+    assert live["distance_per_car_min"] > 12.0  # 19.3 m in these 40 s (before: 3.0 m; cars stood up to 24 s mid-change)
+
+
+def test_only_multi_lane_nets_use_sublanes(two_lane_net):
+    from cpm_traffic.network import CPM_LAB_NET
+    from cpm_traffic.routing import has_multilane_edges
+
+    src, wd = two_lane_net
+    assert has_multilane_edges(next(wd.glob("*.net.xml"))) and not has_multilane_edges(CPM_LAB_NET)
