@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import Akima1DInterpolator
+from scipy.interpolate import PPoly
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
@@ -53,6 +53,34 @@ class PlannerConfig:
 
 def _length(shape: np.ndarray) -> float:
     return float(np.hypot(*np.diff(shape, axis=0).T).sum()) if len(shape) > 1 else 0.0
+
+
+def _makima(x: np.ndarray, y: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """``Akima1DInterpolator(x, y, method="makima")(at)`` for strictly increasing finite ``x``, ``y`` (n >= 3, 2):
+    scipy's own arithmetic (its makima slopes and Hermite coefficients, step for step, then
+    ``PPoly``'s evaluation) without its input checks, which were two thirds of its time
+    (``tests/test_fast_paths.py`` compares the two bit for bit)."""
+    dx = np.diff(x)
+    m = np.empty((x.shape[0] + 3,) + y.shape[1:])
+    m[2:-2] = np.diff(y, axis=0) / dx[:, None]
+    m[1] = 2. * m[2] - m[3]
+    m[0] = 2. * m[1] - m[2]
+    m[-2] = 2. * m[-3] - m[-4]
+    m[-1] = 2. * m[-2] - m[-3]
+    t = .5 * (m[3:] + m[:-3])
+    dm = np.abs(np.diff(m, axis=0))
+    pm = np.abs(m[1:] + m[:-1])
+    f1 = dm[2:] + 0.5 * pm[2:]
+    f2 = dm[:-2] + 0.5 * pm[:-2]
+    f12 = f1 + f2
+    ind = np.nonzero(f12 > 1.e-9 * np.max(f12))
+    x_ind, y_ind = ind[0], ind[1:]
+    t[ind] = m[(x_ind + 1,) + y_ind] + ((f2[ind] / f12[ind]) * (m[(x_ind + 2,) + y_ind] - m[(x_ind + 1,) + y_ind]))
+    dxr = dx[:, None]
+    slope = np.diff(y, axis=0) / dxr
+    tt = (t[:-1] + t[1:] - 2 * slope) / dxr
+    c = np.stack((tt / dxr, (slope - t[:-1]) / dxr - tt, t[:-1], y[:-1]))
+    return PPoly.construct_fast(c, x, extrapolate=False)(at)
 
 
 def _heading(shape: np.ndarray, at_end: bool) -> float:
@@ -105,6 +133,20 @@ class LaneGeometry:
         self._size = 0
         self._dirty = True
         self.lanes = sorted(self.shapes)
+        self._shape_length: dict[str, float] = {}  # _length of each shape, computed once
+        self._window: dict[tuple, tuple] = {}  # key -> (grid, kappa, lb) of its builds, for short lanes
+
+    #: the contexts of lanes shorter than this (m) keep their whole curvature when they are built,
+    #: for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
+    #: the speed limits built already; rebuilding them was ~5 % of a 1000-car loop)
+    WINDOW_KEEP_LENGTH = 1.0
+    _META_ROWS = 1024  #: first capacity of the per-entry arrays (``_arrays``)
+
+    def _len(self, lane: str) -> float:
+        got = self._shape_length.get(lane)
+        if got is None:
+            got = self._shape_length[lane] = _length(self.shapes[lane])
+        return got
 
     # --- building entries -------------------------------------------------------------
 
@@ -118,7 +160,7 @@ class LaneGeometry:
             h = _heading(self.shapes[cur], at_end=forward)
             cur = min(options, key=lambda n: (abs((_heading(self.shapes[n], at_end=not forward) - h + np.pi) % (2 * np.pi) - np.pi), n))
             out.append(cur)
-            total += _length(self.shapes[cur])
+            total += self._len(cur)
         return out
 
     #: smoothing widths tried, smallest first, until a lane is below ``curvature_limit``
@@ -213,6 +255,8 @@ class LaneGeometry:
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
+        if sigma is None and override is None and ll < self.WINDOW_KEEP_LENGTH:
+            self._window[key] = (grid, kappa, lb)  # (window_curvature asks about short lanes again)
         if full:  # the whole context: its sample grid, curvature there, where the lane starts
             return grid, kappa, lb
         # samples h <= 1 cm apart, exactly at the lane's start and end, plus up to `back` before it
@@ -243,7 +287,7 @@ class LaneGeometry:
             before = [l for l in (p2, p1) if l in self.shapes]
             after = [l for l in (n1, n2) if l in self.shapes]
             # fill missing context with the straightest continuation
-            reach = lambda ls: sum(_length(self.shapes[l]) for l in ls)  # noqa: E731
+            reach = lambda ls: sum(self._len(l) for l in ls)  # noqa: E731
             if reach(before) < self.context:
                 start = before[0] if before else lane
                 before = self._chain(start, False, self.context - reach(before))[::-1] + before
@@ -257,13 +301,13 @@ class LaneGeometry:
             keep = np.concatenate([[True], np.diff(u) > 1e-9])
             pts, u = pts[keep], u[keep]
             lb = reach(before)
-            ll = _length(shape)
+            ll = self._len(lane)
             grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
             if len(u) >= 3:
                 # a local cubic through the vertices recovers the curve a coarse polyline samples
                 # (netconvert's junction curves have vertices ~10 cm apart); modified Akima does not
                 # overshoot at real corners, where the Gaussian below rounds it off
-                raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
+                raw = _makima(u, pts, np.minimum(grid, u[-1]))
             else:
                 raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
             for arr in (grid, raw):
@@ -278,7 +322,7 @@ class LaneGeometry:
                          override: dict[str, float] | None = None) -> np.ndarray:
         """Gaussian smoothing whose width follows the lanes' required widths along the path
         (``override``: while a lane's width is being chosen, it and its neighbours' base widths)."""
-        ends = np.cumsum([_length(self.shapes[l]) for l in lanes])
+        ends = np.cumsum([self._len(l) for l in lanes])
         which = np.minimum(np.searchsorted(ends, grid, side="right"), len(lanes) - 1)
         width = (lambda l: override.get(l) or self._base_sigma(l)) if override is not None else self.required_sigma
         per_lane = np.array([width(l) for l in lanes])
@@ -311,18 +355,28 @@ class LaneGeometry:
                 a, b = self._offsets[e], self._offsets[e] + self._counts[e]
                 self.xy[a:b], self.heading[a:b], self.kappa[a:b] = self._xy[e], self._heading[e], self._kappa[e]
                 self.stretch[a:b] = self._stretch[e]
-            self._flushed = len(self._counts)
-            self.offsets = np.array(self._offsets)
-            self.counts = np.array(self._counts)
-            self.ratio = np.array(self._ratio)
-            self.back_m = np.array(self._back)
-            self.spacing = np.array(self._h)
+            # per-entry values, also grown in place (np.array of the whole lists each time was
+            # another tenth of a 1000-car run): views of the first len(entries) rows
+            n = len(self._counts)
+            meta = getattr(self, "_meta", None)
+            if meta is None or n > meta[0].shape[0]:
+                m = max(n, 2 * (0 if meta is None else meta[0].shape[0]), self._META_ROWS)
+                grown = (np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64), np.zeros(m), np.zeros(m), np.zeros(m))
+                if meta is not None:
+                    for g, old in zip(grown, meta):
+                        g[:done] = old[:done]
+                meta = self._meta = grown
+            for arr, values in zip(meta, (self._offsets, self._counts, self._ratio, self._back, self._h)):
+                arr[done:n] = values[done:n]
+            self.offsets, self.counts, self.ratio, self.back_m, self.spacing = (arr[:n] for arr in meta)
+            self._flushed = n
             self._dirty = False
 
     def window_curvature(self, key: tuple, s0: float, s1: float) -> float:
         """Largest curvature of ``key``'s smoothed line between ``s0`` and ``s1`` m from the start of
         its lane (negative: on the lanes before it; beyond its length: after it)."""
-        grid, kappa, lb = self._build(key, None, full=True)
+        got = self._window.get(key)
+        grid, kappa, lb = got if got is not None else self._build(key, None, full=True)
         sel = (grid - lb >= s0) & (grid - lb <= s1)
         return float(np.abs(kappa[sel]).max(initial=0.0))
 

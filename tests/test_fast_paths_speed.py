@@ -1,0 +1,108 @@
+"""Fast paths of the SUMO-step side (lane geometry, intersection manager, checks) against the
+code they replaced: the same bits, or the same decisions."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.interpolate import Akima1DInterpolator
+
+from cpm_traffic import planner as P
+
+
+def same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def test_makima_equals_scipy_akima_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for n in (3, 4, 5, 9, 40, 300):
+        for trial in range(30):
+            u = np.concatenate([[0.0], np.cumsum(rng.uniform(1e-6, 0.2, n - 1))])
+            y = rng.normal(size=(n, 2)).cumsum(axis=0)
+            if trial % 3 == 0:
+                y[:, 1] = 0.25  # a straight line: flat slopes (the 0/0 branch)
+            if trial % 4 == 0:
+                y[: n // 2] = y[0]  # repeated values
+            grid = np.arange(0.0, u[-1] + 0.01, 0.01)
+            at = np.minimum(grid, u[-1])
+            assert same(P._makima(u, y, at), Akima1DInterpolator(u, y, method="makima")(at))
+
+
+def _net(rng, lanes=24):
+    """Random smooth-ish lanes that continue one another (two successors each), some of them short."""
+    shapes, succ = {}, {}
+    for k in range(lanes):
+        start = rng.uniform(-2, 2, 2)
+        h, length = rng.uniform(-math.pi, math.pi), (0.1 if k % 4 == 0 else rng.uniform(0.3, 1.5))
+        n = int(rng.integers(2, 9))
+        turn = rng.uniform(-2.5, 2.5) * length / max(n - 1, 1)
+        pts = [start]
+        for i in range(n - 1):
+            h += turn
+            pts.append(pts[-1] + length / (n - 1) * np.array([math.cos(h), math.sin(h)]))
+        shapes[f"l{k}"] = np.array(pts)
+    names = sorted(shapes)
+    for k, name in enumerate(names):
+        succ[name] = [names[(k + 1) % lanes], names[(k + 5) % lanes]]
+    lengths = {l: float(np.hypot(*np.diff(s, axis=0).T).sum()) * 1.01 for l, s in shapes.items()}
+    return shapes, lengths, succ
+
+
+class _OldLengths(P.LaneGeometry):
+    """The previous code: every length measured again, scipy's Akima, no window cache."""
+
+    def _len(self, lane):
+        return P._length(self.shapes[lane])
+
+    def window_curvature(self, key, s0, s1):
+        grid, kappa, lb = self._build(key, None, full=True)
+        sel = (grid - lb >= s0) & (grid - lb <= s1)
+        return float(np.abs(kappa[sel]).max(initial=0.0))
+
+
+def test_lane_geometry_fast_paths_equal_the_previous_code(monkeypatch):
+    rng = np.random.default_rng(5)
+    shapes, lengths, succ = _net(rng)
+    new = P.LaneGeometry(shapes, lengths, succ, sigma=0.03)
+    new._META_ROWS = 4  # the per-entry arrays grow several times
+    with monkeypatch.context() as m:
+        m.setattr(P, "_makima", lambda u, pts, at: Akima1DInterpolator(u, pts, method="makima")(at))
+        old = _OldLengths(shapes, lengths, succ, sigma=0.03)
+        old_entries = {}
+        for lane in old.lanes:
+            for key in old._contexts(lane):
+                old_entries[key] = old.entry(key)
+        keys = list(old_entries)
+        rng.shuffle(keys)
+        ctx = [(p2, *k[1:4], n2) for k in keys[:40] for p2 in (None, keys[0][2]) for n2 in (None, keys[1][2])]
+        for key in ctx:
+            old_entries[key] = old.entry(key)
+        old_window = {(key, s0): old.window_curvature(key, s0, s0 + 0.2) for key in old_entries for s0 in (-0.05, 0.0, 0.07)}
+        old._arrays()
+    for key in old_entries:  # the same entries in another order, flushed to the arrays in between
+        new.entry(key)
+        if rng.uniform() < 0.3:
+            new._arrays()
+    new._arrays()
+    assert new._window  # short lanes' contexts kept their curvature
+    for key, e in old_entries.items():
+        f = new.keys[key]
+        for attr in ("_xy", "_heading", "_kappa", "_stretch"):
+            assert same(getattr(new, attr)[f], getattr(old, attr)[e]), (key, attr)
+        assert (new._offsets[f] - new.offsets[f], new._counts[f], new._ratio[f], new._back[f], new._h[f]) == \
+            (0, old._counts[e], old._ratio[e], old._back[e], old._h[e])
+    for attr in ("offsets", "counts", "ratio", "back_m", "spacing"):
+        ref = np.array(getattr(new, "_" + {"offsets": "offsets", "counts": "counts", "ratio": "ratio",
+                                           "back_m": "back", "spacing": "h"}[attr]))
+        assert same(getattr(new, attr), ref), attr
+    for (key, s0), k in old_window.items():
+        assert new.window_curvature(key, s0, s0 + 0.2) == k
+    # locate reads the grown arrays the same way
+    ids = np.array([new.keys[k] for k in old_entries])
+    pos = rng.uniform(0, 0.5, ids.size)
+    lat = rng.normal(0, 0.01, ids.size)
+    a = new.locate(ids, pos, lat, 0.11, with_rate=True)
+    b = old.locate(np.array([old_entries[k] for k in old_entries]), pos, lat, 0.11, with_rate=True)
+    assert all(same(x, y) for x, y in zip(a, b))
