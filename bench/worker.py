@@ -41,17 +41,19 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TIMES: dict[str, float] = defaultdict(float)
+CPU: dict[str, float] = defaultdict(float)  # the same stages in CPU time (process_time): the machine is shared
 CALLS: dict[str, int] = defaultdict(int)
 
 
 def _timed(name, fn):
     @functools.wraps(fn)
     def wrapper(*a, **k):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             return fn(*a, **k)
         finally:
             TIMES[name] += time.perf_counter() - t
+            CPU[name] += time.process_time() - c
             CALLS[name] += 1
 
     return wrapper
@@ -79,8 +81,9 @@ def instrument(closed: bool) -> None:
     _wrap(routing.SumoWorld, "_arrays")
     if not closed:
         return
-    from cpm_traffic import planner, runner, vehicle_sim
+    from cpm_traffic import intersections, planner, runner, vehicle_sim
 
+    _wrap(intersections.IntersectionManager, "step")
     _wrap(planner.Agent, "plan")
     _wrap(planner.Agent, "before_step")
     _wrap(planner.PlanBuffer, "append")
@@ -111,7 +114,7 @@ def run_closed(a) -> dict:
     r.start()
     t1 = time.perf_counter()
     c1 = time.process_time()
-    TIMES.clear(), CALLS.clear()
+    TIMES.clear(), CPU.clear(), CALLS.clear()
     prof = None
     if a.profile:
         from pyinstrument import Profiler
@@ -124,11 +127,12 @@ def run_closed(a) -> dict:
     t2 = time.perf_counter()
     c2 = time.process_time()
     loop = dict(TIMES)
+    loop_cpu = dict(CPU)
     calls = dict(CALLS)
     res = r.finish()
     s = res.summary
     out = dict(kind="closed", net=a.net, vehicles=sc.vehicles, duration=sc.duration, start_s=t1 - t0, loop_s=t2 - t1,
-               loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, calls=calls,
+               loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, breakdown_cpu=loop_cpu, calls=calls,
                collisions=s.get("collisions"), deactivations=s.get("deactivations"),
                limit_violations=s.get("limit_violations"), mean_speed=_mean_speed(r))
     if prof is not None:
@@ -212,7 +216,7 @@ def run_sumo(a) -> dict:
     per_s = round(1.0 / sc.step_length)
     t1 = time.perf_counter()
     c1 = time.process_time()
-    TIMES.clear(), CALLS.clear()
+    TIMES.clear(), CPU.clear(), CALLS.clear()
     per_second = []
     for k in range(1, steps + 1):
         world.step()

@@ -281,6 +281,8 @@ class IntersectionManager:
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
         self.rerouted: set[str] = set()  #: vehicles whose route changed in the last step (planners re-read it)
         self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
+        self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
+        self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
 
     # --- per step --------------------------------------------------------------------------
 
@@ -325,7 +327,7 @@ class IntersectionManager:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
-        self._index()
+        self._sync_index()
         for asked, vid in sorted(requests):
             c = self.cars[vid]
             # chained through curves first; after `chain_patience` the next port will do (a car may
@@ -351,7 +353,7 @@ class IntersectionManager:
         if self.cycle_every and self._steps % self.cycle_every == 0:
             self._break_cycles(waiting, time)
         self._steps += 1
-        self._ends = self._on = None  # (rebuilt for the next step's requests)
+        self._synced = False  # (brought up to date for the next step's requests: _sync_index)
 
     # --- wait-for cycles -------------------------------------------------------------------
 
@@ -609,18 +611,51 @@ class IntersectionManager:
         by :meth:`_grant` while requests are served), so a request looks at nearby cars only."""
         self._ends: dict[str, set[str]] = {}
         self._on: dict[str, set[str]] = {}
+        self._indexed = {}
         for vid, o in self.cars.items():
             self._index_car(o, True)
+        self._synced = True
+
+    def _sync_index(self) -> None:
+        """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
+        end changed since they were indexed (moved on, booked anew, removed) are indexed again.
+        The same sets as a rebuild (``tests/test_fast_paths_speed.py``); a rebuild every step was
+        ~4 % of a 1000-car loop."""
+        if self._ends is None:
+            self._index()
+            return
+        indexed, cars = self._indexed, self.cars
+        for vid in [v for v, rec in indexed.items() if cars.get(v) is not rec[0]]:
+            self._unindex(vid)
+        for vid, o in cars.items():
+            rec = indexed.get(vid)
+            if rec is None:
+                self._index_car(o, True)
+            elif rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]:
+                self._unindex(vid)
+                self._index_car(o, True)
+        self._synced = True
+
+    def _unindex(self, vid: str) -> None:
+        _, lanes, end = self._indexed.pop(vid)
+        self._ends.get(end, set()).discard(vid)
+        for l in lanes:
+            self._on.get(l, set()).discard(vid)
 
     def _index_car(self, o: _Car, add: bool) -> None:
         if self._ends is None:
             return
-        for index, lanes in ((self._ends, (o.lanes[o.end_idx],)), (self._on, o.lanes)):
-            for l in lanes:
-                if add:
-                    index.setdefault(l, set()).add(o.vid)
-                else:
-                    index.get(l, set()).discard(o.vid)
+        if not add:
+            if o.vid in self._indexed:
+                self._unindex(o.vid)
+            return
+        if o.vid in self._indexed:
+            self._unindex(o.vid)
+        end = o.lanes[o.end_idx]
+        self._ends.setdefault(end, set()).add(o.vid)
+        for l in o.lanes:
+            self._on.setdefault(l, set()).add(o.vid)
+        self._indexed[o.vid] = (o, list(o.lanes), end)
 
     def _free(self, c: _Car, ext: list[str]) -> bool:
         """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
@@ -632,8 +667,8 @@ class IntersectionManager:
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
-        if self._ends is None:
-            self._index()
+        if not self._synced:
+            self._sync_index()
         # (every test below is a conjunction over the other cars: their order does not matter)
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
             if l not in self.internal:

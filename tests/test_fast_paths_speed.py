@@ -106,3 +106,53 @@ def test_lane_geometry_fast_paths_equal_the_previous_code(monkeypatch):
     a = new.locate(ids, pos, lat, 0.11, with_rate=True)
     b = old.locate(np.array([old_entries[k] for k in old_entries]), pos, lat, 0.11, with_rate=True)
     assert all(same(x, y) for x, y in zip(a, b))
+
+
+def _index_from_scratch(m):
+    ends, on = {}, {}
+    for vid, o in m.cars.items():
+        ends.setdefault(o.lanes[o.end_idx], set()).add(vid)
+        for l in o.lanes:
+            on.setdefault(l, set()).add(vid)
+    return ends, on
+
+
+def _nonempty(index):
+    return {l: v for l, v in index.items() if v}
+
+
+@pytest.mark.parametrize("net, cars, steps", [("cpm_lab", 20, 900), ("grid:4x4", 60, 400)])
+def test_intersection_index_kept_between_steps_equals_a_rebuild(net, cars, steps):
+    """The cars-by-lane index is kept from step to step (only changed cars indexed again): after
+    every step (and so at every step's requests) it holds what a rebuild from the cars holds."""
+    import libsumo
+
+    from cpm_traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.routing import SumoWorld
+
+    w = SumoWorld(resolve_network(net), seed=1)
+    try:
+        ids = w.add_controlled(cars)
+        m = IntersectionManager()
+        w.hold(ids, False)
+        m.step(w)
+        changed = 0
+        for k in range(steps):
+            w.step()
+            before = {v: (list(o.lanes), o.end_idx) for v, o in m.cars.items()}
+            m.step(w)
+            changed += sum(before.get(v) != (list(o.lanes), o.end_idx) for v, o in m.cars.items())
+            m._sync_index()
+            ends, on = _index_from_scratch(m)
+            assert _nonempty(m._ends) == ends and _nonempty(m._on) == on, k
+            assert set(m._indexed) == set(m.cars)
+            if k % 10 == 0:
+                w.extend_routes(ids)
+            if k == steps // 2:  # a car taken out: it leaves the index
+                gone = sorted(m.cars)[0]
+                w.remove(gone)
+        assert changed > steps  # (paths did change: the sync had work to do)
+        assert m.stats["grants"] > 0 and m.stats["denials"] > 0
+    finally:
+        w.close()
