@@ -60,6 +60,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+import traci.constants as tc
 from scipy.spatial import cKDTree
 
 try:
@@ -68,6 +69,8 @@ except ImportError:  # pragma: no cover
     raise
 
 __all__ = ["IntersectionManager", "ConflictMap"]
+
+_LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
 
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
 _CHUNK = 1 << 21  #: table entries per block while sorting a ConflictMap (bounds its temporaries)
@@ -283,11 +286,17 @@ class IntersectionManager:
         self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
+        self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
 
     # --- per step --------------------------------------------------------------------------
 
-    def step(self, world=None) -> None:
-        """Update every managed vehicle's position, release passed space, serve requests."""
+    def step(self, world=None, states: dict | None = None) -> None:
+        """Update every managed vehicle's position, release passed space, serve requests.
+
+        ``states``: vehicle id -> its subscription results (``SumoWorld.results``) where they are
+        still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
+        their lane, position and speed are taken from there instead of asked one by one."""
+        states = states or {}
         self.rerouted = set()
         time = sumo.simulation.getTime()
         present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
@@ -296,10 +305,15 @@ class IntersectionManager:
         here = set(present)
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
+            self._blocked_by.pop(vid, None)
         new = [v for v in present if v not in self.cars]
         placed = []
         for vid in present:
-            lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+            r = states.get(vid)
+            if r is not None:
+                lane, pos = r[_LANE_ID], r[_LANE_POS]
+            else:
+                lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
             if lane not in self.length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
             placed.append(vid)
@@ -312,7 +326,8 @@ class IntersectionManager:
         dt = sumo.simulation.getDeltaT()
         for vid in present:
             c = self.cars[vid]
-            v = sumo.vehicle.getSpeed(vid)
+            r = states.get(vid)
+            v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
             b = self.decel or sumo.vehicle.getDecel(vid)
             # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
             # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
@@ -658,12 +673,56 @@ class IntersectionManager:
         self._indexed[o.vid] = (o, list(o.lanes), end)
 
     def _free(self, c: _Car, ext: list[str]) -> bool:
-        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
-        return next(self._blocking(c, ext), None) is None
+        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?
+
+        A request denied is mostly asked again the next step, and kept from it by the same car: the
+        blocker found last time for this car and ``ext`` is tested first (the same test that found
+        it), and only when it no longer blocks are all cars looked at. The answer is the same:
+        ``ext`` is free exactly when nothing blocks it."""
+        memo = self._blocked_by.setdefault(c.vid, {})
+        key = tuple(ext)
+        last = memo.get(key)
+        if last is not None and self._still_blocks(c, ext, *last):
+            return False
+        found = next(self._blockers(c, ext), None)
+        if found is None:
+            memo.pop(key, None)
+            return True
+        memo[key] = found
+        return False
+
+    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None) -> bool:
+        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?"""
+        if not self._synced:
+            self._sync_index()
+        if kind == "conflict":  # (a conflict means oid is on a partner lane of ext: no index test needed)
+            o = self.cars.get(oid)
+            return o is not None and oid != c.vid and self._conflicts(ext, o)
+        if kind == "port":
+            return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
+        stop_at = ext[-1]
+        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        short = self.length[stop_at] < 2 * need
+        pending = self._ends.get(stop_at, set()) - {c.vid}
+        if kind == "stop":
+            return short and oid in pending
+        return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
+
+    def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
+        """A long exit lane without room behind the last car on it (and those headed there): those cars."""
+        on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
+        rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
+        if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
+            return set(on) | pending
+        return set()
 
     def _blocking(self, c: _Car, ext: list[str]):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
         at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
+        return (oid for _, oid in self._blockers(c, ext))
+
+    def _blockers(self, c: _Car, ext: list[str]):
+        """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
@@ -672,21 +731,21 @@ class IntersectionManager:
         # (every test below is a conjunction over the other cars: their order does not matter)
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
             if l not in self.internal:
-                yield from self._ends.get(l, set()) - {c.vid}
+                for oid in self._ends.get(l, set()) - {c.vid}:
+                    yield "port", oid
         pending = self._ends.get(stop_at, set()) - {c.vid}
         if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
-            yield from pending
+            for oid in pending:
+                yield "stop", oid
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
-            on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
-            rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
-            if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
-                yield from set(on) | pending
+            for oid in self._no_room(c, stop_at, need, pending):
+                yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
         for oid in set().union(*(self._on.get(l, ()) for l in near)):
             if oid != c.vid and self._conflicts(ext, self.cars[oid]):
-                yield oid
+                yield "conflict", oid
 
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
         """Does driving ``ext`` conflict with what ``o`` owns?"""
@@ -704,6 +763,7 @@ class IntersectionManager:
         c.end_idx = len(c.lanes) - 1
         c.asked_at = None
         c.unchained = False
+        self._blocked_by.pop(c.vid, None)  # (its next requests start from a new authority end)
         self._index_car(c, True)
         self.stats["grants"] += 1
         if c.stop is not None:

@@ -403,6 +403,7 @@ class SumoWorld:
         """Read the states again without stepping (after vehicles were added)."""
         self.time_s = sumo.simulation.getTime()
         results = sumo.vehicle.getAllSubscriptionResults()
+        self.results = results  #: the subscribed vehicles' variables as read (SUBSCRIBED), by id
         self.present = set(sumo.vehicle.getIDList())
         self.controlled_state = self._arrays(self.controlled, results)
         self.background_state = self._arrays(self.background, results)

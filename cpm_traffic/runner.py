@@ -374,10 +374,14 @@ class FleetRunner:
         world = self.world
         self.agent.before_step(world)
         world.step()
+        moved = ()
         if self._moving:
+            moved = {self.sumo_ids[i] for i in self._moving}  # (their subscribed states may be stale now)
             self._check_moves()
         if self.intersections is not None:
-            self.intersections.step(world)
+            results = world.results
+            self.intersections.step(world, states=results if not moved else
+                                    {v: r for v, r in results.items() if v not in moved})
             if self.intersections.rerouted:
                 self.agent.route_changed(sorted(self.intersections.rerouted))
         if self.resume_held and self.held.any():  # (a grant of the intersection manager releases its

@@ -156,3 +156,66 @@ def test_intersection_index_kept_between_steps_equals_a_rebuild(net, cars, steps
         assert m.stats["grants"] > 0 and m.stats["denials"] > 0
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("net, cars, steps", [("cpm_lab", 20, 900), ("grid:4x4", 60, 400)])
+def test_intersection_requests_tested_against_their_last_blocker_first_give_the_same_answers(net, cars, steps):
+    """``_free`` tests the car that blocked the same request last time first; every answer equals
+    the full look at all cars (and many answers came from the remembered blocker)."""
+    from cpm_traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.routing import SumoWorld
+
+    answers = {"memo": 0, "all": 0, "free": 0}
+
+    class Checked(IntersectionManager):
+        def _free(self, c, ext):
+            last = self._blocked_by.get(c.vid, {}).get(tuple(ext))
+            got = super()._free(c, ext)
+            assert got == (next(self._blockers(c, ext), None) is None)
+            answers["free" if got else "memo" if last is not None and self._still_blocks(c, ext, *last) else "all"] += 1
+            return got
+
+    w = SumoWorld(resolve_network(net), seed=2)
+    try:
+        ids = w.add_controlled(cars)
+        m = Checked()
+        w.hold(ids, False)
+        m.step(w)
+        for k in range(steps):
+            w.step()
+            m.step(w, states=w.results)
+            if k % 10 == 0:
+                w.extend_routes(ids)
+    finally:
+        w.close()
+    assert answers["memo"] > answers["all"] > 0 and answers["free"] > 0, answers
+
+
+def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
+    """``step(world, states=world.results)`` (lane, position, speed from the subscription) runs the
+    same simulation as ``step(world)`` (asking SUMO for each)."""
+    import libsumo
+
+    from cpm_traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.routing import SumoWorld
+
+    def run(use_states):
+        w = SumoWorld(resolve_network("cpm_lab"), seed=4)
+        try:
+            ids = w.add_controlled(20)
+            m = IntersectionManager()
+            w.hold(ids, False)
+            m.step(w)
+            for k in range(600):
+                w.step()
+                m.step(w, states=w.results if use_states else None)
+                if k % 10 == 0:
+                    w.extend_routes(ids)
+            return dict(m.stats), [(libsumo.vehicle.getLaneID(v), libsumo.vehicle.getLanePosition(v)) for v in ids]
+        finally:
+            w.close()
+
+    a, b = run(True), run(False)
+    assert a == b and a[0]["grants"] > 0
