@@ -41,19 +41,22 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TIMES: dict[str, float] = defaultdict(float)
-CPU: dict[str, float] = defaultdict(float)  # the same stages in CPU time (process_time): the machine is shared
+CPU: dict[str, float] = defaultdict(float)  # --cpu-breakdown: the same stages in CPU time (process_time)
 CALLS: dict[str, int] = defaultdict(int)
+CPU_BREAKDOWN = False  # (process_time costs ~1.5 us a call, 2-3 % of the 20-car loop: only when asked)
 
 
 def _timed(name, fn):
     @functools.wraps(fn)
     def wrapper(*a, **k):
-        t, c = time.perf_counter(), time.process_time()
+        t = time.perf_counter()
+        c = time.process_time() if CPU_BREAKDOWN else 0.0
         try:
             return fn(*a, **k)
         finally:
             TIMES[name] += time.perf_counter() - t
-            CPU[name] += time.process_time() - c
+            if CPU_BREAKDOWN:
+                CPU[name] += time.process_time() - c
             CALLS[name] += 1
 
     return wrapper
@@ -132,7 +135,7 @@ def run_closed(a) -> dict:
     res = r.finish()
     s = res.summary
     out = dict(kind="closed", net=a.net, vehicles=sc.vehicles, duration=sc.duration, start_s=t1 - t0, loop_s=t2 - t1,
-               loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, breakdown_cpu=loop_cpu, calls=calls,
+               loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, breakdown_cpu=loop_cpu or None, calls=calls,
                collisions=s.get("collisions"), deactivations=s.get("deactivations"),
                limit_violations=s.get("limit_violations"), mean_speed=_mean_speed(r))
     if prof is not None:
@@ -247,7 +250,10 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", default=None, help="pyinstrument HTML output (closed loop only)")
     p.add_argument("--no-instrument", action="store_true", help="no stage breakdown wrappers")
+    p.add_argument("--cpu-breakdown", action="store_true", help="the breakdown in CPU time too (breakdown_cpu)")
     a = p.parse_args(argv)
+    global CPU_BREAKDOWN
+    CPU_BREAKDOWN = a.cpu_breakdown
     if not a.no_instrument:
         instrument(a.kind == "closed")
     out = run_closed(a) if a.kind == "closed" else run_sumo(a)

@@ -57,6 +57,7 @@ single-lane edges (as in the converted CommonRoad maps).
 from __future__ import annotations
 
 import itertools
+from bisect import bisect_left
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -287,6 +288,7 @@ class IntersectionManager:
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
+        self._columns: dict[tuple, tuple | None] = {}  # (lane, lane_o) -> _conflict_column
 
     # --- per step --------------------------------------------------------------------------
 
@@ -748,13 +750,51 @@ class IntersectionManager:
                 yield "conflict", oid
 
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
-        """Does driving ``ext`` conflict with what ``o`` owns?"""
+        """Does driving ``ext`` conflict with what ``o`` owns?
+
+        The same test as ``self.map.conflict(lane, -m, length + m, lane_o, b0 - m, b1 + m)`` for
+        each pair of lanes, as one bisection in the positions on ``lane_o`` of the table rows that
+        lie on the driven stretch of ``lane`` (sorted once per lane pair). numpy compares the
+        table's float32 positions with a Python float as float32: so do the bounds here."""
         m = self.margin
         for lane_o, b0, b1 in self.owned(o):
+            lo = None
             for lane in ext:
-                if lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
+                if lane == lane_o:
+                    continue
+                col = self._conflict_column(lane, lane_o)
+                if col is None:
+                    continue
+                vals, cast = col
+                if lo is None:
+                    x0, x1 = b0 - m, b1 + m
+                    if type(x0) is not float or type(x1) is not float:  # (numpy scalars compare at their own width)
+                        if self.map.conflict(lane, -m, self.length[lane] + m, lane_o, x0, x1):
+                            return True
+                        continue
+                    lo, hi = float(cast(x0)), float(cast(x1))
+                    if lo != lo or hi != hi:  # NaN: every comparison false, no conflict
+                        break
+                i = bisect_left(vals, lo)
+                if i < len(vals) and vals[i] <= hi:
                     return True
         return False
+
+    def _conflict_column(self, lane: str, lane_o: str):
+        """(sorted positions on ``lane_o`` of the conflicts whose position on ``lane`` lies in
+        [-margin, length + margin], the table's scalar type), or None: no conflicts at all."""
+        key = (lane, lane_o)
+        got = self._columns.get(key, False)
+        if got is False:
+            p = self.map.pairs.get(key)
+            if p is None:
+                got = None
+            else:
+                m = self.margin
+                sel = (p[:, 0] >= -m) & (p[:, 0] <= self.length[lane] + m)
+                got = (sorted(p[sel, 1].tolist()), p.dtype.type)
+            self._columns[key] = got
+        return got
 
     def _grant(self, c: _Car, ext: list[str]) -> None:
         self._index_car(c, False)

@@ -166,7 +166,7 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
     from cpm_traffic.network import resolve_network
     from cpm_traffic.routing import SumoWorld
 
-    answers = {"memo": 0, "all": 0, "free": 0}
+    answers = {"memo": 0, "all": 0, "free": 0, "conflict": 0, "no conflict": 0}
 
     class Checked(IntersectionManager):
         def _free(self, c, ext):
@@ -174,6 +174,15 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
             got = super()._free(c, ext)
             assert got == (next(self._blockers(c, ext), None) is None)
             answers["free" if got else "memo" if last is not None and self._still_blocks(c, ext, *last) else "all"] += 1
+            return got
+
+        def _conflicts(self, ext, o):  # the bisection against ConflictMap.conflict lane pair by lane pair
+            got = super()._conflicts(ext, o)
+            m = self.margin
+            ref = any(lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m)
+                      for lane_o, b0, b1 in self.owned(o) for lane in ext)
+            assert got == ref
+            answers["conflict" if got else "no conflict"] += 1
             return got
 
     w = SumoWorld(resolve_network(net), seed=2)
@@ -190,6 +199,30 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
     finally:
         w.close()
     assert answers["memo"] > answers["all"] > 0 and answers["free"] > 0, answers
+    assert answers["conflict"] > 0 and answers["no conflict"] > 0, answers
+
+
+def test_conflict_bisection_bounds_compare_as_numpy_compares_float32_with_a_python_float():
+    """The table holds float32 positions; numpy compares them with a Python float as float32."""
+    from cpm_traffic.intersections import IntersectionManager
+
+    class Map:
+        pairs = {("a", "b"): np.array([[0.05, 0.1], [0.05, 0.3]], dtype=np.float32)}
+
+        def conflict(self, a, a0, a1, b, b0, b1):
+            p = self.pairs.get((a, b))
+            return p is not None and bool(np.any((p[:, 0] >= a0) & (p[:, 0] <= a1) & (p[:, 1] >= b0) & (p[:, 1] <= b1)))
+
+    class O:
+        pass
+
+    m = IntersectionManager.__new__(IntersectionManager)
+    m.margin, m.map, m.length, m._columns = 0.0, Map(), {"a": 0.1, "b": 1.0}, {}
+    v = float(np.float32(0.1))
+    for b0, b1 in [(v + 1e-10, 0.2), (0.0, v - 1e-10), (v, v), (0.11, 0.29), (0.0, 0.0999), (float("nan"), 1.0),
+                   (0.0, float("inf")), (0.2999999, 0.5)]:
+        m.owned = lambda o, b0=b0, b1=b1: [("b", b0, b1)]
+        assert m._conflicts(["a"], O()) == m.map.conflict("a", 0.0, 0.1, "b", b0, b1), (b0, b1)
 
 
 def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
