@@ -134,12 +134,13 @@ class LaneGeometry:
         self._dirty = True
         self.lanes = sorted(self.shapes)
         self._shape_length: dict[str, float] = {}  # _length of each shape, computed once
-        self._window: dict[tuple, tuple] = {}  # key -> (grid, kappa, lb) of its builds, for short lanes
+        self._window: dict[tuple, tuple] = {}  # key -> samples around a short lane's end (window_curvature)
 
-    #: the contexts of lanes shorter than this (m) keep their whole curvature when they are built,
-    #: for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
+    #: the contexts of lanes shorter than this (m) keep their curvature around the lane's end when they
+    #: are built, for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
     #: the speed limits built already; rebuilding them was ~5 % of a 1000-car loop)
     WINDOW_KEEP_LENGTH = 1.0
+    WINDOW_REACH = 0.3  #: m either side of such a lane's end whose curvature is kept (~1 KB a context)
     _META_ROWS = 1024  #: first capacity of the per-entry arrays (``_arrays``)
 
     def _len(self, lane: str) -> float:
@@ -256,7 +257,11 @@ class LaneGeometry:
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
         if sigma is None and override is None and ll < self.WINDOW_KEEP_LENGTH:
-            self._window[key] = (grid, kappa, lb)  # (window_curvature asks about short lanes again)
+            # (window_curvature asks about short lanes again, around their end)
+            rel = grid - lb
+            i0, i1 = (int(i) for i in np.searchsorted(rel, [ll - self.WINDOW_REACH, ll + self.WINDOW_REACH]))
+            i0, i1 = max(i0 - 1, 0), min(i1 + 1, rel.size)
+            self._window[key] = (rel[i0:i1].copy(), np.abs(kappa[i0:i1]), i0 == 0, i1 == rel.size)
         if full:  # the whole context: its sample grid, curvature there, where the lane starts
             return grid, kappa, lb
         # samples h <= 1 cm apart, exactly at the lane's start and end, plus up to `back` before it
@@ -376,7 +381,11 @@ class LaneGeometry:
         """Largest curvature of ``key``'s smoothed line between ``s0`` and ``s1`` m from the start of
         its lane (negative: on the lanes before it; beyond its length: after it)."""
         got = self._window.get(key)
-        grid, kappa, lb = got if got is not None else self._build(key, None, full=True)
+        if got is not None:
+            rel, ak, from_start, to_end = got  # kept samples: every sample of the window, if it lies within
+            if (from_start or rel[0] < s0) and (to_end or rel[-1] > s1):
+                return float(ak[(rel >= s0) & (rel <= s1)].max(initial=0.0))
+        grid, kappa, lb = self._build(key, None, full=True)
         sel = (grid - lb >= s0) & (grid - lb <= s1)
         return float(np.abs(kappa[sel]).max(initial=0.0))
 

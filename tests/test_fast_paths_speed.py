@@ -79,7 +79,9 @@ def test_lane_geometry_fast_paths_equal_the_previous_code(monkeypatch):
         ctx = [(p2, *k[1:4], n2) for k in keys[:40] for p2 in (None, keys[0][2]) for n2 in (None, keys[1][2])]
         for key in ctx:
             old_entries[key] = old.entry(key)
-        old_window = {(key, s0): old.window_curvature(key, s0, s0 + 0.2) for key in old_entries for s0 in (-0.05, 0.0, 0.07)}
+        old_window = {(key, s0, s1): old.window_curvature(key, s0, s1) for key in old_entries
+                      for s0, s1 in ((-0.05, 0.15), (0.0, 0.2), (0.07, 0.27), (-1.0, 0.02), (0.05, 3.0),
+                                     (old._len(key[2]) - 0.14, old._len(key[2]) + 0.09))}
         old._arrays()
     for key in old_entries:  # the same entries in another order, flushed to the arrays in between
         new.entry(key)
@@ -97,8 +99,8 @@ def test_lane_geometry_fast_paths_equal_the_previous_code(monkeypatch):
         ref = np.array(getattr(new, "_" + {"offsets": "offsets", "counts": "counts", "ratio": "ratio",
                                            "back_m": "back", "spacing": "h"}[attr]))
         assert same(getattr(new, attr), ref), attr
-    for (key, s0), k in old_window.items():
-        assert new.window_curvature(key, s0, s0 + 0.2) == k
+    for (key, s0, s1), k in old_window.items():
+        assert new.window_curvature(key, s0, s1) == k
     # locate reads the grown arrays the same way
     ids = np.array([new.keys[k] for k in old_entries])
     pos = rng.uniform(0, 0.5, ids.size)
