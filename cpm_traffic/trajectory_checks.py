@@ -235,6 +235,30 @@ _LAST_MAXIMA: dict = {}
 
 
 def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
+    """``segment_maxima`` without its memory of the last call."""
+    if _kernel_inputs(p0, v0, p1, v1, dt):
+        s = dt.shape[0]
+        comp = np.zeros((s, 5, 5))
+        _companion_kernel(p0, v0, p1, v1, dt, comp)
+        cand = np.clip(np.linalg.eigvals(comp).real, 0.0, 1.0)
+        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
+        _maxima_kernel(p0, v0, p1, v1, dt, np.linspace(0.0, 1.0, max(int(samples_per_segment), 2)), cand, k, tau, acc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        return k, np.where(np.isnan(a), np.inf, a)
+    return _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:
+    """Float64 segments (S, 2) and durations (S,), S > 0: the compiled path takes them as they are."""
+    if not (isinstance(dt, np.ndarray) and dt.dtype == np.float64 and dt.ndim == 1 and dt.shape[0] > 0):
+        return False
+    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (dt.shape[0], 2)
+               for a in (p0, v0, p1, v1))
+
+
+def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment):
+    """The vectorised numpy version (the reference of the compiled path: the same bits)."""
     with np.errstate(over="ignore", invalid="ignore"):
         c = _tau_polys(p0, v0, p1, v1, dt)
         k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment)
@@ -249,6 +273,18 @@ def sampled_maxima(p0, v0, p1, v1, dt_s, samples: int = 17):
     """Max |curvature| at ``samples`` evenly spaced points and max |acceleration| (exact: it is
     linear along a cubic, so at an end) of many segments: a cheap lower bound of
     :func:`segment_maxima`, for screening which segments need the exact check."""
+    if _kernel_inputs(p0, v0, p1, v1, dt_s) and samples >= 2:
+        s = dt_s.shape[0]
+        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
+        _maxima_kernel(p0, v0, p1, v1, dt_s, np.linspace(0.0, 1.0, samples), np.zeros((s, 0)), k, tau, acc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        return k, np.where(np.isnan(a), np.inf, a)
+    return _sampled_maxima_numpy(p0, v0, p1, v1, dt_s, samples)
+
+
+def _sampled_maxima_numpy(p0, v0, p1, v1, dt_s, samples: int = 17):
+    """``sampled_maxima`` vectorised in numpy (the reference of the compiled path)."""
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         dt = np.asarray(dt_s, dtype=np.float64)[:, None]
         tau = np.linspace(0.0, 1.0, samples)
@@ -449,3 +485,135 @@ def check_trajectory(t_ns, pv, send_time_ns: int | None = None, **limits) -> lis
     if send_time_ns is not None:
         out += check_lead(t, send_time_ns, **pick("lead"))
     return _by_index(out)
+
+
+# --- compiled paths of _segment_maxima and sampled_maxima -------------------------------------
+# The same IEEE operations in the same order as the numpy code above (_tau_polys, _polymul,
+# _polyder, _curvature_candidates up to the eigenvalues; _hermite's velocity and acceleration,
+# hermite._curvature, the argmax), so the same bits (tests/test_fast_paths_speed.py); the
+# eigenvalues stay numpy's (LAPACK), and so does hypot (numpy may use its own SIMD version).
+# Per call the numpy versions were ~60 array operations on a few dozen segments.
+
+from ._jit import F1, F2, F1W, F2W, F3W, kernel, void  # noqa: E402
+
+_TINY_LEAD = 1e-9
+_MIN_S2 = MIN_SPEED_FOR_CURVATURE**2
+
+
+@kernel(void(F2, F2, F2, F2, F1, F3W))
+def _companion_kernel(p0, v0, p1, v1, dt, comp):
+    """Companion matrices (S, 5, 5) of the quintics whose roots are the curvature's stationary points."""
+    n = np.zeros(3)
+    vx = np.zeros(3)
+    vy = np.zeros(3)
+    d = np.zeros(5)
+    dn = np.zeros(2)
+    dd = np.zeros(4)
+    p = np.zeros(6)
+    q = np.zeros(6)
+    for r in range(dt.shape[0]):
+        h = dt[r]
+        c1x, c1y = v0[r, 0] * h, v0[r, 1] * h  # m0
+        m1x, m1y = v1[r, 0] * h, v1[r, 1] * h
+        dx, dy = p1[r, 0] - p0[r, 0], p1[r, 1] - p0[r, 1]
+        c2x, c2y = 3.0 * dx - 2.0 * c1x - m1x, 3.0 * dy - 2.0 * c1y - m1y
+        c3x, c3y = c1x + m1x - 2.0 * dx, c1y + m1y - 2.0 * dy
+        n[0] = 2.0 * (c1x * c2y - c1y * c2x)
+        n[1] = 6.0 * (c1x * c3y - c1y * c3x)
+        n[2] = 6.0 * (c2x * c3y - c2y * c3x)
+        vx[0], vx[1], vx[2] = c1x, 2.0 * c2x, 3.0 * c3x
+        vy[0], vy[1], vy[2] = c1y, 2.0 * c2y, 3.0 * c3y
+        for j in range(5):  # _polymul(vx, vx) + _polymul(vy, vy)
+            ax = 0.0
+            ay = 0.0
+            for i in range(3):
+                if 0 <= j - i < 3:
+                    ax += vx[i] * vx[j - i]
+                    ay += vy[i] * vy[j - i]
+            d[j] = ax + ay
+        dn[0], dn[1] = n[1] * 1.0, n[2] * 2.0
+        for i in range(4):
+            dd[i] = d[i + 1] * (i + 1.0)
+        finite = True
+        for j in range(6):  # 2 _polymul(dn, d) - 3 _polymul(n, dd)
+            a = 0.0
+            for i in range(2):
+                if 0 <= j - i < 5:
+                    a += dn[i] * d[j - i]
+            b = 0.0
+            for i in range(3):
+                if 0 <= j - i < 4:
+                    b += n[i] * dd[j - i]
+            p[j] = 2.0 * a - 3.0 * b
+            if not (p[j] - p[j] == 0.0):  # inf or NaN
+                finite = False
+        scale = 0.0
+        for j in range(6):
+            if not finite:
+                p[j] = 0.0
+            a = abs(p[j])
+            if a > scale:
+                scale = a
+        if scale == 0.0:
+            scale = 1.0
+        for j in range(6):
+            q[j] = p[j] / scale
+        lead = q[5]
+        if abs(lead) < _TINY_LEAD:
+            lead = -_TINY_LEAD if lead < 0 else _TINY_LEAD
+        for i in range(5):
+            for j in range(5):
+                comp[r, i, j] = 0.0
+        for i in range(1, 5):
+            comp[r, i, i - 1] = 1.0
+        for i in range(5):
+            comp[r, i, 4] = -q[i] / lead
+
+
+@kernel(void(F2, F2, F2, F2, F1, F1, F2, F1W, F1W, F3W))
+def _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k_out, tau_out, acc_ends):
+    """Per segment: the largest |curvature| at the taus ``grid`` then ``cand[r]`` (NaN counts as
+    inf, the first largest wins) and its tau; the acceleration at tau 0 and 1 (S, 2, 2)."""
+    ng, nc = grid.shape[0], cand.shape[1]
+    for r in range(dt.shape[0]):
+        inv = 1.0 / dt[r]
+        dx, dy = p1[r, 0] - p0[r, 0], p1[r, 1] - p0[r, 1]
+        ux0, uy0, ux1, uy1 = v0[r, 0], v0[r, 1], v1[r, 0], v1[r, 1]
+        best = -1.0
+        best_t = 0.0
+        for m in range(ng + nc):
+            t = grid[m] if m < ng else cand[r, m - ng]
+            t2 = t * t
+            dh01 = (6.0 * (t - t2)) * inv
+            dh10 = 3.0 * t2 - 4.0 * t + 1.0
+            dh11 = 3.0 * t2 - 2.0 * t
+            ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+            ddh10 = (6.0 * t - 4.0) * inv
+            ddh11 = (6.0 * t - 2.0) * inv
+            vx = dh01 * dx + dh10 * ux0 + dh11 * ux1
+            vy = dh01 * dy + dh10 * uy0 + dh11 * uy1
+            ax = ddh01 * dx + ddh10 * ux0 + ddh11 * ux1
+            ay = ddh01 * dy + ddh10 * uy0 + ddh11 * uy1
+            num = vx * ay
+            num -= vy * ax
+            s2 = vx * vx
+            s2 += vy * vy
+            k = 0.0
+            if s2 >= _MIN_S2:
+                den = np.sqrt(s2)
+                den *= s2
+                k = num / den
+            k = abs(k)
+            if k != k:
+                k = np.inf
+            if m == 0 or k > best:
+                best, best_t = k, t
+        k_out[r] = best
+        tau_out[r] = best_t
+        for e in range(2):
+            t = float(e)
+            ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+            ddh10 = (6.0 * t - 4.0) * inv
+            ddh11 = (6.0 * t - 2.0) * inv
+            acc_ends[r, e, 0] = ddh01 * dx + ddh10 * ux0 + ddh11 * ux1
+            acc_ends[r, e, 1] = ddh01 * dy + ddh10 * uy0 + ddh11 * uy1

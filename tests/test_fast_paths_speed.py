@@ -254,3 +254,47 @@ def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
 
     a, b = run(True), run(False)
     assert a == b and a[0]["grants"] > 0
+
+
+def _segments(rng, s):
+    p0, v0 = rng.normal(size=(2, s, 2))
+    p1 = p0 + 0.2 * v0 + rng.normal(0, 0.05, (s, 2))
+    v1 = v0 + rng.normal(0, 0.3, (s, 2))
+    dt = rng.uniform(0.1, 0.4, s)
+    kind = rng.integers(0, 8, s)
+    v0[kind == 1] = 0.0  # starting from rest
+    v1[kind == 2] = 0.0  # coming to rest
+    v0[kind == 3], v1[kind == 3], p1[kind == 3] = 0.0, 0.0, p0[kind == 3]  # standing
+    p1[kind == 4] = p0[kind == 4] + 1e-4 * rng.normal(size=(int((kind == 4).sum()), 2))  # a crawl
+    v1[kind == 5] = -v0[kind == 5]  # a cusp
+    p1[kind == 6] *= 1e100  # absurd: overflow to inf/NaN in the polynomials
+    return p0, v0, p1, v1, dt
+
+
+def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
+    from cpm_traffic import trajectory_checks as TC
+
+    rng = np.random.default_rng(21)
+    for trial in range(60):
+        s = int(rng.integers(1, 60))
+        p0, v0, p1, v1, dt = _segments(rng, s)
+        if trial % 10 == 0:
+            v1[0] = np.nan
+        if trial % 10 == 1:
+            p1[-1] = np.inf
+        for samples in (16, 2, 5):
+            got = TC._segment_maxima(p0, v0, p1, v1, dt, samples)
+            ref = TC._segment_maxima_numpy(p0, v0, p1, v1, dt, samples)
+            assert same(got[0], ref[0]) and same(got[1], ref[1]), (trial, samples)
+        for samples in (17, 9, 2):
+            got = TC.sampled_maxima(p0, v0, p1, v1, dt, samples)
+            ref = TC._sampled_maxima_numpy(p0, v0, p1, v1, dt, samples)
+            assert same(got[0], ref[0]) and same(got[1], ref[1]), (trial, samples)
+    # views (the planner's and the runner's slices) and the empty case
+    p0, v0, p1, v1, dt = _segments(rng, 40)
+    pv = np.concatenate([p0, v0], axis=1)
+    got = TC._segment_maxima(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
+    ref = TC._segment_maxima_numpy(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
+    assert same(got[0], ref[0]) and same(got[1], ref[1])
+    e = np.zeros((0, 2))
+    assert all(x.size == 0 for x in TC._segment_maxima(e, e, e, e, np.zeros(0), 16))
