@@ -289,6 +289,8 @@ class IntersectionManager:
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
         self._columns: dict[tuple, tuple | None] = {}  # (lane, lane_o) -> _conflict_column
+        self._routes: dict[str, tuple] = {}  # vid -> its route, while a step runs (_route)
+        self._in_step = False
 
     # --- per step --------------------------------------------------------------------------
 
@@ -298,7 +300,15 @@ class IntersectionManager:
         ``states``: vehicle id -> its subscription results (``SumoWorld.results``) where they are
         still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
         their lane, position and speed are taken from there instead of asked one by one."""
-        states = states or {}
+        self._routes = {}  # (routes change between steps: read anew)
+        self._in_step = True
+        try:
+            self._step(world, states or {})
+        finally:
+            self._in_step = False
+            self._routes = {}
+
+    def _step(self, world, states: dict) -> None:
         self.rerouted = set()
         time = sumo.simulation.getTime()
         present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
@@ -550,7 +560,7 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal:
             return None
-        route = sumo.vehicle.getRoute(c.vid)
+        route = self._route(c.vid)
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         # number of normal lanes between the front's edge and the authority end
         normal_front = c.idx
@@ -583,15 +593,25 @@ class IntersectionManager:
 
     def _arrives(self, c: _Car) -> bool:
         last = c.lanes[c.end_idx]
-        return last not in self.internal and sumo.vehicle.getRoute(c.vid)[-1] == self.edge_of[last] \
-            and self.edge_of[last] in sumo.vehicle.getRoute(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+        return last not in self.internal and self._route(c.vid)[-1] == self.edge_of[last] \
+            and self.edge_of[last] in self._route(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+
+    def _route(self, vid: str) -> tuple:
+        """``vehicle.getRoute``, read once per step (a request asks for it several times; only a
+        detour's ``setRoute`` changes it within a step, and drops it from here)."""
+        if not self._in_step:
+            return sumo.vehicle.getRoute(vid)
+        got = self._routes.get(vid)
+        if got is None:
+            got = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        return got
 
     def _detour(self, c: _Car) -> bool:
         """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
         last = c.lanes[c.end_idx]
         if last in self.internal or c.end < c.front - 1e-6:
             return False
-        route = list(sumo.vehicle.getRoute(c.vid))
+        route = list(self._route(c.vid))
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
             return False
@@ -614,6 +634,7 @@ class IntersectionManager:
                 r = sumo.simulation.findRoute(nxt, dest, vType=sumo.vehicle.getTypeID(c.vid))
                 if r.edges:
                     tail = list(r.edges)
+            self._routes.pop(c.vid, None)
             try:
                 sumo.vehicle.setRoute(c.vid, head + tail)
                 self.rerouted.add(c.vid)

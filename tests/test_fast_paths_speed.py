@@ -178,6 +178,14 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
             answers["free" if got else "memo" if last is not None and self._still_blocks(c, ext, *last) else "all"] += 1
             return got
 
+        def _route(self, vid):  # a route read once per step is the route SUMO has now
+            import libsumo
+
+            got = super()._route(vid)
+            assert got == libsumo.vehicle.getRoute(vid)
+            answers["routes"] = answers.get("routes", 0) + 1
+            return got
+
         def _conflicts(self, ext, o):  # the bisection against ConflictMap.conflict lane pair by lane pair
             got = super()._conflicts(ext, o)
             m = self.margin
@@ -201,7 +209,8 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
     finally:
         w.close()
     assert answers["memo"] > answers["all"] > 0 and answers["free"] > 0, answers
-    assert answers["conflict"] > 0 and answers["no conflict"] > 0, answers
+    assert answers["conflict"] > 0 and answers["no conflict"] > 0 and answers["routes"] > 0, answers
+    assert m.stats["detours"] > 0, m.stats  # (routes were changed within steps)
 
 
 def test_conflict_bisection_bounds_compare_as_numpy_compares_float32_with_a_python_float():
