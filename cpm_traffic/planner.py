@@ -73,9 +73,10 @@ def _makima(x: np.ndarray, y: np.ndarray, at: np.ndarray) -> np.ndarray:
     f1 = dm[2:] + 0.5 * pm[2:]
     f2 = dm[:-2] + 0.5 * pm[:-2]
     f12 = f1 + f2
-    ind = np.nonzero(f12 > 1.e-9 * np.max(f12))
-    x_ind, y_ind = ind[0], ind[1:]
-    t[ind] = m[(x_ind + 1,) + y_ind] + ((f2[ind] / f12[ind]) * (m[(x_ind + 2,) + y_ind] - m[(x_ind + 1,) + y_ind]))
+    sel = f12 > 1.e-9 * np.max(f12)  # (scipy: t[ind] = m[ind + 1] + f2 / f12 * (m[ind + 2] - m[ind + 1]), ind = nonzero)
+    m1 = m[1:-2]
+    with np.errstate(divide="ignore", invalid="ignore"):  # (the pairs not selected are not used)
+        t = np.where(sel, m1 + ((f2 / f12) * (m[2:-1] - m1)), t)
     dxr = dx[:, None]
     slope = np.diff(y, axis=0) / dxr
     tt = (t[:-1] + t[1:] - 2 * slope) / dxr
@@ -331,10 +332,10 @@ class LaneGeometry:
         which = np.minimum(np.searchsorted(ends, grid, side="right"), len(lanes) - 1)
         width = (lambda l: override.get(l) or self._base_sigma(l)) if override is not None else self.required_sigma
         per_lane = np.array([width(l) for l in lanes])
-        field = gaussian_filter1d(per_lane[which], FIELD_WIDTH / SAMPLE_SPACING, mode="nearest")
         levels = np.array(sorted(set(per_lane.tolist())))
         if levels.size == 1:
             return gaussian_filter1d(raw, levels[0] / SAMPLE_SPACING, axis=0, mode="nearest")
+        field = gaussian_filter1d(per_lane[which], FIELD_WIDTH / SAMPLE_SPACING, mode="nearest")
         smoothed = np.stack([gaussian_filter1d(raw, lv / SAMPLE_SPACING, axis=0, mode="nearest") for lv in levels])
         j = np.clip(np.searchsorted(levels, field, side="right") - 1, 0, levels.size - 2)
         w = np.clip((field - levels[j]) / (levels[j + 1] - levels[j]), 0.0, 1.0)[:, None]
