@@ -183,10 +183,14 @@ class TrajectoryStore:
             return none
         t = t.astype(np.int64)
         done = np.isfinite(p).all(axis=(1, 2))
-        old_t = self.t_ns[rows]
-        old_p = self.pv[rows]
         cnt = self.count[rows]
-        k = np.arange(self.capacity)[None, :]
+        # Every writer leaves a row's columns from its count on as padding (PAD_NS, zeros), so only
+        # the first `width` columns can hold points (a window is ~10 of the 128): the same results
+        # as reading and writing whole rows (tests/test_fast_paths_speed.py), a tenth of the work.
+        width = max(int(cnt.max(initial=0)), 1)
+        old_t = self.t_ns[rows, :width]
+        old_p = self.pv[rows, :width]
+        k = np.arange(width)[None, :]
         stored = k < cnt[:, None]
         last = np.where(cnt > 0, old_t[np.arange(rows.size), np.maximum(cnt - 1, 0)], -1)
         done &= last <= t[-1]
@@ -203,10 +207,11 @@ class TrajectoryStore:
         same[r_i, j] = (old_p[r_i, k_i] == p[r_i, j]).all(axis=1)
         changed = ~(same[:, 1:] & same[:, :-1])
         d = rows[done]
+        used = max(m, width)  # (columns beyond it are padding already)
         self.t_ns[d, :m] = t
-        self.t_ns[d, m:] = PAD_NS
+        self.t_ns[d, m:used] = PAD_NS
         self.pv[d, :m] = p[done]
-        self.pv[d, m:] = 0.0
+        self.pv[d, m:used] = 0.0
         self.count[d] = m
         # power-form coefficients, as segment_coefficients computes them, for all rows at once
         dt = (t[1:] - t[:-1]).astype(np.float64) / 1e9
@@ -214,12 +219,12 @@ class TrajectoryStore:
         p0, v0, p1, v1 = pd[:, :-1, :2], pd[:, :-1, 2:], pd[:, 1:, :2], pd[:, 1:, 2:]
         inv = (1.0 / dt)[None, :, None]
         slope = (p1 - p0) * inv
-        coef = np.zeros((d.size, self.capacity, 8))
+        coef = np.zeros((d.size, used, 8))
         coef[:, : m - 1, 0:2] = p0
         coef[:, : m - 1, 2:4] = v0
         coef[:, : m - 1, 4:6] = (3.0 * slope - 2.0 * v0 - v1) * inv
         coef[:, : m - 1, 6:8] = (v0 + v1 - 2.0 * slope) * inv * inv
-        self._coef.reshape(self.n_vehicles, self.capacity, 8)[d] = coef
+        self._coef.reshape(self.n_vehicles, self.capacity, 8)[d, :used] = coef
         return done, changed
 
     def clear(self, row: int) -> None:
