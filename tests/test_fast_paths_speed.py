@@ -415,3 +415,43 @@ def test_receive_window_on_occupied_columns_equals_whole_rows():
         t0 += 200_000_000 * int(rng.integers(0, 2))
         for attr in ("t_ns", "pv", "count", "_coef"):
             assert same(getattr(a, attr), getattr(b, attr)), (step, attr)
+
+
+def test_runner_gives_the_manager_only_states_sumo_still_has(tmp_path, monkeypatch):
+    """The runner hands the intersection manager the subscription results, without the twins it
+    put back this step (``_check_moves``): every state handed over is what SUMO's getters say at
+    that moment. The scenario of ``test_runner``'s stopped leader puts twins back."""
+    import libsumo
+    import sumolib
+
+    from cpm_traffic import scenario as scn
+    from cpm_traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.runner import FleetRunner
+
+    seen = {"states": 0, "moved_steps": 0}
+    step = IntersectionManager.step
+
+    def checked(self, world=None, states=None):
+        for vid, r in (states or {}).items():
+            assert r[0x51] == libsumo.vehicle.getLaneID(vid)  # VAR_LANE_ID
+            assert r[0x56] == libsumo.vehicle.getLanePosition(vid)  # VAR_LANEPOSITION
+            assert r[0x40] == libsumo.vehicle.getSpeed(vid)  # VAR_SPEED
+            seen["states"] += 1
+        if states is not None and world is not None and len(states) < len(world.results):
+            seen["moved_steps"] += 1
+        return step(self, world, states)
+
+    monkeypatch.setattr(IntersectionManager, "step", checked)
+    net = sumolib.net.readNet(str(resolve_network("grid:3x3").net_file))
+    route = [sorted(e.getID() for e in net.getEdges())[0]]
+    for _ in range(3):
+        route.append(sorted(net.getEdge(route[-1]).getOutgoing(), key=lambda e: e.getID())[0].getID())
+    sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=30.0, routes=[route, route], seed=0)
+    r = FleetRunner(sc, tmp_path, progress=False)
+    r.start()
+    r.step(150)
+    r.fleet.positioning.blind[int(np.argmax(r.fleet.dynamics.odometer))] = True
+    r.step(900)
+    r.finish()
+    assert seen["states"] > 0 and seen["moved_steps"] > 0, seen
