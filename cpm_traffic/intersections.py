@@ -57,6 +57,7 @@ single-lane edges (as in the converted CommonRoad maps).
 from __future__ import annotations
 
 import itertools
+from array import array
 from bisect import bisect_left
 from dataclasses import dataclass, field
 
@@ -813,7 +814,10 @@ class IntersectionManager:
             else:
                 m = self.margin
                 sel = (p[:, 0] >= -m) & (p[:, 0] <= self.length[lane] + m)
-                got = (sorted(p[sel, 1].tolist()), p.dtype.type)
+                col = np.sort(p[sel, 1])
+                code = {np.dtype(np.float32): "f", np.dtype(np.float64): "d"}.get(col.dtype)
+                # (a compact array of the table's own type: Python floats took 8x the memory)
+                got = (array(code, col.tobytes()) if code else col.tolist(), p.dtype.type)
             self._columns[key] = got
         return got
 

@@ -141,7 +141,7 @@ class LaneGeometry:
     #: are built, for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
     #: the speed limits built already; rebuilding them was ~5 % of a 1000-car loop)
     WINDOW_KEEP_LENGTH = 1.0
-    WINDOW_REACH = 0.3  #: m either side of such a lane's end whose curvature is kept (~1 KB a context)
+    WINDOW_REACH = 0.2  #: m either side of such a lane's end whose curvature is kept (~0.6 KB a context)
     _META_ROWS = 1024  #: first capacity of the per-entry arrays (``_arrays``)
 
     def _len(self, lane: str) -> float:
