@@ -60,6 +60,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+import traci.constants as tc
 from scipy.spatial import cKDTree
 
 from ._conflicts import _bound, _conflict_kernel, _pair
@@ -70,6 +71,8 @@ except ImportError:  # pragma: no cover
     raise
 
 __all__ = ["IntersectionManager", "ConflictMap"]
+
+_LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
 
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
 _POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
@@ -301,11 +304,29 @@ class IntersectionManager:
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
         self.rerouted: set[str] = set()  #: vehicles whose route changed in the last step (planners re-read it)
         self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
+        self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
+        self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
+        self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
+        self._routes: dict[str, tuple] = {}  # vid -> its route, while a step runs (_route)
+        self._in_step = False
 
     # --- per step --------------------------------------------------------------------------
 
-    def step(self, world=None) -> None:
-        """Update every managed vehicle's position, release passed space, serve requests."""
+    def step(self, world=None, states: dict | None = None) -> None:
+        """Update every managed vehicle's position, release passed space, serve requests.
+
+        ``states``: vehicle id -> its subscription results (``SumoWorld.results``) where they are
+        still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
+        their lane, position and speed are taken from there instead of asked one by one."""
+        self._routes = {}  # (routes change between steps: read anew)
+        self._in_step = True
+        try:
+            self._step(world, states or {})
+        finally:
+            self._in_step = False
+            self._routes = {}
+
+    def _step(self, world, states: dict) -> None:
         self.rerouted = set()
         time = sumo.simulation.getTime()
         present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
@@ -314,10 +335,15 @@ class IntersectionManager:
         here = set(present)
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
+            self._blocked_by.pop(vid, None)
         new = [v for v in present if v not in self.cars]
         placed = []
         for vid in present:
-            lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+            r = states.get(vid)
+            if r is not None:
+                lane, pos = r[_LANE_ID], r[_LANE_POS]
+            else:
+                lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
             if lane not in self.length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
             placed.append(vid)
@@ -330,7 +356,8 @@ class IntersectionManager:
         dt = sumo.simulation.getDeltaT()
         for vid in present:
             c = self.cars[vid]
-            v = sumo.vehicle.getSpeed(vid)
+            r = states.get(vid)
+            v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
             b = self.decel or sumo.vehicle.getDecel(vid)
             # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
             # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
@@ -345,7 +372,7 @@ class IntersectionManager:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
-        self._index()
+        self._sync_index()
         for asked, vid in sorted(requests):
             c = self.cars[vid]
             # chained through curves first; after `chain_patience` the next port will do (a car may
@@ -371,7 +398,7 @@ class IntersectionManager:
         if self.cycle_every and self._steps % self.cycle_every == 0:
             self._break_cycles(waiting, time)
         self._steps += 1
-        self._ends = self._on = None  # (rebuilt for the next step's requests)
+        self._synced = False  # (brought up to date for the next step's requests: _sync_index)
 
     # --- wait-for cycles -------------------------------------------------------------------
 
@@ -551,7 +578,7 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal:
             return None
-        route = sumo.vehicle.getRoute(c.vid)
+        route = self._route(c.vid)
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         # number of normal lanes between the front's edge and the authority end
         normal_front = c.idx
@@ -584,15 +611,25 @@ class IntersectionManager:
 
     def _arrives(self, c: _Car) -> bool:
         last = c.lanes[c.end_idx]
-        return last not in self.internal and sumo.vehicle.getRoute(c.vid)[-1] == self.edge_of[last] \
-            and self.edge_of[last] in sumo.vehicle.getRoute(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+        return last not in self.internal and self._route(c.vid)[-1] == self.edge_of[last] \
+            and self.edge_of[last] in self._route(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+
+    def _route(self, vid: str) -> tuple:
+        """``vehicle.getRoute``, read once per step (a request asks for it several times; only a
+        detour's ``setRoute`` changes it within a step, and drops it from here)."""
+        if not self._in_step:
+            return sumo.vehicle.getRoute(vid)
+        got = self._routes.get(vid)
+        if got is None:
+            got = self._routes[vid] = sumo.vehicle.getRoute(vid)
+        return got
 
     def _detour(self, c: _Car) -> bool:
         """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
         last = c.lanes[c.end_idx]
         if last in self.internal or c.end < c.front - 1e-6:
             return False
-        route = list(sumo.vehicle.getRoute(c.vid))
+        route = list(self._route(c.vid))
         ridx = sumo.vehicle.getRouteIndex(c.vid)
         if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
             return False
@@ -615,6 +652,7 @@ class IntersectionManager:
                 r = sumo.simulation.findRoute(nxt, dest, vType=sumo.vehicle.getTypeID(c.vid))
                 if r.edges:
                     tail = list(r.edges)
+            self._routes.pop(c.vid, None)
             try:
                 sumo.vehicle.setRoute(c.vid, head + tail)
                 self.rerouted.add(c.vid)
@@ -629,52 +667,129 @@ class IntersectionManager:
         by :meth:`_grant` while requests are served), so a request looks at nearby cars only."""
         self._ends: dict[str, set[str]] = {}
         self._on: dict[str, set[str]] = {}
+        self._indexed = {}
         for vid, o in self.cars.items():
             self._index_car(o, True)
+        self._synced = True
+
+    def _sync_index(self) -> None:
+        """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
+        end changed since they were indexed (moved on, booked anew, removed) are indexed again.
+        The same sets as a rebuild (``tests/test_fast_paths_speed.py``); a rebuild every step was
+        ~4 % of a 1000-car loop."""
+        if self._ends is None:
+            self._index()
+            return
+        indexed, cars = self._indexed, self.cars
+        for vid in [v for v, rec in indexed.items() if cars.get(v) is not rec[0]]:
+            self._unindex(vid)
+        for vid, o in cars.items():
+            rec = indexed.get(vid)
+            if rec is None:
+                self._index_car(o, True)
+            elif rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]:
+                self._unindex(vid)
+                self._index_car(o, True)
+        self._synced = True
+
+    def _unindex(self, vid: str) -> None:
+        _, lanes, end = self._indexed.pop(vid)
+        self._ends.get(end, set()).discard(vid)
+        for l in lanes:
+            self._on.get(l, set()).discard(vid)
 
     def _index_car(self, o: _Car, add: bool) -> None:
         if self._ends is None:
             return
-        for index, lanes in ((self._ends, (o.lanes[o.end_idx],)), (self._on, o.lanes)):
-            for l in lanes:
-                if add:
-                    index.setdefault(l, set()).add(o.vid)
-                else:
-                    index.get(l, set()).discard(o.vid)
+        if not add:
+            if o.vid in self._indexed:
+                self._unindex(o.vid)
+            return
+        if o.vid in self._indexed:
+            self._unindex(o.vid)
+        end = o.lanes[o.end_idx]
+        self._ends.setdefault(end, set()).add(o.vid)
+        for l in o.lanes:
+            self._on.setdefault(l, set()).add(o.vid)
+        self._indexed[o.vid] = (o, list(o.lanes), end)
 
     def _free(self, c: _Car, ext: list[str]) -> bool:
-        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?"""
-        return next(self._blocking(c, ext), None) is None
+        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?
+
+        A request denied is mostly asked again the next step, and kept from it by the same car: the
+        blocker found last time for this car and ``ext`` is tested first (the same test that found
+        it), and only when it no longer blocks are all cars looked at. The answer is the same:
+        ``ext`` is free exactly when nothing blocks it."""
+        memo = self._blocked_by.setdefault(c.vid, {})
+        key = tuple(ext)
+        last = memo.get(key)
+        if last is not None and self._still_blocks(c, ext, *last):
+            return False
+        found = next(self._blockers(c, ext), None)
+        if found is None:
+            memo.pop(key, None)
+            return True
+        memo[key] = found
+        return False
+
+    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None) -> bool:
+        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?"""
+        if not self._synced:
+            self._sync_index()
+        if kind == "conflict":  # (a conflict means oid is on a partner lane of ext: no index test needed)
+            o = self.cars.get(oid)
+            return o is not None and oid != c.vid and self._conflicts(ext, o)
+        if kind == "port":
+            return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
+        stop_at = ext[-1]
+        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        short = self.length[stop_at] < 2 * need
+        pending = self._ends.get(stop_at, set()) - {c.vid}
+        if kind == "stop":
+            return short and oid in pending
+        return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
+
+    def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
+        """A long exit lane without room behind the last car on it (and those headed there): those cars."""
+        on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
+        rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
+        if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
+            return set(on) | pending
+        return set()
 
     def _blocking(self, c: _Car, ext: list[str]):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
         at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
+        return (oid for _, oid in self._blockers(c, ext))
+
+    def _blockers(self, c: _Car, ext: list[str]):
+        """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
         need = c.length + sumo.vehicle.getMinGap(c.vid)
         short = self.length[stop_at] < 2 * need
-        if self._ends is None:
-            self._index()
+        if not self._synced:
+            self._sync_index()
         # (every test below is a conjunction over the other cars: their order does not matter)
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
             if l not in self.internal:
-                yield from self._ends.get(l, set()) - {c.vid}
+                for oid in self._ends.get(l, set()) - {c.vid}:
+                    yield "port", oid
         pending = self._ends.get(stop_at, set()) - {c.vid}
         if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
-            yield from pending
+            for oid in pending:
+                yield "stop", oid
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
-            on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
-            rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
-            if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
-                yield from set(on) | pending
+            for oid in self._no_room(c, stop_at, need, pending):
+                yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
         for oid in set().union(*(self._on.get(l, ()) for l in near)):
             if oid != c.vid and self._conflicts(ext, self.cars[oid]):
-                yield oid
+                yield "conflict", oid
 
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
-        """Does driving ``ext`` conflict with what ``o`` owns?"""
+        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
         m = self.margin
         for lane_o, b0, b1 in self.owned(o):
             for lane in ext:
@@ -689,6 +804,7 @@ class IntersectionManager:
         c.end_idx = len(c.lanes) - 1
         c.asked_at = None
         c.unchained = False
+        self._blocked_by.pop(c.vid, None)  # (its next requests start from a new authority end)
         self._index_car(c, True)
         self.stats["grants"] += 1
         if c.stop is not None:

@@ -106,6 +106,21 @@ class LaneGeometry:
         self._size = 0
         self._dirty = True
         self.lanes = sorted(self.shapes)
+        self._shape_length: dict[str, float] = {}  # _length of each shape, computed once
+        self._window: dict[tuple, tuple] = {}  # key -> samples around a short lane's end (window_curvature)
+
+    #: the contexts of lanes shorter than this (m) keep their curvature around the lane's end when they
+    #: are built, for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
+    #: the speed limits built already; rebuilding them was ~5 % of a 1000-car loop)
+    WINDOW_KEEP_LENGTH = 1.0
+    WINDOW_REACH = 0.2  #: m either side of such a lane's end whose curvature is kept (~0.6 KB a context)
+    _META_ROWS = 1024  #: first capacity of the per-entry arrays (``_arrays``)
+
+    def _len(self, lane: str) -> float:
+        got = self._shape_length.get(lane)
+        if got is None:
+            got = self._shape_length[lane] = _length(self.shapes[lane])
+        return got
 
     # --- building entries -------------------------------------------------------------
 
@@ -119,7 +134,7 @@ class LaneGeometry:
             h = _heading(self.shapes[cur], at_end=forward)
             cur = min(options, key=lambda n: (abs((_heading(self.shapes[n], at_end=not forward) - h + np.pi) % (2 * np.pi) - np.pi), n))
             out.append(cur)
-            total += _length(self.shapes[cur])
+            total += self._len(cur)
         return out
 
     #: smoothing widths tried, smallest first, until a lane is below ``curvature_limit``
@@ -214,6 +229,12 @@ class LaneGeometry:
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
+        if sigma is None and override is None and ll < self.WINDOW_KEEP_LENGTH:
+            # (window_curvature asks about short lanes again, around their end)
+            rel = grid - lb
+            i0, i1 = (int(i) for i in np.searchsorted(rel, [ll - self.WINDOW_REACH, ll + self.WINDOW_REACH]))
+            i0, i1 = max(i0 - 1, 0), min(i1 + 1, rel.size)
+            self._window[key] = (rel[i0:i1].copy(), np.abs(kappa[i0:i1]), i0 == 0, i1 == rel.size)
         if full:  # the whole context: its sample grid, curvature there, where the lane starts
             return grid, kappa, lb
         # samples h <= 1 cm apart, exactly at the lane's start and end, plus up to `back` before it
@@ -244,7 +265,7 @@ class LaneGeometry:
             before = [l for l in (p2, p1) if l in self.shapes]
             after = [l for l in (n1, n2) if l in self.shapes]
             # fill missing context with the straightest continuation
-            reach = lambda ls: sum(_length(self.shapes[l]) for l in ls)  # noqa: E731
+            reach = lambda ls: sum(self._len(l) for l in ls)  # noqa: E731
             if reach(before) < self.context:
                 start = before[0] if before else lane
                 before = self._chain(start, False, self.context - reach(before))[::-1] + before
@@ -258,7 +279,7 @@ class LaneGeometry:
             keep = np.concatenate([[True], np.diff(u) > 1e-9])
             pts, u = pts[keep], u[keep]
             lb = reach(before)
-            ll = _length(shape)
+            ll = self._len(lane)
             grid = np.arange(0.0, u[-1] + SAMPLE_SPACING, SAMPLE_SPACING)
             if len(u) >= 3:
                 # a local cubic through the vertices recovers the curve a coarse polyline samples
@@ -279,14 +300,14 @@ class LaneGeometry:
                          override: dict[str, float] | None = None) -> np.ndarray:
         """Gaussian smoothing whose width follows the lanes' required widths along the path
         (``override``: while a lane's width is being chosen, it and its neighbours' base widths)."""
-        ends = np.cumsum([_length(self.shapes[l]) for l in lanes])
+        ends = np.cumsum([self._len(l) for l in lanes])
         which = np.minimum(np.searchsorted(ends, grid, side="right"), len(lanes) - 1)
         width = (lambda l: override.get(l) or self._base_sigma(l)) if override is not None else self.required_sigma
         per_lane = np.array([width(l) for l in lanes])
-        field = gaussian_filter1d(per_lane[which], FIELD_WIDTH / SAMPLE_SPACING, mode="nearest")
         levels = np.array(sorted(set(per_lane.tolist())))
         if levels.size == 1:
             return gaussian_filter1d(raw, levels[0] / SAMPLE_SPACING, axis=0, mode="nearest")
+        field = gaussian_filter1d(per_lane[which], FIELD_WIDTH / SAMPLE_SPACING, mode="nearest")
         smoothed = np.stack([gaussian_filter1d(raw, lv / SAMPLE_SPACING, axis=0, mode="nearest") for lv in levels])
         j = np.clip(np.searchsorted(levels, field, side="right") - 1, 0, levels.size - 2)
         w = np.clip((field - levels[j]) / (levels[j + 1] - levels[j]), 0.0, 1.0)[:, None]
@@ -312,17 +333,31 @@ class LaneGeometry:
                 a, b = self._offsets[e], self._offsets[e] + self._counts[e]
                 self.xy[a:b], self.heading[a:b], self.kappa[a:b] = self._xy[e], self._heading[e], self._kappa[e]
                 self.stretch[a:b] = self._stretch[e]
-            self._flushed = len(self._counts)
-            self.offsets = np.array(self._offsets)
-            self.counts = np.array(self._counts)
-            self.ratio = np.array(self._ratio)
-            self.back_m = np.array(self._back)
-            self.spacing = np.array(self._h)
+            # per-entry values, also grown in place (np.array of the whole lists each time was
+            # another tenth of a 1000-car run): views of the first len(entries) rows
+            n = len(self._counts)
+            meta = getattr(self, "_meta", None)
+            if meta is None or n > meta[0].shape[0]:
+                m = max(n, 2 * (0 if meta is None else meta[0].shape[0]), self._META_ROWS)
+                grown = (np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64), np.zeros(m), np.zeros(m), np.zeros(m))
+                if meta is not None:
+                    for g, old in zip(grown, meta):
+                        g[:done] = old[:done]
+                meta = self._meta = grown
+            for arr, values in zip(meta, (self._offsets, self._counts, self._ratio, self._back, self._h)):
+                arr[done:n] = values[done:n]
+            self.offsets, self.counts, self.ratio, self.back_m, self.spacing = (arr[:n] for arr in meta)
+            self._flushed = n
             self._dirty = False
 
     def window_curvature(self, key: tuple, s0: float, s1: float) -> float:
         """Largest curvature of ``key``'s smoothed line between ``s0`` and ``s1`` m from the start of
         its lane (negative: on the lanes before it; beyond its length: after it)."""
+        got = self._window.get(key)
+        if got is not None:
+            rel, ak, from_start, to_end = got  # kept samples: every sample of the window, if it lies within
+            if (from_start or rel[0] < s0) and (to_end or rel[-1] > s1):
+                return float(ak[(rel >= s0) & (rel <= s1)].max(initial=0.0))
         grid, kappa, lb = self._build(key, None, full=True)
         sel = (grid - lb >= s0) & (grid - lb <= s1)
         return float(np.abs(kappa[sel]).max(initial=0.0))
