@@ -321,8 +321,8 @@ class LaneGeometry:
         if self._dirty:
             done = getattr(self, "_flushed", 0)
             cap = getattr(self, "_cap", 0)
-            if self._size > cap:
-                cap = max(self._size, 2 * cap, 4096)
+            if self._size > cap:  # (by half: old and new arrays exist together while growing)
+                cap = max(self._size, cap + cap // 2, 4096)
                 xy, heading, kappa, stretch = np.zeros((cap, 2)), np.zeros(cap), np.zeros(cap), np.zeros(cap)
                 if done:
                     used = self._offsets[done - 1] + self._counts[done - 1]
@@ -333,6 +333,7 @@ class LaneGeometry:
                 a, b = self._offsets[e], self._offsets[e] + self._counts[e]
                 self.xy[a:b], self.heading[a:b], self.kappa[a:b] = self._xy[e], self._heading[e], self._kappa[e]
                 self.stretch[a:b] = self._stretch[e]
+                self._xy[e] = self._heading[e] = self._kappa[e] = self._stretch[e] = None  # (one copy is enough)
             # per-entry values, also grown in place (np.array of the whole lists each time was
             # another tenth of a 1000-car run): views of the first len(entries) rows
             n = len(self._counts)
@@ -370,10 +371,15 @@ class LaneGeometry:
         """Largest curvature of ``lane`` in any context it can be driven in (for its speed limit)."""
         out = 0.0
         for key in self._contexts(lane):
-            eid = self.entry(key)
-            k = self._kappa[eid][int(round(self._back[eid] / self._h[eid])) :]
+            k = self.entry_curvature(self.entry(key))
             out = max(out, float(np.abs(k).max(initial=0.0)))
         return out
+
+    def entry_curvature(self, eid: int) -> np.ndarray:
+        """Curvature of an entry's smoothed line along its lane (the samples before it left out)."""
+        self._arrays()
+        a = self._offsets[eid] + int(round(self._back[eid] / self._h[eid]))
+        return self.kappa[a : self._offsets[eid] + self._counts[eid]]
 
     def deviation(self, eid: int) -> float:
         """Largest distance of an entry's smoothed line from its lane shape, m."""

@@ -44,7 +44,7 @@ def test_smoothing_keeps_the_lane_and_its_curvature():
     g = LaneGeometry(shapes, lengths, succ, sigma=0.03)
     eb = g.entry((None, "a", "b", "c", None))
     assert g.deviation(eb) < 0.01
-    kappa = g._kappa[eb][int(round(g._back[eb] / g._h[eb])):]
+    kappa = g.entry_curvature(eb)
     # a coarse 8-point polyline of a 0.5 m arc: the smoothed curvature stays near 2/m
     assert np.abs(kappa).max() < 2.0 * 1.35
     assert np.median(np.abs(kappa[len(kappa) // 4 : -len(kappa) // 4])) == pytest.approx(2.0, rel=0.15)
