@@ -20,9 +20,13 @@ traffic as the plain runner, so the rows are comparable. Runs in well under
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, installed or not
 
 
 def bench_runner(sc, steps):
