@@ -155,6 +155,7 @@ def _make_runner_classes():
             self._path_cache: dict = {}
 
         def before_step(self, world):
+            super().before_step(world)  # (multi-lane nets: the lateral speed bound)
             ids = world.controlled
             change = self.steer & (self.speed_factor != self._applied)
             for i in np.flatnonzero(change):

@@ -75,3 +75,25 @@ def test_only_multi_lane_nets_use_sublanes(two_lane_net):
 
     src, wd = two_lane_net
     assert has_multilane_edges(next(wd.glob("*.net.xml"))) and not has_multilane_edges(CPM_LAB_NET)
+
+
+def test_the_env_agent_bounds_lateral_speed_as_the_runner_does(two_lane_net):
+    # The PettingZoo env's agent steers SUMO itself; its lateral bound must still follow the speed
+    # (else a car gets the standing bound set at insertion, 1 mm/s, for good)
+    from cpm_traffic.env import _make_runner_classes
+
+    src, wd = two_lane_net
+    runner = _make_runner_classes()(scn.Scenario(network=str(src), scale=1 / 18, vehicles=8, duration=20.0, seed=2),
+                                    "high", 1)
+    runner.start()
+    try:
+        bounds = []
+        for _ in range(10 * 10):
+            speed = {v: libsumo.vehicle.getSpeed(v) for v in runner.sumo_ids}
+            runner.step(TICKS_PER_S // 10)
+            bounds += [(speed[v], libsumo.vehicle.getMaxSpeedLat(v)) for v in runner.sumo_ids]
+        s, lat = np.array(bounds).T
+        assert lat.max() > 0.02  # it follows the speed ...
+        assert (lat <= LAT_SPEED_FACTOR * np.maximum(s, 0.0) + 1.1e-3 + LAT_SPEED_FACTOR * 0.5 * 0.1).all()  # ... within a step's speed change
+    finally:
+        runner.finish()
