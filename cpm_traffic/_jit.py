@@ -33,7 +33,8 @@ __all__ = ["njit", "kernel", "clip", "maximum", "minimum", "sign", "wrap", "nan_
 #: cache lives in a directory named by a hash of all of them, and an edit of any recompiles
 #: every kernel (~6 s once) instead of leaving a kernel with a stale helper.
 KERNEL_SOURCES = ("_jit.py", "dynamics.py", "controllers.py", "positioning.py", "collisions.py",
-                  "trajectory_store.py", "hermite.py", "_conflicts.py", "trajectory_checks.py")
+                  "trajectory_store.py", "hermite.py", "_conflicts.py", "trajectory_checks.py",
+                  "command_stack.py")
 
 
 def _cache_dir() -> str:

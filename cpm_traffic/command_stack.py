@@ -43,10 +43,13 @@ from typing import Sequence
 
 import numpy as np
 
+from . import _jit as _j
 from . import messages as m
+from ._jit import B1, B1W, B2, B2W, F1, F1W, F2, F3, F3W, I1, I1W, f8, i8, kernel, njit, void
 from .controllers import (
-    Reference,
     TrajectoryTracker,
+    _gain_array,
+    _track_car,
     curvature_feedforward,
     nearest_on_path,
     speed_control,
@@ -54,7 +57,7 @@ from .controllers import (
     stop_throttle,
     WHEELBASE,
 )
-from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, _clip
+from .dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, model_array
 from .hermite import hermite
 from .positioning import wrap
 from .trajectory_checks import check_takeover, max_acceleration, max_curvature, segment_maxima
@@ -192,6 +195,7 @@ class CommandStack:
         self.mode = np.zeros(n, dtype=np.int64)
         self.outputs = np.zeros((params.delay_steps, n, 2))  # own commands in flight, oldest first
         self.tracking_error = np.full(n, np.nan)
+        self._gains_of, self._gains = None, None  # the tracker's gains, as the kernel takes them
         self.events: list[StackEvent] = []
         self._pending: list[tuple[int, int, str, int, object]] = []  # heap of future samples
         self._seq = itertools.count()
@@ -493,12 +497,6 @@ class CommandStack:
         c, n = self.config, self.n
         self._t_last = t_now_ns
         self._release_pending(t_now_ns)
-        usable = lambda va: (va != NONE_NS) & (t_now_ns - va < c.timeout_ns)  # noqa: E731
-        direct_ok = usable(self.direct_va)
-        sc_ok = usable(self.sc_va)
-        path_ok = usable(self.path_va)
-        traj_ok = usable(self.traj_va)
-
         # Trajectory: the reference now and when the new inputs start to act.
         delay_ns = self.params.delay_steps * DT_NS
         q = np.empty((n, 3), dtype=np.int64)
@@ -506,49 +504,35 @@ class CommandStack:
         q[:, 1] = t_now_ns + delay_ns
         q[:, 2] = t_now_ns + delay_ns + CRAWL_LOOKAHEAD_NS
         valid, sample = self.store.segment_at(q)
-        traj_ok &= valid[:, 0] & valid[:, 1]
-        self._trajectory_faults(t_now_ns, traj_ok & ~direct_ok & ~sc_ok & ~path_ok, x, y, yaw, fix_age_ns, sample)
-        traj_ok &= self.deactivated == _NOT_DEACTIVATED
+        x, y, yaw, v = (np.asarray(a, dtype=float) for a in (x, y, yaw, v))
+        fix_age_ns = np.asarray(fix_age_ns, dtype=np.int64)
+        voltage = np.asarray(voltage, dtype=float)
+        if voltage.ndim == 0:
+            voltage = np.full(n, float(voltage))
+        # ok: usable direct, speed-curvature, path, trajectory; trajectory candidate (none of the others)
+        ok = np.empty((5, n), dtype=bool)
+        if _usable_kernel(int(t_now_ns), c.timeout_ns, self.direct_va, self.sc_va, self.path_va, self.traj_va, valid,
+                          self.deactivated, self.engaged, fix_age_ns, c.position_timeout_ns, x, y, sample.position,
+                          c.tracking_error_deactivate, ok):
+            self._trajectory_faults(t_now_ns, ok[4], x, y, yaw, fix_age_ns, sample)
 
-        # the first usable type in priority order (np.select, without its per-call overhead)
-        mode = np.where(traj_ok, _TRAJECTORY, _STOP)
-        mode[path_ok] = _PATH_TRACKING
-        mode[sc_ok] = _SPEED_CURVATURE
-        mode[direct_ok] = _DIRECT
-        changed = mode != self.mode
-        self.integral[changed] = 0.0
-        self.engaged = (mode == _TRAJECTORY)
+        if self.tracker.gains is not self._gains_of:
+            self._gains_of, self._gains = self.tracker.gains, _gain_array(self.tracker.gains)
+        mode = np.empty(n, dtype=np.int64)
+        throttle, servo = np.empty(n), np.empty(n)
+        if _control_kernel(ok, self.deactivated, self.mode, mode, self.integral, self.engaged, self.direct, x, y, yaw,
+                           v, voltage, model_array(self.tracker.params), self._gains, self.outputs, valid,
+                           sample.position, sample.velocity, sample.acceleration, throttle, servo, self.tracking_error):
+            # speed-curvature and path-tracking cars (numpy), then what the kernel left for them
+            r = np.flatnonzero(mode == _SPEED_CURVATURE)
+            if r.size:
+                throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
+                servo[r] = curvature_feedforward(self.sc[r, 1])
+            r = np.flatnonzero(mode == _PATH_TRACKING)
+            if r.size:
+                throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
+            _finish_kernel(throttle, servo, self.outputs)
         self.mode = mode
-
-        throttle = stop_throttle(v)
-        servo = np.zeros(n)
-
-        r = np.flatnonzero(mode == _DIRECT)
-        if r.size:
-            throttle[r], servo[r] = self.direct[r, 0], self.direct[r, 1]
-        r = np.flatnonzero(mode == _SPEED_CURVATURE)
-        if r.size:
-            throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
-            servo[r] = curvature_feedforward(self.sc[r, 1])
-        r = np.flatnonzero(mode == _PATH_TRACKING)
-        if r.size:
-            throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
-        r = np.flatnonzero(mode == _TRAJECTORY)
-        self.tracking_error[:] = np.nan
-        if r.size:
-            if r.size == n:
-                r = slice(None)  # the whole fleet (the common case): views instead of gathers
-            ahead = np.where(valid[r, 2, None], sample.position[r, 2], np.nan)
-            ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1], ahead)
-            vr = voltage[r] if np.ndim(voltage) else np.full(x[r].size, float(voltage))
-            throttle[r], servo[r], _ = self.tracker.control(x[r], y[r], yaw[r], v[r], self.outputs[:, r], vr, ref)
-            self.tracking_error[r] = np.hypot(x[r] - sample.position[r, 0, 0], y[r] - sample.position[r, 0, 1])
-
-        throttle = _clip(throttle, -1.0, 1.0)
-        servo = _clip(servo, -1.0, 1.0)
-        if self.outputs.shape[0]:
-            self.outputs[:-1] = self.outputs[1:]  # shift in place, oldest out
-            self.outputs[-1, :, 0], self.outputs[-1, :, 1] = throttle, servo
         return throttle, servo, mode
 
     def _trajectory_faults(self, t_now_ns, candidate, x, y, yaw, fix_age_ns, sample) -> None:
@@ -599,3 +583,87 @@ class CommandStack:
         """Events since the last call (deactivations, rejections), oldest first."""
         ev, self.events = self.events, []
         return ev
+
+
+# --- the tick's kernels (see _jit) ---------------------------------------------------------
+
+
+@kernel(i8(i8, i8, I1, I1, I1, I1, B2, I1, B1, I1, i8, F1, F1, F3, f8, B2W))
+def _usable_kernel(t_now, timeout, direct_va, sc_va, path_va, traj_va, valid, deactivated, engaged, fix_age,
+                   position_timeout, x, y, position, track_limit, ok):
+    """ok (5, n): direct, speed-curvature, path, trajectory usable (a sample younger than the timeout; for a
+    trajectory also a segment now and at the delay) and trajectory candidate (usable, none of the others).
+    Returns the number of candidates :meth:`CommandStack._trajectory_faults` must look at: not deactivated
+    and stale, taking over, or (within rounding, that method decides) too far from the reference."""
+    attention = 0
+    for i in range(x.shape[0]):
+        d = direct_va[i] != NONE_NS and t_now - direct_va[i] < timeout
+        s = sc_va[i] != NONE_NS and t_now - sc_va[i] < timeout
+        p = path_va[i] != NONE_NS and t_now - path_va[i] < timeout
+        t = traj_va[i] != NONE_NS and t_now - traj_va[i] < timeout and valid[i, 0] and valid[i, 1]
+        cand = t and not d and not s and not p
+        ok[0, i], ok[1, i], ok[2, i], ok[3, i], ok[4, i] = d, s, p, t, cand
+        if cand and deactivated[i] == _NOT_DEACTIVATED:
+            dist = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
+            if fix_age[i] > position_timeout or not engaged[i] or dist > track_limit * (1.0 - 1e-9):
+                attention += 1
+    return attention
+
+
+@njit
+def _finish(throttle, servo, outputs):
+    """Inputs clipped to [-1, 1] and pushed into the inputs in flight (d, n, 2), oldest out."""
+    d = outputs.shape[0]
+    for i in range(throttle.shape[0]):
+        throttle[i] = _j.clip(throttle[i], -1.0, 1.0)
+        servo[i] = _j.clip(servo[i], -1.0, 1.0)
+        if d:
+            for k in range(d - 1):
+                outputs[k, i, 0], outputs[k, i, 1] = outputs[k + 1, i, 0], outputs[k + 1, i, 1]
+            outputs[d - 1, i, 0], outputs[d - 1, i, 1] = throttle[i], servo[i]
+
+
+@kernel(void(F1W, F1W, F3W))
+def _finish_kernel(throttle, servo, outputs):
+    _finish(throttle, servo, outputs)
+
+
+@kernel(i8(B2, I1, I1, I1W, F1W, B1W, F2, F1, F1, F1, F1, F1, F1, F1, F3W, B2, F3, F3, F3, F1W, F1W, F1W))
+def _control_kernel(ok, deactivated, prev_mode, mode, integral, engaged, direct, x, y, yaw, v, voltage, pp, gg,
+                    outputs, valid, position, velocity, acceleration, throttle, servo, tracking_error):
+    """Mode per car (the first usable type; a deactivated trajectory is not), its integral reset on a change,
+    and the inputs of the stopping, direct and trajectory cars (the tracker on the reference at the delay).
+    Returns the number of speed-curvature and path-tracking cars: their inputs are the caller's, who then
+    finishes (``_finish_kernel``); with none, the inputs are finished here."""
+    others = 0
+    for i in range(x.shape[0]):
+        if ok[0, i]:
+            md = _DIRECT
+        elif ok[1, i]:
+            md = _SPEED_CURVATURE
+        elif ok[2, i]:
+            md = _PATH_TRACKING
+        elif ok[3, i] and deactivated[i] == _NOT_DEACTIVATED:
+            md = _TRAJECTORY
+        else:
+            md = _STOP
+        mode[i] = md
+        if md != prev_mode[i]:
+            integral[i] = 0.0
+        engaged[i] = md == _TRAJECTORY
+        throttle[i] = _j.clip(-0.5 * v[i], -1.0, 1.0)  # stop_throttle
+        servo[i] = 0.0
+        tracking_error[i] = np.nan
+        if md == _DIRECT:
+            throttle[i], servo[i] = direct[i, 0], direct[i, 1]
+        elif md == _TRAJECTORY:
+            ahx, ahy = (position[i, 2, 0], position[i, 2, 1]) if valid[i, 2] else (np.nan, np.nan)
+            throttle[i], servo[i], _ = _track_car(
+                pp, gg, x[i], y[i], yaw[i], v[i], outputs, i, voltage[i], position[i, 1, 0], position[i, 1, 1],
+                velocity[i, 1, 0], velocity[i, 1, 1], acceleration[i, 1, 0], acceleration[i, 1, 1], True, ahx, ahy)
+            tracking_error[i] = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
+        elif md != _STOP:
+            others += 1
+    if not others:
+        _finish(throttle, servo, outputs)
+    return others

@@ -186,91 +186,97 @@ def predict_through_delay(params: ModelParameters, x, y, yaw, v, inputs_in_fligh
     return tuple(out[k].reshape(x.shape) for k in range(4))
 
 
-@kernel(void(F1, F1, F1, F1, F1, F1, F3, F1, F2, F2, F2, F2, b1, F2W))
-def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, has_ahead, out):
-    """The tracker for every car (see ``TrajectoryTracker.control``); out (3, n): throttle, servo, error.
+@njit
+def _track_car(pp, gg, x, y, yaw, v, inputs, i, voltage, rpx, rpy, rvx, rvy, rax, ray, has_ahead, ahx, ahy):
+    """The tracker for car i (row i of the inputs in flight (d, n, 2)): (throttle, servo, error).
 
-    Per car, the operations of the vectorised code in its order (its branches were masks).
+    ``x, y, yaw, v, voltage``: the car's; ``rp*, rv*, ra*``: its reference position, velocity and
+    acceleration; ``ah*``: the reference ahead (read only if ``has_ahead``). The operations of the
+    vectorised code in its order (its branches were masks).
     """
     d = inputs.shape[0]
     min_speed, max_k, max_a, kv = gg[_MIN_SPEED], gg[_MAX_K], gg[_MAX_A], gg[_KV_LONG]
+    gain = pp[P6] + pp[P7] * voltage
+    px, py, pyaw, pv = _predict_car(pp, x, y, yaw, v, inputs, i, gain)
+    pyaw = _j.wrap(pyaw)
+    servo_now = inputs[d - 1, i, 1] if d else 0.0
+    delta = servo_now + pp[P9]
+    ground_factor = pp[P1] * (1.0 + pp[P2] * delta * delta)
+    heading = pyaw + pp[P3] * delta + pp[P10]  # direction of motion over ground
+
+    v_ref = math.hypot(rvx, rvy)
+    moving = v_ref > min_speed
+    # Reference frame: its tangent where it moves; where it crawls, the direction it
+    # crawls in (towards its later position); where it stands, the car's heading.
+    if moving:
+        v_div = _j.maximum(v_ref, 1e-9)
+        tx, ty = rvx / v_div, rvy / v_div
+    else:
+        tx, ty = math.cos(heading), math.sin(heading)
+    crawl = False
+    if has_ahead and not moving:
+        dx = _j.nan_to_num(ahx - rpx)
+        dy = _j.nan_to_num(ahy - rpy)
+        dn = math.hypot(dx, dy)
+        crawl = dn > 0.002
+        if crawl:
+            dn_div = _j.maximum(dn, 1e-9)
+            tx, ty = dx / dn_div, dy / dn_div
+    ex, ey = px - rpx, py - rpy
+    e_long = ex * tx + ey * ty
+    e_lat = -ex * ty + ey * tx  # positive: car left of the reference
+    a_t = rax * tx + ray * ty
+    a_n = -rax * ty + ray * tx
+    if moving:
+        vm = _j.maximum(v_ref, min_speed)
+        k_ref = a_n / (vm * vm)
+    else:
+        k_ref = 0.0
+    e_head = _j.wrap(heading - math.atan2(ty, tx))
+
+    # steer while the reference or (crawling behind it) the car moves
+    fade = _j.clip(_j.maximum(v_ref, abs(pv) if crawl else 0.0) / gg[_TWO_MIN_SPEED], 0.0, 1.0)
+    # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
+    k_cmd = k_ref - fade * (gg[_W_SQ] * e_lat + gg[_TWO_Z_W] * math.sin(e_head)) / _j.maximum(math.cos(e_head), 0.3)
+    k_cmd = _j.clip(k_cmd, -max_k, max_k)
+
+    ground_speed = pv * ground_factor
+    a_cmd = a_t - kv * (ground_speed - v_ref * math.cos(e_head)) - gg[_KP_LONG] * e_long
+    a_cmd = _j.clip(a_cmd, -max_a, max_a)
+    # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
+    # most ``creep_speed``; the law above is for a reference that moves.
+    slow = False
+    if not moving:
+        tgx, tgy = rpx, rpy
+        if has_ahead:
+            if ahx == ahx:
+                tgx = ahx
+            if ahy == ahy:
+                tgy = ahy
+        dx, dy = tgx - px, tgy - py
+        dist = math.hypot(dx, dy)
+        slow = dist > 0.01
+        if slow:
+            alpha = _j.wrap(math.atan2(dy, dx) - heading)
+            ahead_ok = math.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
+            k_cmd = _j.clip(2.0 * math.sin(alpha) / _j.maximum(dist, 0.05), -max_k, max_k)
+            v_creep = _j.minimum(gg[_CREEP], 2.0 * dist * math.cos(alpha)) if ahead_ok else 0.0
+            a_cmd = _j.clip(-kv * (ground_speed - v_creep), -max_a, max_a)
+    throttle = throttle_for_acceleration_car(pp, a_cmd / ground_factor, pv)
+    servo = servo_for_curvature_car(pp, k_cmd)
+    # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
+    if not moving and abs(pv) < 0.02 and not slow:
+        throttle = _j.clip(-0.5 * pv, -1.0, 1.0)  # stop_throttle
+    return _j.clip(throttle, -1.0, 1.0), _j.clip(servo, -1.0, 1.0), math.hypot(ex, ey)
+
+
+@kernel(void(F1, F1, F1, F1, F1, F1, F3, F1, F2, F2, F2, F2, b1, F2W))
+def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, has_ahead, out):
+    """The tracker for every car (see ``TrajectoryTracker.control``); out (3, n): throttle, servo, error."""
     for i in range(x.shape[0]):
-        gain = pp[P6] + pp[P7] * voltage[i]
-        px, py, pyaw, pv = _predict_car(pp, x[i], y[i], yaw[i], v[i], inputs, i, gain)
-        pyaw = _j.wrap(pyaw)
-        servo_now = inputs[d - 1, i, 1] if d else 0.0
-        delta = servo_now + pp[P9]
-        ground_factor = pp[P1] * (1.0 + pp[P2] * delta * delta)
-        heading = pyaw + pp[P3] * delta + pp[P10]  # direction of motion over ground
-
-        rvx, rvy = vel[i, 0], vel[i, 1]
-        v_ref = math.hypot(rvx, rvy)
-        moving = v_ref > min_speed
-        # Reference frame: its tangent where it moves; where it crawls, the direction it
-        # crawls in (towards its later position); where it stands, the car's heading.
-        if moving:
-            v_div = _j.maximum(v_ref, 1e-9)
-            tx, ty = rvx / v_div, rvy / v_div
-        else:
-            tx, ty = math.cos(heading), math.sin(heading)
-        crawl = False
-        if has_ahead and not moving:
-            dx = _j.nan_to_num(ahead[i, 0] - pos[i, 0])
-            dy = _j.nan_to_num(ahead[i, 1] - pos[i, 1])
-            dn = math.hypot(dx, dy)
-            crawl = dn > 0.002
-            if crawl:
-                dn_div = _j.maximum(dn, 1e-9)
-                tx, ty = dx / dn_div, dy / dn_div
-        ex, ey = px - pos[i, 0], py - pos[i, 1]
-        e_long = ex * tx + ey * ty
-        e_lat = -ex * ty + ey * tx  # positive: car left of the reference
-        rax, ray = acc[i, 0], acc[i, 1]
-        a_t = rax * tx + ray * ty
-        a_n = -rax * ty + ray * tx
-        if moving:
-            vm = _j.maximum(v_ref, min_speed)
-            k_ref = a_n / (vm * vm)
-        else:
-            k_ref = 0.0
-        e_head = _j.wrap(heading - math.atan2(ty, tx))
-
-        # steer while the reference or (crawling behind it) the car moves
-        fade = _j.clip(_j.maximum(v_ref, abs(pv) if crawl else 0.0) / gg[_TWO_MIN_SPEED], 0.0, 1.0)
-        # e' = sin(e_head) in arc length; e'' = kappa - kappa_ref (small errors)
-        k_cmd = k_ref - fade * (gg[_W_SQ] * e_lat + gg[_TWO_Z_W] * math.sin(e_head)) / _j.maximum(math.cos(e_head), 0.3)
-        k_cmd = _j.clip(k_cmd, -max_k, max_k)
-
-        ground_speed = pv * ground_factor
-        a_cmd = a_t - kv * (ground_speed - v_ref * math.cos(e_head)) - gg[_KP_LONG] * e_long
-        a_cmd = _j.clip(a_cmd, -max_a, max_a)
-        # Slow reference (standing or crawling): pure pursuit onto the point, creeping at
-        # most ``creep_speed``; the law above is for a reference that moves.
-        slow = False
-        if not moving:
-            tgx, tgy = pos[i, 0], pos[i, 1]
-            if has_ahead:
-                if ahead[i, 0] == ahead[i, 0]:
-                    tgx = ahead[i, 0]
-                if ahead[i, 1] == ahead[i, 1]:
-                    tgy = ahead[i, 1]
-            dx, dy = tgx - px, tgy - py
-            dist = math.hypot(dx, dy)
-            slow = dist > 0.01
-            if slow:
-                alpha = _j.wrap(math.atan2(dy, dx) - heading)
-                ahead_ok = math.cos(alpha) > 0.0  # never back up: a point behind is reached by waiting
-                k_cmd = _j.clip(2.0 * math.sin(alpha) / _j.maximum(dist, 0.05), -max_k, max_k)
-                v_creep = _j.minimum(gg[_CREEP], 2.0 * dist * math.cos(alpha)) if ahead_ok else 0.0
-                a_cmd = _j.clip(-kv * (ground_speed - v_creep), -max_a, max_a)
-        throttle = throttle_for_acceleration_car(pp, a_cmd / ground_factor, pv)
-        servo = servo_for_curvature_car(pp, k_cmd)
-        # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
-        if not moving and abs(pv) < 0.02 and not slow:
-            throttle = _j.clip(-0.5 * pv, -1.0, 1.0)  # stop_throttle
-        out[0, i] = _j.clip(throttle, -1.0, 1.0)
-        out[1, i] = _j.clip(servo, -1.0, 1.0)
-        out[2, i] = math.hypot(ex, ey)
+        out[0, i], out[1, i], out[2, i] = _track_car(
+            pp, gg, x[i], y[i], yaw[i], v[i], inputs, i, voltage[i], pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1],
+            acc[i, 0], acc[i, 1], has_ahead, ahead[i, 0], ahead[i, 1])
 
 
 class TrajectoryTracker:
