@@ -110,7 +110,7 @@ def _run_start_stop(lead_ns=500 * MS):
         codes = []
         for p in cars:
             try:
-                codes.append(p.wait(15))
+                codes.append(p.wait(45))  # (a loaded 2-core machine: 15 s was not always enough)
             except Exception:
                 codes.append(None)
         lab.collect()
