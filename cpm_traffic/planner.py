@@ -653,7 +653,7 @@ GUARD_EXACT = 8  #: candidates (best sampled) the search checks exactly
 SCREEN = 0.9  #: a sampled score above this gets the exact one (a peak between 17 samples is < 10 % higher)
 GUARD_SCALES = np.array([0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6, 2.0, 2.5])  #: speed factors the search tries
 JOINT_KNOTS = 3  #: knots the last stage revises together (the newest in the buffer: sent at most 3 times, >= 1.2 s ahead)
-JOINT_TRIGGER = 2.95 / GUARD_CURVATURE  #: it runs where a segment is within ~2 % of a limit (relative to the guard's levels)
+JOINT_TRIGGER = 2.95 / GUARD_CURVATURE  #: it runs where the window is above this ratio to the guard levels: 2.95/m, 4.76 m/s^2
 JOINT_STEP = 0.01  #: its first steps: 0.01 rad of turn, 1 % of speed
 JOINT_EVALS = 800  #: its budget of exact evaluations (Nelder-Mead), per car that needs it
 

@@ -46,26 +46,25 @@ class _OldLengths(P.LaneGeometry):
         return float(np.abs(kappa[sel]).max(initial=0.0))
 
 
-def test_lane_geometry_fast_paths_equal_the_previous_code(monkeypatch):
+def test_lane_geometry_fast_paths_equal_the_previous_code():
     rng = np.random.default_rng(5)
     shapes, lengths, succ = _net(rng)
     new = P.LaneGeometry(shapes, lengths, succ, sigma=0.03)
     new._META_ROWS = 4  # the per-entry arrays grow several times
-    with monkeypatch.context() as m:
-        old = _OldLengths(shapes, lengths, succ, sigma=0.03)
-        old_entries = {}
-        for lane in old.lanes:
-            for key in old._contexts(lane):
-                old_entries[key] = old.entry(key)
-        keys = list(old_entries)
-        rng.shuffle(keys)
-        ctx = [(p2, *k[1:4], n2) for k in keys[:40] for p2 in (None, keys[0][2]) for n2 in (None, keys[1][2])]
-        for key in ctx:
+    old = _OldLengths(shapes, lengths, succ, sigma=0.03)
+    old_entries = {}
+    for lane in old.lanes:
+        for key in old._contexts(lane):
             old_entries[key] = old.entry(key)
-        old_window = {(key, s0, s1): old.window_curvature(key, s0, s1) for key in old_entries
-                      for s0, s1 in ((-0.05, 0.15), (0.0, 0.2), (0.07, 0.27), (-1.0, 0.02), (0.05, 3.0),
-                                     (old._len(key[2]) - 0.14, old._len(key[2]) + 0.09))}
-        old._arrays()
+    keys = list(old_entries)
+    rng.shuffle(keys)
+    ctx = [(p2, *k[1:4], n2) for k in keys[:40] for p2 in (None, keys[0][2]) for n2 in (None, keys[1][2])]
+    for key in ctx:
+        old_entries[key] = old.entry(key)
+    old_window = {(key, s0, s1): old.window_curvature(key, s0, s1) for key in old_entries
+                  for s0, s1 in ((-0.05, 0.15), (0.0, 0.2), (0.07, 0.27), (-1.0, 0.02), (0.05, 3.0),
+                                 (old._len(key[2]) - 0.14, old._len(key[2]) + 0.09))}
+    old._arrays()
     for key in old_entries:  # the same entries in another order, flushed to the arrays in between
         new.entry(key)
         if rng.uniform() < 0.3:
