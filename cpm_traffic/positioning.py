@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit as _j
-from ._jit import B1, B1W, F1, F1W, F2, F3W, I1W, f8, i8, kernel, void
+from ._jit import B1, B1W, F1, F1W, F2, F2W, F3W, I1W, f8, i8, kernel, void
 from .dynamics import DT, DT_NS
 
 NO_FIX_AGE_NS = 2**63 - 1
@@ -96,11 +96,8 @@ class Positioning:
         noise, kept = self._noise[k], self._kept[k]
         slots = self._stamp.size
         h = self._head = (self._head + 1) % slots
-        line = self._line[h]
-        np.add(x, noise[:, 0], out=line[:, 0])
-        np.add(y, noise[:, 1], out=line[:, 1])
-        line[:, 2] = wrap(yaw + noise[:, 2])
-        np.logical_and(kept, ~self.blind, out=self._valid[h])
+        _observe_kernel(np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float),
+                        noise, kept, self.blind, self._line[h], self._valid[h])
         self._stamp[h] = t_ns
         o = (h + 1) % slots  # the oldest picture: taken delay_steps ticks ago
         if t_ns - self._stamp[o] != c.delay_steps * DT_NS:
@@ -160,6 +157,16 @@ class StateEstimator:
     def fix_age_ns(self, t_now_ns: int) -> np.ndarray:
         """Age of the newest fix the car used (huge where it never had one)."""
         return np.where(self.last_fix_ns < 0, NO_FIX_AGE_NS, t_now_ns - self.last_fix_ns)
+
+
+@kernel(void(F1, F1, F1, F2, B1, B1, F2W, B1W))
+def _observe_kernel(x, y, yaw, noise, kept, blind, line, valid):
+    """This tick's picture into a ring slot: true pose plus noise (yaw wrapped), kept and not blind."""
+    for i in range(x.shape[0]):
+        line[i, 0] = x[i] + noise[i, 0]
+        line[i, 1] = y[i] + noise[i, 1]
+        line[i, 2] = _j.wrap(yaw[i] + noise[i, 2])
+        valid[i] = kept[i] and not blind[i]
 
 
 @kernel(void(F1, F1, F1W, F1W, F1, F1W, F1W, F3W, i8))

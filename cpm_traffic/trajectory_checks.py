@@ -206,31 +206,33 @@ def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
     """
     p0, v0, p1, v1 = (np.asarray(a, dtype=np.float64) for a in (p0, v0, p1, v1))
     dt = np.asarray(dt_s, dtype=np.float64)
-    # Segments are independent. The fleet runner checks each new segment as it sends it and
-    # the car checks it again on receipt: the rows of the last call are remembered (keyed by
-    # their exact bytes), so the second check only computes segments not seen just before.
+    # Segments are independent. The fleet runner checks each new segment as it sends it, the car
+    # checks it again on receipt, and the runner's next message repeats most of it: the rows of
+    # the last two calls are remembered (keyed by their exact bytes), so a call only computes
+    # segments not seen in those.
     s = dt.shape[0] if dt.ndim == 1 else -1
     if s > 0 and all(a.shape == (s, 2) for a in (p0, v0, p1, v1)):
         rows = np.concatenate([p0, v0, p1, v1, dt[:, None]], axis=1)
         keys = rows.view(np.dtype((np.void, rows.itemsize * 9))).ravel().tolist()
-        last = _LAST_MAXIMA.get(samples_per_segment)
-        hit = [last[0].get(key, -1) for key in keys] if last is not None else [-1] * s
-        miss = [i for i, h in enumerate(hit) if h < 0]
+        memory = _LAST_MAXIMA.get(samples_per_segment, ())
+        found = [None] * s
+        for seen in memory:
+            found = [f if f is not None else seen.get(key) for f, key in zip(found, keys)]
+        miss = [i for i, f in enumerate(found) if f is None]
         if len(miss) < s:
+            hit = [i for i, f in enumerate(found) if f is not None]
             k, a = np.empty(s), np.empty(s)
-            found = [i for i, h in enumerate(hit) if h >= 0]
-            k[found] = last[1][[hit[i] for i in found]]
-            a[found] = last[2][[hit[i] for i in found]]
-            if miss:
-                k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+            k[hit], a[hit] = np.array([found[i] for i in hit]).T
         else:
-            k, a = _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
-        _LAST_MAXIMA[samples_per_segment] = ({key: i for i, key in enumerate(keys)}, k.copy(), a.copy())
+            k, a = np.empty(s), np.empty(s)
+        if miss:
+            k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+        _LAST_MAXIMA[samples_per_segment] = (dict(zip(keys, zip(k.tolist(), a.tolist()))),) + tuple(memory[:1])
         return k, a
     return _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
 
 
-#: samples_per_segment -> ({row bytes: index}, k, a) of the last segment_maxima call
+#: samples_per_segment -> ({row bytes: (k, a)} of the last segment_maxima call, the same of the call before)
 _LAST_MAXIMA: dict = {}
 
 

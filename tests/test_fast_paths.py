@@ -421,3 +421,33 @@ def test_segment_maxima_reuses_the_last_calls_rows_exactly():
     mixed = TC.segment_maxima(p0[pick], v0[pick], p1[pick], v1b[pick], dt[pick])
     ref = TC._segment_maxima(p0[pick], v0[pick], p1[pick], v1b[pick], dt[pick], 16)
     assert same(mixed[0], ref[0]) and same(mixed[1], ref[1])
+
+
+def test_segment_maxima_remembers_the_two_last_calls_and_computes_only_new_rows(monkeypatch):
+    """The runner checks a message's newest segments, the car the changed ones, then the runner
+    the next message's: rows of the two last calls are not computed again (and give the same bits)."""
+    rng = np.random.default_rng(5)
+    s = 9
+    p0, v0 = rng.normal(size=(2, s, 2))
+    p1, v1 = p0 + 0.2 * v0, v0 + rng.normal(0, 0.5, (s, 2))
+    dt = np.full(s, 0.2)
+    full = TC._segment_maxima(p0, v0, p1, v1, dt, 16)
+    computed = []
+    real = TC._segment_maxima
+
+    def counting(*args):
+        computed.append(args[0].shape[0])
+        return real(*args)
+
+    monkeypatch.setattr(TC, "_segment_maxima", counting)
+    a, b, c = np.arange(0, 3), np.arange(3, 6), np.arange(6, 9)
+    for rows in (a, b):
+        TC.segment_maxima(p0[rows], v0[rows], p1[rows], v1[rows], dt[rows])
+    assert computed == [3, 3]
+    both = np.r_[a[1:], b]  # rows of the last and of the one before: nothing computed
+    got = TC.segment_maxima(p0[both], v0[both], p1[both], v1[both], dt[both])
+    assert computed == [3, 3] and same(got[0], full[0][both]) and same(got[1], full[1][both])
+    TC.segment_maxima(p0[c], v0[c], p1[c], v1[c], dt[c])  # now the last two calls are `both` and c
+    rows = np.r_[a[:1], c]  # a[0] is three calls back: forgotten, computed again
+    got = TC.segment_maxima(p0[rows], v0[rows], p1[rows], v1[rows], dt[rows])
+    assert computed == [3, 3, 3, 1] and same(got[0], full[0][rows]) and same(got[1], full[1][rows])

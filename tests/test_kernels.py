@@ -16,6 +16,7 @@ from cpm_traffic import collisions as C
 from cpm_traffic.controllers import Reference, TrajectoryTracker, predict_through_delay, wrap
 from cpm_traffic.dynamics import DT, FleetDynamics, ModelParameters, derivatives
 from cpm_traffic import hermite as H
+from cpm_traffic import positioning as P
 from cpm_traffic.positioning import PositioningConfig, StateEstimator
 from cpm_traffic.trajectory_store import TrajectoryStore
 from test_fast_paths import OldTracker, close, old_derivatives, old_dynamics_step, old_predict_through_delay, same
@@ -203,6 +204,44 @@ def test_estimator_equals_numpy(n, seed, delay, gain):
         old.correct(valid, fixes, k * 20_000_000)
         for a in ("x", "y", "yaw", "v", "_hist", "last_fix_ns", "initialised"):
             assert same(getattr(new, a), getattr(old, a)), a  # sin, cos, mod: the same bits
+
+
+def numpy_observe(pos, t_ns, x, y, yaw):
+    """Positioning.observe's previous numpy body (its picture of this tick into the ring)."""
+    c = pos.config
+    if not pos._drawn:
+        pos._draw()
+    k = pos.DRAW_TICKS - pos._drawn
+    pos._drawn -= 1
+    noise, kept = pos._noise[k], pos._kept[k]
+    slots = pos._stamp.size
+    h = pos._head = (pos._head + 1) % slots
+    line = pos._line[h]
+    np.add(x, noise[:, 0], out=line[:, 0])
+    np.add(y, noise[:, 1], out=line[:, 1])
+    line[:, 2] = P.wrap(yaw + noise[:, 2])
+    np.logical_and(kept, ~pos.blind, out=pos._valid[h])
+    pos._stamp[h] = t_ns
+    o = (h + 1) % slots
+    if t_ns - pos._stamp[o] != c.delay_steps * 20_000_000:
+        return np.zeros(pos.n, dtype=bool), pos._line[o].copy(), int(pos._stamp[o])
+    return pos._valid[o].copy(), pos._line[o].copy(), int(pos._stamp[o])
+
+
+@EXAMPLES
+@given(CARS, SEED, st.integers(0, 4), st.floats(0.0, 0.5))
+def test_positioning_picture_equals_numpy(n, seed, delay, drop):
+    """The compiled picture (noise, wrapped yaw, dropped and blind cars) gives numpy's bits."""
+    rng = np.random.default_rng(seed)
+    cfg = PositioningConfig(delay_steps=delay, drop_rate=drop, noise_yaw=0.5)
+    new, old = (P.Positioning(n, cfg, np.random.default_rng(seed + 1)) for _ in range(2))
+    new.blind[:] = old.blind[:] = rng.random(n) < 0.2
+    for k in range(3 * (delay + 1) + P.Positioning.DRAW_TICKS):
+        x, y = rng.uniform(-3, 3, (2, n))
+        yaw = rng.uniform(-3.2, 3.2, n) + rng.choice([0.0, 2 * np.pi, -2 * np.pi], n)
+        got, want = new.observe(k * 20_000_000, x, y, yaw), numpy_observe(old, k * 20_000_000, x, y, yaw)
+        assert same(got[0], want[0]) and same(got[1], want[1]) and got[2] == want[2]
+        assert same(new._line, old._line) and same(new._valid, old._valid)
 
 
 def numpy_sat(x, y, yaw, hl, hw, i, j):
