@@ -8,6 +8,7 @@ few dozen boxes all pairs are tested for distance instead (cheaper than a tree).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,6 +33,15 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     tick index) restricts pairs to boxes of the same group, so many ticks can
     be checked in a single call. Returns two int64 arrays sorted by (i, j).
     """
+    n = x.shape[0] if type(x) is np.ndarray and x.ndim == 1 else -1
+    if 2 <= n <= _ALL_PAIRS_MAX and group is None and _plain(x, n) and _plain(y, n) and _plain(yaw, n) \
+            and type(length) in _SCALARS and type(width) in _SCALARS and type(margin) in _SCALARS:
+        # the runner's call every tick (a lab fleet, one box size): the all-pairs path below, without
+        # its argument handling (the sizes' arrays and radius computed once)
+        hl, hw, radius = _sizes(length, width, margin)
+        out = np.empty((2, n * (n - 1) // 2), dtype=np.int64)
+        k = _all_pairs_kernel(x, y, yaw, hl, hw, radius, out)
+        return out[0, :k].copy(), out[1, :k].copy()
     x = np.asarray(x, dtype=float).ravel()
     y = np.asarray(y, dtype=float).ravel()
     yaw = np.asarray(yaw, dtype=float).ravel()
@@ -84,6 +94,24 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
 
 #: Up to this many boxes, candidate pairs come from all pairs (cheaper than a k-d tree).
 _ALL_PAIRS_MAX = 64
+_SCALARS = (float, int)
+
+
+def _plain(a, n: int) -> bool:
+    return type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,)
+
+
+@functools.lru_cache(maxsize=16)
+def _sizes(length, width, margin):
+    """Half sizes (one entry each, read-only) and candidate radius of one box size for all, as
+    :func:`find_overlaps` computes them."""
+    hl = 0.5 * (float(length) + float(margin))
+    hw = 0.5 * (float(width) + float(margin))
+    radius = 2.0 * math.hypot(hl, hw) * (1 + 1e-9) + 1e-12
+    hl, hw = np.full(1, hl), np.full(1, hw)
+    hl.setflags(write=False)
+    hw.setflags(write=False)
+    return hl, hw, radius
 
 
 @njit

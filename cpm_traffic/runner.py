@@ -598,8 +598,9 @@ class FleetRunner:
             yaw = np.concatenate([yaw, byaw[present]])
         i, j = find_overlaps(x, y, yaw)
         pairs = set(zip(i.tolist(), j.tolist()))
-        bg_ids = np.flatnonzero(present)
-        for a, b in sorted(pairs - self.last_pairs):
+        new = sorted(pairs - self.last_pairs)
+        bg_ids = np.flatnonzero(present) if new else None
+        for a, b in new:
             if b < n:
                 self.stats["collisions"] += 1
                 kind, other = "collision", int(self.vehicle_ids[b])

@@ -279,6 +279,9 @@ def test_overlaps_equal_plain_all_pairs(n, seed, per_box, margin):
     hit = numpy_sat(x, y, yaw, hl, hw, i, j) if pairs else np.zeros(0, bool)
     got = C.find_overlaps(x, y, yaw, length=length, width=width, margin=margin)  # all pairs up to 64, tree above
     assert same(got[0], i[hit]) and same(got[1], j[hit])
+    # lists take the general argument handling (float64 arrays of one box size: the runner's fast path)
+    general = C.find_overlaps(x.tolist(), y.tolist(), yaw.tolist(), length=length, width=width, margin=margin)
+    assert same(general[0], got[0]) and same(general[1], got[1])
 
 
 @EXAMPLES
