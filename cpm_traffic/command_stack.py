@@ -196,6 +196,7 @@ class CommandStack:
         self.outputs = np.zeros((params.delay_steps, n, 2))  # own commands in flight, oldest first
         self.tracking_error = np.full(n, np.nan)
         self._gains_of, self._gains = None, None  # the tracker's gains, as the kernel takes them
+        self._query_offsets = None  # (n, 3) times after now of step's three trajectory queries
         self.events: list[StackEvent] = []
         self._pending: list[tuple[int, int, str, int, object]] = []  # heap of future samples
         self._seq = itertools.count()
@@ -499,12 +500,13 @@ class CommandStack:
         self._release_pending(t_now_ns)
         # Trajectory: the reference now and when the new inputs start to act.
         delay_ns = self.params.delay_steps * DT_NS
-        q = np.empty((n, 3), dtype=np.int64)
-        q[:, 0] = t_now_ns
-        q[:, 1] = t_now_ns + delay_ns
-        q[:, 2] = t_now_ns + delay_ns + CRAWL_LOOKAHEAD_NS
+        offsets = self._query_offsets
+        if offsets is None or offsets.shape[0] != n or (n and offsets[0, 1] != delay_ns):
+            offsets = self._query_offsets = np.tile(np.array([0, delay_ns, delay_ns + CRAWL_LOOKAHEAD_NS], dtype=np.int64), (n, 1))
+        q = offsets + np.int64(t_now_ns)  # (n, 3): now, when new inputs act, and the crawl's look ahead
         valid, sample = self.store.segment_at(q)
-        x, y, yaw, v = (np.asarray(a, dtype=float) for a in (x, y, yaw, v))
+        x, y, yaw, v = np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float), \
+            np.asarray(v, dtype=float)
         fix_age_ns = np.asarray(fix_age_ns, dtype=np.int64)
         voltage = np.asarray(voltage, dtype=float)
         if voltage.ndim == 0:

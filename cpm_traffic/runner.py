@@ -45,6 +45,8 @@ from .routing import SumoWorld, VehicleType
 from .scenario import Scenario, ScenarioError
 from .vehicle_sim import SimulatedFleet
 
+_TRAJECTORY = int(Mode.TRAJECTORY)  #: (a plain int: comparing an array with the enum member costs more)
+
 log = logging.getLogger(__name__)
 S_NS = 1_000_000_000
 STOP_MARGIN = 0.05  #: m around a stopped car that a planned box must not reach
@@ -296,15 +298,16 @@ class FleetRunner:
             if rec is not None:
                 rec.record_event(ev.t_ns, ev.vehicle_id, ev.kind, ev.value, f"{ev.reason}: {ev.message}")
         err = fleet.stack.tracking_error
-        ok = ~np.isnan(err)
-        if ok.any():
-            self.stats["tracking_error_sum"] += float(err[ok].sum())
-            self.stats["tracking_error_n"] += int(ok.sum())
-            self.stats["tracking_error_max"] = max(self.stats["tracking_error_max"], float(err[ok].max()))
+        err = err[~np.isnan(err)]
+        if err.size:
+            st = self.stats
+            st["tracking_error_sum"] += float(err.sum())
+            st["tracking_error_n"] += err.size
+            st["tracking_error_max"] = max(st["tracking_error_max"], float(err.max()))
         self._check_collisions(rec, fleet.t_ns)
         # A car that is not following its trajectory must not be driven on by SUMO, and the
         # cars whose trajectories (already sent, SUMO runs ahead) lead into it must stop too.
-        off = mode != Mode.TRAJECTORY
+        off = mode != _TRAJECTORY
         newly = off & ~self.held
         if newly.any():  # blind, taken over or off its track: not resumed (the lab's operator decides)
             why = getattr(fleet.stack, "deactivated", None)

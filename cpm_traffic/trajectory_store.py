@@ -290,6 +290,20 @@ class TrajectoryStore:
         and stop) are NaN. Same cubic as ``hermite.hermite`` (power form,
         evaluated as ``hermite.evaluate`` does).
         """
+        q = query_ns
+        if not return_index and type(q) is np.ndarray and q.dtype == np.int64 and q.ndim == 2 \
+                and q.shape[0] == self.n_vehicles:
+            # the command stack's call every tick: what _locate does, without reshaping (the
+            # queries are (N, M) already) and without copying the hint (nothing else holds it)
+            hint = self._hint
+            use_hint = hint is not None and hint.shape == q.shape
+            i = np.empty(q.shape, dtype=np.int64)
+            valid = np.empty(q.shape, dtype=np.bool_)
+            _locate_kernel(self.t_ns, self.count, q, hint if use_hint else i, use_hint, i, valid)
+            self._hint = i
+            out = np.empty((4, 2, q.size))
+            _sample_kernel(self.t_ns, self._coef, q, i, valid, out)
+            return valid, _sample_from(out, q.shape)
         q = self._query(query_ns)
         valid, i = self._locate(q)
         out = np.empty((4, 2, q.size))

@@ -301,7 +301,12 @@ def test_store_locate_and_segment_equal_numpy(n, cap, m, seed):
                 elif rng.random() < 0.5:
                     store.clear(r)
         q = now + rng.integers(-100, 1500, (n, m)) * ms
+        if step % 2:  # the command stack's path (no index returned, the hint kept without a copy) first
+            fast = store.segment_at(q)
         valid, sample, start = store.segment_at(q, return_index=True)
+        if not step % 2:
+            fast = store.segment_at(q)
+        assert same(fast[0], valid) and all(np.array_equal(a, b, equal_nan=True) for a, b in zip(fast[1], sample))
         # numpy: searchsorted per row, the previous horner over gathered coefficients
         n_le = np.array([[np.searchsorted(store.t_ns[r], q[r, c], side="right") for c in range(m)] for r in range(n)])
         assert same(valid, (n_le >= 1) & (n_le < store.count[:, None]))
