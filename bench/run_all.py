@@ -68,6 +68,11 @@ def fig_overhead(dur: float) -> dict:
         if "error" not in sumo and "error" not in closed:
             row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
                        overhead_vs_simulation_step=closed["loop_s"] / sumo["simulation_step_s"],
+                       # the same closed loop over SUMO's share of it (SumoWorld.step inside the loop): SUMO alone
+                       # on these grids gridlocks (no intersection manager; its mean speed is in the table) and a
+                       # gridlocked step costs more than a flowing one, which flatters the figure above
+                       overhead_vs_sumo_in_loop=closed["loop_s"] / closed["breakdown"]["SumoWorld.step"],
+                       closed_mean_speed=closed.get("mean_speed"), sumo_mean_speed=sumo.get("mean_speed"),
                        sumo_us_per_car_step=sumo["us_per_car_step"],
                        sumo_us_per_car_step_cpu=1e6 * sumo["loop_cpu_s"] / sumo["steps"] / n,
                        sumo_world_us_per_car_step=sumo["us_per_car_step_world"])
@@ -234,7 +239,12 @@ def table(res: dict) -> str:
         row(1, f"overhead over SUMO, {n} cars, {r['net']}, {r['duration']:.0f} s",
             f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}", "<= 2.0" if n == 1000 else "",
             (r["overhead"] <= 2.0) if n == 1000 else None)
-        row(1, f"  closed loop / SUMO alone wall (s)", f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f}")
+        row(1, f"  closed loop / SUMO alone wall (s); mean speed closed / SUMO alone (m/s)",
+            f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f}; "
+            f"{_f(r.get('closed_mean_speed'))} / {_f(r.get('sumo_mean_speed'))}")
+        if "overhead_vs_sumo_in_loop" in r:
+            row(1, "  closed loop / its own SUMO share (SumoWorld.step in the loop, traffic flowing)",
+                f"{r['overhead_vs_sumo_in_loop']:.2f}")
         row(1, f"  SUMO alone, us per car per 0.1 s step (simulationStep; + state arrays)",
             f"{r['sumo_us_per_car_step']:.1f}; {r['sumo_world_us_per_car_step']:.1f} (CPU {r['sumo_us_per_car_step_cpu']:.1f})",
             "~5 (issue)")
