@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import math
+
 import numpy as np
 
-from ._jit import B2, B2W, F2, F3W, I1, I2, I2W, b1, kernel, void
+from ._jit import B1W, B2, B2W, F2, F2W, F3, F3W, I1, I1W, I2, I2W, b1, i8, kernel, void
 from .hermite import _NS_PER_S, HermiteSample, _sample_from, segment_coefficients  # noqa: F401 (HermiteSample)
 
 __all__ = ["TrajectoryError", "ReceiveResult", "TrajectoryStore", "validate_points", "PAD_NS"]
@@ -182,49 +184,9 @@ class TrajectoryStore:
                 or int(t[0]) > int(t_now_ns) or int(t[0]) < 0 or not (np.diff(t) > 0).all()):
             return none
         t = t.astype(np.int64)
-        done = np.isfinite(p).all(axis=(1, 2))
-        cnt = self.count[rows]
-        # Every writer leaves a row's columns from its count on as padding (PAD_NS, zeros), so only
-        # the first `width` columns can hold points (a window is ~10 of the 128): the same results
-        # as reading and writing whole rows (tests/test_fast_paths_speed.py), a tenth of the work.
-        width = max(int(cnt.max(initial=0)), 1)
-        old_t = self.t_ns[rows, :width]
-        old_p = self.pv[rows, :width]
-        k = np.arange(width)[None, :]
-        stored = k < cnt[:, None]
-        last = np.where(cnt > 0, old_t[np.arange(rows.size), np.maximum(cnt - 1, 0)], -1)
-        done &= last <= t[-1]
-        idx = np.clip(np.searchsorted(t, old_t), 0, m - 1)
-        on_grid = t[idx] == old_t
-        within = stored & (old_t >= t[0])
-        done &= ~(within & ~on_grid).any(axis=1)
-        if not done.any():
-            return done, none[1]
-        # a window point is unchanged if it was stored with the same values
-        same = np.zeros((rows.size, m), dtype=bool)
-        r_i, k_i = np.nonzero(within & on_grid)
-        j = idx[r_i, k_i]
-        same[r_i, j] = (old_p[r_i, k_i] == p[r_i, j]).all(axis=1)
-        changed = ~(same[:, 1:] & same[:, :-1])
-        d = rows[done]
-        used = max(m, width)  # (columns beyond it are padding already)
-        self.t_ns[d, :m] = t
-        self.t_ns[d, m:used] = PAD_NS
-        self.pv[d, :m] = p[done]
-        self.pv[d, m:used] = 0.0
-        self.count[d] = m
-        # power-form coefficients, as segment_coefficients computes them, for all rows at once
-        dt = (t[1:] - t[:-1]).astype(np.float64) / 1e9
-        pd = p[done]
-        p0, v0, p1, v1 = pd[:, :-1, :2], pd[:, :-1, 2:], pd[:, 1:, :2], pd[:, 1:, 2:]
-        inv = (1.0 / dt)[None, :, None]
-        slope = (p1 - p0) * inv
-        coef = np.zeros((d.size, used, 8))
-        coef[:, : m - 1, 0:2] = p0
-        coef[:, : m - 1, 2:4] = v0
-        coef[:, : m - 1, 4:6] = (3.0 * slope - 2.0 * v0 - v1) * inv
-        coef[:, : m - 1, 6:8] = (v0 + v1 - 2.0 * slope) * inv * inv
-        self._coef.reshape(self.n_vehicles, self.capacity, 8)[d, :used] = coef
+        done = np.empty(rows.size, dtype=bool)
+        changed = np.empty((rows.size, m - 1), dtype=bool)
+        _window_kernel(self.t_ns, self.pv, self.count, self._coef, self.capacity, rows, t, p, done, changed)
         return done, changed
 
     def clear(self, row: int) -> None:
@@ -313,6 +275,87 @@ class TrajectoryStore:
         if return_index:
             return valid, sample, i
         return valid, sample
+
+
+@kernel(void(I2W, F3W, I1W, F2W, i8, I1, I1, F3, B1W, B2W))
+def _window_kernel(t_store, pv_store, count, coef, capacity, rows, t, p, done, changed):
+    """``receive_window``'s merge for rows whose stored points at or after the window's start all lie
+    on its times (and none after its end), in two passes: every row's test against what is stored,
+    then the writes of the rows that pass (window points, padding up to the old count, power-form
+    coefficients as ``segment_coefficients`` computes them, zeros after). ``changed``: which of a
+    row's m - 1 segments differ from what was stored (all False when no row passes)."""
+    m = t.shape[0]
+    any_done = False
+    same = np.empty(m, dtype=np.bool_)
+    for r in range(rows.shape[0]):
+        row = rows[r]
+        c = count[row]
+        ok = True
+        for k in range(m):
+            for f in range(4):
+                if not math.isfinite(p[r, k, f]):
+                    ok = False
+        last = t_store[row, c - 1] if c > 0 else -1
+        if last > t[m - 1]:
+            ok = False
+        for j in range(m):
+            same[j] = False
+        for k in range(c):
+            ot = t_store[row, k]
+            if ot < t[0]:
+                continue
+            lo, hi = 0, m  # searchsorted(t, ot), clipped to m - 1
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if t[mid] < ot:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            j = min(lo, m - 1)
+            if t[j] != ot:
+                ok = False
+                continue
+            eq = True
+            for f in range(4):
+                if not pv_store[row, k, f] == p[r, j, f]:
+                    eq = False
+            same[j] = eq
+        for s in range(m - 1):
+            changed[r, s] = not (same[s + 1] and same[s])
+        done[r] = ok
+        any_done = any_done or ok
+    if not any_done:
+        for r in range(rows.shape[0]):
+            for s in range(m - 1):
+                changed[r, s] = False
+        return
+    for r in range(rows.shape[0]):
+        if not done[r]:
+            continue
+        row = rows[r]
+        used = max(m, count[row])  # (columns beyond the old count are padding already)
+        for k in range(m):
+            t_store[row, k] = t[k]
+            for f in range(4):
+                pv_store[row, k, f] = p[r, k, f]
+        for k in range(m, used):
+            t_store[row, k] = PAD_NS
+            for f in range(4):
+                pv_store[row, k, f] = 0.0
+        count[row] = m
+        base = row * capacity
+        for s in range(m - 1):
+            inv = 1.0 / (float(t[s + 1] - t[s]) / 1e9)
+            for a in range(2):
+                p0, v0, p1, v1 = p[r, s, a], p[r, s, 2 + a], p[r, s + 1, a], p[r, s + 1, 2 + a]
+                slope = (p1 - p0) * inv
+                coef[base + s, a] = p0
+                coef[base + s, 2 + a] = v0
+                coef[base + s, 4 + a] = (3.0 * slope - 2.0 * v0 - v1) * inv
+                coef[base + s, 6 + a] = (v0 + v1 - 2.0 * slope) * inv * inv
+        for s in range(m - 1, used):
+            for f in range(8):
+                coef[base + s, f] = 0.0
 
 
 @kernel(void(I2, I1, I2, I2, b1, I2W, B2W))
