@@ -72,6 +72,30 @@ def _densify_straights(pts: np.ndarray, longer: float = 0.15, step: float = 0.05
     return np.concatenate([pts[:1], np.repeat(a, n, axis=0) + np.repeat(d_ab, n, axis=0) * frac[:, None]])
 
 
+def _columns(arrays: list) -> np.ndarray:
+    """Arrays (n_k, w) side by side as columns (max n_k, w * K), each padded with its last row."""
+    n, w = max(a.shape[0] for a in arrays), arrays[0].shape[1]
+    out = np.empty((n, w * len(arrays)))
+    for j, a in enumerate(arrays):
+        out[: a.shape[0], w * j : w * (j + 1)] = a
+        out[a.shape[0] :, w * j : w * (j + 1)] = a[-1]
+    return out
+
+
+def _column_gradient(f: np.ndarray, sizes: list, w: int) -> np.ndarray:
+    """``np.gradient(f[:n_k, columns of k], SAMPLE_SPACING, axis=0)`` of every column group k (``w``
+    columns each, the first ``sizes[k]`` rows real) in one call; the last real row of a shorter group
+    is the one-sided difference of its last two rows, as ``np.gradient`` takes it at the end."""
+    g = np.gradient(f, SAMPLE_SPACING, axis=0)
+    short = [(n, j) for j, n in enumerate(sizes) if n < f.shape[0]]
+    if short:
+        rows = np.repeat(np.array([n for n, _ in short]), w)
+        cols = (w * np.array([j for _, j in short])[:, None] + np.arange(w)).ravel()
+        tails = np.stack([f[rows - 2, cols], f[rows - 1, cols]])
+        g[rows - 1, cols] = np.gradient(tails, SAMPLE_SPACING, axis=0)[1]
+    return g
+
+
 class LaneGeometry:
     """Smoothed centre lines of lanes, each in the context of the lanes driven around it.
 
@@ -189,7 +213,22 @@ class LaneGeometry:
         eid = self.keys.get(key)
         if eid is not None:
             return eid
-        xy, heading, kappa, dev, h, b, ratio = self._build(key, None)
+        self._add(key, self._build(key, None))
+        return self.keys[key]
+
+    def entries(self, keys) -> list[int]:
+        """Entry ids of ``keys``, the missing ones built together: the same bits as :meth:`entry`
+        one key at a time (:meth:`_build_many`), for a fraction of the numpy and scipy calls."""
+        todo = [k for k in dict.fromkeys(keys) if k not in self.keys]
+        if len(todo) == 1:
+            self.entry(todo[0])
+        elif todo:
+            for key, built in zip(todo, self._build_many(todo)):
+                self._add(key, built)
+        return [self.keys[k] for k in keys]
+
+    def _add(self, key: tuple, built: tuple) -> None:
+        xy, heading, kappa, dev, h, b, ratio = built
         stretch = np.hypot(*np.gradient(xy, h, axis=0).T) if len(xy) >= 2 else np.ones(len(xy))
         eid = len(self._counts)
         self.keys[key] = eid
@@ -205,7 +244,6 @@ class LaneGeometry:
         self._dev.append(dev)
         self._size += len(xy)
         self._dirty = True
-        return eid
 
     def _build(self, key: tuple, sigma: float | None, override: dict[str, float] | None = None,
                full: bool = False):
@@ -229,7 +267,12 @@ class LaneGeometry:
         d1 = np.gradient(sm, SAMPLE_SPACING, axis=0)
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         kappa = np.gradient(heading, SAMPLE_SPACING)
-        if sigma is None and override is None and ll < self.WINDOW_KEEP_LENGTH:
+        return self._samples(key, lb, ll, grid, raw, sm, heading, kappa, sigma is None and override is None, full)
+
+    def _samples(self, key, lb, ll, grid, raw, sm, heading, kappa, keep_window: bool, full: bool = False):
+        """The rest of :meth:`_build`, from the smoothed context ``sm`` and its ``heading``, ``kappa``."""
+        lane = key[2]
+        if keep_window and ll < self.WINDOW_KEEP_LENGTH:
             # (window_curvature asks about short lanes again, around their end)
             rel = grid - lb
             i0, i1 = (int(i) for i in np.searchsorted(rel, [ll - self.WINDOW_REACH, ll + self.WINDOW_REACH]))
@@ -250,6 +293,42 @@ class LaneGeometry:
         k = np.interp(q, grid, kappa)
         dev = float(np.hypot(*(xy[inside] - exact).T).max()) if inside.any() else 0.0
         return xy, np.interp(q, grid, heading), k, dev, h, b, (ll / sumo_len if sumo_len > 0 else 1.0)
+
+    def _build_many(self, keys: list) -> list:
+        """``[self._build(key, None) for key in keys]``, bit for bit, with the smoothing, gradients and
+        unwrap of all contexts done in a few calls on their samples stacked as columns: a context
+        shorter than the longest is padded with its last sample (what ``mode="nearest"`` extends
+        it with, so the Gaussian sees the same values), the gradients' last sample of each column
+        comes from its own last two samples (the one-sided difference ``np.gradient`` takes at an
+        end), and ``np.unwrap``/``cumsum`` run down each column. These calls cost the same for one
+        context as for a hundred (at 1000 cars ~70 contexts are new per plan); the cubic of
+        :meth:`_raw` and the resampling stay per context."""
+        if self.sigma <= 0:
+            return [self._build(key, None) for key in keys]
+        if any(self._raw(key)[5].size < 2 for key in keys):  # (np.gradient needs two samples)
+            return [self._build(key, None) for key in keys]
+        ctx, groups = [], {}
+        for key in keys:
+            before, after, shape, lb, ll, grid, raw = self._raw(key)
+            lanes = [l for l in before] + [key[2]] + [l for l in after]
+            levels = sorted(set(np.array([self.required_sigma(l) for l in lanes]).tolist()))
+            c = [key, lb, ll, grid, raw, None]
+            if len(levels) == 1:
+                groups.setdefault(levels[0], []).append(c)
+            else:
+                c[5] = self._variable_smooth(raw, grid, lanes)
+            ctx.append(c)
+        for level, cs in groups.items():
+            sm = gaussian_filter1d(_columns([c[4] for c in cs]), np.float64(level) / SAMPLE_SPACING, axis=0,
+                                   mode="nearest")
+            for j, c in enumerate(cs):
+                c[5] = sm[: c[3].size, 2 * j : 2 * j + 2]
+        sizes = [c[3].size for c in ctx]
+        d1 = _column_gradient(_columns([c[5] for c in ctx]), sizes, 2)
+        heading = np.unwrap(np.arctan2(d1[:, 1::2], d1[:, 0::2]), axis=0)
+        kappa = _column_gradient(heading, sizes, 1)
+        return [self._samples(c[0], c[1], c[2], c[3], c[4], c[5], heading[:n, j], kappa[:n, j], True)
+                for j, (c, n) in enumerate(zip(ctx, sizes))]
 
     #: contexts whose resampled centre line ``_raw`` keeps (the smoothing-width searches build
     #: each context several times, with different widths, shortly one after the other)
@@ -274,7 +353,7 @@ class LaneGeometry:
                 after = after + self._chain(start, True, self.context - reach(after))
             shape = self.shapes[lane]
             parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
-            pts = _densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
+            pts = self._densified([l for l in before] + [lane] + [l for l in after], parts)
             u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
             keep = np.concatenate([[True], np.diff(u) > 1e-9])
             pts, u = pts[keep], u[keep]
@@ -295,6 +374,23 @@ class LaneGeometry:
                 del cache[next(iter(cache))]  # the least recently used
         cache[key] = got  # (re)inserted last: most recently used
         return got
+
+    def _densified(self, lanes: list[str], parts: list[np.ndarray]) -> np.ndarray:
+        """``_densify_straights`` of the lanes' shapes joined (each after the first without its first
+        vertex), from each lane's own densified segments: a segment's subdivision depends on its two
+        ends alone, so this is the same where each lane starts exactly where the one before ends
+        (SUMO's shapes do); elsewhere, the joined polyline is densified as it is."""
+        for a, b in zip(parts, parts[1:]):
+            if a[-1].tobytes() != b[0].tobytes():
+                return _densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
+        cache = self.__dict__.setdefault("_dense", {})
+        segs = []
+        for lane in lanes:
+            got = cache.get(lane)
+            if got is None:
+                got = cache[lane] = _densify_straights(self.shapes[lane])[1:]
+            segs.append(got)
+        return np.concatenate([parts[0][:1]] + segs)
 
     def _variable_smooth(self, raw: np.ndarray, grid: np.ndarray, lanes: list[str],
                          override: dict[str, float] | None = None) -> np.ndarray:
@@ -533,6 +629,7 @@ class Agent:
     def _update_paths(self, state: VehicleArrays) -> None:
         import libsumo
 
+        changed = []  # (car, key of its lane, key of the lane before or None)
         for i, lane in enumerate(state.lane):
             if lane == self.lane_now[i] or not lane:
                 continue
@@ -562,13 +659,18 @@ class Agent:
             self.path_index[i] = j
             self.lane_now[i] = lane
             key = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 2, j + 3))
-            self.entries[i] = self.geometry.entry(key)
             if j >= 1:
                 prev = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 3, j + 2))
-                self.prev_entries[i] = self.geometry.entry(prev)
                 self.prev_length[i] = self._lengths.get(path[j - 1], 0.0)
+                changed.append((i, key, prev))
             else:
-                self.prev_entries[i] = -1
+                changed.append((i, key, None))
+        if changed:  # the new contexts of all cars built together (LaneGeometry.entries)
+            keys = [k for _, key, prev in changed for k in (key, prev) if k is not None]
+            ids = iter(self.geometry.entries(keys))
+            for i, key, prev in changed:
+                self.entries[i] = next(ids)
+                self.prev_entries[i] = -1 if prev is None else next(ids)
 
     def before_step(self, world: SumoWorld) -> None:
         """Called before every SUMO step. The default leaves SUMO to its own models, except that
