@@ -317,6 +317,6 @@ def _evaluate_kernel(t_ns, coef, q, out, valid):
 
 def _sample_from(out: np.ndarray, shape: tuple) -> HermiteSample:
     """(4, 2, m) component-major buffer -> HermiteSample of (*shape, 2) views."""
-    axes = (*range(1, len(shape) + 1), 0)  # component axis last (np.moveaxis, without its overhead)
-    fields = [f.reshape((2,) + shape).transpose(axes) for f in out]
-    return HermiteSample(*fields)
+    axes = (0, *range(2, len(shape) + 2), 1)  # component axis last (np.moveaxis, without its overhead)
+    o = out.reshape((4, 2) + tuple(shape)).transpose(axes)  # (one reshape for all four fields)
+    return HermiteSample(o[0], o[1], o[2], o[3])
