@@ -593,16 +593,18 @@ class FleetRunner:
         d = self.fleet.dynamics
         n = d.x.size
         x, y, yaw = d.x, d.y, d.yaw
-        bx, by, byaw = self.bg_history[0] if self.bg_history else (np.zeros(0),) * 3
-        present = ~np.isnan(bx)
-        if present.any():
-            x = np.concatenate([x, bx[present]])
-            y = np.concatenate([y, by[present]])
-            yaw = np.concatenate([yaw, byaw[present]])
+        present = None  # background vehicles SUMO has (their boxes follow the cars' in x, y, yaw)
+        if self.bg_history and self.bg_history[0][0].size:
+            bx, by, byaw = self.bg_history[0]
+            present = ~np.isnan(bx)
+            if present.any():
+                x = np.concatenate([x, bx[present]])
+                y = np.concatenate([y, by[present]])
+                yaw = np.concatenate([yaw, byaw[present]])
         i, j = find_overlaps(x, y, yaw)
         pairs = set(zip(i.tolist(), j.tolist()))
         new = sorted(pairs - self.last_pairs)
-        bg_ids = np.flatnonzero(present) if new else None
+        bg_ids = np.flatnonzero(present) if new and present is not None else None
         for a, b in new:
             if b < n:
                 self.stats["collisions"] += 1

@@ -290,3 +290,31 @@ def test_a_car_that_stops_on_its_own_stops_the_cars_behind_it(tmp_path):
     # waiting there, takes another free connection around it (intersection manager detour)
     assert abs(r.fleet.dynamics.v[lead]) < 0.02
     assert r.intersections.stats["detours"] >= 1
+
+
+def test_a_car_overlapping_a_background_vehicle_is_counted_once_and_named():
+    """The runner's box check covers SUMO's background vehicles too (their boxes from the lead's
+    history): a new overlap with one is a background collision naming it, counted once while it lasts."""
+    sc = scn.Scenario(network="grid:3x3", vehicles=2, background=1, duration=5.0, seed=2)
+    r = FleetRunner(sc, None, progress=False)
+    r.start()
+    try:
+        r.step(5)
+        d = r.fleet.dynamics
+        r.last_pairs = set()
+        r.stats["background_collisions"] = r.stats["collisions"] = 0
+        far = np.full(1, 1e3)
+        r.bg_history.appendleft((far, far, np.zeros(1)))  # the background vehicle far away: nothing
+        r._check_collisions(None, r.fleet.t_ns)
+        assert r.stats["background_collisions"] == 0 and not r.last_pairs
+        on_car = (d.x[:1] + 0.05, d.y[:1].copy(), d.yaw[:1].copy())  # half a car from car 0
+        r.bg_history.appendleft(on_car)
+        for _ in range(3):  # an overlap that lasts is one collision
+            r._check_collisions(None, r.fleet.t_ns)
+        assert r.stats["background_collisions"] == 1 and r.stats["collisions"] == 0
+        assert r.last_pairs == {(0, 2)}
+        r.bg_history.appendleft((np.full(1, np.nan),) * 3)  # gone from SUMO: no box
+        r._check_collisions(None, r.fleet.t_ns)
+        assert not r.last_pairs
+    finally:
+        r.finish()
