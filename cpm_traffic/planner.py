@@ -28,6 +28,7 @@ from scipy.optimize import minimize
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
+from ._plan_kernels import _screen_kernel
 from .trajectory_checks import _segment_maxima, sampled_maxima
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
@@ -760,6 +761,9 @@ JOINT_STEP = 0.01  #: its first steps: 0.01 rad of turn, 1 % of speed
 JOINT_EVALS = 800  #: its budget of exact evaluations (Nelder-Mead), per car that needs it
 
 
+_SCREEN_GRID = np.linspace(0.0, 1.0, 17)  #: the taus of _screen(..., 16) (sampled_maxima's 17 samples)
+
+
 def _screen(p0, v0, p1, v1, dt, samples):
     return sampled_maxima(p0, v0, p1, v1, dt, samples + 1)
 
@@ -895,14 +899,37 @@ class PlanBuffer:
                 rows: np.ndarray, stop_follow: bool) -> np.ndarray:
         """Search ``knot``'s velocity for ``rows`` whose segments left-knot-right are near a limit;
         returns the rows still near one."""
-        sl, sk, sr = (np.hypot(a[rows, 2], a[rows, 3]) for a in (left, knot, right))
-        ok = (sk > 0) & np.isfinite(left[rows]).all(axis=1) & np.isfinite(knot[rows]).all(axis=1) \
-            & np.isfinite(right[rows]).all(axis=1) & (stop_follow | (sr > 0))
+        # the screen (sampled scores, a lower bound) in one compiled call; then the exact score of
+        # the rows near a limit; the search itself (rare) as before
+        rows = np.asarray(rows, dtype=np.int64)
+        ok, near_mask = np.empty(rows.size, dtype=bool), np.empty(rows.size, dtype=bool)
+        pos = np.empty((rows.size, 4))
+        _screen_kernel(left, knot, right, rows, float(dt1), float(dt2), bool(stop_follow), _SCREEN_GRID,
+                       GUARD_CURVATURE, GUARD_ACCEL, SCREEN, ok, near_mask, pos)
         cand = rows[ok]
-        if not cand.size:
-            return cand
-        stopping = sr[ok] == 0  # right is a rest point: it follows knot's tangent
-        starting = sl[ok] == 0  # knot is the first moving one: it turns about its rest point
+        near = np.flatnonzero(near_mask[ok])
+        if not near.size:
+            return near
+        # the exact maxima of both segments of the near rows in one call (as score() places them)
+        r, p = cand[near], pos[ok][near]
+        m = near.size
+        k, a = _segment_maxima(np.concatenate([left[r, :2], p[:, :2]]), np.concatenate([left[r, 2:], knot[r, 2:]]),
+                               np.concatenate([p[:, :2], p[:, 2:]]), np.concatenate([knot[r, 2:], right[r, 2:]]),
+                               np.concatenate([np.full(m, dt1), np.full(m, dt2)]), 16)
+        ratio = np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL)
+        now_near = np.maximum(ratio[:m], ratio[m:])
+        if not (now_near > 1.0).any():
+            return np.zeros(0, dtype=np.int64)
+        return self._search_bad(left, knot, right, dt1, dt2, cand, near, now_near)
+
+    def _search_bad(self, left: np.ndarray, knot: np.ndarray, right: np.ndarray, dt1: float, dt2: float,
+                    cand: np.ndarray, near: np.ndarray, now_near: np.ndarray) -> np.ndarray:
+        """``_search`` past its screen and exact score: ``cand`` the rows it takes, ``near`` (indices
+        into ``cand``) those whose sampled score is above ``SCREEN``, ``now_near`` their exact score,
+        some above 1."""
+        sl, sk, sr = (np.hypot(a[cand, 2], a[cand, 3]) for a in (left, knot, right))
+        stopping = sr == 0  # right is a rest point: it follows knot's tangent
+        starting = sl == 0  # knot is the first moving one: it turns about its rest point
         dist = np.hypot(*(right[cand, :2] - knot[cand, :2]).T)
         dist0 = np.hypot(*(knot[cand, :2] - left[cand, :2]).T)
 
@@ -916,17 +943,16 @@ class PlanBuffer:
             p0 = np.broadcast_to(left[r, None, :2], v.shape)
             v0 = np.broadcast_to(left[r, None, 2:], v.shape)
             flat = lambda a: np.ascontiguousarray(a).reshape(-1, 2)
-            k1, a1 = maxima(flat(p0), flat(v0), flat(p1), flat(v), np.full(m * c, dt1), 16)
-            k2, a2 = maxima(flat(p1), flat(v), flat(p2), flat(v2), np.full(m * c, dt2), 16)
-            return np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE,
-                                      a2 / GUARD_ACCEL]).reshape(m, c)
+            # both segments in one call (the maxima are row by row)
+            mc = m * c
+            k, a = maxima(np.concatenate([flat(p0), flat(p1)]), np.concatenate([flat(v0), flat(v)]),
+                          np.concatenate([flat(p1), flat(p2)]), np.concatenate([flat(v), flat(v2)]),
+                          np.concatenate([np.full(mc, dt1), np.full(mc, dt2)]), 16)
+            ratio = np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL)  # no NaN: maxima give inf for it
+            return np.maximum(ratio[:mc], ratio[mc:]).reshape(m, c)
 
-        # screen with samples (a lower bound), then the exact maxima for the rows near a limit
-        near = np.flatnonzero(score(knot[cand, None, 2:], np.arange(cand.size), _screen)[:, 0] > SCREEN)
-        if not near.size:
-            return near
         now = np.zeros(cand.size)
-        now[near] = score(knot[cand[near], None, 2:], near)[:, 0]
+        now[near] = now_near
         bad = np.flatnonzero(now > 1.0)
         if not bad.size:
             return bad
