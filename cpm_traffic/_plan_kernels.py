@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from ._jit import B1W, F1, F2, F2W, I1, b1, f8, kernel, njit, void
-from .trajectory_checks import _MIN_S2
+from .trajectory_checks import _abs_curvature_at, _acceleration_at
 
 
 @njit
@@ -29,40 +29,14 @@ def _sampled_ratio(p0x, p0y, u0x, u0y, p1x, p1y, u1x, u1y, dt, grid, gk, ga):
     dx, dy = p1x - p0x, p1y - p0y
     best = -1.0
     for m in range(grid.shape[0]):
-        t = grid[m]
-        t2 = t * t
-        dh01 = (6.0 * (t - t2)) * inv
-        dh10 = 3.0 * t2 - 4.0 * t + 1.0
-        dh11 = 3.0 * t2 - 2.0 * t
-        ddh01 = (6.0 - 12.0 * t) * (inv * inv)
-        ddh10 = (6.0 * t - 4.0) * inv
-        ddh11 = (6.0 * t - 2.0) * inv
-        vx = dh01 * dx + dh10 * u0x + dh11 * u1x
-        vy = dh01 * dy + dh10 * u0y + dh11 * u1y
-        ax = ddh01 * dx + ddh10 * u0x + ddh11 * u1x
-        ay = ddh01 * dy + ddh10 * u0y + ddh11 * u1y
-        num = vx * ay
-        num -= vy * ax
-        s2 = vx * vx
-        s2 += vy * vy
-        k = 0.0
-        if s2 >= _MIN_S2:
-            den = np.sqrt(s2)
-            den *= s2
-            k = num / den
-        k = abs(k)
-        if k != k:
-            k = np.inf
+        k = _abs_curvature_at(grid[m], inv, dx, dy, u0x, u0y, u1x, u1y)
         if m == 0 or k > best:
             best = k
     a = -1.0
     nan = False
     for e in range(2):
-        t = float(e)
-        ddh01 = (6.0 - 12.0 * t) * (inv * inv)
-        ddh10 = (6.0 * t - 4.0) * inv
-        ddh11 = (6.0 * t - 2.0) * inv
-        h = math.hypot(ddh01 * dx + ddh10 * u0x + ddh11 * u1x, ddh01 * dy + ddh10 * u0y + ddh11 * u1y)
+        ax, ay = _acceleration_at(float(e), inv, dx, dy, u0x, u0y, u1x, u1y)
+        h = math.hypot(ax, ay)
         if h != h:
             nan = True
         elif h > a:

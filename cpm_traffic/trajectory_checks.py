@@ -496,7 +496,7 @@ def check_trajectory(t_ns, pv, send_time_ns: int | None = None, **limits) -> lis
 # eigenvalues stay numpy's (LAPACK), and so does hypot (numpy may use its own SIMD version).
 # Per call the numpy versions were ~60 array operations on a few dozen segments.
 
-from ._jit import F1, F2, F1W, F2W, F3W, kernel, void  # noqa: E402
+from ._jit import F1, F2, F1W, F2W, F3W, kernel, njit, void  # noqa: E402
 
 _TINY_LEAD = 1e-9
 _MIN_S2 = MIN_SPEED_FOR_CURVATURE**2
@@ -572,6 +572,41 @@ def _companion_kernel(p0, v0, p1, v1, dt, comp):
             comp[r, i, 4] = -q[i] / lead
 
 
+@njit
+def _acceleration_at(t, inv, dx, dy, ux0, uy0, ux1, uy1):
+    """Acceleration (x, y) at tau ``t`` of the cubic Hermite segment with chord (dx, dy), end
+    velocities u0, u1 and 1 / duration ``inv`` (the arithmetic every compiled check shares)."""
+    ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+    ddh10 = (6.0 * t - 4.0) * inv
+    ddh11 = (6.0 * t - 2.0) * inv
+    return ddh01 * dx + ddh10 * ux0 + ddh11 * ux1, ddh01 * dy + ddh10 * uy0 + ddh11 * uy1
+
+
+@njit
+def _abs_curvature_at(t, inv, dx, dy, ux0, uy0, ux1, uy1):
+    """|curvature| at tau ``t`` of that segment (0 below the speed threshold, NaN as inf)."""
+    t2 = t * t
+    dh01 = (6.0 * (t - t2)) * inv
+    dh10 = 3.0 * t2 - 4.0 * t + 1.0
+    dh11 = 3.0 * t2 - 2.0 * t
+    vx = dh01 * dx + dh10 * ux0 + dh11 * ux1
+    vy = dh01 * dy + dh10 * uy0 + dh11 * uy1
+    ax, ay = _acceleration_at(t, inv, dx, dy, ux0, uy0, ux1, uy1)
+    num = vx * ay
+    num -= vy * ax
+    s2 = vx * vx
+    s2 += vy * vy
+    k = 0.0
+    if s2 >= _MIN_S2:
+        den = np.sqrt(s2)
+        den *= s2
+        k = num / den
+    k = abs(k)
+    if k != k:
+        k = np.inf
+    return k
+
+
 @kernel(void(F2, F2, F2, F2, F1, F1, F2, F1W, F1W, F3W))
 def _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k_out, tau_out, acc_ends):
     """Per segment: the largest |curvature| at the taus ``grid`` then ``cand[r]`` (NaN counts as
@@ -585,37 +620,10 @@ def _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k_out, tau_out, acc_ends):
         best_t = 0.0
         for m in range(ng + nc):
             t = grid[m] if m < ng else cand[r, m - ng]
-            t2 = t * t
-            dh01 = (6.0 * (t - t2)) * inv
-            dh10 = 3.0 * t2 - 4.0 * t + 1.0
-            dh11 = 3.0 * t2 - 2.0 * t
-            ddh01 = (6.0 - 12.0 * t) * (inv * inv)
-            ddh10 = (6.0 * t - 4.0) * inv
-            ddh11 = (6.0 * t - 2.0) * inv
-            vx = dh01 * dx + dh10 * ux0 + dh11 * ux1
-            vy = dh01 * dy + dh10 * uy0 + dh11 * uy1
-            ax = ddh01 * dx + ddh10 * ux0 + ddh11 * ux1
-            ay = ddh01 * dy + ddh10 * uy0 + ddh11 * uy1
-            num = vx * ay
-            num -= vy * ax
-            s2 = vx * vx
-            s2 += vy * vy
-            k = 0.0
-            if s2 >= _MIN_S2:
-                den = np.sqrt(s2)
-                den *= s2
-                k = num / den
-            k = abs(k)
-            if k != k:
-                k = np.inf
+            k = _abs_curvature_at(t, inv, dx, dy, ux0, uy0, ux1, uy1)
             if m == 0 or k > best:
                 best, best_t = k, t
         k_out[r] = best
         tau_out[r] = best_t
         for e in range(2):
-            t = float(e)
-            ddh01 = (6.0 - 12.0 * t) * (inv * inv)
-            ddh10 = (6.0 * t - 4.0) * inv
-            ddh11 = (6.0 * t - 2.0) * inv
-            acc_ends[r, e, 0] = ddh01 * dx + ddh10 * ux0 + ddh11 * ux1
-            acc_ends[r, e, 1] = ddh01 * dy + ddh10 * uy0 + ddh11 * uy1
+            acc_ends[r, e, 0], acc_ends[r, e, 1] = _acceleration_at(float(e), inv, dx, dy, ux0, uy0, ux1, uy1)
