@@ -133,6 +133,7 @@ class LaneGeometry:
         self.lanes = sorted(self.shapes)
         self._shape_length: dict[str, float] = {}  # _length of each shape, computed once
         self._window: dict[tuple, tuple] = {}  # key -> samples around a short lane's end (window_curvature)
+        self._by_context: dict[tuple, tuple] = {}  # filled context (lanes before, lane, lanes after) -> first key
 
     #: the contexts of lanes shorter than this (m) keep their curvature around the lane's end when they
     #: are built, for :meth:`window_curvature` (the intersection manager asks about short ports, whose contexts
@@ -214,13 +215,15 @@ class LaneGeometry:
         eid = self.keys.get(key)
         if eid is not None:
             return eid
-        self._add(key, self._build(key, None))
+        if not self._alias(key):
+            self._add(key, self._build(key, None))
         return self.keys[key]
 
     def entries(self, keys) -> list[int]:
         """Entry ids of ``keys``, the missing ones built together: the same bits as :meth:`entry`
         one key at a time (:meth:`_build_many`), for a fraction of the numpy and scipy calls."""
         todo = [k for k in dict.fromkeys(keys) if k not in self.keys]
+        todo = [k for k in todo if not self._alias(k)]
         if len(todo) == 1:
             self.entry(todo[0])
         elif todo:
@@ -335,23 +338,45 @@ class LaneGeometry:
     #: each context several times, with different widths, shortly one after the other)
     RAW_CACHE = 4096
 
+    def _filled(self, key: tuple) -> tuple[list, list]:
+        """The lanes before and after ``key``'s lane that its context smooths over: the key's own,
+        missing context filled with the straightest continuation."""
+        p2, p1, lane, n1, n2 = key
+        before = [l for l in (p2, p1) if l in self.shapes]
+        after = [l for l in (n1, n2) if l in self.shapes]
+        reach = lambda ls: sum(self._len(l) for l in ls)  # noqa: E731
+        if reach(before) < self.context:
+            start = before[0] if before else lane
+            before = self._chain(start, False, self.context - reach(before))[::-1] + before
+        if reach(after) < self.context:
+            start = after[-1] if after else lane
+            after = after + self._chain(start, True, self.context - reach(after))
+        return before, after
+
+    def _alias(self, key: tuple) -> bool:
+        """Give ``key`` the entry of an earlier key with the same filled context (the same lanes
+        before, the lane, the same lanes after), if there is one: a build depends on those alone,
+        so it would give the same bits. (15 % of the new keys on the lab map, e.g. a key naming
+        the lane the straightest continuation would have filled in.)"""
+        before, after = self._filled(key)
+        seq = (tuple(before), key[2], tuple(after))
+        first = self._by_context.setdefault(seq, key)
+        if first == key or first not in self.keys:
+            return False
+        self.keys[key] = self.keys[first]
+        if first in self._window:
+            self._window[key] = self._window[first]
+        return True
+
     def _raw(self, key: tuple):
         """The part of ``_build`` that depends on ``key`` alone: the context's lanes, its
         densified polyline through a local cubic on a 1 cm grid, where the lane starts, its length."""
         cache = self.__dict__.setdefault("_raw_cache", {})
         got = cache.pop(key, None)
         if got is None:
-            p2, p1, lane, n1, n2 = key
-            before = [l for l in (p2, p1) if l in self.shapes]
-            after = [l for l in (n1, n2) if l in self.shapes]
-            # fill missing context with the straightest continuation
+            lane = key[2]
+            before, after = self._filled(key)
             reach = lambda ls: sum(self._len(l) for l in ls)  # noqa: E731
-            if reach(before) < self.context:
-                start = before[0] if before else lane
-                before = self._chain(start, False, self.context - reach(before))[::-1] + before
-            if reach(after) < self.context:
-                start = after[-1] if after else lane
-                after = after + self._chain(start, True, self.context - reach(after))
             shape = self.shapes[lane]
             parts = [self.shapes[l] for l in before] + [shape] + [self.shapes[l] for l in after]
             pts = self._densified([l for l in before] + [lane] + [l for l in after], parts)

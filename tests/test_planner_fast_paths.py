@@ -52,6 +52,9 @@ class _OneAtATime(P.LaneGeometry):
     def entries(self, keys):
         return [self.entry(k) for k in keys]
 
+    def _alias(self, key):  # every key built, also one whose filled context an earlier key has
+        return False
+
 
 def _keys(rng, g):
     keys = [key for lane in g.lanes for key in g._contexts(lane)]
@@ -77,6 +80,8 @@ def _check(shapes, lengths, succ, rng, batch):
             assert same(getattr(new, attr)[s1], getattr(old, attr)[s0]), (key, attr)
         assert (new._ratio[f], new._back[f], new._h[f], new._dev[f]) == (old._ratio[e], old._back[e], old._h[e], old._dev[e])
     assert old._window.keys() == new._window.keys() and old._window
+    # keys with the same filled context share one entry (and the test covers such keys)
+    assert len(set(new.keys.values())) < len(new.keys) and len(set(old.keys.values())) == len(old.keys)
     for key, w in old._window.items():
         assert all(same(a, b) for a, b in zip(w[:2], new._window[key][:2])) and w[2:] == new._window[key][2:]
 
