@@ -244,6 +244,11 @@ class _Car:
     stop: tuple[str, float] | None = None  #: SUMO stop we set (edge, pos)
     speed_held: bool = False  #: held by setSpeed(0) (only a car first seen inside a junction)
     unchained: bool = False  #: gave way in a wait-for cycle: asks for its next connection alone
+    #: SUMO's per-vehicle constants, read when the car is first seen (as ``length``): nothing in the
+    #: package changes them later (the runner aligns action steps before the manager starts)
+    min_gap: float = 0.0
+    decel: float = 0.0
+    action_step: float = 0.0
 
     @property
     def end(self) -> float:
@@ -358,17 +363,23 @@ class IntersectionManager:
             c = self.cars[vid]
             r = states.get(vid)
             v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
-            b = self.decel or sumo.vehicle.getDecel(vid)
+            b = self.decel or c.decel
             # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
             # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
             # enough to stop at the authority end from there (else SUMO drops the stop and the car
             # runs into the junction)
-            act = sumo.vehicle.getActionStepLength(vid)
+            act = c.action_step
             v1, reach = v, 0.0
+            gap = c.end - c.front
             if act > dt:
-                a = max(sumo.vehicle.getAcceleration(vid), 0.0)
-                v1, reach = v + a * act, v * act + a * act * act / 2
-            if c.end - c.front <= reach + v1 * v1 / (2 * b) + self.horizon + v1 * dt:
+                # the bound grows with the acceleration a >= 0 (every operation rounds monotonically
+                # for v >= 0, b > 0): a car that asks at a = 0 asks at any a, no need to read it
+                if not (v >= 0.0 and b > 0.0 and gap <= v * act + v * v / (2 * b) + self.horizon + v * dt):
+                    a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+                    v1, reach = v + a * act, v * act + a * act * act / 2
+                else:
+                    reach = v * act  # (asks: the value of a no longer matters)
+            if gap <= reach + v1 * v1 / (2 * b) + self.horizon + v1 * dt:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -499,7 +510,8 @@ class IntersectionManager:
         if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
             sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
             self._types.add(vtype)
-        c = _Car(vid, length)
+        c = _Car(vid, length, min_gap=sumo.vehicle.getMinGap(vid), decel=sumo.vehicle.getDecel(vid),
+                 action_step=sumo.vehicle.getActionStepLength(vid))
         seq = [lane]
         entry = lane
         if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
@@ -601,7 +613,7 @@ class IntersectionManager:
         """May ``c`` stand at the end of ``ext``? Long lanes: anywhere (a queue stops where it ends)."""
         if self.stop_ok is None or len(ext) < 2:
             return True
-        if self.length[ext[-1]] >= 2 * (c.length + sumo.vehicle.getMinGap(c.vid)):
+        if self.length[ext[-1]] >= 2 * (c.length + c.min_gap):
             return True
         key = (ext[-2], ext[-1])
         ok = self._stop_ok_cache.get(key)
@@ -742,11 +754,11 @@ class IntersectionManager:
         if kind == "port":
             return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
         stop_at = ext[-1]
-        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
+        if kind == "stop":  # (oid in the pending cars of _blockers: ending on stop_at, not c)
+            return short and oid != c.vid and oid in self._ends.get(stop_at, ())
         pending = self._ends.get(stop_at, set()) - {c.vid}
-        if kind == "stop":
-            return short and oid in pending
         return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
 
     def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
@@ -765,7 +777,7 @@ class IntersectionManager:
     def _blockers(self, c: _Car, ext: list[str]):
         """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
-        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
         if not self._synced:
             self._sync_index()
