@@ -249,6 +249,7 @@ class _Car:
     min_gap: float = 0.0
     decel: float = 0.0
     action_step: float = 0.0
+    stop_len: float = 0.0  #: 2 (length + min gap): a lane this long takes a queue (``_may_stop``)
 
     @property
     def end(self) -> float:
@@ -312,7 +313,9 @@ class IntersectionManager:
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
-        self._routes: dict[str, tuple] = {}  # vid -> its route, while a step runs (_route)
+        self._routes: dict[str, tuple] = {}  # vid -> its route and route index, while a step runs (_route_at)
+        self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
+        self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
 
     # --- per step --------------------------------------------------------------------------
@@ -341,28 +344,29 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
             self._blocked_by.pop(vid, None)
-        new = [v for v in present if v not in self.cars]
-        placed = []
+        cars, length = self.cars, self.length
+        requests, waiting = [], {}
+        dt = sumo.simulation.getDeltaT()
+        self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
+        self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
+        # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
             if r is not None:
                 lane, pos = r[_LANE_ID], r[_LANE_POS]
             else:
                 lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
-            if lane not in self.length:  # between lanes (moved by moveToXY, teleporting): next step
+            if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
-            placed.append(vid)
-            if vid in new:
+            lanes_now[vid] = lane
+            c = cars.get(vid)
+            if c is None:
                 self._add(vid, lane, pos)
             else:
-                self._advance(self.cars[vid], lane, pos)
-        present = [v for v in placed if v in self.cars]
-        requests, waiting = [], {}
-        dt = sumo.simulation.getDeltaT()
-        for vid in present:
-            c = self.cars[vid]
-            r = states.get(vid)
+                self._advance(c, lane, pos)
+            c = cars[vid]
             v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
+            speeds[vid] = v
             b = self.decel or c.decel
             # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
             # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
@@ -404,7 +408,7 @@ class IntersectionManager:
                 self.stats["detours"] += 1
             else:
                 self._deny(c)
-                if ext is not None and sumo.vehicle.getSpeed(vid) < 1e-3:
+                if ext is not None and speeds[vid] < 1e-3:  # (SUMO's speed: no SUMO step since)
                     waiting[vid] = ext
         if self.cycle_every and self._steps % self.cycle_every == 0:
             self._break_cycles(waiting, time)
@@ -510,8 +514,9 @@ class IntersectionManager:
         if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
             sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
             self._types.add(vtype)
-        c = _Car(vid, length, min_gap=sumo.vehicle.getMinGap(vid), decel=sumo.vehicle.getDecel(vid),
-                 action_step=sumo.vehicle.getActionStepLength(vid))
+        min_gap = sumo.vehicle.getMinGap(vid)
+        c = _Car(vid, length, min_gap=min_gap, decel=sumo.vehicle.getDecel(vid),
+                 action_step=sumo.vehicle.getActionStepLength(vid), stop_len=2 * (length + min_gap))
         seq = [lane]
         entry = lane
         if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
@@ -590,14 +595,16 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal:
             return None
-        route = self._route(c.vid)
-        ridx = sumo.vehicle.getRouteIndex(c.vid)
+        route, ridx = self._route_at(c.vid)
         # number of normal lanes between the front's edge and the authority end
         normal_front = c.idx
         while normal_front > 0 and c.lanes[normal_front] in self.internal:
             normal_front -= 1
-        k = sum(1 for l in c.lanes[normal_front + 1 : c.end_idx + 1] if l not in self.internal)
-        j = ridx + k + 1
+        internal = self.internal
+        j = ridx + 1
+        for l in c.lanes[normal_front + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
         if j >= len(route) or route[j - 1] != self.edge_of[last]:
             return None
         ext = self.chain.get((last, route[j]))
@@ -613,7 +620,7 @@ class IntersectionManager:
         """May ``c`` stand at the end of ``ext``? Long lanes: anywhere (a queue stops where it ends)."""
         if self.stop_ok is None or len(ext) < 2:
             return True
-        if self.length[ext[-1]] >= 2 * (c.length + c.min_gap):
+        if self.length[ext[-1]] >= c.stop_len:
             return True
         key = (ext[-2], ext[-1])
         ok = self._stop_ok_cache.get(key)
@@ -623,17 +630,24 @@ class IntersectionManager:
 
     def _arrives(self, c: _Car) -> bool:
         last = c.lanes[c.end_idx]
-        return last not in self.internal and self._route(c.vid)[-1] == self.edge_of[last] \
-            and self.edge_of[last] in self._route(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+        if last in self.internal:
+            return False
+        route, ridx = self._route_at(c.vid)
+        return route[-1] == self.edge_of[last] and self.edge_of[last] in route[ridx:]
 
     def _route(self, vid: str) -> tuple:
-        """``vehicle.getRoute``, read once per step (a request asks for it several times; only a
-        detour's ``setRoute`` changes it within a step, and drops it from here)."""
+        """``vehicle.getRoute`` (see :meth:`_route_at`)."""
+        return self._route_at(vid)[0]
+
+    def _route_at(self, vid: str) -> tuple[tuple, int]:
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``), read once per step (a request asks for
+        them several times; no SUMO step runs within a step, and only a detour's ``setRoute``
+        changes them, and drops them from here)."""
         if not self._in_step:
-            return sumo.vehicle.getRoute(vid)
+            return sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid)
         got = self._routes.get(vid)
         if got is None:
-            got = self._routes[vid] = sumo.vehicle.getRoute(vid)
+            got = self._routes[vid] = (sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid))
         return got
 
     def _detour(self, c: _Car) -> bool:
@@ -641,9 +655,11 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal or c.end < c.front - 1e-6:
             return False
-        route = list(self._route(c.vid))
-        ridx = sumo.vehicle.getRouteIndex(c.vid)
-        if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
+        route, ridx = self._route_at(c.vid)
+        route = list(route)
+        lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
+        road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
+        if road != route[ridx]:
             return False
         k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
         head = route[ridx : ridx + k + 1]
@@ -655,9 +671,9 @@ class IntersectionManager:
         if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
             by_lane = self._chain_by_lane = {}
             for (lane, nxt), ext in sorted(self.chain.items()):
-                by_lane.setdefault(lane, []).append((nxt, ext))
-        for nxt, ext in by_lane.get(last, ()):
-            if nxt == planned or not self._free(c, ext):
+                by_lane.setdefault(lane, []).append((nxt, ext, tuple(ext)))
+        for nxt, ext, key in by_lane.get(last, ()):
+            if nxt == planned or not self._free(c, ext, key):
                 continue
             tail = [nxt]
             if dest != nxt:
@@ -725,22 +741,35 @@ class IntersectionManager:
             self._on.setdefault(l, set()).add(o.vid)
         self._indexed[o.vid] = (o, list(o.lanes), end)
 
-    def _free(self, c: _Car, ext: list[str]) -> bool:
+    def _free(self, c: _Car, ext: list[str], key: tuple | None = None) -> bool:
         """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?
 
         A request denied is mostly asked again the next step, and kept from it by the same car: the
         blocker found last time for this car and ``ext`` is tested first (the same test that found
         it), and only when it no longer blocks are all cars looked at. The answer is the same:
         ``ext`` is free exactly when nothing blocks it."""
-        memo = self._blocked_by.setdefault(c.vid, {})
-        key = tuple(ext)
-        last = memo.get(key)
-        if last is not None and self._still_blocks(c, ext, *last):
-            return False
+        memo = self._blocked_by.get(c.vid)
+        if key is None:
+            key = tuple(ext)
+        last = memo.get(key) if memo is not None else None
+        if last is not None:
+            kind, oid = last
+            if kind == "stop":  # (the most common: _still_blocks's test inline)
+                if not self._synced:
+                    self._sync_index()
+                stop_at = ext[-1]
+                if oid != c.vid and oid in self._ends.get(stop_at, ()) \
+                        and self.length[stop_at] < 2 * (c.length + c.min_gap):
+                    return False
+            elif self._still_blocks(c, ext, kind, oid):
+                return False
         found = next(self._blockers(c, ext), None)
         if found is None:
-            memo.pop(key, None)
+            if memo is not None:
+                memo.pop(key, None)
             return True
+        if memo is None:
+            memo = self._blocked_by[c.vid] = {}
         memo[key] = found
         return False
 

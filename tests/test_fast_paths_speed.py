@@ -153,18 +153,19 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
     answers = {"memo": 0, "all": 0, "free": 0, "conflict": 0, "no conflict": 0}
 
     class Checked(IntersectionManager):
-        def _free(self, c, ext):
+        def _free(self, c, ext, key=None):
+            assert key is None or key == tuple(ext)
             last = self._blocked_by.get(c.vid, {}).get(tuple(ext))
-            got = super()._free(c, ext)
+            got = super()._free(c, ext, key)
             assert got == (next(self._blockers(c, ext), None) is None)
             answers["free" if got else "memo" if last is not None and self._still_blocks(c, ext, *last) else "all"] += 1
             return got
 
-        def _route(self, vid):  # a route read once per step is the route SUMO has now
+        def _route_at(self, vid):  # a route (and index) read once per step is the route SUMO has now
             import libsumo
 
-            got = super()._route(vid)
-            assert got == libsumo.vehicle.getRoute(vid)
+            got = super()._route_at(vid)
+            assert got == (libsumo.vehicle.getRoute(vid), libsumo.vehicle.getRouteIndex(vid))
             answers["routes"] = answers.get("routes", 0) + 1
             return got
 
