@@ -78,6 +78,26 @@ HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches pa
 _POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
 
 
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str) -> bool:
+    """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
+    braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
+    point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
+    brakes for a stop set now (the runner's action step is the trajectory period, 0.2 s); ask
+    early enough to stop at the authority end from there (else SUMO drops the stop and the car
+    runs into the junction).
+
+    The acceleration is read only when the answer depends on it: the bound grows with a >= 0
+    (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not overflow), so a
+    car that asks at a = 0 asks at any a (``tests/test_im_fast_paths.py``)."""
+    v1, reach = v, 0.0
+    if act > dt:
+        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+            return True
+        a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+        v1, reach = v + a * act, v * act + a * act * act / 2
+    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
+
+
 class ConflictMap:
     """Geometric conflicts between points of different lanes (see module docstring)."""
 
@@ -344,7 +364,7 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
             self._blocked_by.pop(vid, None)
-        cars, length = self.cars, self.length
+        cars, length, horizon = self.cars, self.length, self.horizon
         requests, waiting = [], {}
         dt = sumo.simulation.getDeltaT()
         self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
@@ -367,23 +387,7 @@ class IntersectionManager:
             c = cars[vid]
             v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
             speeds[vid] = v
-            b = self.decel or c.decel
-            # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
-            # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
-            # enough to stop at the authority end from there (else SUMO drops the stop and the car
-            # runs into the junction)
-            act = c.action_step
-            v1, reach = v, 0.0
-            gap = c.end - c.front
-            if act > dt:
-                # the bound grows with the acceleration a >= 0 (every operation rounds monotonically
-                # for v >= 0, b > 0): a car that asks at a = 0 asks at any a, no need to read it
-                if not (v >= 0.0 and b > 0.0 and gap <= v * act + v * v / (2 * b) + self.horizon + v * dt):
-                    a = max(sumo.vehicle.getAcceleration(vid), 0.0)
-                    v1, reach = v + a * act, v * act + a * act * act / 2
-                else:
-                    reach = v * act  # (asks: the value of a no longer matters)
-            if gap <= reach + v1 * v1 / (2 * b) + self.horizon + v1 * dt:
+            if _asks(c.end - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))

@@ -1,0 +1,152 @@
+"""Fast paths of the intersection manager against the code or the SUMO getters they replace."""
+
+from __future__ import annotations
+
+import types
+
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+libsumo = pytest.importorskip("libsumo")
+
+from cpm_traffic import intersections as I  # noqa: E402
+from cpm_traffic.network import resolve_network  # noqa: E402
+from cpm_traffic.routing import SumoWorld  # noqa: E402
+
+
+def _asks_before(gap, v, b, act, dt, horizon, accel):
+    """The request test as it was: the acceleration always read."""
+    v1, reach = v, 0.0
+    if act > dt:
+        a = max(accel, 0.0)
+        v1, reach = v + a * act, v * act + a * act * act / 2
+    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
+
+
+_num = st.floats(allow_nan=False, allow_infinity=False)
+_small = st.floats(-50.0, 50.0)
+
+
+@settings(max_examples=3000)
+@given(gap=st.one_of(_num, _small), v=st.one_of(_num, _small, st.just(0.0), st.just(-0.0)),
+       b=st.one_of(_num, st.floats(0.01, 10.0)), act=st.one_of(_num, st.sampled_from([0.1, 0.2, 0.3])),
+       dt=st.one_of(st.floats(1e-9, 1e300), st.sampled_from([0.1, 0.05])),
+       horizon=st.one_of(_num, st.just(0.15)), accel=st.one_of(_num, _small, st.just(0.0), st.just(-0.0)))
+@example(gap=0.1, v=-1.0, b=1.2, act=0.2, dt=0.1, horizon=0.15, accel=5.0)  # backwards: a brings v1 to 0
+@example(gap=0.1, v=0.0, b=1e308, act=0.2, dt=0.1, horizon=0.15, accel=1e308)  # 2 b overflows: inf / inf
+def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act, dt, horizon, accel):
+    reads = []
+
+    def get_acceleration(vid):
+        reads.append(vid)
+        return accel
+
+    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=get_acceleration))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(I, "sumo", fake)
+        try:
+            want = _asks_before(gap, v, b, act, dt, horizon, accel)
+        except ZeroDivisionError:
+            with pytest.raises(ZeroDivisionError):
+                I._asks(gap, v, b, act, dt, horizon, "car")
+            return
+        assert I._asks(gap, v, b, act, dt, horizon, "car") == want
+    if act <= dt:
+        assert not reads
+
+
+def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
+    """(0.2 s action steps, 0.1 s steps, 1.2 m/s^2: a car close to its authority end asks at a = 0.)"""
+    calls = []
+    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=lambda v: calls.append(v) or 0.5))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(I, "sumo", fake)
+        assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and not calls
+        assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and calls == ["x"]
+
+
+def test_route_ids_are_reused_so_routes_are_read_every_step():
+    """Why the manager keeps no route across steps keyed by the route id: SUMO names a changed route
+    ``!vid!var#k`` with the least k not in use, so two changes give back the first id with other
+    edges (a car that did not ask in between would keep a stale route)."""
+    w = SumoWorld(resolve_network("cpm_lab"), seed=1)
+    try:
+        ids = w.add_controlled(2)
+        w.hold(ids, False)
+        v = ids[0]
+        seen = {}
+        reused = 0
+        for k in range(6):
+            route, rid = libsumo.vehicle.getRoute(v), libsumo.vehicle.getRouteID(v)
+            reused += rid in seen and seen[rid] != route
+            seen[rid] = route
+            idx = libsumo.vehicle.getRouteIndex(v)
+            if k % 2:
+                libsumo.vehicle.changeTarget(v, w.edges[(k * 13) % len(w.edges)])
+            else:
+                tail = libsumo.simulation.findRoute(route[-1], w.edges[(k * 7) % len(w.edges)]).edges
+                libsumo.vehicle.setRoute(v, list(route[idx:]) + list(tail[1:]))
+        assert reused > 0
+    finally:
+        w.close()
+
+
+class _Checked(I.IntersectionManager):
+    """The manager with every value it keeps instead of asking SUMO checked against SUMO's getters."""
+
+    checks: dict = {}
+
+    def _count(self, what):
+        self.checks[what] = self.checks.get(what, 0) + 1
+
+    def _step(self, world, states):
+        super()._step(world, states)
+        V = libsumo.vehicle
+        for vid, c in self.cars.items():  # constants read when the car was first seen
+            assert (c.min_gap, c.decel, c.action_step, c.length) == \
+                (V.getMinGap(vid), V.getDecel(vid), V.getActionStepLength(vid), V.getLength(vid)), vid
+            assert c.stop_len == 2 * (V.getLength(vid) + V.getMinGap(vid))
+            self._count("constants")
+
+    def _route_at(self, vid):
+        got = super()._route_at(vid)
+        assert got == (libsumo.vehicle.getRoute(vid), libsumo.vehicle.getRouteIndex(vid))
+        self._count("routes")
+        return got
+
+    def _detour(self, c):
+        if self._in_step and c.vid in self._lane_now:
+            assert self.edge_of[self._lane_now[c.vid]] == libsumo.vehicle.getRoadID(c.vid)
+            self._count("roads")
+        return super()._detour(c)
+
+    def _deny(self, c):
+        super()._deny(c)
+        assert self._speed_now[c.vid] == libsumo.vehicle.getSpeed(c.vid)  # (after its setSpeed / setStop)
+        self._count("speeds")
+
+
+@pytest.mark.parametrize("net, cars, seconds", [("cpm_lab", 20, 40), ("grid:4x4", 60, 30)])
+def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, net, cars, seconds):
+    """In the runner (action steps aligned before the manager starts, routes extended and repaired,
+    detours): constants, routes, roads and speeds the manager keeps are what SUMO's getters say."""
+    from cpm_traffic import runner as R
+    from cpm_traffic.dynamics import DT_NS
+    from cpm_traffic.scenario import Scenario
+
+    monkeypatch.setattr(R, "IntersectionManager", _Checked)
+    _Checked.checks = {}
+    r = R.FleetRunner(Scenario(network=net, vehicles=cars, duration=seconds, seed=0, record_states=False), None,
+                      progress=False)
+    r.start()
+    try:
+        r.step(int(round(seconds * 1e9 / DT_NS)))
+        stats = dict(r.intersections.stats)
+    finally:
+        r.finish()
+    checks = _Checked.checks
+    assert checks.get("constants", 0) > 0 and checks.get("routes", 0) > 0 and checks.get("speeds", 0) > 0, checks
+    assert stats["grants"] > 0 and stats["denials"] > 0, stats
+    if net == "cpm_lab":
+        assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
