@@ -334,6 +334,7 @@ class IntersectionManager:
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
         self._routes: dict[str, tuple] = {}  # vid -> its route and route index, while a step runs (_route_at)
+        self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
@@ -387,7 +388,8 @@ class IntersectionManager:
             c = cars[vid]
             v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
             speeds[vid] = v
-            if _asks(c.end - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
+            e = c.end_idx
+            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -574,10 +576,13 @@ class IntersectionManager:
                     self._add(c.vid, lane, pos)
                     self.cars[c.vid].stop, self.cars[c.vid].speed_held = stop, held
                     return
-        c.front = c.start[c.idx] + pos
-        rear = c.front - c.length - self.margin
+        start, idx = c.start, c.idx
+        c.front = front = start[idx] + pos
+        rear = front - c.length - self.margin
         drop = 0  # (the lane its authority ends on stays: a car that crept past it still asks from there)
-        while drop < min(c.idx, c.end_idx) and c.start[drop] + c._len[drop] < rear - 1e-9:
+        keep = idx if idx < c.end_idx else c.end_idx
+        lens = c._len
+        while drop < keep and start[drop] + lens[drop] < rear - 1e-9:
             drop += 1
         if drop:
             del c.lanes[:drop], c.start[:drop], c._len[:drop]
@@ -660,18 +665,21 @@ class IntersectionManager:
         if last in self.internal or c.end < c.front - 1e-6:
             return False
         route, ridx = self._route_at(c.vid)
-        route = list(route)
         lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
         road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
         if road != route[ridx]:
             return False
-        k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
-        head = route[ridx : ridx + k + 1]
+        internal = self.internal
+        j = ridx + 1  # (ridx + the number of normal lanes after the front's, + 1)
+        for l in c.lanes[c.idx + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
+        head = route[ridx:j]
         if not head or head[-1] != self.edge_of[last]:
             return False
-        planned = route[ridx + k + 1] if ridx + k + 1 < len(route) else None
+        planned = route[j] if j < len(route) else None
         dest = route[-1]
-        by_lane = self.__dict__.get("_chain_by_lane")
+        by_lane = self._chain_by_lane
         if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
             by_lane = self._chain_by_lane = {}
             for (lane, nxt), ext in sorted(self.chain.items()):
@@ -686,7 +694,7 @@ class IntersectionManager:
                     tail = list(r.edges)
             self._routes.pop(c.vid, None)
             try:
-                sumo.vehicle.setRoute(c.vid, head + tail)
+                sumo.vehicle.setRoute(c.vid, list(head) + tail)
                 self.rerouted.add(c.vid)
             except sumo.TraCIException:
                 continue
