@@ -276,6 +276,7 @@ class _Car:
         return self.start[self.end_idx] + self._len[self.end_idx]
 
     _len: list[float] = field(default_factory=list)
+    _next: tuple | None = field(default=None, repr=False, compare=False)  #: (key, answer) of the last _next_connection
 
 
 class IntersectionManager:
@@ -605,6 +606,18 @@ class IntersectionManager:
         if last in self.internal:
             return None
         route, ridx = self._route_at(c.vid)
+        # A denied car asks again the next step, mostly with nothing changed: the answer is a function
+        # of the key (its path, where it is on it, its route and the place on it, ``chain``; the maps
+        # and the car's constants do not change), kept with the car for the next call.
+        key = (ridx, chain, c.idx, c.end_idx, route, tuple(c.lanes))
+        memo = c._next
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        ext = self._next_connection_of(c, route, ridx, last, chain)
+        c._next = (key, ext)
+        return ext
+
+    def _next_connection_of(self, c: _Car, route: tuple, ridx: int, last: str, chain: bool) -> list[str] | None:
         # number of normal lanes between the front's edge and the authority end
         normal_front = c.idx
         while normal_front > 0 and c.lanes[normal_front] in self.internal:

@@ -115,6 +115,16 @@ class _Checked(I.IntersectionManager):
         self._count("routes")
         return got
 
+    def _next_connection(self, c, chain=True):  # the answer kept with the car: the answer computed anew
+        before = c._next
+        got = super()._next_connection(c, chain)
+        last = c.lanes[c.end_idx]
+        if last not in self.internal:
+            route, ridx = libsumo.vehicle.getRoute(c.vid), libsumo.vehicle.getRouteIndex(c.vid)
+            assert got == self._next_connection_of(c, route, ridx, last, chain)
+            self._count("kept answers" if c._next is before else "new answers")
+        return got
+
     def _detour(self, c):
         if self._in_step and c.vid in self._lane_now:
             assert self.edge_of[self._lane_now[c.vid]] == libsumo.vehicle.getRoadID(c.vid)
@@ -147,6 +157,7 @@ def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, 
         r.finish()
     checks = _Checked.checks
     assert checks.get("constants", 0) > 0 and checks.get("routes", 0) > 0 and checks.get("speeds", 0) > 0, checks
+    assert checks.get("kept answers", 0) > checks.get("new answers", 0) > 0, checks
     assert stats["grants"] > 0 and stats["denials"] > 0, stats
     if net == "cpm_lab":
         assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
