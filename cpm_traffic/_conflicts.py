@@ -35,13 +35,11 @@ def _pair(codes, code):
     return lo if lo < codes.shape[0] and codes[lo] == code else -1
 
 
-@kernel(b1(_I8_1, _I8_1, _F4_2, _F4_1, _I8_1, i8, i8, f8, f8, f8, f8))
-def _conflict_kernel(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
-    """``ConflictMap.conflict``: a run of lane pair ``code`` with its point of a in [a0, a1] that
-    starts at or before b1 and ends at or after b0 (a run's points lie in order along b), if
-    [b0, b1] holds a point of lane ``kb`` at all (a stretch between two neighbouring points holds
-    none). The comparisons are numpy's point-by-point ones on the same float32 positions (in
-    float64: exact; ``_bound`` rounds the stretch ends as numpy would)."""
+@njit
+def _lookup(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
+    """A run of lane pair ``code`` with its point of a in [a0, a1] that starts at or before b1 and
+    ends at or after b0 (a run's points lie in order along b), if [b0, b1] holds a point of lane
+    ``kb`` at all (a stretch between two neighbouring points holds none)."""
     k = _pair(codes, code)
     if k < 0:
         return False
@@ -52,3 +50,18 @@ def _conflict_kernel(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b
                     return True
             return False
     return False
+
+
+@kernel(b1(_I8_1, _I8_1, _F4_2, _F4_1, _I8_1, i8, i8, f8, f8, f8, f8))
+def _conflict_kernel(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
+    """``ConflictMap.conflict``: :func:`_lookup`. The comparisons are numpy's point-by-point ones on
+    the same float32 positions (in float64: exact; ``_bound`` rounds the stretch ends as numpy would)."""
+    return _lookup(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1)
+
+
+@kernel(b1(_I8_1, _I8_1, _F4_2, _F4_1, _I8_1, i8, i8, f8, f8, f8, f8))
+def _conflict_kernel_f32(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
+    """:func:`_conflict_kernel` with the stretch ends rounded to float32 here: ``_bound`` of Python
+    floats (the intersection manager's stretches), without four Python calls."""
+    return _lookup(codes, starts, table, pos, lane_starts, code, kb, np.float64(np.float32(a0)),
+                   np.float64(np.float32(a1)), np.float64(np.float32(b0)), np.float64(np.float32(b1)))

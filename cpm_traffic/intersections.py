@@ -63,7 +63,7 @@ import numpy as np
 import traci.constants as tc
 from scipy.spatial import cKDTree
 
-from ._conflicts import _bound, _conflict_kernel, _pair
+from ._conflicts import _bound, _conflict_kernel, _conflict_kernel_f32, _pair
 
 try:
     import libsumo as sumo
@@ -74,6 +74,7 @@ __all__ = ["IntersectionManager", "ConflictMap"]
 
 _LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
 
+_PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
 _POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
 
@@ -857,9 +858,31 @@ class IntersectionManager:
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
         """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
         m = self.margin
+        cm, length = self.map, self.length
+        if type(m) not in _PY_NUMBERS:  # (a numpy margin: compared as ConflictMap.conflict compares it)
+            return any(lane != lane_o and cm.conflict(lane, -m, length[lane] + m, lane_o, b0 - m, b1 + m)
+                       for lane_o, b0, b1 in self.owned(o) for lane in ext)
+        # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
+        index, n = cm._index, cm._n_lanes
+        codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
         for lane_o, b0, b1 in self.owned(o):
+            kb = index.get(lane_o)
+            if kb is None:
+                continue
+            lo, hi = b0 - m, b1 + m
+            f32 = type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS
             for lane in ext:
-                if lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
+                if lane == lane_o:
+                    continue
+                ka = index.get(lane)
+                if ka is None:
+                    continue
+                if f32:
+                    hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
+                                               -m, length[lane] + m, lo, hi)
+                else:
+                    hit = cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi)
+                if hit:
                     return True
         return False
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import types
 
 import pytest
@@ -161,3 +162,64 @@ def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, 
     assert stats["grants"] > 0 and stats["denials"] > 0, stats
     if net == "cpm_lab":
         assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
+
+
+@pytest.fixture(scope="module")
+def conflict_map():
+    import numpy as np
+
+    from tests.test_fast_paths_speed import _net
+
+    shapes, lengths, succ = _net(np.random.default_rng(11))
+    return I.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
+
+
+@settings(max_examples=2000)
+@given(data=st.data())
+def test_conflict_kernel_rounding_python_floats_equals_bound_then_kernel(conflict_map, data):
+    """``_conflict_kernel_f32`` (the manager's lookup) == ``_conflict_kernel`` after ``_bound``."""
+    from cpm_traffic._conflicts import _bound, _conflict_kernel, _conflict_kernel_f32
+
+    cm = conflict_map
+    pairs = cm.lane_pairs()
+    a, b = data.draw(st.sampled_from(pairs + [(pairs[0][0], pairs[-1][0])]))
+    ka, kb = cm._index[a], cm._index[b]
+    pb = [float(x) for x in cm.positions(b)]
+    near = st.sampled_from(pb).flatmap(lambda x: st.sampled_from([x, math.nextafter(x, 1.0), math.nextafter(x, -1.0),
+                                                                   x + 5e-9, x - 5e-9, (x + 1e-3)]))
+    ends = st.one_of(st.floats(-0.1, 2.0), near, st.integers(-1, 2))
+    a0, a1, b0, b1 = (data.draw(ends) for _ in range(4))
+    args = (cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts, ka * cm._n_lanes + kb, kb)
+    want = _conflict_kernel(*args, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
+    assert _conflict_kernel_f32(*args, a0, a1, b0, b1) == want == cm.conflict(a, a0, a1, b, b0, b1)
+
+
+def test_manager_conflicts_equal_conflict_map_lookups():
+    """``_conflicts`` (kernel called inline) == ``ConflictMap.conflict`` lane pair by lane pair, with
+    the margin a Python float and a numpy float (numpy scalars are not rounded to float32: that
+    margin takes ConflictMap.conflict's path)."""
+    import numpy as np
+
+    w = SumoWorld(resolve_network("cpm_lab"), seed=3)
+    try:
+        ids = w.add_controlled(20)
+        im = I.IntersectionManager()
+        w.hold(ids, False)
+        for _ in range(60):
+            w.step()
+            im.step(w)
+        seen = {}
+        for m in (0.03, np.float64(0.03), 0.0, np.float64(0.01)):
+            im.margin = m
+            for c in im.cars.values():
+                ext = im._next_connection(c, chain=False) or c.lanes[-2:]
+                for o in im.cars.values():
+                    if o is c:
+                        continue
+                    ref = any(lane != lane_o and im.map.conflict(lane, -m, im.length[lane] + m, lane_o, b0 - m, b1 + m)
+                              for lane_o, b0, b1 in im.owned(o) for lane in ext)
+                    assert im._conflicts(ext, o) == ref
+                    seen[ref] = seen.get(ref, 0) + 1
+        assert seen.get(True, 0) > 0 and seen.get(False, 0) > 0, seen
+    finally:
+        w.close()
