@@ -278,6 +278,7 @@ class _Car:
 
     _len: list[float] = field(default_factory=list)
     _next: tuple | None = field(default=None, repr=False, compare=False)  #: (key, answer) of the last _next_connection
+    _plan: tuple | None = field(default=None, repr=False, compare=False)  #: (key, plan) of the last _detour
 
 
 class IntersectionManager:
@@ -681,25 +682,17 @@ class IntersectionManager:
         route, ridx = self._route_at(c.vid)
         lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
         road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
-        if road != route[ridx]:
+        # what follows up to the free test is a function of the key (as _next_connection's answer)
+        key = (ridx, c.idx, c.end_idx, road, route, tuple(c.lanes))
+        memo = c._plan
+        if memo is None or memo[0] != key:
+            memo = c._plan = (key, self._detour_plan(c, route, ridx, road, last))
+        plan = memo[1]
+        if plan is None:
             return False
-        internal = self.internal
-        j = ridx + 1  # (ridx + the number of normal lanes after the front's, + 1)
-        for l in c.lanes[c.idx + 1 : c.end_idx + 1]:
-            if l not in internal:
-                j += 1
-        head = route[ridx:j]
-        if not head or head[-1] != self.edge_of[last]:
-            return False
-        planned = route[j] if j < len(route) else None
-        dest = route[-1]
-        by_lane = self._chain_by_lane
-        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
-            by_lane = self._chain_by_lane = {}
-            for (lane, nxt), ext in sorted(self.chain.items()):
-                by_lane.setdefault(lane, []).append((nxt, ext, tuple(ext)))
-        for nxt, ext, key in by_lane.get(last, ()):
-            if nxt == planned or not self._free(c, ext, key):
+        head, dest, alternatives = plan
+        for nxt, ext, ext_key in alternatives:
+            if not self._free(c, ext, ext_key):
                 continue
             tail = [nxt]
             if dest != nxt:
@@ -715,6 +708,27 @@ class IntersectionManager:
             self._grant(c, ext)
             return True
         return False
+
+    def _detour_plan(self, c: _Car, route: tuple, ridx: int, road: str, last: str):
+        """(the route's head to the authority end, its destination, the other connections from there
+        as (next edge, chain, chain as a tuple)) of :meth:`_detour`, None where it cannot detour."""
+        if road != route[ridx]:
+            return None
+        internal = self.internal
+        j = ridx + 1  # (ridx + the number of normal lanes after the front's, + 1)
+        for l in c.lanes[c.idx + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
+        head = route[ridx:j]
+        if not head or head[-1] != self.edge_of[last]:
+            return None
+        planned = route[j] if j < len(route) else None
+        by_lane = self._chain_by_lane
+        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
+            by_lane = self._chain_by_lane = {}
+            for (lane, nxt), ext in sorted(self.chain.items()):
+                by_lane.setdefault(lane, []).append((nxt, ext, tuple(ext)))
+        return head, route[-1], [a for a in by_lane.get(last, ()) if a[0] != planned]
 
     def _index(self) -> None:
         """Cars by the lane their authority ends on and by the lanes on their path (kept up to date
@@ -915,8 +929,9 @@ class IntersectionManager:
 
     def _deny(self, c: _Car) -> None:
         self.stats["denials"] += 1
-        lane = c.lanes[c.end_idx]
-        if c.end < c.front + 0.01:  # front already past the authority end (first seen in a junction): speed 0,
+        e = c.end_idx
+        lane = c.lanes[e]
+        if c.start[e] + c._len[e] < c.front + 0.01:  # (c.end) front already past the authority end (first seen in a junction): speed 0,
             sumo.vehicle.setSpeed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
             c.speed_held = True
             return

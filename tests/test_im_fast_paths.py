@@ -130,7 +130,17 @@ class _Checked(I.IntersectionManager):
         if self._in_step and c.vid in self._lane_now:
             assert self.edge_of[self._lane_now[c.vid]] == libsumo.vehicle.getRoadID(c.vid)
             self._count("roads")
-        return super()._detour(c)
+        last, before = c.lanes[c.end_idx], c._plan
+        fresh = planned = False
+        if last not in self.internal and not c.end < c.front - 1e-6:  # (else it plans nothing)
+            V = libsumo.vehicle
+            fresh = self._detour_plan(c, V.getRoute(c.vid), V.getRouteIndex(c.vid), V.getRoadID(c.vid), last)
+            planned = True
+        got = super()._detour(c)
+        if planned:  # the plan it used (kept or new) is the plan computed anew
+            assert c._plan[1] == fresh
+            self._count("kept plans" if c._plan is before else "new plans")
+        return got
 
     def _deny(self, c):
         super()._deny(c)
@@ -162,6 +172,7 @@ def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, 
     assert stats["grants"] > 0 and stats["denials"] > 0, stats
     if net == "cpm_lab":
         assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
+        assert checks.get("kept plans", 0) > checks.get("new plans", 0) > 0, checks
 
 
 @pytest.fixture(scope="module")
