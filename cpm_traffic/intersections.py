@@ -63,7 +63,7 @@ import numpy as np
 import traci.constants as tc
 from scipy.spatial import cKDTree
 
-from ._conflicts import _bound, _conflict_kernel, _pair
+from ._conflicts import _bound, _conflict_kernel, _conflict_kernel_f32, _pair
 
 try:
     import libsumo as sumo
@@ -74,8 +74,29 @@ __all__ = ["IntersectionManager", "ConflictMap"]
 
 _LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
 
+_PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
 HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
 _POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
+
+
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str) -> bool:
+    """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
+    braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
+    point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
+    brakes for a stop set now (the runner's action step is the trajectory period, 0.2 s); ask
+    early enough to stop at the authority end from there (else SUMO drops the stop and the car
+    runs into the junction).
+
+    The acceleration is read only when the answer depends on it: the bound grows with a >= 0
+    (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not overflow), so a
+    car that asks at a = 0 asks at any a (``tests/test_im_fast_paths.py``)."""
+    v1, reach = v, 0.0
+    if act > dt:
+        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+            return True
+        a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+        v1, reach = v + a * act, v * act + a * act * act / 2
+    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
 
 
 class ConflictMap:
@@ -244,12 +265,20 @@ class _Car:
     stop: tuple[str, float] | None = None  #: SUMO stop we set (edge, pos)
     speed_held: bool = False  #: held by setSpeed(0) (only a car first seen inside a junction)
     unchained: bool = False  #: gave way in a wait-for cycle: asks for its next connection alone
+    #: SUMO's per-vehicle constants, read when the car is first seen (as ``length``): nothing in the
+    #: package changes them later (the runner aligns action steps before the manager starts)
+    min_gap: float = 0.0
+    decel: float = 0.0
+    action_step: float = 0.0
+    stop_len: float = 0.0  #: 2 (length + min gap): a lane this long takes a queue (``_may_stop``)
 
     @property
     def end(self) -> float:
         return self.start[self.end_idx] + self._len[self.end_idx]
 
     _len: list[float] = field(default_factory=list)
+    _next: tuple | None = field(default=None, repr=False, compare=False)  #: (key, answer) of the last _next_connection
+    _plan: tuple | None = field(default=None, repr=False, compare=False)  #: (key, plan) of the last _detour
 
 
 class IntersectionManager:
@@ -307,7 +336,10 @@ class IntersectionManager:
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
-        self._routes: dict[str, tuple] = {}  # vid -> its route, while a step runs (_route)
+        self._routes: dict[str, tuple] = {}  # vid -> its route and route index, while a step runs (_route_at)
+        self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
+        self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
+        self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
 
     # --- per step --------------------------------------------------------------------------
@@ -336,39 +368,31 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
             self._blocked_by.pop(vid, None)
-        new = [v for v in present if v not in self.cars]
-        placed = []
+        cars, length, horizon = self.cars, self.length, self.horizon
+        requests, waiting = [], {}
+        dt = sumo.simulation.getDeltaT()
+        self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
+        self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
+        # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
             if r is not None:
                 lane, pos = r[_LANE_ID], r[_LANE_POS]
             else:
                 lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
-            if lane not in self.length:  # between lanes (moved by moveToXY, teleporting): next step
+            if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
-            placed.append(vid)
-            if vid in new:
+            lanes_now[vid] = lane
+            c = cars.get(vid)
+            if c is None:
                 self._add(vid, lane, pos)
             else:
-                self._advance(self.cars[vid], lane, pos)
-        present = [v for v in placed if v in self.cars]
-        requests, waiting = [], {}
-        dt = sumo.simulation.getDeltaT()
-        for vid in present:
-            c = self.cars[vid]
-            r = states.get(vid)
+                self._advance(c, lane, pos)
+            c = cars[vid]
             v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
-            b = self.decel or sumo.vehicle.getDecel(vid)
-            # a SUMO vehicle keeps its acceleration for up to one action step before it brakes for
-            # a stop set now (the runner's action step is the trajectory period, 0.2 s): ask early
-            # enough to stop at the authority end from there (else SUMO drops the stop and the car
-            # runs into the junction)
-            act = sumo.vehicle.getActionStepLength(vid)
-            v1, reach = v, 0.0
-            if act > dt:
-                a = max(sumo.vehicle.getAcceleration(vid), 0.0)
-                v1, reach = v + a * act, v * act + a * act * act / 2
-            if c.end - c.front <= reach + v1 * v1 / (2 * b) + self.horizon + v1 * dt:
+            speeds[vid] = v
+            e = c.end_idx
+            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -393,7 +417,7 @@ class IntersectionManager:
                 self.stats["detours"] += 1
             else:
                 self._deny(c)
-                if ext is not None and sumo.vehicle.getSpeed(vid) < 1e-3:
+                if ext is not None and speeds[vid] < 1e-3:  # (SUMO's speed: no SUMO step since)
                     waiting[vid] = ext
         if self.cycle_every and self._steps % self.cycle_every == 0:
             self._break_cycles(waiting, time)
@@ -499,7 +523,9 @@ class IntersectionManager:
         if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
             sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
             self._types.add(vtype)
-        c = _Car(vid, length)
+        min_gap = sumo.vehicle.getMinGap(vid)
+        c = _Car(vid, length, min_gap=min_gap, decel=sumo.vehicle.getDecel(vid),
+                 action_step=sumo.vehicle.getActionStepLength(vid), stop_len=2 * (length + min_gap))
         seq = [lane]
         entry = lane
         if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
@@ -553,10 +579,13 @@ class IntersectionManager:
                     self._add(c.vid, lane, pos)
                     self.cars[c.vid].stop, self.cars[c.vid].speed_held = stop, held
                     return
-        c.front = c.start[c.idx] + pos
-        rear = c.front - c.length - self.margin
+        start, idx = c.start, c.idx
+        c.front = front = start[idx] + pos
+        rear = front - c.length - self.margin
         drop = 0  # (the lane its authority ends on stays: a car that crept past it still asks from there)
-        while drop < min(c.idx, c.end_idx) and c.start[drop] + c._len[drop] < rear - 1e-9:
+        keep = idx if idx < c.end_idx else c.end_idx
+        lens = c._len
+        while drop < keep and start[drop] + lens[drop] < rear - 1e-9:
             drop += 1
         if drop:
             del c.lanes[:drop], c.start[:drop], c._len[:drop]
@@ -578,14 +607,28 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal:
             return None
-        route = self._route(c.vid)
-        ridx = sumo.vehicle.getRouteIndex(c.vid)
+        route, ridx = self._route_at(c.vid)
+        # A denied car asks again the next step, mostly with nothing changed: the answer is a function
+        # of the key (its path, where it is on it, its route and the place on it, ``chain``; the maps
+        # and the car's constants do not change), kept with the car for the next call.
+        key = (ridx, chain, c.idx, c.end_idx, route, tuple(c.lanes))
+        memo = c._next
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        ext = self._next_connection_of(c, route, ridx, last, chain)
+        c._next = (key, ext)
+        return ext
+
+    def _next_connection_of(self, c: _Car, route: tuple, ridx: int, last: str, chain: bool) -> list[str] | None:
         # number of normal lanes between the front's edge and the authority end
         normal_front = c.idx
         while normal_front > 0 and c.lanes[normal_front] in self.internal:
             normal_front -= 1
-        k = sum(1 for l in c.lanes[normal_front + 1 : c.end_idx + 1] if l not in self.internal)
-        j = ridx + k + 1
+        internal = self.internal
+        j = ridx + 1
+        for l in c.lanes[normal_front + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
         if j >= len(route) or route[j - 1] != self.edge_of[last]:
             return None
         ext = self.chain.get((last, route[j]))
@@ -601,7 +644,7 @@ class IntersectionManager:
         """May ``c`` stand at the end of ``ext``? Long lanes: anywhere (a queue stops where it ends)."""
         if self.stop_ok is None or len(ext) < 2:
             return True
-        if self.length[ext[-1]] >= 2 * (c.length + sumo.vehicle.getMinGap(c.vid)):
+        if self.length[ext[-1]] >= c.stop_len:
             return True
         key = (ext[-2], ext[-1])
         ok = self._stop_ok_cache.get(key)
@@ -611,17 +654,24 @@ class IntersectionManager:
 
     def _arrives(self, c: _Car) -> bool:
         last = c.lanes[c.end_idx]
-        return last not in self.internal and self._route(c.vid)[-1] == self.edge_of[last] \
-            and self.edge_of[last] in self._route(c.vid)[sumo.vehicle.getRouteIndex(c.vid):]
+        if last in self.internal:
+            return False
+        route, ridx = self._route_at(c.vid)
+        return route[-1] == self.edge_of[last] and self.edge_of[last] in route[ridx:]
 
     def _route(self, vid: str) -> tuple:
-        """``vehicle.getRoute``, read once per step (a request asks for it several times; only a
-        detour's ``setRoute`` changes it within a step, and drops it from here)."""
+        """``vehicle.getRoute`` (see :meth:`_route_at`)."""
+        return self._route_at(vid)[0]
+
+    def _route_at(self, vid: str) -> tuple[tuple, int]:
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``), read once per step (a request asks for
+        them several times; no SUMO step runs within a step, and only a detour's ``setRoute``
+        changes them, and drops them from here)."""
         if not self._in_step:
-            return sumo.vehicle.getRoute(vid)
+            return sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid)
         got = self._routes.get(vid)
         if got is None:
-            got = self._routes[vid] = sumo.vehicle.getRoute(vid)
+            got = self._routes[vid] = (sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid))
         return got
 
     def _detour(self, c: _Car) -> bool:
@@ -629,23 +679,20 @@ class IntersectionManager:
         last = c.lanes[c.end_idx]
         if last in self.internal or c.end < c.front - 1e-6:
             return False
-        route = list(self._route(c.vid))
-        ridx = sumo.vehicle.getRouteIndex(c.vid)
-        if sumo.vehicle.getRoadID(c.vid) != route[ridx]:
+        route, ridx = self._route_at(c.vid)
+        lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
+        road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
+        # what follows up to the free test is a function of the key (as _next_connection's answer)
+        key = (ridx, c.idx, c.end_idx, road, route, tuple(c.lanes))
+        memo = c._plan
+        if memo is None or memo[0] != key:
+            memo = c._plan = (key, self._detour_plan(c, route, ridx, road, last))
+        plan = memo[1]
+        if plan is None:
             return False
-        k = sum(1 for l in c.lanes[c.idx + 1 : c.end_idx + 1] if l not in self.internal)
-        head = route[ridx : ridx + k + 1]
-        if not head or head[-1] != self.edge_of[last]:
-            return False
-        planned = route[ridx + k + 1] if ridx + k + 1 < len(route) else None
-        dest = route[-1]
-        by_lane = self.__dict__.get("_chain_by_lane")
-        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
-            by_lane = self._chain_by_lane = {}
-            for (lane, nxt), ext in sorted(self.chain.items()):
-                by_lane.setdefault(lane, []).append((nxt, ext))
-        for nxt, ext in by_lane.get(last, ()):
-            if nxt == planned or not self._free(c, ext):
+        head, dest, alternatives = plan
+        for nxt, ext, ext_key in alternatives:
+            if not self._free(c, ext, ext_key):
                 continue
             tail = [nxt]
             if dest != nxt:
@@ -654,13 +701,34 @@ class IntersectionManager:
                     tail = list(r.edges)
             self._routes.pop(c.vid, None)
             try:
-                sumo.vehicle.setRoute(c.vid, head + tail)
+                sumo.vehicle.setRoute(c.vid, list(head) + tail)
                 self.rerouted.add(c.vid)
             except sumo.TraCIException:
                 continue
             self._grant(c, ext)
             return True
         return False
+
+    def _detour_plan(self, c: _Car, route: tuple, ridx: int, road: str, last: str):
+        """(the route's head to the authority end, its destination, the other connections from there
+        as (next edge, chain, chain as a tuple)) of :meth:`_detour`, None where it cannot detour."""
+        if road != route[ridx]:
+            return None
+        internal = self.internal
+        j = ridx + 1  # (ridx + the number of normal lanes after the front's, + 1)
+        for l in c.lanes[c.idx + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
+        head = route[ridx:j]
+        if not head or head[-1] != self.edge_of[last]:
+            return None
+        planned = route[j] if j < len(route) else None
+        by_lane = self._chain_by_lane
+        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
+            by_lane = self._chain_by_lane = {}
+            for (lane, nxt), ext in sorted(self.chain.items()):
+                by_lane.setdefault(lane, []).append((nxt, ext, tuple(ext)))
+        return head, route[-1], [a for a in by_lane.get(last, ()) if a[0] != planned]
 
     def _index(self) -> None:
         """Cars by the lane their authority ends on and by the lanes on their path (kept up to date
@@ -713,22 +781,35 @@ class IntersectionManager:
             self._on.setdefault(l, set()).add(o.vid)
         self._indexed[o.vid] = (o, list(o.lanes), end)
 
-    def _free(self, c: _Car, ext: list[str]) -> bool:
+    def _free(self, c: _Car, ext: list[str], key: tuple | None = None) -> bool:
         """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?
 
         A request denied is mostly asked again the next step, and kept from it by the same car: the
         blocker found last time for this car and ``ext`` is tested first (the same test that found
         it), and only when it no longer blocks are all cars looked at. The answer is the same:
         ``ext`` is free exactly when nothing blocks it."""
-        memo = self._blocked_by.setdefault(c.vid, {})
-        key = tuple(ext)
-        last = memo.get(key)
-        if last is not None and self._still_blocks(c, ext, *last):
-            return False
+        memo = self._blocked_by.get(c.vid)
+        if key is None:
+            key = tuple(ext)
+        last = memo.get(key) if memo is not None else None
+        if last is not None:
+            kind, oid = last
+            if kind == "stop":  # (the most common: _still_blocks's test inline)
+                if not self._synced:
+                    self._sync_index()
+                stop_at = ext[-1]
+                if oid != c.vid and oid in self._ends.get(stop_at, ()) \
+                        and self.length[stop_at] < 2 * (c.length + c.min_gap):
+                    return False
+            elif self._still_blocks(c, ext, kind, oid):
+                return False
         found = next(self._blockers(c, ext), None)
         if found is None:
-            memo.pop(key, None)
+            if memo is not None:
+                memo.pop(key, None)
             return True
+        if memo is None:
+            memo = self._blocked_by[c.vid] = {}
         memo[key] = found
         return False
 
@@ -742,11 +823,11 @@ class IntersectionManager:
         if kind == "port":
             return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
         stop_at = ext[-1]
-        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
+        if kind == "stop":  # (oid in the pending cars of _blockers: ending on stop_at, not c)
+            return short and oid != c.vid and oid in self._ends.get(stop_at, ())
         pending = self._ends.get(stop_at, set()) - {c.vid}
-        if kind == "stop":
-            return short and oid in pending
         return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
 
     def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
@@ -765,7 +846,7 @@ class IntersectionManager:
     def _blockers(self, c: _Car, ext: list[str]):
         """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
-        need = c.length + sumo.vehicle.getMinGap(c.vid)
+        need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
         if not self._synced:
             self._sync_index()
@@ -791,9 +872,31 @@ class IntersectionManager:
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
         """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
         m = self.margin
+        cm, length = self.map, self.length
+        if type(m) not in _PY_NUMBERS:  # (a numpy margin: compared as ConflictMap.conflict compares it)
+            return any(lane != lane_o and cm.conflict(lane, -m, length[lane] + m, lane_o, b0 - m, b1 + m)
+                       for lane_o, b0, b1 in self.owned(o) for lane in ext)
+        # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
+        index, n = cm._index, cm._n_lanes
+        codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
         for lane_o, b0, b1 in self.owned(o):
+            kb = index.get(lane_o)
+            if kb is None:
+                continue
+            lo, hi = b0 - m, b1 + m
+            f32 = type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS
             for lane in ext:
-                if lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m):
+                if lane == lane_o:
+                    continue
+                ka = index.get(lane)
+                if ka is None:
+                    continue
+                if f32:
+                    hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
+                                               -m, length[lane] + m, lo, hi)
+                else:
+                    hit = cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi)
+                if hit:
                     return True
         return False
 
@@ -826,8 +929,9 @@ class IntersectionManager:
 
     def _deny(self, c: _Car) -> None:
         self.stats["denials"] += 1
-        lane = c.lanes[c.end_idx]
-        if c.end < c.front + 0.01:  # front already past the authority end (first seen in a junction): speed 0,
+        e = c.end_idx
+        lane = c.lanes[e]
+        if c.start[e] + c._len[e] < c.front + 0.01:  # (c.end) front already past the authority end (first seen in a junction): speed 0,
             sumo.vehicle.setSpeed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
             c.speed_held = True
             return
