@@ -103,7 +103,8 @@ def maxrss_mb() -> float:
 def scenario(a):
     from cpm_traffic.scenario import Scenario
 
-    return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=False)
+    return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=False,
+                    trip_edges=a.trip_edges)
 
 
 def run_closed(a) -> dict:
@@ -202,7 +203,7 @@ def run_sumo(a) -> dict:
     t0 = time.perf_counter()
     net = resolve_network(sc.network_path, scale=sc.scale)
     world = SumoWorld(net, step_s=sc.step_length, action_step_s=sc.trajectory_period, seed=sc.seed,
-                      controlled_type=VehicleType(max_speed=sc.max_speed))
+                      controlled_type=VehicleType(max_speed=sc.max_speed), trip_edges=sc.trip_edges)
     ids = world.add_controlled(sc.vehicles)
     lane_limits = True
     try:  # the agent's lane speed limits, so SUMO drives the traffic the closed loop drives
@@ -249,6 +250,8 @@ def main(argv=None) -> None:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", default=None, help="pyinstrument HTML output (closed loop only)")
+    p.add_argument("--trip-edges", type=int, default=None,
+                   help="random destinations at most this many edges away (the scenario key trip_edges; default anywhere)")
     p.add_argument("--no-instrument", action="store_true", help="no stage breakdown wrappers")
     p.add_argument("--cpu-breakdown", action="store_true", help="the breakdown in CPU time too (breakdown_cpu)")
     a = p.parse_args(argv)

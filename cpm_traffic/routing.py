@@ -120,7 +120,7 @@ class SumoWorld:
 
     def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, action_step_s: float | None = None, seed: int = 0,
                  controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
-                 extra_args: tuple[str, ...] = (), time_to_teleport: float = -1.0):
+                 extra_args: tuple[str, ...] = (), time_to_teleport: float = -1.0, trip_edges: int | None = None):
         if SumoWorld._running:
             raise RuntimeError("libsumo runs one simulation per process; close the other SumoWorld first "
                                "(or run this one in a worker process, as cpm_traffic.env does)")
@@ -128,6 +128,11 @@ class SumoWorld:
         self.step_s = step_s
         self.seed = seed
         self.rng = np.random.default_rng(seed)
+        #: random destinations at most this many edges away (None: anywhere on the network). SUMO's
+        #: step costs time per car in proportion to the route ahead (its lane look-ahead covers a
+        #: whole route at lab scale), so on big nets long trips make every car dearer.
+        self.trip_edges = trip_edges
+        self._near: dict[str, list[str]] = {}  # edge -> drivable edges within trip_edges (_destinations)
         args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
                 "--no-step-log", "true", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
@@ -195,12 +200,31 @@ class SumoWorld:
         biggest = np.bincount(label).argmax()
         return [e for e, l in zip(edges, label) if l == biggest]
 
+    def _destinations(self, origin: str) -> list[str]:
+        """Random destinations from ``origin``: every drivable edge, or with ``trip_edges`` those
+        reached from it within that many edges (breadth first over the connections, sorted)."""
+        if self.trip_edges is None:
+            return self.edges
+        got = self._near.get(origin)
+        if got is None:
+            if not hasattr(self, "_next_edges"):
+                drivable = set(self.edges)
+                self._next_edges = {e: sorted({sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
+                                               for link in sumo.lane.getLinks(f"{e}_{i}")} & drivable)
+                                    for e in self.edges}
+            seen, frontier = {origin}, [origin]
+            for _ in range(self.trip_edges):
+                frontier = [n for e in frontier for n in self._next_edges.get(e, ()) if n not in seen and not seen.add(n)]
+            got = self._near[origin] = sorted(seen - {origin}) or self.edges
+        return got
+
     def random_route(self, origin: str | None = None, tries: int = 50, min_edges: int = 6) -> list[str]:
         """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``."""
         best: list[str] = []
         for _ in range(tries):
             a = origin or self.edges[self.rng.integers(len(self.edges))]
-            b = self.edges[self.rng.integers(len(self.edges))]
+            near = self._destinations(a)
+            b = near[self.rng.integers(len(near))]
             if a == b:
                 continue
             r = sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE)
@@ -361,8 +385,9 @@ class SumoWorld:
             idx = sumo.vehicle.getRouteIndex(v)
             if idx >= len(route) - 4:
                 last = route[-1]
+                near = self._destinations(last)
                 for _ in range(20):
-                    dest = self.edges[self.rng.integers(len(self.edges))]
+                    dest = near[self.rng.integers(len(near))]
                     if dest == last:
                         continue
                     r = sumo.simulation.findRoute(last, dest, vType=CONTROLLED_TYPE)

@@ -127,7 +127,7 @@ class FleetRunner:
         sc = self.scenario
         vtype = VehicleType(max_speed=sc.max_speed)
         self.world = SumoWorld(self.net, step_s=sc.step_length, action_step_s=sc.trajectory_period, seed=sc.seed,
-                               controlled_type=vtype, time_to_teleport=sc.time_to_teleport)
+                               controlled_type=vtype, time_to_teleport=sc.time_to_teleport, trip_edges=sc.trip_edges)
         routes = None if sc.routes == "random" else sc.routes
         self.sumo_ids = self.world.add_controlled(sc.vehicles, routes=routes)
         if sc.background:

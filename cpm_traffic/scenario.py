@@ -27,6 +27,9 @@ A scenario is one flat TOML table; every key is optional::
                                  # or starves minor roads
     time_to_teleport = -1        # SUMO's --time-to-teleport, s; -1: off. With it on, SUMO jumps a car
                                  # stuck that long; a controlled car it jumps is stopped (event "teleport")
+    # trip_edges = 40            # random destinations at most this many edges away (unset: anywhere),
+                                 # as randomTrips.py's --max-distance; SUMO's step costs per car in
+                                 # proportion to the route ahead, so on big nets long trips cost more
 
 Relative paths are relative to the scenario file.
 """
@@ -71,6 +74,7 @@ class Scenario:
     record_states: bool = True
     intersection_manager: Any = "auto"
     time_to_teleport: float = -1.0
+    trip_edges: Any = None
     base_dir: Path = field(default=Path("."), compare=False)
 
     def __post_init__(self) -> None:
@@ -92,6 +96,8 @@ class Scenario:
         number("max_speed", 0.05, 3.0)
         number("lateral_accel", 0.1, 5.0)
         number("time_to_teleport", -1.0, 1e7)
+        if self.trip_edges is not None:
+            number("trip_edges", 2, 100_000, integer=True)
         if self.transport not in ("sim", "dds"):
             raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
         if self.transport == "dds" and self.vehicles > 256:

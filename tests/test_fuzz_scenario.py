@@ -52,6 +52,7 @@ PLAUSIBLE = {
     "agent": st.sampled_from(["default", "agents.platoon:Platoon", "x", "a:", ":b", "1a:B"]),
     "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
     "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
+    "trip_edges": st.sampled_from([1, 2, 40, 2.5, True, -3, 10**6]),
 }
 assert set(PLAUSIBLE) == set(KEYS)
 near_valid = st.fixed_dictionaries({}, optional={k: st.one_of(v, v, v, toml_values) for k, v in PLAUSIBLE.items()})
@@ -106,6 +107,7 @@ def check_result(data, build):
     for name in ("dds_spawn", "positioning_noise", "record_states"):
         assert type(getattr(sc, name)) is bool, name
     assert sc.intersection_manager == "auto" or type(sc.intersection_manager) is bool
+    assert sc.trip_edges is None or (type(sc.trip_edges) is int and 2 <= sc.trip_edges <= 100_000)
     assert isinstance(sc.agent, str) and (sc.agent == "default" or ":" in sc.agent)
     assert isinstance(sc.network_path, str) and sc.transport in ("sim", "dds")
     assert sc.routes == "random" or (isinstance(sc.routes, list) and len(sc.routes) == sc.vehicles)

@@ -411,3 +411,47 @@ def test_bad_inputs_raise_network_error_naming_the_file(tmp_path):
     with pytest.raises(NetworkError, match="grid:ROWSxCOLS"):
         resolve_network("grid:axb")
     assert issubclass(NetworkError, ValueError)
+
+
+def test_trips_of_at_most_n_edges_stay_that_near():
+    """trip_edges: random destinations (first routes and each extension) lie within that many edges
+    of the origin, breadth first over the connections; SUMO routes the fastest way there."""
+    from collections import deque
+
+    import libsumo
+
+    from cpm_traffic.routing import SumoWorld
+
+    with SumoWorld(resolve_network("grid:8x8"), trip_edges=4) as w:
+        nxt = {e: {libsumo.lane.getEdgeID(l[0]) for i in range(libsumo.edge.getLaneNumber(e))
+                   for l in libsumo.lane.getLinks(f"{e}_{i}")} for e in w.edges}
+
+        def hops(a, b):  # fewest edges from a to b
+            seen, q = {a: 0}, deque([a])
+            while q:
+                e = q.popleft()
+                for n in nxt[e]:
+                    if n in nxt and n not in seen:
+                        seen[n] = seen[e] + 1
+                        q.append(n)
+            return seen.get(b)
+
+        far = 0
+        for origin in w.edges[::7]:
+            r = w.random_route(origin, min_edges=2)
+            assert r[0] == origin and 1 <= hops(origin, r[-1]) <= 4
+            far = max(far, hops(origin, r[-1]))
+        assert far == 4  # (destinations do reach the bound)
+        assert all(1 <= hops(w.edges[0], d) <= 4 for d in w._destinations(w.edges[0]))
+        # each extension: a destination within 4 edges of the route's last edge
+        ids = w.add_controlled(6)
+        for v in ids:
+            route = libsumo.vehicle.getRoute(v)
+            libsumo.vehicle.setRoute(v, route[libsumo.vehicle.getRouteIndex(v):][:2])
+        w.step()
+        before = {v: libsumo.vehicle.getRoute(v)[-1] for v in ids}
+        assert w.extend_routes(ids) == len(ids)
+        for v in ids:
+            assert 1 <= hops(before[v], libsumo.vehicle.getRoute(v)[-1]) <= 4
+    with SumoWorld(resolve_network("grid:8x8")) as w:  # unset: anywhere
+        assert w._destinations(w.edges[0]) is w.edges
