@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 # 1000/3000 grids have the same density (lane length grows with the fleet, as it must for linear scaling).
 OVERHEAD = [("grid:6x6", 100), ("grid:16x16", 1000)]
 SCALING = [("grid:3x3", 10), ("grid:6x6", 100), ("grid:16x16", 1000), ("grid:28x28", 3000)]
+TRIP_EDGES = 12  #: the scaling figure's second run of 1000 and 3000 cars: trips of at most this many edges
 
 FLOORS = dict(overhead_1000=2.0, rtf_default=50.0, scaling_3000_over_1000=3.3, memory_3000_mb=1500.0,
               hermite_evals_per_s=10e6, hermite_speedup=50.0)
@@ -120,6 +121,26 @@ def fig_scaling(durations: dict) -> dict:
                    ratio_3000_1000_cpu=b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
                    ratio_3000_1000_sumo=b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
                    ratio_3000_1000_python=b["python_per_sim_s"] / a["python_per_sim_s"])
+    # the same 1000 and 3000 cars with trips of at most TRIP_EDGES edges (scenario key trip_edges):
+    # SUMO's per-car step cost follows the route ahead, which grows with the net when destinations
+    # are anywhere on it
+    trips = {}
+    for net, n in SCALING[-2:]:
+        r = worker("closed", net, n, durations[n], extra=("--trip-edges", str(TRIP_EDGES)))
+        if "error" not in r:
+            sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
+            trips[n] = dict(net=net, vehicles=n, duration=durations[n], trip_edges=TRIP_EDGES, closed=r,
+                            wall_per_sim_s=per_sim_s(r), cpu_per_sim_s=per_sim_s(r, "loop_cpu_s"),
+                            sumo_per_sim_s=sumo_part / r["sim_s"], python_per_sim_s=(r["loop_s"] - sumo_part) / r["sim_s"],
+                            maxrss_mb=r["maxrss_mb"])
+            _say(f"scaling {n} cars, trips of at most {TRIP_EDGES} edges: {trips[n]['wall_per_sim_s']:.3f} s per simulated s")
+    out["trips"] = list(trips.values())
+    if 1000 in trips and 3000 in trips:
+        a, b = trips[1000], trips[3000]
+        out.update(trips_ratio_3000_1000=b["wall_per_sim_s"] / a["wall_per_sim_s"],
+                   trips_ratio_3000_1000_cpu=b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
+                   trips_ratio_3000_1000_sumo=b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
+                   trips_ratio_3000_1000_python=b["python_per_sim_s"] / a["python_per_sim_s"])
     try:
         out["plot"] = plot_scaling(rows)
     except Exception as exc:  # the figure is still in the JSON
@@ -272,6 +293,13 @@ def table(res: dict) -> str:
             f"{sc['ratio_3000_1000']:.2f}; {sc['ratio_3000_1000_cpu']:.2f} "
             f"({sc['ratio_3000_1000_sumo']:.2f}; {sc['ratio_3000_1000_python']:.2f})", "<= 3.3",
             sc["ratio_3000_1000"] <= 3.3)
+    for r in sc.get("trips", []):
+        row(3, f"  {r['vehicles']} cars, trips of at most {r['trip_edges']} edges: s per simulated s [SUMO + Python]",
+            f"{r['wall_per_sim_s']:.3f}; {r['cpu_per_sim_s']:.3f} [{r['sumo_per_sim_s']:.3f} + {r['python_per_sim_s']:.3f}]")
+    if "trips_ratio_3000_1000" in sc:
+        row(3, f"  3000 / 1000 cars, trips of at most {TRIP_EDGES} edges (SUMO part; Python part)",
+            f"{sc['trips_ratio_3000_1000']:.2f}; {sc['trips_ratio_3000_1000_cpu']:.2f} "
+            f"({sc['trips_ratio_3000_1000_sumo']:.2f}; {sc['trips_ratio_3000_1000_python']:.2f})")
     h = res.get("hermite")
     if h and "evals_per_s" in h:
         row(4, "Hermite p, v, a, curvature, 1e6 queries (M evals/s)",
