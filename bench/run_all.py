@@ -7,7 +7,9 @@
 Every closed-loop or SUMO measurement runs in its own subprocess
 (bench/worker.py): libsumo allows one simulation per process, and peak
 memory (ru_maxrss) is then per run. Each figure's baseline is measured in
-the same invocation, right before the figure. Wall time *and* CPU time
+the same invocation, right before the figure; figures 1 and 2 are run more
+than once (SUMO alone and the closed loop alternately) and the fastest run
+counts, since this machine's speed drifts within minutes. Wall time *and* CPU time
 (process_time) are reported: on a shared machine the wall time includes
 waiting for the CPU, the CPU time does not (every stage is single-threaded),
 and the load average is recorded with each figure.
@@ -32,6 +34,9 @@ sys.path.insert(0, str(ROOT))
 # 1000/3000 grids have the same density (lane length grows with the fleet, as it must for linear scaling).
 OVERHEAD = [("grid:6x6", 100), ("grid:16x16", 1000)]
 SCALING = [("grid:3x3", 10), ("grid:6x6", 100), ("grid:16x16", 1000), ("grid:28x28", 3000)]
+#: runs of figures 1 and 2 (the fastest counts; all loop times are in the JSON and the table); figure 1
+#: twice, so the suite stays within 10 minutes
+REPEATS_OVERHEAD, REPEATS_RTF = 2, 3
 TRIP_EDGES = 12  #: the scaling figure's second run of 1000 and 3000 cars: trips of at most this many edges
 
 FLOORS = dict(overhead_1000=2.0, rtf_default=50.0, scaling_3000_over_1000=3.3, memory_3000_mb=1500.0,
@@ -56,6 +61,12 @@ def worker(kind: str, net: str, n: int, duration: float, timeout: float = 900, e
     return out
 
 
+def _fastest(runs: list) -> dict:
+    """The run with the shortest loop (an error if every run failed)."""
+    ok = [r for r in runs if "error" not in r]
+    return min(ok, key=lambda r: r["loop_s"]) if ok else runs[-1]
+
+
 def per_sim_s(r: dict, key: str = "loop_s") -> float:
     return r[key] / r["sim_s"]
 
@@ -63,9 +74,16 @@ def per_sim_s(r: dict, key: str = "loop_s") -> float:
 def fig_overhead(dur: float) -> dict:
     rows = []
     for net, n in OVERHEAD:
-        sumo = worker("sumo", net, n, dur)
-        closed = worker("closed", net, n, dur)
-        row = dict(net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+        # SUMO alone and the closed loop alternately, REPEATS_OVERHEAD times, the fastest of each taken (this
+        # machine's speed drifts by up to 40 % within minutes: one pair measured the drift as often
+        # as the code); every run's loop time is kept
+        runs = {"sumo": [], "closed": []}
+        for _ in range(REPEATS_OVERHEAD):
+            for kind in runs:
+                runs[kind].append(worker(kind, net, n, dur))
+        sumo, closed = (_fastest(runs[k]) for k in ("sumo", "closed"))
+        row = dict(net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed,
+                   sumo_runs_s=[r.get("loop_s") for r in runs["sumo"]], closed_runs_s=[r.get("loop_s") for r in runs["closed"]])
         if "error" not in sumo and "error" not in closed:
             row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
                        overhead_vs_simulation_step=closed["loop_s"] / sumo["simulation_step_s"],
@@ -86,8 +104,10 @@ def fig_rtf(dur: float) -> dict:
     rows = []
     for net, n, label in [("cpm_lab", 20, "default scenario (CPM Lab map, 20 cars)"), ("grid:4x4", 20, "20 cars, grid:4x4")]:
         sumo = worker("sumo", net, n, dur)
-        closed = worker("closed", net, n, dur)
-        row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+        runs = [worker("closed", net, n, dur) for _ in range(REPEATS_RTF)]
+        closed = _fastest(runs)
+        row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed,
+                   closed_runs_s=[r.get("loop_s") for r in runs])
         if "error" not in closed:
             row.update(rtf=closed["sim_s"] / closed["loop_s"], rtf_cpu=closed["sim_s"] / closed["loop_cpu_s"],
                        mean_speed=closed.get("mean_speed"))
@@ -239,6 +259,10 @@ def _say(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
+def _runs(times) -> str:
+    return ", ".join(f"{t:.1f}" for t in times or [] if t)
+
+
 def _f(x, fmt="{:.2f}"):
     return "n/a" if x is None or x != x else fmt.format(x)
 
@@ -260,8 +284,10 @@ def table(res: dict) -> str:
         row(1, f"overhead over SUMO, {n} cars, {r['net']}, {r['duration']:.0f} s",
             f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}", "<= 2.0" if n == 1000 else "",
             (r["overhead"] <= 2.0) if n == 1000 else None)
-        row(1, f"  closed loop / SUMO alone wall (s); mean speed closed / SUMO alone (m/s)",
-            f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f}; "
+        row(1, f"  closed loop / SUMO alone wall (s), fastest of {len(r.get('closed_runs_s', [1]))} "
+               f"[all runs]; mean speed closed / SUMO alone (m/s)",
+            f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f} "
+            f"[{_runs(r.get('closed_runs_s'))} / {_runs(r.get('sumo_runs_s'))}]; "
             f"{_f(r.get('closed_mean_speed'))} / {_f(r.get('sumo_mean_speed'))}")
         if "overhead_vs_sumo_in_loop" in r:
             row(1, "  closed loop / its own SUMO share (SumoWorld.step in the loop, traffic flowing)",
@@ -274,7 +300,9 @@ def table(res: dict) -> str:
             row(2, f"RTF {r['label']}", "error")
             continue
         default = r["net"] == "cpm_lab"
-        row(2, f"RTF {r['label']}, {r['duration']:.0f} s", f"{r['rtf']:.1f}; {r['rtf_cpu']:.1f}",
+        each = ", ".join("{:.1f}".format(r["duration"] / t) for t in r.get("closed_runs_s", []) if t)
+        row(2, f"RTF {r['label']}, {r['duration']:.0f} s (fastest of {len(r.get('closed_runs_s', [1]))}; "
+               f"all runs' RTF)", f"{r['rtf']:.1f}; {r['rtf_cpu']:.1f} ({each})",
             ">= 50" if default else "", (r["rtf"] >= 50) if default else None)
         if "sumo_rtf" in r:
             row(2, f"  SUMO alone RTF (mean speed closed {_f(r.get('mean_speed'))}, SUMO {_f(r.get('sumo_mean_speed'))} m/s)",
