@@ -20,14 +20,13 @@ on the coordinator's triggers and ends on uint64 max.
 
 from __future__ import annotations
 
-import ctypes as ct
 import logging
 
 import numpy as np
 from cyclonedds._clayer import ddspy_take
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic, _filter_fn
+from cyclonedds.topic import Topic
 
 from .. import messages as m
 from ..command_stack import NONE_NS, CommandRejected
@@ -48,6 +47,8 @@ COMMANDS = {
 }
 #: XCDR1 encapsulation header is 4 bytes; every command type starts with its uint8 vehicle_id.
 ID_OFFSET = 4
+#: samples taken per command topic and tick: one per car at most (keep-last 1 per vehicle_id, a uint8)
+TAKE_MAX = 256
 #: After a stop trigger: brake at least this many ticks (the 80 ms input delay, then one braking tick) ...
 STOP_MIN_TICKS = 5
 #: ... until the car is slower than this (m/s) ...
@@ -59,18 +60,6 @@ STOP_MAX_TICKS = 100
 def source_id(vehicle_id: int) -> str:
     """The ReadyStatus source id of a vehicle."""
     return f"vehicle_{int(vehicle_id)}"
-
-
-def _id_filter(vehicle_id: int):
-    """A C-level topic filter on the serialised id byte: other cars' samples never reach Python."""
-
-    def keep(sample_p, _arg) -> bool:
-        s = sample_p[0]
-        if s.usample_size <= ID_OFFSET:
-            return False
-        return ct.cast(s.usample, ct.POINTER(ct.c_uint8))[ID_OFFSET] == vehicle_id
-
-    return _filter_fn(keep)
 
 
 def _drop_commands(stack) -> None:
@@ -120,13 +109,15 @@ class DdsVehicle:
         self.received = self.rejected = self.dropped = 0
 
         self.dp = dp = topics.participant(domain, config)
-        self._filters = []
+        # Other cars' commands are skipped on their serialised id byte after the take, before they are
+        # deserialised. (Not with a topic filter: cyclonedds-python runs it as a ctypes callback in
+        # Cyclone's receive thread, under the reader's lock, where it waits for the GIL, while this
+        # thread's take holds the GIL and waits for that lock. Both cars of
+        # tests/test_dds_start_stop.py froze so, in about one run in five; gdb showed the receive
+        # thread in content_filter_accepts -> PyGILState_Ensure and the main thread in ddspy_take.)
         self.readers = {}
         for name, (cls, kind) in COMMANDS.items():
             topic = Topic(dp, name, cls, qos=topics.qos(name))
-            f = _id_filter(vid)
-            topic.set_c_topic_filter(f)
-            self._filters.append(f)
             self.readers[name] = (DataReader(dp, topic, qos=topics.qos(name)), cls, kind)
         self._state = DataWriter(dp, Topic(dp, "vehicleState", m.VehicleState, qos=topics.qos("vehicleState")),
                                  qos=topics.qos("vehicleState"))
@@ -145,14 +136,15 @@ class DdsVehicle:
     def poll_commands(self) -> None:
         """Hand every newly received command sample to the command stack, rejecting bad ones."""
         t = self.fleet.t_ns
+        vid = self.vehicle_id
         for name, (reader, cls, kind) in self.readers.items():
-            got = ddspy_take(reader._ref, ANY, 64)
+            got = ddspy_take(reader._ref, ANY, TAKE_MAX)
             if isinstance(got, int):
                 log.error("vehicle %d: take on %s failed (%d)", self.vehicle_id, name, got)
                 continue
             for data, info in got:
-                if not info.valid_data:
-                    continue
+                if not info.valid_data or len(data) <= ID_OFFSET or data[ID_OFFSET] != vid:
+                    continue  # (another car's: vehicle_id is the key, keep-last 1 each, so it takes no place of ours)
                 if self.drop_commands and self._drop_rng.random() < self.drop_commands:
                     self.dropped += 1
                     continue
