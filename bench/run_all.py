@@ -67,6 +67,21 @@ def _fastest(runs: list) -> dict:
     return min(ok, key=lambda r: r["loop_s"]) if ok else runs[-1]
 
 
+def _split(r: dict) -> dict:
+    """A closed-loop run's wall and CPU time per simulated second, split into SUMO's part (SumoWorld.step
+    and extend_routes) and the rest, and its peak memory."""
+    sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
+    return dict(wall_per_sim_s=per_sim_s(r), cpu_per_sim_s=per_sim_s(r, "loop_cpu_s"), maxrss_mb=r["maxrss_mb"],
+                sumo_per_sim_s=sumo_part / r["sim_s"], python_per_sim_s=(r["loop_s"] - sumo_part) / r["sim_s"])
+
+
+def _ratios(a: dict, b: dict, name: str) -> dict:
+    """b over a for each of _split's times: ``name``, ``name``_cpu, _sumo, _python."""
+    return {name: b["wall_per_sim_s"] / a["wall_per_sim_s"], f"{name}_cpu": b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
+            f"{name}_sumo": b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
+            f"{name}_python": b["python_per_sim_s"] / a["python_per_sim_s"]}
+
+
 def per_sim_s(r: dict, key: str = "loop_s") -> float:
     return r[key] / r["sim_s"]
 
@@ -125,22 +140,15 @@ def fig_scaling(durations: dict) -> dict:
         r = worker("closed", net, n, durations[n])
         row = dict(net=net, vehicles=n, duration=durations[n], closed=r)
         if "error" not in r:
-            sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
-            row.update(wall_per_sim_s=per_sim_s(r), cpu_per_sim_s=per_sim_s(r, "loop_cpu_s"), maxrss_mb=r["maxrss_mb"],
-                       start_s=r["start_s"], sumo_per_sim_s=sumo_part / r["sim_s"],
-                       simulation_step_per_sim_s=r["breakdown"].get("libsumo.simulationStep", 0.0) / r["sim_s"],
-                       python_per_sim_s=(r["loop_s"] - sumo_part) / r["sim_s"])
+            row.update(_split(r), start_s=r["start_s"],
+                       simulation_step_per_sim_s=r["breakdown"].get("libsumo.simulationStep", 0.0) / r["sim_s"])
         rows.append(row)
         _say(f"scaling {n} cars: {row.get('wall_per_sim_s', float('nan')):.3f} s per simulated s, "
              f"{row.get('maxrss_mb', float('nan')):.0f} MB")
     by = {r["vehicles"]: r for r in rows if "wall_per_sim_s" in r}
     out = dict(rows=rows)
     if 1000 in by and 3000 in by:
-        a, b = by[1000], by[3000]
-        out.update(ratio_3000_1000=b["wall_per_sim_s"] / a["wall_per_sim_s"],
-                   ratio_3000_1000_cpu=b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
-                   ratio_3000_1000_sumo=b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
-                   ratio_3000_1000_python=b["python_per_sim_s"] / a["python_per_sim_s"])
+        out.update(_ratios(by[1000], by[3000], "ratio_3000_1000"))
     # the same 1000 and 3000 cars with trips of at most TRIP_EDGES edges (scenario key trip_edges):
     # SUMO's per-car step cost follows the route ahead, which grows with the net when destinations
     # are anywhere on it
@@ -148,19 +156,11 @@ def fig_scaling(durations: dict) -> dict:
     for net, n in SCALING[-2:]:
         r = worker("closed", net, n, durations[n], extra=("--trip-edges", str(TRIP_EDGES)))
         if "error" not in r:
-            sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
-            trips[n] = dict(net=net, vehicles=n, duration=durations[n], trip_edges=TRIP_EDGES, closed=r,
-                            wall_per_sim_s=per_sim_s(r), cpu_per_sim_s=per_sim_s(r, "loop_cpu_s"),
-                            sumo_per_sim_s=sumo_part / r["sim_s"], python_per_sim_s=(r["loop_s"] - sumo_part) / r["sim_s"],
-                            maxrss_mb=r["maxrss_mb"])
+            trips[n] = dict(net=net, vehicles=n, duration=durations[n], trip_edges=TRIP_EDGES, closed=r, **_split(r))
             _say(f"scaling {n} cars, trips of at most {TRIP_EDGES} edges: {trips[n]['wall_per_sim_s']:.3f} s per simulated s")
     out["trips"] = list(trips.values())
     if 1000 in trips and 3000 in trips:
-        a, b = trips[1000], trips[3000]
-        out.update(trips_ratio_3000_1000=b["wall_per_sim_s"] / a["wall_per_sim_s"],
-                   trips_ratio_3000_1000_cpu=b["cpu_per_sim_s"] / a["cpu_per_sim_s"],
-                   trips_ratio_3000_1000_sumo=b["sumo_per_sim_s"] / a["sumo_per_sim_s"],
-                   trips_ratio_3000_1000_python=b["python_per_sim_s"] / a["python_per_sim_s"])
+        out.update(_ratios(trips[1000], trips[3000], "trips_ratio_3000_1000"))
     try:
         out["plot"] = plot_scaling(rows)
     except Exception as exc:  # the figure is still in the JSON

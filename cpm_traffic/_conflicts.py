@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import types
 
-from ._jit import b1, f8, i8, kernel, njit
+from ._jit import b1, f8, i8, kernel, njit, search_left
 
 
 def _bound(x) -> float:
@@ -25,13 +25,7 @@ _I8_1 = types.Array(types.int64, 1, "A", readonly=True)
 @njit
 def _pair(codes, code):
     """Index of ``code`` in the ascending ``codes``, -1 if absent."""
-    lo, hi = 0, codes.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if codes[mid] < code:
-            lo = mid + 1
-        else:
-            hi = mid
+    lo = search_left(codes, code)
     return lo if lo < codes.shape[0] and codes[lo] == code else -1
 
 

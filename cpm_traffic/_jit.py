@@ -83,6 +83,19 @@ def kernel(signature):
 
 
 @njit
+def search_left(a, x):
+    """np.searchsorted(a, x) (side "left") in an ascending 1-D array: the first index with a[i] >= x."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit
 def maximum(a, b):
     """np.maximum of two floats (NaN propagates)."""
     return a if (a >= b or a != a) else b

@@ -133,6 +133,7 @@ class SumoWorld:
         #: whole route at lab scale), so on big nets long trips make every car dearer.
         self.trip_edges = trip_edges
         self._near: dict[str, list[str]] = {}  # edge -> drivable edges within trip_edges (_destinations)
+        self._next_edges: dict[str, list[str]] | None = None  # drivable edge -> the drivable edges it leads to
         args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
                 "--no-step-log", "true", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
@@ -207,7 +208,7 @@ class SumoWorld:
             return self.edges
         got = self._near.get(origin)
         if got is None:
-            if not hasattr(self, "_next_edges"):
+            if self._next_edges is None:
                 drivable = set(self.edges)
                 self._next_edges = {e: sorted({sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
                                                for link in sumo.lane.getLinks(f"{e}_{i}")} & drivable)

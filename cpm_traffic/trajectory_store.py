@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ._jit import B1W, B2, B2W, F2, F2W, F3, F3W, I1, I1W, I2, I2W, b1, i8, kernel, void
+from ._jit import B1W, B2, B2W, F2, F2W, F3, F3W, I1, I1W, I2, I2W, b1, i8, kernel, search_left, void
 from .hermite import _NS_PER_S, HermiteSample, _sample_from, segment_coefficients  # noqa: F401 (HermiteSample)
 
 __all__ = ["TrajectoryError", "ReceiveResult", "TrajectoryStore", "validate_points", "PAD_NS"]
@@ -304,14 +304,7 @@ def _window_kernel(t_store, pv_store, count, coef, capacity, rows, t, p, done, c
             ot = t_store[row, k]
             if ot < t[0]:
                 continue
-            lo, hi = 0, m  # searchsorted(t, ot), clipped to m - 1
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if t[mid] < ot:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            j = min(lo, m - 1)
+            j = min(search_left(t, ot), m - 1)
             if t[j] != ot:
                 ok = False
                 continue
