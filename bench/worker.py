@@ -125,7 +125,14 @@ def run_closed(a) -> dict:
 
         prof = Profiler(interval=0.001)
         prof.start()
-    r.step(ticks)
+    per_s = int(round(1e9 / DT_NS))  # ticks per simulated second
+    per_second, sumo_per_second, done = [], [], 0
+    while done < ticks:  # one simulated second at a time: the start's transient is visible in the JSON
+        w, s0, n = time.perf_counter(), TIMES.get("SumoWorld.step", 0.0), min(per_s, ticks - done)
+        r.step(n)
+        done += n
+        per_second.append(time.perf_counter() - w)
+        sumo_per_second.append(TIMES.get("SumoWorld.step", 0.0) - s0)
     if prof is not None:
         prof.stop()
     t2 = time.perf_counter()
@@ -138,7 +145,8 @@ def run_closed(a) -> dict:
     out = dict(kind="closed", net=a.net, vehicles=sc.vehicles, duration=sc.duration, start_s=t1 - t0, loop_s=t2 - t1,
                loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, breakdown_cpu=loop_cpu or None, calls=calls,
                collisions=s.get("collisions"), deactivations=s.get("deactivations"),
-               limit_violations=s.get("limit_violations"), mean_speed=_mean_speed(r))
+               limit_violations=s.get("limit_violations"), mean_speed=_mean_speed(r),
+               wall_per_sim_second=per_second, sumo_per_sim_second=sumo_per_second)
     if prof is not None:
         Path(a.profile).parent.mkdir(parents=True, exist_ok=True)
         Path(a.profile).write_text(prof.output_html(), encoding="utf-8")

@@ -258,6 +258,7 @@ def _make_runner_classes():
                     try:
                         libsumo.vehicle.moveToXY(self.sumo_ids[i], "", -1, float(x), float(y),
                                                  float(90.0 - np.rad2deg(d.yaw[i])), 2)
+                        self.world.changed([self.sumo_ids[i]])  # (keepRoute 2: SUMO may give it another route)
                     except libsumo.TraCIException:
                         pass  # off the map: SUMO keeps its last position
             super()._sumo_step()

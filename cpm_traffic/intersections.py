@@ -341,6 +341,7 @@ class IntersectionManager:
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
+        self._world = None  # the SumoWorld of the step running (route_at, set_route), or None
 
     # --- per step --------------------------------------------------------------------------
 
@@ -351,12 +352,14 @@ class IntersectionManager:
         still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
         their lane, position and speed are taken from there instead of asked one by one."""
         self._routes = {}  # (routes change between steps: read anew)
+        self._world = world  # (its route_at keeps routes across steps)
         self._in_step = True
         try:
             self._step(world, states or {})
         finally:
             self._in_step = False
             self._routes = {}
+            self._world = None
 
     def _step(self, world, states: dict) -> None:
         self.rerouted = set()
@@ -664,11 +667,14 @@ class IntersectionManager:
         return self._route_at(vid)[0]
 
     def _route_at(self, vid: str) -> tuple[tuple, int]:
-        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``), read once per step (a request asks for
-        them several times; no SUMO step runs within a step, and only a detour's ``setRoute``
-        changes them, and drops them from here)."""
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``): the world's (``SumoWorld.route_at``, kept
+        across steps) where the step has one, else read once per step (a request asks for them several
+        times; no SUMO step runs within a step, and only a detour's ``setRoute`` changes them, and drops
+        them from here)."""
         if not self._in_step:
             return sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid)
+        if self._world is not None:
+            return self._world.route_at(vid)
         got = self._routes.get(vid)
         if got is None:
             got = self._routes[vid] = (sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid))
@@ -701,7 +707,10 @@ class IntersectionManager:
                     tail = list(r.edges)
             self._routes.pop(c.vid, None)
             try:
-                sumo.vehicle.setRoute(c.vid, list(head) + tail)
+                if self._world is not None:
+                    self._world.set_route(c.vid, list(head) + tail)
+                else:
+                    sumo.vehicle.setRoute(c.vid, list(head) + tail)
                 self.rerouted.add(c.vid)
             except sumo.TraCIException:
                 continue

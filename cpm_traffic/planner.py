@@ -667,8 +667,7 @@ class Agent:
                 j = -1
             if j < 0 or j + 3 >= len(path):
                 vid = self.world.controlled[i]
-                route = libsumo.vehicle.getRoute(vid)
-                r = libsumo.vehicle.getRouteIndex(vid)
+                route, r = self.world.route_at(vid)
                 if j >= 0:
                     behind = path[max(0, j - 2): j]
                 else:  # not on the path: it skipped past its end (short lanes) or changed lanes

@@ -167,6 +167,13 @@ class SumoWorld:
         self.controlled_state = _empty(0)
         self.background_state = _empty(0)
         self.present: set[str] = set()  #: vehicle ids SUMO had after the last step
+        self.results: dict = {}  #: the subscribed vehicles' variables as read after the last step (SUBSCRIBED), by id
+        # Routes as SUMO has them, kept across steps (read ~8 times per car and step by the intersection
+        # manager and extend_routes: ~3 % of a 1000-car loop). Only our own calls change a route here:
+        # set_route, and changed() for what else may (moveToXY, removal, insertion).
+        self._route_edges: dict[str, tuple] = {}
+        self._route_index: dict[str, int] = {}  # vid -> its route index, read since the last step
+        self._changed: set[str] = set()  # vids changed since the last step (read anew after it too)
 
     # --- network -------------------------------------------------------------------
 
@@ -349,6 +356,7 @@ class SumoWorld:
                     insert(v, self.random_route(e), f"{pos:.4f}", e)
         for v in ids:
             sumo.vehicle.subscribe(v, SUBSCRIBED)
+        self.changed(ids)  # (an id may have been used before)
         return ids
 
     def add_controlled(self, count: int, routes=None) -> list[str]:
@@ -362,6 +370,35 @@ class SumoWorld:
         self.background += ids
         self.refresh()
         return ids
+
+    # --- routes --------------------------------------------------------------------
+
+    def route_at(self, vid: str) -> tuple[tuple, int]:
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``) of ``vid``, without asking SUMO where
+        nothing changed since: the edges are kept until :meth:`set_route` or :meth:`changed`, the
+        index until the next step. (Not subscribed: VAR_ROUTE_INDEX in the subscription made every
+        SUMO step of a 1000-car loop ~25 % dearer, 4.6 -> 5.8 s per 20 simulated s.)"""
+        edges = self._route_edges.get(vid)
+        if edges is None:
+            edges = self._route_edges[vid] = sumo.vehicle.getRoute(vid)
+        idx = self._route_index.get(vid)
+        if idx is None:
+            idx = self._route_index[vid] = sumo.vehicle.getRouteIndex(vid)
+        return edges, idx
+
+    def set_route(self, vid: str, edges) -> None:
+        """``vehicle.setRoute`` (SUMO's TraCIException passes through), keeping :meth:`route_at` right."""
+        self.changed((vid,))
+        sumo.vehicle.setRoute(vid, edges)
+
+    def changed(self, ids) -> None:
+        """Vehicles whose route or place SUMO was told to change other than by :meth:`set_route`
+        (``moveToXY``, removed, inserted): :meth:`route_at` reads them anew, now and after the next
+        step (``moveToXY`` acts in the step)."""
+        for v in ids:
+            self._route_edges.pop(v, None)
+            self._route_index.pop(v, None)
+            self._changed.add(v)
 
     def hold(self, ids, hold: bool = True) -> None:
         """Stop vehicles where they are (speed 0) or hand them back to SUMO's car following."""
@@ -382,8 +419,7 @@ class SumoWorld:
         for v in ids:
             if v not in self.present:
                 continue
-            route = sumo.vehicle.getRoute(v)
-            idx = sumo.vehicle.getRouteIndex(v)
+            route, idx = self.route_at(v)
             if idx >= len(route) - 4:
                 last = route[-1]
                 near = self._destinations(last)
@@ -394,7 +430,7 @@ class SumoWorld:
                     r = sumo.simulation.findRoute(last, dest, vType=CONTROLLED_TYPE)
                     if r.edges and len(r.edges) >= 2:
                         try:  # SUMO refuses routes that clash with its stops or closed lanes
-                            sumo.vehicle.setRoute(v, list(route[idx:]) + list(r.edges[1:]))
+                            self.set_route(v, list(route[idx:]) + list(r.edges[1:]))
                         except sumo.TraCIException:
                             continue
                         n += 1
@@ -408,8 +444,8 @@ class SumoWorld:
         for v in ids:
             if v not in self.present or sumo.vehicle.isRouteValid(v):
                 continue
-            route = list(sumo.vehicle.getRoute(v))
-            idx = max(sumo.vehicle.getRouteIndex(v), 0)
+            route, idx = self.route_at(v)
+            route, idx = list(route), max(idx, 0)
             vtype = sumo.vehicle.getTypeID(v)
             dests = [route[-1]] + [self.edges[k] for k in self.rng.permutation(len(self.edges))[:20]]
             done = False
@@ -420,7 +456,7 @@ class SumoWorld:
                     edges = list(sumo.simulation.findRoute(route[idx], dest, vType=vtype).edges)
                     if len(edges) < 2:
                         continue
-                    sumo.vehicle.setRoute(v, edges)
+                    self.set_route(v, edges)
                 except sumo.TraCIException:
                     continue
                 if sumo.vehicle.isRouteValid(v):
@@ -434,6 +470,7 @@ class SumoWorld:
         ("Vehicle ... is not known") when a subscribed vehicle is removed through the API."""
         sumo.vehicle.unsubscribe(vehicle_id)
         sumo.vehicle.remove(vehicle_id)
+        self.changed((vehicle_id,))
         self._taken_out.append(vehicle_id)  # (SUMO's arrived list does not show these)
 
     def sumo_events(self) -> tuple[list[str], list[str]]:
@@ -451,6 +488,10 @@ class SumoWorld:
     def refresh(self) -> None:
         """Read the states again without stepping (after vehicles were added)."""
         self.time_s = sumo.simulation.getTime()
+        for v in self._changed:  # (moveToXY takes effect in the step: their routes are read anew)
+            self._route_edges.pop(v, None)
+        self._changed.clear()
+        self._route_index.clear()  # (cars moved on)
         results = sumo.vehicle.getAllSubscriptionResults()
         self.results = results  #: the subscribed vehicles' variables as read (SUBSCRIBED), by id
         self.present = set(sumo.vehicle.getIDList())

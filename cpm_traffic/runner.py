@@ -505,6 +505,7 @@ class FleetRunner:
         except libsumo.TraCIException:
             return False
         self._moving[i] = (was, fx, fy)  # checked after the next SUMO step (see _check_moves)
+        self.world.changed([sid])
         self.agent.moved([sid])
         return True
 
@@ -522,6 +523,7 @@ class FleetRunner:
                 libsumo.vehicle.moveTo(sid, lane, pos)
             except libsumo.TraCIException:
                 pass
+            self.world.changed([sid])
             self.agent.moved([sid])
             self.no_resume[i], self.replaced[i], self.settle_at[i] = True, True, -1
             self.stats["resume_failed"] += 1

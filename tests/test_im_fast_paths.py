@@ -68,7 +68,8 @@ def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
 
 
 def test_route_ids_are_reused_so_routes_are_read_every_step():
-    """Why the manager keeps no route across steps keyed by the route id: SUMO names a changed route
+    """Why routes are not kept across steps keyed by the route id (SumoWorld.route_at keeps them until
+    told of a change instead): SUMO names a changed route
     ``!vid!var#k`` with the least k not in use, so two changes give back the first id with other
     edges (a car that did not ask in between would keep a stale route)."""
     w = SumoWorld(resolve_network("cpm_lab"), seed=1)
