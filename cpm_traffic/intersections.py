@@ -702,9 +702,11 @@ class IntersectionManager:
                 continue
             tail = [nxt]
             if dest != nxt:
-                r = sumo.simulation.findRoute(nxt, dest, vType=sumo.vehicle.getTypeID(c.vid))
-                if r.edges:
-                    tail = list(r.edges)
+                vtype = sumo.vehicle.getTypeID(c.vid)
+                edges = self._world.fastest_route(nxt, dest, vtype) if self._world is not None and \
+                    hasattr(self._world, "fastest_route") else sumo.simulation.findRoute(nxt, dest, vType=vtype).edges
+                if edges:
+                    tail = list(edges)
             self._routes.pop(c.vid, None)
             try:
                 if self._world is not None:

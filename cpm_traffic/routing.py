@@ -113,6 +113,73 @@ def _empty(n: int) -> VehicleArrays:
     return VehicleArrays(nan(), nan(), nan(), nan(), nan(), nan(), nan(), [""] * n, [""] * n, np.zeros(n, dtype=bool))
 
 
+class FastestRoutes:
+    """SUMO's fastest routes between the drivable edges of a net, from one all-pairs search.
+
+    Why: ``simulation.findRoute`` is a Dijkstra over the whole net per call, and its cost grows
+    with the net (0.24 ms a call on grid:16x16, 0.66-0.88 ms on grid:28x28): the detours and
+    route extensions of a fleet made it the one term of the loop that grows with cars x net
+    size. Here each connection's cost is SUMO's own (``findRoute`` of the two edges, less the
+    first one's), scipy's Dijkstra finds every pair once, and a route is read off the
+    predecessor table in microseconds. The weights are those of the moment it is built: the
+    world drops it when told the net's speeds or permissions changed (``network_changed``).
+    """
+
+    MAX_EDGES = 6000  #: larger nets keep findRoute (the table is edges^2 entries: 72 MB at 6000)
+    _CHUNK = 256  #: sources per Dijkstra call (bounds the distance rows held at once)
+
+    def __init__(self, edges: list[str], vtype: str):
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        self.edges = list(edges)
+        self.index = {e: i for i, e in enumerate(self.edges)}
+        n = len(self.edges)
+        own = {}
+        for e in self.edges:  # (a route's cost counts its first edge: a connection's cost is the rest)
+            r = sumo.simulation.findRoute(e, e, vType=vtype)
+            if list(r.edges) == [e]:
+                own[e] = r.travelTime
+        src, dst, w = [], [], []
+        for e in self.edges:
+            if e not in own:
+                continue
+            nxt = {sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
+                   for link in sumo.lane.getLinks(f"{e}_{i}")}
+            for f in sorted(nxt & own.keys()):
+                r = sumo.simulation.findRoute(e, f, vType=vtype)
+                if list(r.edges) == [e, f]:
+                    src.append(self.index[e])
+                    dst.append(self.index[f])
+                    w.append(max(r.travelTime - own[e], 1e-12))  # (csgraph drops explicit zeros)
+        graph = csr_matrix((w, (src, dst)), shape=(n, n))
+        dtype = np.int16 if n < 2**15 else np.int32
+        self.pred = np.empty((n, n), dtype=dtype)
+        for a in range(0, n, self._CHUNK):
+            _, pred = dijkstra(graph, directed=True, indices=np.arange(a, min(n, a + self._CHUNK)),
+                               return_predecessors=True)
+            self.pred[a:a + pred.shape[0]] = pred  # (-9999 where unreachable: fits int16)
+        self._known = np.array([e in own for e in self.edges])
+
+    def route(self, a: str, b: str) -> tuple[str, ...] | None:
+        """The fastest route from edge ``a`` to edge ``b`` (both included), () if there is none,
+        None if either edge is not in the table (ask SUMO)."""
+        i, j = self.index.get(a), self.index.get(b)
+        if i is None or j is None or not (self._known[i] and self._known[j]):
+            return None
+        if i == j:
+            return (a,)
+        row, edges = self.pred[i], self.edges
+        out = [j]
+        k = j
+        while k != i:
+            k = int(row[k])
+            if k < 0:
+                return ()
+            out.append(k)
+        return tuple(edges[k] for k in reversed(out))
+
+
 class SumoWorld:
     """The libsumo simulation: network, vehicle types, vehicles, one step at a time."""
 
@@ -174,6 +241,7 @@ class SumoWorld:
         self._route_edges: dict[str, tuple] = {}
         self._route_index: dict[str, int] = {}  # vid -> its route index, read since the last step
         self._changed: set[str] = set()  # vids changed since the last step (read anew after it too)
+        self._fastest: dict[str, FastestRoutes | None] = {}  # vehicle type -> its route table (fastest_route)
 
     # --- network -------------------------------------------------------------------
 
@@ -243,6 +311,25 @@ class SumoWorld:
         if len(best) >= 2:
             return best
         raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
+
+    def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
+        """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
+        :class:`FastestRoutes` table where the net is small enough for one (built on first use)."""
+        if vtype not in self._fastest:
+            self.prepare_routes((vtype,))
+        table = self._fastest[vtype]
+        got = table.route(a, b) if table is not None else None
+        return tuple(sumo.simulation.findRoute(a, b, vType=vtype).edges) if got is None else got
+
+    def prepare_routes(self, vtypes=(CONTROLLED_TYPE,)) -> None:
+        """Build the route tables of ``vtypes`` now (start-up), not at their first route."""
+        for t in vtypes:
+            self._fastest[t] = FastestRoutes(self.edges, t) if len(self.edges) <= FastestRoutes.MAX_EDGES else None
+
+    def network_changed(self) -> None:
+        """Edge speeds or permissions changed (lane speed limits, closures): the route tables are
+        built again when next used."""
+        self._fastest.clear()
 
     # --- vehicles ------------------------------------------------------------------
 
@@ -427,10 +514,10 @@ class SumoWorld:
                     dest = near[self.rng.integers(len(near))]
                     if dest == last:
                         continue
-                    r = sumo.simulation.findRoute(last, dest, vType=CONTROLLED_TYPE)
-                    if r.edges and len(r.edges) >= 2:
+                    edges = self.fastest_route(last, dest)
+                    if len(edges) >= 2:
                         try:  # SUMO refuses routes that clash with its stops or closed lanes
-                            self.set_route(v, list(route[idx:]) + list(r.edges[1:]))
+                            self.set_route(v, list(route[idx:]) + list(edges[1:]))
                         except sumo.TraCIException:
                             continue
                         n += 1

@@ -41,7 +41,7 @@ from .network import NetworkSpec, resolve_network
 from .planner import JOINT_KNOTS, Agent, PlanBuffer, PlannerConfig
 from .positioning import NOISELESS, PositioningConfig
 from .recorder import EVENT_TELEPORT, Recorder
-from .routing import SumoWorld, VehicleType
+from .routing import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType
 from .scenario import Scenario, ScenarioError
 from .vehicle_sim import SimulatedFleet
 
@@ -133,6 +133,8 @@ class FleetRunner:
         if sc.background:
             self.world.add_background(sc.background)
         self.agent.setup(self.world, self.planner)
+        # the route tables for detours and extensions now, with the lane speed limits just set
+        self.world.prepare_routes((CONTROLLED_TYPE, BACKGROUND_TYPE) if sc.background else (CONTROLLED_TYPE,))
         # Align SUMO to the trajectory grid, holding the cars still.
         self.world.hold(self.sumo_ids)
         period_steps = self.planner.period_ns // self.step_ns
