@@ -34,7 +34,7 @@ __all__ = ["njit", "kernel", "clip", "maximum", "minimum", "sign", "wrap", "nan_
 #: every kernel (~6 s once) instead of leaving a kernel with a stale helper.
 KERNEL_SOURCES = ("_jit.py", "dynamics.py", "controllers.py", "positioning.py", "collisions.py",
                   "trajectory_store.py", "hermite.py", "_conflicts.py", "trajectory_checks.py",
-                  "command_stack.py", "_plan_kernels.py")
+                  "command_stack.py", "_plan_kernels.py", "_akima.py")
 
 
 def _cache_dir() -> str:

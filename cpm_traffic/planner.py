@@ -23,11 +23,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import Akima1DInterpolator
 from scipy.optimize import minimize
 from scipy.ndimage import gaussian_filter1d
 
 from .routing import SumoWorld, VehicleArrays
+from ._akima import makima
 from ._plan_kernels import _screen_kernel
 from .trajectory_checks import _segment_maxima, sampled_maxima
 
@@ -390,7 +390,8 @@ class LaneGeometry:
                 # a local cubic through the vertices recovers the curve a coarse polyline samples
                 # (netconvert's junction curves have vertices ~10 cm apart); modified Akima does not
                 # overshoot at real corners, where the Gaussian below rounds it off
-                raw = Akima1DInterpolator(u, pts, method="makima")(np.minimum(grid, u[-1]))
+                # (scipy's Akima1DInterpolator(u, pts, method="makima"), bit for bit, in one compiled call)
+                raw = makima(u, pts, np.minimum(grid, u[-1]))
             else:
                 raw = np.stack([np.interp(grid, u, pts[:, 0]), np.interp(grid, u, pts[:, 1])], -1)
             for arr in (grid, raw):
