@@ -211,7 +211,11 @@ class SumoWorld:
         # changing lanes. (Its continuous lane change without sublanes, --lanechange.duration, checks
         # gaps on the lanes only: a car still half in a lane drove past a car standing in it.)
         self.sublanes = has_multilane_edges(net.net_file)
-        args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"] if self.sublanes else ["--lanechange.duration", "2.0"]
+        # Nets of single-lane edges have no lane to change to: no lane-change option at all (the
+        # continuous one, --lanechange.duration 2, cost ~10 % of SUMO's step there, 1000 and 3000
+        # cars alike, and changed nothing: the default run's CSVs are the same bytes without it).
+        if self.sublanes:
+            args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
         if net.route_files:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
         args += list(extra_args) or ["--no-warnings", "true"]

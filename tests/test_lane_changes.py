@@ -77,6 +77,24 @@ def test_only_multi_lane_nets_use_sublanes(two_lane_net):
     assert has_multilane_edges(next(wd.glob("*.net.xml"))) and not has_multilane_edges(CPM_LAB_NET)
 
 
+@pytest.mark.parametrize("multi", [False, True])
+def test_sumo_runs_a_lane_change_model_only_where_there_are_lanes_to_change_to(two_lane_net, multi):
+    """Multi-lane nets: the sublane model; single-lane nets: no lane-change option (the continuous
+    lane change cost ~10 % of SUMO's step on them for nothing)."""
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.routing import LATERAL_RESOLUTION, SumoWorld
+
+    src, wd = two_lane_net
+    net = resolve_network(str(src), scale=1 / 18) if multi else resolve_network("cpm_lab")
+    w = SumoWorld(net, seed=0)
+    try:
+        assert w.sublanes == multi
+        assert float(libsumo.simulation.getOption("lateral-resolution")) == (LATERAL_RESOLUTION if multi else -1.0)
+        assert float(libsumo.simulation.getOption("lanechange.duration")) == 0.0
+    finally:
+        w.close()
+
+
 def test_the_env_agent_bounds_lateral_speed_as_the_runner_does(two_lane_net):
     # The PettingZoo env's agent steers SUMO itself; its lateral bound must still follow the speed
     # (else a car gets the standing bound set at insertion, 1 mm/s, for good)
