@@ -161,6 +161,22 @@ def fig_scaling(durations: dict) -> dict:
     out["trips"] = list(trips.values())
     if 1000 in trips and 3000 in trips:
         out.update(_ratios(trips[1000], trips[3000], "trips_ratio_3000_1000"))
+    # SUMO alone with the same 1000 and 3000 cars and bounded trips: how SUMO's own step grows at the
+    # same density (the part of the loop this code does not write)
+    alone = {}
+    for net, n in SCALING[-2:]:
+        r = worker("sumo", net, n, durations[n], extra=("--trip-edges", str(TRIP_EDGES)))
+        if "error" not in r:
+            alone[n] = dict(net=net, vehicles=n, duration=durations[n], trip_edges=TRIP_EDGES, sumo=r,
+                            wall_per_sim_s=per_sim_s(r), simulation_step_per_sim_s=r["simulation_step_s"] / r["sim_s"],
+                            us_per_car_step=r["us_per_car_step"], mean_speed=r.get("mean_speed"))
+            _say(f"scaling, SUMO alone, {n} cars, trips of at most {TRIP_EDGES} edges: "
+                 f"{alone[n]['wall_per_sim_s']:.3f} s per simulated s")
+    out["sumo_alone"] = list(alone.values())
+    if 1000 in alone and 3000 in alone:
+        out["sumo_alone_ratio_3000_1000"] = alone[3000]["wall_per_sim_s"] / alone[1000]["wall_per_sim_s"]
+        out["sumo_alone_step_ratio_3000_1000"] = (alone[3000]["simulation_step_per_sim_s"]
+                                                  / alone[1000]["simulation_step_per_sim_s"])
     try:
         out["plot"] = plot_scaling(rows)
     except Exception as exc:  # the figure is still in the JSON
@@ -328,6 +344,13 @@ def table(res: dict) -> str:
         row(3, f"  3000 / 1000 cars, trips of at most {TRIP_EDGES} edges (SUMO part; Python part)",
             f"{sc['trips_ratio_3000_1000']:.2f}; {sc['trips_ratio_3000_1000_cpu']:.2f} "
             f"({sc['trips_ratio_3000_1000_sumo']:.2f}; {sc['trips_ratio_3000_1000_python']:.2f})")
+    for r in sc.get("sumo_alone", []):
+        row(3, f"  SUMO alone, {r['vehicles']} cars, trips of at most {r['trip_edges']} edges: s per simulated s; "
+               f"us per car-step (simulationStep); mean speed", f"{r['wall_per_sim_s']:.3f}; {r['us_per_car_step']:.1f}; "
+               f"{_f(r.get('mean_speed'))} m/s")
+    if "sumo_alone_ratio_3000_1000" in sc:
+        row(3, f"  SUMO alone 3000 / 1000 cars, trips of at most {TRIP_EDGES} edges (simulationStep alone)",
+            f"{sc['sumo_alone_ratio_3000_1000']:.2f} ({sc['sumo_alone_step_ratio_3000_1000']:.2f})")
     h = res.get("hermite")
     if h and "evals_per_s" in h:
         row(4, "Hermite p, v, a, curvature, 1e6 queries (M evals/s)",
