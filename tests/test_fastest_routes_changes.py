@@ -10,11 +10,7 @@ libsumo = pytest.importorskip("libsumo")
 from cpm_traffic import routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.routing import CONTROLLED_TYPE, SumoWorld  # noqa: E402
-from tests.test_fastest_routes import _cost  # noqa: E402
-
-
-def _sumo(a, b, vtype):
-    return tuple(libsumo.simulation.findRoute(a, b, vType=vtype).edges)
+from tests.test_fastest_routes import _cost, _sumo  # noqa: E402
 
 
 def test_changed_speeds_rebuild_the_table_when_told():
