@@ -703,8 +703,8 @@ class IntersectionManager:
             tail = [nxt]
             if dest != nxt:
                 vtype = sumo.vehicle.getTypeID(c.vid)
-                edges = self._world.fastest_route(nxt, dest, vtype) if self._world is not None and \
-                    hasattr(self._world, "fastest_route") else sumo.simulation.findRoute(nxt, dest, vType=vtype).edges
+                edges = (self._world.fastest_route(nxt, dest, vtype) if self._world is not None
+                         else sumo.simulation.findRoute(nxt, dest, vType=vtype).edges)
                 if edges:
                     tail = list(edges)
             self._routes.pop(c.vid, None)

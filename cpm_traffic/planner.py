@@ -605,8 +605,7 @@ class Agent:
             limit = max(limit, 0.1)
             libsumo.lane.setMaxSpeed(lane, limit)
             self.lane_speed[lane] = limit
-        if hasattr(world, "network_changed"):
-            world.network_changed()  # (travel times changed: SUMO's fastest routes may too)
+        world.network_changed()  # (travel times changed: SUMO's fastest routes may too)
 
     def _lanes_ahead(self, lane: str, route: tuple, route_index: int, count: int = 8) -> list[str]:
         """The lanes a car on ``lane`` drives next along its route (internal lanes included)."""
