@@ -7,7 +7,7 @@ are sent is the default agent's trajectory of that SUMO motion.
 
 import libsumo
 
-from cpm_traffic.planner import Agent
+from cpm_traffic.planning.agent import Agent
 
 
 class PlatoonAgent(Agent):

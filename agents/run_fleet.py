@@ -6,8 +6,8 @@
 import argparse
 import json
 
-from cpm_traffic import scenario
-from cpm_traffic.runner import FleetRunner
+from cpm_traffic.sim import scenario
+from cpm_traffic.sim.runner import FleetRunner
 
 
 def main() -> int:

@@ -1,7 +1,7 @@
 """PPO (Ray RLlib) over the CPM fleet env: one policy shared by every car, CPU only.
 
 Each RLlib env runner is a Ray actor process holding one
-``cpm_traffic.env.parallel_env`` (which runs SUMO in its own worker process),
+``cpm_traffic.rl.env.parallel_env`` (which runs SUMO in its own worker process),
 so sampling scales with ``--env-runners`` on one machine or, with
 ``--address``, over a Ray cluster (cpm_traffic must be installed on every node)::
 
@@ -31,7 +31,7 @@ def make_config(env_config: dict, *, env_runners: int = 2, batch: int = 4000, mi
     from ray.tune.registry import register_env
 
     def env_creator(cfg):
-        from cpm_traffic.env import parallel_env
+        from cpm_traffic.rl.env import parallel_env
 
         return ParallelPettingZooEnv(parallel_env(**cfg))
 

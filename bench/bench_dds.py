@@ -32,11 +32,11 @@ from cyclonedds.sub import DataReader  # noqa: E402
 from cyclonedds.topic import Topic  # noqa: E402
 from cyclonedds.util import duration  # noqa: E402
 
-from cpm_traffic import messages as m  # noqa: E402
+from cpm_traffic.vehicle import messages as m  # noqa: E402
 from cpm_traffic.dds import topics  # noqa: E402
 from cpm_traffic.dds.fastcdr import decode_states, encode_states, record_of  # noqa: E402
 from cpm_traffic.dds.timing import ANY, PeriodicTimer  # noqa: E402
-from cpm_traffic.reference_trajectories import circle, window  # noqa: E402
+from cpm_traffic.trajectory.reference import circle, window  # noqa: E402
 
 PERIOD = 20_000_000
 CMD_PERIOD = 200_000_000

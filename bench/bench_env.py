@@ -6,7 +6,7 @@ Three runs of the same scenario and seed, interleaved in this run (best of ``--r
 - ``runner``: ``FleetRunner(Scenario(...), None).start(); step(10)``, the baseline;
 - ``env in-process``: the env's runner subclass called directly (actions,
   rewards, observations, state), no worker: the cost of the RL interface;
-- ``env (worker)``: ``cpm_traffic.env.parallel_env`` through its worker
+- ``env (worker)``: ``cpm_traffic.rl.env.parallel_env`` through its worker
   process: adds the Pipe round trip and pickling (the cost of process isolation,
   also measured directly as the round trip minus the worker's own step time).
 
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 
 
 def bench_runner(sc, steps):
-    from cpm_traffic.runner import FleetRunner
+    from cpm_traffic.sim.runner import FleetRunner
 
     r = FleetRunner(sc, None, progress=False)
     r.start()
@@ -43,7 +43,7 @@ def bench_runner(sc, steps):
 
 
 def bench_in_process(sc, steps, mode):
-    from cpm_traffic.env import REWARD, _make_runner_classes
+    from cpm_traffic.rl.env import REWARD, _make_runner_classes
 
     r = _make_runner_classes()(sc, mode, 4)
     r.start()
@@ -60,7 +60,7 @@ def bench_in_process(sc, steps, mode):
 
 
 def bench_env(cfg, steps, mode):
-    from cpm_traffic.env import parallel_env
+    from cpm_traffic.rl.env import parallel_env
 
     e = parallel_env(**cfg, action_mode=mode, max_cycles=steps + 1)
     t0 = time.perf_counter()
@@ -89,7 +89,7 @@ def main(argv=None):
     ap.add_argument("--mode", default="high", choices=["high", "low"])
     ap.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; the best of each is shown")
     a = ap.parse_args(argv)
-    from cpm_traffic.scenario import Scenario
+    from cpm_traffic.sim.scenario import Scenario
 
     cfg = dict(network=a.net, vehicles=a.vehicles, seed=0, record_states=False)
     sc = Scenario(**cfg)

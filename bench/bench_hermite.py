@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cpm_traffic import hermite  # noqa: E402
+from cpm_traffic.trajectory import hermite  # noqa: E402
 
 
 def trajectory(n: int = 100, seed: int = 0):

@@ -11,12 +11,12 @@ comes from wrapping a few methods with a perf_counter accumulator (a few
 hundred calls per simulated second, well below 0.1 % of the loop); it is
 not a profiler, it only says how the loop splits between SUMO and the rest.
 
-``closed``: :class:`cpm_traffic.runner.FleetRunner` without outputs
+``closed``: :class:`cpm_traffic.sim.runner.FleetRunner` without outputs
 (``out_dir=None``): SUMO + agent + trajectories + command stack + 50 Hz
 dynamics + collision checks. Timed: ``step(ticks)`` for ``duration``.
 
 ``sumo``: SUMO alone, as the closed loop drives it: the same
-:class:`~cpm_traffic.routing.SumoWorld` (net, lab vehicle type, seed, step
+:class:`~cpm_traffic.traffic.world.SumoWorld` (net, lab vehicle type, seed, step
 length, action step = trajectory period), the same cars and random routes
 (``add_controlled`` with the same seed), the agent's lane speed limits
 (``Agent.setup``, outside the timing, so SUMO drives the same traffic),
@@ -76,7 +76,7 @@ def instrument(closed: bool) -> None:
     """Accumulate wall time of the loop's stages (the names are the keys of ``breakdown``)."""
     import libsumo
 
-    from cpm_traffic import routing
+    from cpm_traffic.traffic import world as routing
 
     _wrap(libsumo, "simulationStep", "libsumo.simulationStep")
     _wrap(routing.SumoWorld, "step")
@@ -84,12 +84,16 @@ def instrument(closed: bool) -> None:
     _wrap(routing.SumoWorld, "_arrays")
     if not closed:
         return
-    from cpm_traffic import intersections, planner, runner, vehicle_sim
+    from cpm_traffic.traffic import intersections
+    from cpm_traffic.sim import runner
+    from cpm_traffic.vehicle import fleet as vehicle_sim
+    from cpm_traffic.planning import agent
+    from cpm_traffic.trajectory import shaping
 
     _wrap(intersections.IntersectionManager, "step")
-    _wrap(planner.Agent, "plan")
-    _wrap(planner.Agent, "before_step")
-    _wrap(planner.PlanBuffer, "append")
+    _wrap(agent.Agent, "plan")
+    _wrap(agent.Agent, "before_step")
+    _wrap(shaping.PlanBuffer, "append")
     _wrap(vehicle_sim.SimulatedFleet, "tick")
     _wrap(vehicle_sim.SimulatedFleet, "send_trajectories")
     for m in ("_sumo_step", "_send", "_check_collisions", "_check_message", "_record_bg"):
@@ -101,15 +105,15 @@ def maxrss_mb() -> float:
 
 
 def scenario(a):
-    from cpm_traffic.scenario import Scenario
+    from cpm_traffic.sim.scenario import Scenario
 
     return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=False,
                     trip_edges=a.trip_edges)
 
 
 def run_closed(a) -> dict:
-    from cpm_traffic.dynamics import DT_NS
-    from cpm_traffic.runner import FleetRunner
+    from cpm_traffic.vehicle.dynamics import DT_NS
+    from cpm_traffic.sim.runner import FleetRunner
 
     sc = scenario(a)
     ticks = int(round(sc.duration * 1e9 / DT_NS))
@@ -204,8 +208,8 @@ def run_sumo(a) -> dict:
     import libsumo
 
     from cpm_traffic.network import resolve_network
-    from cpm_traffic.planner import Agent, PlannerConfig
-    from cpm_traffic.routing import SumoWorld, VehicleType
+    from cpm_traffic.planning.agent import Agent, PlannerConfig
+    from cpm_traffic.traffic.world import SumoWorld, VehicleType
 
     sc = scenario(a)
     t0 = time.perf_counter()

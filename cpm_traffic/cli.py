@@ -27,10 +27,10 @@ def _summary_line(summary: dict) -> str:
 
 
 def cmd_run(args) -> int:
-    from . import scenario as scn
-    from .network import NetworkError
-    from .routing import RoutingError
-    from .runner import run
+    from cpm_traffic.sim import scenario as scn
+    from cpm_traffic.network import NetworkError
+    from cpm_traffic.traffic.world import RoutingError
+    from cpm_traffic.sim.runner import run
 
     try:
         sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
@@ -52,7 +52,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from . import report
+    from cpm_traffic.sim import report
 
     out = Path(args.out)
     if not (out / "states.csv").is_file() and not (out / "commands.csv").is_file():
@@ -70,7 +70,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from .tracking import track_reference
+    from cpm_traffic.vehicle.tracking import track_reference
 
     res = track_reference(args.shape, duration_s=args.duration, seed=args.seed)
     print(json.dumps(res, indent=2))
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(func=cmd_track)
 
-    from .dds.cli import add_vehicle_parser
+    from cpm_traffic.dds.cli import add_vehicle_parser
 
     add_vehicle_parser(sub)
 

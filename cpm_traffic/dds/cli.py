@@ -6,7 +6,7 @@ import argparse
 import logging
 import os
 
-from . import topics
+from cpm_traffic.dds import topics
 
 
 def add_vehicle_parser(subparsers) -> argparse.ArgumentParser:
@@ -47,7 +47,7 @@ def config_from_args(args) -> str | None:
 
 
 def cmd_vehicle(args) -> int:
-    from .vehicle import run_vehicle
+    from cpm_traffic.dds.vehicle import run_vehicle
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         force=True)  # the main CLI configured logging already

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import messages as m
+from cpm_traffic.vehicle import messages as m
 
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"  #: CDR_LE (XCDR1), no options
 _FLOATS = ("odometer_distance", "imu_acceleration_forward", "imu_acceleration_left", "imu_acceleration_up",

@@ -1,7 +1,7 @@
 """The fleet runner's vehicle link over DDS, to real CPM cars or DDS simulated ones.
 
 :class:`DdsFleetLink` has the interface the runner uses on
-:class:`~cpm_traffic.vehicle_sim.SimulatedFleet` (``send``,
+:class:`~cpm_traffic.vehicle.fleet.SimulatedFleet` (``send``,
 ``send_trajectory``, ``send_trajectories``, ``tick``, ``t_ns``, ``place``,
 ``dynamics``, ``mode``, ``stack.tracking_error``, ``drain_events``), so a
 scenario runs unchanged against cars it cannot see inside: what it knows of
@@ -62,14 +62,14 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from .. import hermite
-from .. import messages as m
-from ..command_stack import CommandRejected, Mode, StackEvent
-from ..dynamics import DT_NS
-from . import fastcdr, topics
-from .fastcdr import decode_states
-from .timing import ANY, START_LEAD_NS, Coordinator, PeriodicTimer
-from .vehicle import source_id
+from cpm_traffic.trajectory import hermite
+from cpm_traffic.vehicle import messages as m
+from cpm_traffic.vehicle.command_stack import CommandRejected, Mode, StackEvent
+from cpm_traffic.vehicle.dynamics import DT_NS
+from cpm_traffic.dds import fastcdr, topics
+from cpm_traffic.dds.fastcdr import decode_states
+from cpm_traffic.dds.timing import ANY, START_LEAD_NS, Coordinator, PeriodicTimer
+from cpm_traffic.dds.vehicle import source_id
 
 log = logging.getLogger(__name__)
 
@@ -521,7 +521,7 @@ def make_fleet_link(scenario, vehicle_ids, poses, t0_ns: int, *, simulated_time:
     """
     import sys
 
-    from .launch import VehicleProcesses
+    from cpm_traffic.dds.launch import VehicleProcesses
 
     sc = scenario
     ids = [int(v) for v in vehicle_ids]

@@ -31,8 +31,8 @@ from cyclonedds.sub import DataReader, InvalidSample
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from .. import messages as m
-from .topics import qos
+from cpm_traffic.vehicle import messages as m
+from cpm_traffic.dds.topics import qos
 
 log = logging.getLogger(__name__)
 

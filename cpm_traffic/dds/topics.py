@@ -19,7 +19,7 @@ from xml.sax.saxutils import quoteattr
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.util import duration
 
-from .. import messages as m
+from cpm_traffic.vehicle import messages as m
 
 LAB_DOMAIN = 21  #: the lab's vehicle domain
 DEFAULT_DOMAIN = 0  #: the lab code's default

@@ -1,6 +1,6 @@
 """A simulated CPM car as its own DDS participant (``cpm-traffic vehicle --id N``).
 
-A one-car :class:`~cpm_traffic.vehicle_sim.SimulatedFleet` behind the lab's
+A one-car :class:`~cpm_traffic.vehicle.fleet.SimulatedFleet` behind the lab's
 topics: it takes the four command topics (only samples for its own id,
 filtered on the wire bytes before deserialisation), validates them (a
 malformed sample is rejected with a logged reason and clears that command
@@ -28,13 +28,13 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from .. import messages as m
-from ..command_stack import NONE_NS, CommandRejected
-from ..dynamics import DT_NS
-from ..positioning import NOISELESS, PositioningConfig
-from ..vehicle_sim import STATE_VALID_AFTER_NS, SimulatedFleet
-from . import topics
-from .timing import ANY, PeriodicTimer, RealTimeStart, SimulatedClock, Stopped
+from cpm_traffic.vehicle import messages as m
+from cpm_traffic.vehicle.command_stack import NONE_NS, CommandRejected
+from cpm_traffic.vehicle.dynamics import DT_NS
+from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
+from cpm_traffic.vehicle.fleet import STATE_VALID_AFTER_NS, SimulatedFleet
+from cpm_traffic.dds import topics
+from cpm_traffic.dds.timing import ANY, PeriodicTimer, RealTimeStart, SimulatedClock, Stopped
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@
 ``resolve_network(spec)`` accepts
 
 * ``"cpm_lab"``: the CPM Lab map converted from CommonRoad, committed in
-  ``networks/cpm_lab/`` (see its README for how it was made);
+  ``cpm_traffic/network/data/cpm_lab/`` (see its README for how it was made);
 * ``"grid:ROWSxCOLS"``: a lab-scale block grid (:mod:`.grid`), generated into
   ``workdir`` once and reused;
 * a path to a ``.net.xml``, or to a ``.sumocfg`` (its net-file and
@@ -27,15 +27,17 @@ import re
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
-from . import _tools, labscale
+from cpm_traffic.network import _tools, labscale
 
 _log = logging.getLogger(__name__)
 
 __all__ = ["NetworkSpec", "NetworkError", "resolve_network", "NETWORKS_DIR", "CPM_LAB_NET"]
 
-NETWORKS_DIR = Path(__file__).resolve().parents[2] / "networks"
+#: The networks shipped with the package (package data, so a wheel install has them too).
+NETWORKS_DIR = Path(str(resources.files("cpm_traffic.network") / "data"))
 CPM_LAB_NET = NETWORKS_DIR / "cpm_lab" / "cpm_lab.net.xml"
 _GRID = re.compile(r"grid:(\d+)x(\d+)$")
 
@@ -70,7 +72,7 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         if not net.exists():
             raise NetworkError(f"committed CPM Lab network missing: {net}")
     elif m:
-        from .grid import generate_grid
+        from cpm_traffic.network.grid import generate_grid
 
         rows, cols = int(m.group(1)), int(m.group(2))
         name = f"grid_{rows}x{cols}"

@@ -40,7 +40,7 @@ import numpy as np
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
-from . import NetworkError, _tools, geometry as geo
+from cpm_traffic.network import NetworkError, _tools, geometry as geo
 
 __all__ = ["Lanelet", "read_lanelets", "convert", "main"]
 

@@ -18,7 +18,7 @@ import math
 import tempfile
 from pathlib import Path
 
-from . import _tools
+from cpm_traffic.network import _tools
 
 __all__ = ["generate_grid", "MAX_CURVATURE", "fleet_capacity"]
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import geometry as geo
+from cpm_traffic.network import geometry as geo
 
 __all__ = ["round_corners", "shape_connections", "tight_connections", "delete_connections", "DRIVABLE_CURVATURE"]
 

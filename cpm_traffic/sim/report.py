@@ -1,0 +1,389 @@
+"""Summary numbers and plots of a run, from its output files alone.
+
+Everything is recomputed from commands.csv / states.csv / events.csv (and
+run.json if present), so a report can be made for any run directory, even
+one left by a killed run. Collisions are counted twice, from the events the
+runner logged and from the recorded poses, as a cross-check of both.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from cpm_traffic.sim.collisions import find_overlaps
+from cpm_traffic.sim.recorder import (
+    EVENT_COLLISION,
+    EVENT_DEACTIVATION,
+    EVENT_LIMIT_VIOLATION,
+    EVENT_TELEPORT,
+    read_csv,
+)
+
+try:  # the project's Hermite evaluator (cpm_traffic/hermite.py)
+    from cpm_traffic.trajectory.hermite import hermite as _hermite_sample
+
+    def _hermite_position(p0, v0, p1, v1, dt_s, tau):
+        return _hermite_sample(p0, v0, p1, v1, dt_s, tau).position
+
+except ImportError:  # pragma: no cover - only before hermite.py exists
+
+    def _hermite_position(p0, v0, p1, v1, dt_s, tau):
+        """Position on cubic Hermite segments (reference section 4)."""
+        t = np.asarray(tau, float)[..., None]
+        dt = np.asarray(dt_s, float)[..., None]
+        t2, t3 = t * t, t * t * t
+        return (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * dt * v0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * dt * v1
+
+
+__all__ = ["summarize", "plot", "report", "reference_positions", "lanes_from_net"]
+
+TRAJECTORY_MODE = "trajectory"
+_CHUNK_ROWS = 200_000  # state rows checked for overlaps per k-d tree
+
+
+# ------------------------------------------------------------------ reference
+
+
+def _first_at_or_below(values: np.ndarray, start: np.ndarray, thresh: np.ndarray) -> np.ndarray:
+    """Per query, the first index i >= start with values[i] <= thresh (len(values) if none).
+
+    Sparse table of window minima plus binary lifting: O((n + q) log n), no Python loop over rows.
+    """
+    n = values.size
+    if n == 0:
+        return np.zeros_like(start)
+    levels = [values]
+    h = 1
+    while 2 * h <= n:
+        prev = levels[-1]
+        levels.append(np.minimum(prev, prev[np.minimum(np.arange(n) + h, n - 1)]))
+        h *= 2
+    pos = start.copy()
+    for k in range(len(levels) - 1, -1, -1):
+        skip = (pos < n) & (levels[k][np.minimum(pos, n - 1)] > thresh)
+        pos = np.where(skip, pos + (1 << k), pos)
+    return np.minimum(pos, n)
+
+
+def reference_positions(commands: dict, vehicle_id: np.ndarray, t_ns: np.ndarray):
+    """Reference (x, y) of each (vehicle_id, t_ns) query, rebuilt with the merge semantics.
+
+    The merged point set at time t holds every point of every message sent at
+    or before t; a repeated timestamp keeps the version sent last (within a
+    message, the later row). The segment is (newest point <= t, oldest point
+    > t). Returns positions (q, 2) and a mask of the queries that have a
+    segment (no segment: the car would brake, there is no reference).
+    """
+    vehicle_id = np.asarray(vehicle_id, np.int64)
+    t_ns = np.asarray(t_ns, np.int64)
+    out = np.full((t_ns.size, 2), np.nan)
+    ok = np.zeros(t_ns.size, bool)
+    cv = commands["vehicle_id"]
+    for v in np.unique(vehicle_id):
+        rows = np.flatnonzero(cv == v)
+        qs = np.flatnonzero(vehicle_id == v)
+        if rows.size == 0:
+            continue
+        send, tp = commands["send_time_ns"][rows], commands["t_ns"][rows]
+        pv = np.column_stack([commands[c][rows] for c in ("px", "py", "vx", "vy")])
+        tq = t_ns[qs]
+        seq = np.arange(rows.size)
+        # Segment end: the oldest point > t; ties on t: the newest sent version <= t.
+        a = np.lexsort((-seq, -send, tp))
+        s1 = np.searchsorted(tp[a], tq, side="right")
+        p1 = _first_at_or_below(send[a], s1, tq)
+        # Segment start: the newest point <= t, scanning times downwards.
+        b = np.lexsort((seq, send, tp))[::-1]
+        s0 = rows.size - np.searchsorted(tp[b[::-1]], tq, side="right")
+        p0 = _first_at_or_below(send[b], s0, tq)
+        have = (p0 < rows.size) & (p1 < rows.size)
+        i0, i1 = b[p0[have]], a[p1[have]]
+        t0, t1 = tp[i0], tp[i1]
+        dt_ns = t1 - t0
+        tau = (tq[have] - t0) / dt_ns  # int64 differences: exact even for epoch times
+        pos = _hermite_position(pv[i0, :2], pv[i0, 2:], pv[i1, :2], pv[i1, 2:], dt_ns * 1e-9, tau)
+        out[qs[have]] = pos
+        ok[qs[have]] = True
+    return out, ok
+
+
+# ------------------------------------------------------------------ analysis
+
+
+def _load(out_dir: Path):
+    out_dir = Path(out_dir)
+    states = read_csv(out_dir / "states.csv")
+    commands = read_csv(out_dir / "commands.csv")
+    events = read_csv(out_dir / "events.csv")
+    meta_path = out_dir / "run.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    return states, commands, events, meta
+
+
+def _by_vehicle_time(states):
+    order = np.lexsort((states["t_ns"], states["vehicle_id"]))
+    return {k: v[order] for k, v in states.items()}
+
+
+def _tick_chunks(tick_of_row, rows):
+    """Split ``rows`` (sorted by tick) into runs of whole ticks of about _CHUNK_ROWS rows."""
+    n_ticks = int(tick_of_row.max()) + 1 if rows.size else 0
+    bounds = np.searchsorted(tick_of_row[rows], np.arange(n_ticks + 1))
+    lo = 0
+    while lo < n_ticks:
+        hi = int(np.searchsorted(bounds, bounds[lo] + _CHUNK_ROWS, side="right")) - 1
+        hi = min(max(hi, lo + 1), n_ticks)
+        yield rows[bounds[lo] : bounds[hi]]
+        lo = hi
+
+
+def _finite_rows_by_tick(states):
+    ticks, tick_of_row = np.unique(states["t_ns"], return_inverse=True)
+    good = np.isfinite(states["x"]) & np.isfinite(states["y"]) & np.isfinite(states["yaw"])
+    rows = np.flatnonzero(good)
+    return ticks, tick_of_row, rows[np.argsort(tick_of_row[rows], kind="stable")]
+
+
+def _overlaps_from_states(states):
+    """(tick index, vehicle a, vehicle b) of every overlapping pair, a < b, in all ticks."""
+    ticks, tick_of_row, rows = _finite_rows_by_tick(states)
+    found = [np.empty((0, 3), np.int64)]
+    for r in _tick_chunks(tick_of_row, rows):
+        i, j = find_overlaps(states["x"][r], states["y"][r], states["yaw"][r], group=tick_of_row[r])
+        va, vb = states["vehicle_id"][r[i]], states["vehicle_id"][r[j]]
+        found.append(np.column_stack((tick_of_row[r[i]], np.minimum(va, vb), np.maximum(va, vb))))
+    return ticks, np.concatenate(found)
+
+
+def _count_onsets(hits):
+    """Collisions = pair overlaps that begin (the pair did not overlap at the previous tick)."""
+    if len(hits) == 0:
+        return 0, 0
+    h = hits[np.lexsort((hits[:, 0], hits[:, 2], hits[:, 1]))]
+    same_pair = (h[1:, 1] == h[:-1, 1]) & (h[1:, 2] == h[:-1, 2])
+    continued = same_pair & (h[1:, 0] == h[:-1, 0] + 1)
+    pairs = 1 + int(np.count_nonzero(~same_pair))
+    return 1 + int(np.count_nonzero(~continued)), pairs
+
+
+def _nearest_distance(states):
+    """Per row, the centre distance to the nearest other car in the same tick (inf if alone)."""
+    x, y = states["x"], states["y"]
+    out = np.full(x.size, np.inf)
+    _, tick_of_row, rows = _finite_rows_by_tick(states)
+    if rows.size < 2:
+        return out
+    span = float(np.hypot(np.ptp(x[rows]), np.ptp(y[rows])))
+    gap = 2.0 * span + 1.0  # ticks on planes this far apart: a neighbour in the same tick is always nearer
+    for r in _tick_chunks(tick_of_row, rows):
+        pts = np.column_stack((x[r], y[r], (tick_of_row[r] - tick_of_row[r[0]]) * gap))
+        d = cKDTree(pts).query(pts, k=2)[0][:, 1]
+        out[r] = np.where(d < 0.5 * gap, d, np.inf)
+    return out
+
+
+def _message_stats(commands):
+    send, vid, tp = commands["send_time_ns"], commands["vehicle_id"], commands["t_ns"]
+    if send.size == 0:
+        return {"messages": 0, "points": 0, "spacing_min_ms": None, "spacing_max_ms": None, "lead_min_ms": None}
+    o = np.lexsort((tp, send, vid))
+    send, vid, tp = send[o], vid[o], tp[o]
+    new_msg = np.r_[True, (send[1:] != send[:-1]) | (vid[1:] != vid[:-1])]
+    starts = np.flatnonzero(new_msg)
+    last = np.r_[starts[1:], send.size] - 1
+    gaps = np.diff(tp)[~new_msg[1:]]
+    lead = tp[last] - send[last]
+    return {
+        "messages": int(starts.size),
+        "points": int(send.size),
+        "spacing_min_ms": float(gaps.min()) / 1e6 if gaps.size else None,
+        "spacing_max_ms": float(gaps.max()) / 1e6 if gaps.size else None,
+        "lead_min_ms": float(lead.min()) / 1e6,
+    }
+
+
+def _counts(values) -> dict:
+    keys, n = np.unique(np.asarray(values, dtype=str), return_counts=True)
+    return {str(k): int(c) for k, c in zip(keys, n)}
+
+
+def _analyse(out_dir):
+    """Summary dict plus the per-row series the plots need."""
+    states, commands, events, meta = _load(out_dir)
+    s = _by_vehicle_time(states)
+    vid, t = s["vehicle_id"], s["t_ns"]
+    vehicles = np.unique(vid)
+    first = np.r_[True, vid[1:] != vid[:-1]][: vid.size]  # (no states: record_states = false)
+    step = np.hypot(np.diff(s["x"], prepend=np.nan), np.diff(s["y"], prepend=np.nan))
+    step[first] = 0.0
+    veh_idx = np.searchsorted(vehicles, vid)
+    distance = np.bincount(veh_idx, weights=np.nan_to_num(step), minlength=vehicles.size)
+    nearest = _nearest_distance(s)
+    min_dist = np.full(vehicles.size, np.inf)
+    np.minimum.at(min_dist, veh_idx, nearest)
+    speed_max = np.full(vehicles.size, -np.inf)
+    np.maximum.at(speed_max, veh_idx, np.where(np.isnan(s["speed"]), -np.inf, s["speed"]))
+
+    traj = np.flatnonzero(s["mode"] == TRAJECTORY_MODE)
+    ref, have = reference_positions(commands, vid[traj], t[traj])
+    err_rows = traj[have]
+    err = np.hypot(s["x"][err_rows] - ref[have, 0], s["y"][err_rows] - ref[have, 1])
+
+    ticks, hits = _overlaps_from_states(s)
+    onsets, pairs = _count_onsets(hits)
+    kind = events["kind"]
+    detail = events["detail"]
+
+    duration_s = float(ticks[-1] - ticks[0]) / 1e9 if ticks.size else 0.0
+    wall = meta.get("wall_time_s")
+    rtf = meta.get("real_time_factor")
+    if rtf is None and wall:
+        rtf = duration_s / float(wall)
+
+    def per_vehicle(a):
+        return {str(int(v)): _num(x) for v, x in zip(vehicles, a)}
+
+    summary = {
+        "vehicles": int(vehicles.size),
+        "ticks": int(ticks.size),
+        "sim_duration_s": duration_s,
+        "wall_time_s": wall,
+        "real_time_factor": rtf,
+        "collisions": {
+            "events": int(np.count_nonzero(kind == EVENT_COLLISION)),
+            "recomputed": onsets,  # overlaps that begin, per pair (see _count_onsets)
+            "recomputed_pair_ticks": int(len(hits)),
+            "recomputed_pairs": pairs,
+        },
+        "limit_violations": _counts(detail[kind == EVENT_LIMIT_VIOLATION]),
+        "deactivations": _counts(detail[kind == EVENT_DEACTIVATION]),
+        "teleports": int(np.count_nonzero(kind == EVENT_TELEPORT)),
+        "events_by_kind": _counts(kind),
+        "trajectory": _message_stats(commands),
+        "tracking_error": {
+            "rows": int(err.size),
+            "rows_without_reference": int(traj.size - err.size),
+            "mean_m": _num(err.mean()) if err.size else None,
+            "max_m": _num(err.max()) if err.size else None,
+        },
+        "distance_m": per_vehicle(distance),
+        "min_distance_m": per_vehicle(min_dist),
+        "speed_max_mps": _num(speed_max.max()) if vehicles.size else None,
+        "speed_max_per_vehicle_mps": per_vehicle(speed_max),
+    }
+    series = {"states": s, "error_rows": err_rows, "error": err, "vehicles": vehicles, "veh_idx": veh_idx}
+    return summary, series
+
+
+def _num(x):
+    """JSON-safe float: nan and inf become None."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def summarize(out_dir) -> dict:
+    """Summary of a run directory, also written to out_dir/summary.json."""
+    summary, _ = _analyse(out_dir)
+    _write_summary(out_dir, summary)
+    return summary
+
+
+def _write_summary(out_dir, summary):
+    (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+
+# ------------------------------------------------------------------ plots
+
+
+def lanes_from_net(net_file) -> list[np.ndarray]:
+    """Lane centre lines (n, 2) of a SUMO net, internal (junction) lanes included."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    return [np.asarray(lane.getShape(), float) for edge in net.getEdges(withInternal=True) for lane in edge.getLanes()]
+
+
+def _per_vehicle_lines(veh_idx, xs, ys, max_points=2000):
+    """One (n, 2) line per vehicle, thinned to max_points so big runs still plot quickly."""
+    lines = []
+    bounds = np.flatnonzero(np.r_[True, veh_idx[1:] != veh_idx[:-1], True])
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        step = max(1, (hi - lo) // max_points)
+        lines.append(np.column_stack((xs[lo:hi:step], ys[lo:hi:step])))
+    return lines
+
+
+def _plot(out_dir, series, lanes):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    out_dir = Path(out_dir)
+    s, vi = series["states"], series["veh_idx"]
+    colors = plt.get_cmap("tab20")(np.arange(max(1, series["vehicles"].size)) % 20)
+    t_s = (s["t_ns"] - (s["t_ns"].min() if s["t_ns"].size else 0)) / 1e9
+    written = []
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    if lanes:
+        ax.add_collection(LineCollection([np.asarray(l)[:, :2] for l in lanes], colors="0.75", linewidths=1))
+    ax.add_collection(LineCollection(_per_vehicle_lines(vi, s["x"], s["y"]), colors=colors, linewidths=1.2))
+    ax.autoscale()
+    ax.set_aspect("equal")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title="Driven paths")
+    written.append(_save(fig, out_dir / "paths.png"))
+
+    rows, err = series["error_rows"], series["error"]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    if rows.size:
+        ax.add_collection(LineCollection(_per_vehicle_lines(vi[rows], t_s[rows], err), colors=colors, alpha=0.3, linewidths=0.8))
+        tick, inv = np.unique(t_s[rows], return_inverse=True)
+        ax.plot(tick, np.bincount(inv, weights=err) / np.bincount(inv), "k", lw=2, label="fleet mean")
+        ax.legend()
+        ax.autoscale()
+    ax.set(xlabel="time (s)", ylabel="tracking error (m)", title="Distance to trajectory reference")
+    written.append(_save(fig, out_dir / "tracking_error.png"))
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    if t_s.size:
+        sp = np.nan_to_num(s["speed"])
+        ax.add_collection(LineCollection(_per_vehicle_lines(vi, t_s, sp), colors=colors, alpha=0.3, linewidths=0.8))
+        tick, inv = np.unique(t_s, return_inverse=True)
+        ax.plot(tick, np.bincount(inv, weights=sp) / np.bincount(inv), "k", lw=2, label="fleet mean")
+        ax.legend()
+        ax.autoscale()
+    ax.set(xlabel="time (s)", ylabel="speed (m/s)", title="Speed")
+    written.append(_save(fig, out_dir / "speed.png"))
+    return written
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot(out_dir, lanes=None, net_file=None) -> list[Path]:
+    """paths.png, tracking_error.png, speed.png in out_dir; lanes given or read from net_file."""
+    if lanes is None and net_file is not None:
+        lanes = lanes_from_net(net_file)
+    _, series = _analyse(out_dir)
+    return _plot(out_dir, series, lanes)
+
+
+def report(out_dir, net_file=None) -> dict:
+    """summary.json plus the plots (backs `cpm-traffic report OUT`)."""
+    summary, series = _analyse(out_dir)
+    _write_summary(out_dir, summary)
+    _plot(out_dir, series, lanes_from_net(net_file) if net_file is not None else None)
+    return summary

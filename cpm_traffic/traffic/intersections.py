@@ -1,0 +1,959 @@
+"""Runtime intersection manager: space reservations ("movement authorities") in SUMO.
+
+Why: on the CPM Lab map every stretch of road is a junction (lane-change X's,
+merges, diverges, the centre crossing) and junctions meet at 0.1 m port
+edges, shorter than a car. SUMO's own right of way then lets cars stop inside
+junctions and builds yield cycles; 20 cars gridlock within half a minute.
+The lab's own central routing avoids that by reserving space; this module
+does the same on top of SUMO, every SUMO step:
+
+* **Space.** Every lane (internal junction lanes and port edges) is sampled
+  every ``spacing`` metres. Two points on different lanes *conflict* when they
+  are closer than ``conflict_distance`` (car width plus margin) and are not
+  simply one after the other on a path (a point reachable from the other
+  within ``follow_distance`` along the lanes: car following keeps those
+  apart). Crossings, merges, diverges and the X lanes all become conflicts,
+  whatever netconvert marked as foes.
+* **Authority.** Each vehicle owns a stretch of its path, from its rear
+  (front minus length minus ``margin``) to the end of its *authority*, which
+  always ends at the end of a port edge (the entry of a junction; a car
+  standing there reaches back into the previous connection only). Authorities
+  of different vehicles never conflict; on the *same* lane they may overlap
+  (SUMO's car following keeps the cars apart there).
+* **Grants.** When a vehicle's front comes within its braking distance plus
+  ``horizon`` of its authority end (braking from its next action point: SUMO
+  vehicles change acceleration only every action step), it asks to extend the authority by its next
+  connection (the internal lanes to the next port) plus that port. Requests
+  are served first come, first served (time of the first request, then vehicle
+  id); a request is granted if the extension conflicts with no other
+  vehicle's owned stretch. A granted car therefore always has a place to
+  stand at the end of what it enters: it never has to stop where it blocks
+  someone who has right of way (the "can leave it" rule, over whole chains
+  of short junctions, because the next port is the only place it may stop).
+* **Hold.** A vehicle whose request is denied gets a SUMO stop at the end of
+  its authority (``vehicle.setStop``, far enough ahead to brake normally);
+  on a later grant the stop is removed (or the car resumed). Stops do not
+  interfere with ``setSpeed`` holds of other components (runner, footprint
+  guard).
+
+* **Gridlock rings.** A car that has waited ``reroute_after`` seconds for its
+  next connection takes another free connection from the port it stands at
+  (``vehicle.setRoute``: that connection, then the fastest route on to its old
+  destination). Without this, loops fill up one car per port and lock.
+* **Wait-for cycles.** Every ``cycle_every`` steps the denied requests of
+  standing cars form a graph (car -> the waiting cars its extension waits
+  for); in each cycle the youngest request gives way (see ``_break_cycles``).
+
+SUMO then only does car following: the managed vehicles' speed mode drops
+SUMO's right-of-way checks (``ignore_sumo_right_of_way``, default; with SUMO's
+yielding left on, cars wait for held foes and the map still locks), and their
+vehicle types get ``jmIgnoreKeepClearTime=0`` (SUMO otherwise refuses to
+leave a junction onto a 0.1 m port that cannot take the whole car).
+
+Deterministic: no wall clock, no randomness, all iteration sorted. Assumes
+single-lane edges (as in the converted CommonRoad maps).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+import traci.constants as tc
+from scipy.spatial import cKDTree
+
+from cpm_traffic.kernels.conflicts import _bound, _conflict_kernel, _conflict_kernel_f32, _pair
+
+try:
+    import libsumo as sumo
+except ImportError:  # pragma: no cover
+    raise
+
+__all__ = ["IntersectionManager", "ConflictMap"]
+
+_LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
+
+_PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
+HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
+_POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
+
+
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str) -> bool:
+    """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
+    braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
+    point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
+    brakes for a stop set now (the runner's action step is the trajectory period, 0.2 s); ask
+    early enough to stop at the authority end from there (else SUMO drops the stop and the car
+    runs into the junction).
+
+    The acceleration is read only when the answer depends on it: the bound grows with a >= 0
+    (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not overflow), so a
+    car that asks at a = 0 asks at any a (``tests/test_im_fast_paths.py``)."""
+    v1, reach = v, 0.0
+    if act > dt:
+        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+            return True
+        a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+        v1, reach = v + a * act, v * act + a * act * act / 2
+    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
+
+
+class ConflictMap:
+    """Geometric conflicts between points of different lanes (see module docstring)."""
+
+    def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
+                 successors: dict[str, list[str]], *, conflict_distance: float = 0.125,
+                 follow_distance: float = 0.35, spacing: float = 0.02, slack: dict[str, float] | None = None,
+                 heading_reach: float = HALF_LENGTH):
+        self.lanes = sorted(shapes)
+        self.lengths = {l: float(lengths[l]) for l in self.lanes}
+        self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
+        pts, lane_idx, pos, heading, counts_per_lane = [], [], [], [], []
+        for k, l in enumerate(self.lanes):
+            shape = np.asarray(shapes[l], dtype=float)
+            seg = np.hypot(*np.diff(shape, axis=0).T)
+            s = np.concatenate([[0.0], np.cumsum(seg)])
+            total = s[-1] if s[-1] > 0 else 1.0
+            n = max(2, int(np.ceil(total / spacing)) + 1)
+            t = np.linspace(0.0, total, n)
+            xy = np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])])
+            pts.append(xy)
+            d = np.gradient(xy, axis=0) if n > 1 else np.zeros_like(xy)
+            heading.append(np.arctan2(d[:, 1], d[:, 0]))
+            lane_idx.append(np.full(n, k))
+            counts_per_lane.append(n)
+            pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
+        pts, lane_idx, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(heading)
+        # positions in the table as float32 (a micrometre at 10 m)
+        pos = np.concatenate(pos).astype(np.float32)
+        # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
+        lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
+        point_slack = lane_slack[lane_idx]
+        # two cars side by side at a heading difference: the corner of one reaches
+        # heading_reach x |sin| further towards the other than its side does
+        radius = conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0)
+        tree = cKDTree(pts)
+        reach = {l: self._reach(l, follow_distance) for l in self.lanes}
+        # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), a
+        # block of points at a time, each block's conflicts kept as runs (below): lane pairs as
+        # codes a * L + b, reach offsets looked up by code.
+        n_lanes = len(self.lanes)
+        index = {l: k for k, l in enumerate(self.lanes)}
+        r_code = np.array([index[a] * n_lanes + index[b] for a in self.lanes for b in reach[a]], dtype=np.int64)
+        r_off = np.array([off for a in self.lanes for off in reach[a].values()], dtype=float)
+        order = np.argsort(r_code, kind="stable")
+        r_code, r_off = r_code[order], r_off[order]
+
+        def follows(code, s_from, s_to):  # _follows: b reachable from a with off + sb - sa in [-1e-6, limit]
+            if not r_code.size:
+                return np.zeros(code.shape, dtype=bool)
+            k = np.minimum(np.searchsorted(r_code, code), r_code.size - 1)
+            d = r_off[k] + s_to - s_from
+            return (r_code[k] == code) & (-1e-6 <= d) & (d <= follow_distance)
+
+        def point_pairs():  # (i, j) within radius, both orders: a block of points i at a time, so
+            # that the pair list never exists whole; j ascending for each i (the runs below need it)
+            for c0 in range(0, len(pts), _POINT_BLOCK):
+                nb = tree.query_ball_point(pts[c0 : c0 + _POINT_BLOCK], radius, return_sorted=True)
+                counts = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
+                j = np.fromiter(itertools.chain.from_iterable(nb), dtype=np.int64, count=int(counts.sum()))
+                i = np.repeat(np.arange(c0, c0 + len(nb), dtype=np.int64), counts)
+                yield i, j
+
+        kept = []
+        for i, j in point_pairs():
+            m = lane_idx[i] != lane_idx[j]
+            i, j = i[m], j[m]
+            if lane_slack.any() or heading_reach:
+                lo, hi = np.minimum(i, j), np.maximum(i, j)  # the pair's test in one order for both directions
+                d = np.hypot(*(pts[lo] - pts[hi]).T)
+                m = d <= conflict_distance + point_slack[lo] + point_slack[hi] \
+                    + heading_reach * np.abs(np.sin(heading[lo] - heading[hi]))
+                i, j = i[m], j[m]
+            la, lb = lane_idx[i].astype(np.int64), lane_idx[j].astype(np.int64)
+            sa, sb = pos[i], pos[j]
+            m = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
+            i, j = i[m], j[m]
+            if not i.size:
+                continue
+            # runs: the points j of one lane that conflict with point i, one after the other
+            new = np.ones(i.size, dtype=bool)
+            new[1:] = (i[1:] != i[:-1]) | (j[1:] != j[:-1] + 1) | (lane_idx[j[1:]] != lane_idx[j[:-1]])
+            first = np.flatnonzero(new)
+            last = np.r_[first[1:] - 1, i.size - 1].astype(np.int64)
+            i, j0, j1 = i[first], j[first], j[last]
+            kept.append((lane_idx[i].astype(np.int64) * n_lanes + lane_idx[j0],
+                         np.column_stack([pos[i], pos[j0], pos[j1]])))
+        del tree
+        code = np.concatenate([c for c, _ in kept]) if kept else np.zeros(0, np.int64)
+        runs = np.concatenate([r for _, r in kept]) if kept else np.zeros((0, 3), np.float32)
+        del kept
+        # One table in CSR form, no object per lane pair (60 000 at grid:28x28): the runs sorted by
+        # lane pair code a * L + b (then the point on a), the codes present and where their runs start.
+        order = np.argsort(code, kind="stable")
+        code, self._table = code[order], runs[order]
+        del runs, order
+        first = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, np.int64)
+        self._codes = code[first]  #: lane pair codes with conflicts, ascending
+        self._starts = np.r_[first, code.size].astype(np.int64)  #: their runs: _table[_starts[k]:_starts[k + 1]]
+        del code
+        #: rows of _table: (position of a point on lane a, first and last position of a run of
+        #: consecutive points of lane b it conflicts with), float32
+        self._index = index
+        self._n_lanes = n_lanes
+        self._pos = pos  #: float32 positions of every lane's points, lane after lane
+        self._lane_starts = np.r_[0, np.cumsum(counts_per_lane)].astype(np.int64)
+        self.partners: dict[str, list[str]] = {}
+        for c in self._codes.tolist():  # ascending codes: partners in lane (name) order
+            self.partners.setdefault(self.lanes[c // n_lanes], []).append(self.lanes[c % n_lanes])
+
+    def positions(self, lane: str) -> np.ndarray:
+        """The float32 positions of ``lane``'s points (the table's positions on it)."""
+        k = self._index[lane]
+        return self._pos[self._lane_starts[k] : self._lane_starts[k + 1]]
+
+    def lane_pairs(self) -> list[tuple[str, str]]:
+        """The (lane a, lane b) pairs with conflicts (both orders), sorted."""
+        n = self._n_lanes
+        return [(self.lanes[c // n], self.lanes[c % n]) for c in self._codes.tolist()]
+
+    def runs(self, a: str, b: str) -> np.ndarray:
+        """(n, 3) float32 rows of lane pair (a, b): a point of a, the first and last point of a run of
+        consecutive points of b it conflicts with (positions along the lanes); n = 0 without conflicts."""
+        ka, kb = self._index.get(a), self._index.get(b)
+        k = -1 if ka is None or kb is None else _pair(self._codes, ka * self._n_lanes + kb)
+        return self._table[self._starts[k] : self._starts[k + 1]] if k >= 0 else self._table[:0]
+
+    def _reach(self, lane: str, limit: float) -> dict[str, float]:
+        """Lanes reachable from ``lane`` (offset of their start from ``lane``'s start), within ``limit`` of its end."""
+        out: dict[str, float] = {}
+        frontier = [(s, self.lengths[lane]) for s in self.successors[lane]]
+        while frontier:
+            l, off = frontier.pop()
+            if l in out and out[l] <= off:
+                continue
+            out[l] = off
+            if off - self.lengths[lane] < limit:
+                frontier += [(s, off + self.lengths[l]) for s in self.successors.get(l, [])]
+        return out
+
+    @staticmethod
+    def _follows(reach, a, sa, b, sb, limit) -> bool:
+        off = reach[a].get(b)
+        return off is not None and -1e-6 <= off + sb - sa <= limit
+
+    def conflict(self, a: str, a0: float, a1: float, b: str, b0: float, b1: float) -> bool:
+        """Do the stretch [a0, a1] of lane ``a`` and [b0, b1] of lane ``b`` conflict?"""
+        ka, kb = self._index.get(a), self._index.get(b)
+        if ka is None or kb is None:
+            return False
+        return _conflict_kernel(self._codes, self._starts, self._table, self._pos, self._lane_starts,
+                                ka * self._n_lanes + kb, kb, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
+
+
+@dataclass
+class _Car:
+    vid: str
+    length: float
+    lanes: list[str] = field(default_factory=list)  #: path: lanes driven (oldest kept as long as the rear needs) + authority
+    start: list[float] = field(default_factory=list)  #: path position of each lane's start
+    idx: int = 0  #: index in ``lanes`` of the lane the front is on
+    end_idx: int = 0  #: authority ends at the end of lanes[end_idx] (a port edge)
+    front: float = 0.0  #: path position of the front
+    asked_at: float | None = None  #: time of the first pending request (FCFS key)
+    stop: tuple[str, float] | None = None  #: SUMO stop we set (edge, pos)
+    speed_held: bool = False  #: held by setSpeed(0) (only a car first seen inside a junction)
+    unchained: bool = False  #: gave way in a wait-for cycle: asks for its next connection alone
+    #: SUMO's per-vehicle constants, read when the car is first seen (as ``length``): nothing in the
+    #: package changes them later (the runner aligns action steps before the manager starts)
+    min_gap: float = 0.0
+    decel: float = 0.0
+    action_step: float = 0.0
+    stop_len: float = 0.0  #: 2 (length + min gap): a lane this long takes a queue (``_may_stop``)
+
+    @property
+    def end(self) -> float:
+        return self.start[self.end_idx] + self._len[self.end_idx]
+
+    _len: list[float] = field(default_factory=list)
+    _next: tuple | None = field(default=None, repr=False, compare=False)  #: (key, answer) of the last _next_connection
+    _plan: tuple | None = field(default=None, repr=False, compare=False)  #: (key, plan) of the last _detour
+
+
+class IntersectionManager:
+    """Grants space to SUMO vehicles first come, first served; call :meth:`step` after every SUMO step."""
+
+    def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
+                 horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
+                 reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None,
+                 chain_patience: float = 10.0, cycle_every: int = 10):
+        self.conflict_distance, self.follow_distance = conflict_distance, follow_distance
+        #: ``slack``: lane -> how far driven paths may lie off its shape (widens its conflicts).
+        #: ``stop_ok(incoming lane, port)``: may a car stand at the end of this short port when it
+        #: came in on that lane? (``None``: everywhere.) Where not, grants chain on to the next port.
+        self.stop_ok = stop_ok
+        self.chain_patience = chain_patience
+        self.rebook_after = 30.0  #: s a request without a next connection waits before the car is booked anew
+        self.cycle_every = cycle_every  #: steps between looks for wait-for cycles (0: never)
+        self.cycle_log: list[tuple[float, list[str]]] = []
+        self._steps = 0
+        self._stop_ok_cache: dict[tuple[str, str], bool] = {}
+        self.margin, self.horizon, self.decel = margin, horizon, decel
+        self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
+        self.reroute_after = reroute_after
+        self.only = None if vehicles is None else set(vehicles)
+        lanes = sorted(sumo.lane.getIDList())
+        self.length = {l: sumo.lane.getLength(l) for l in lanes}
+        self.edge_of = {l: sumo.lane.getEdgeID(l) for l in lanes}
+        self.internal = {l for l in lanes if l.startswith(":")}
+        succ: dict[str, list[str]] = {}
+        #: (normal lane, next edge) -> lanes from after the lane to the next edge's lane (internal ..., next lane)
+        self.chain: dict[tuple[str, str], list[str]] = {}
+        for l in lanes:
+            succ[l] = [link[4] or link[0] for link in sumo.lane.getLinks(l)]
+        for l in lanes:
+            if l in self.internal:
+                continue
+            for link in sumo.lane.getLinks(l):
+                seq, nxt = [], link[4] or link[0]
+                while nxt in self.internal:
+                    seq.append(nxt)
+                    nxt = succ[nxt][0]
+                seq.append(nxt)
+                self.chain.setdefault((l, self.edge_of[nxt]), seq)
+        self.pred: dict[str, list[str]] = {}
+        for l, ss in succ.items():
+            for s in ss:
+                self.pred.setdefault(s, []).append(l)
+        self.map = ConflictMap({l: np.array(sumo.lane.getShape(l)) for l in lanes}, self.length, succ,
+                               conflict_distance=conflict_distance, follow_distance=follow_distance, slack=slack)
+        self.cars: dict[str, _Car] = {}
+        self._types: set[str] = set()
+        self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)
+        self.rerouted: set[str] = set()  #: vehicles whose route changed in the last step (planners re-read it)
+        self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
+        self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
+        self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
+        self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
+        self._routes: dict[str, tuple] = {}  # vid -> its route and route index, while a step runs (_route_at)
+        self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
+        self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
+        self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
+        self._in_step = False
+        self._world = None  # the SumoWorld of the step running (route_at, set_route), or None
+
+    # --- per step --------------------------------------------------------------------------
+
+    def step(self, world=None, states: dict | None = None) -> None:
+        """Update every managed vehicle's position, release passed space, serve requests.
+
+        ``states``: vehicle id -> its subscription results (``SumoWorld.results``) where they are
+        still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
+        their lane, position and speed are taken from there instead of asked one by one."""
+        self._routes = {}  # (routes change between steps: read anew)
+        self._world = world  # (its route_at keeps routes across steps)
+        self._in_step = True
+        try:
+            self._step(world, states or {})
+        finally:
+            self._in_step = False
+            self._routes = {}
+            self._world = None
+
+    def _step(self, world, states: dict) -> None:
+        self.rerouted = set()
+        time = sumo.simulation.getTime()
+        present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
+        if self.only is not None:
+            present = [v for v in present if v in self.only]
+        here = set(present)
+        for vid in [v for v in self.cars if v not in here]:
+            del self.cars[vid]
+            self._blocked_by.pop(vid, None)
+        cars, length, horizon = self.cars, self.length, self.horizon
+        requests, waiting = [], {}
+        dt = sumo.simulation.getDeltaT()
+        self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
+        self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
+        # (each car's update and request look at that car alone: one pass over the cars)
+        for vid in present:
+            r = states.get(vid)
+            if r is not None:
+                lane, pos = r[_LANE_ID], r[_LANE_POS]
+            else:
+                lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+            if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
+                continue
+            lanes_now[vid] = lane
+            c = cars.get(vid)
+            if c is None:
+                self._add(vid, lane, pos)
+            else:
+                self._advance(c, lane, pos)
+            c = cars[vid]
+            v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
+            speeds[vid] = v
+            e = c.end_idx
+            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
+                if c.asked_at is None:
+                    c.asked_at = time
+                requests.append((c.asked_at, vid))
+        self._sync_index()
+        for asked, vid in sorted(requests):
+            c = self.cars[vid]
+            # chained through curves first; after `chain_patience` the next port will do (a car may
+            # then stand in a curve, which beats waiting in a ring of chains forever)
+            ext = self._next_connection(c, chain=not c.unchained and time - asked < self.chain_patience)
+            if ext is None and self._arrives(c):
+                continue  # its route ends on the lane it owns: SUMO takes it out there
+            if ext is None and time - asked >= self.rebook_after:
+                # its bookkeeping lost its route (a twin put back by moveToXY, a route changed
+                # under it): start over from where it is
+                c = self._rebook(c)
+                c.asked_at = time  # (booked anew at most every rebook_after)
+                self.stats["rebooked"] = self.stats.get("rebooked", 0) + 1
+                ext = self._next_connection(c, chain=False)
+            if ext is not None and self._free(c, ext):
+                self._grant(c, ext)
+            elif self.reroute_after is not None and time - asked >= self.reroute_after and self._detour(c):
+                self.stats["detours"] += 1
+            else:
+                self._deny(c)
+                if ext is not None and speeds[vid] < 1e-3:  # (SUMO's speed: no SUMO step since)
+                    waiting[vid] = ext
+        if self.cycle_every and self._steps % self.cycle_every == 0:
+            self._break_cycles(waiting, time)
+        self._steps += 1
+        self._synced = False  # (brought up to date for the next step's requests: _sync_index)
+
+    # --- wait-for cycles -------------------------------------------------------------------
+
+    def wait_for(self, waiting: dict[str, list[str]]) -> dict[str, list[str]]:
+        """The wait-for graph among denied requests: car -> the waiting cars its extension waits for."""
+        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext) if o in waiting and o != vid})
+                for vid, ext in sorted(waiting.items())}
+
+    @staticmethod
+    def cycles(graph: dict[str, list[str]]) -> list[list[str]]:
+        """Strongly connected parts of ``graph`` with a cycle (Tarjan), each sorted, in sorted order."""
+        index, low, on, stack, out = {}, {}, set(), [], []
+        for root in sorted(graph):
+            if root in index:
+                continue
+            work = [(root, iter(graph.get(root, ())))]
+            index[root] = low[root] = len(index)
+            stack.append(root)
+            on.add(root)
+            while work:
+                v, it = work[-1]
+                for w in it:
+                    if w not in index:
+                        index[w] = low[w] = len(index)
+                        stack.append(w)
+                        on.add(w)
+                        work.append((w, iter(graph.get(w, ()))))
+                        break
+                    if w in on:
+                        low[v] = min(low[v], index[w])
+                else:
+                    work.pop()
+                    if work:
+                        low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                    if low[v] == index[v]:
+                        part = []
+                        while True:
+                            w = stack.pop()
+                            on.discard(w)
+                            part.append(w)
+                            if w == v:
+                                break
+                        if len(part) > 1:
+                            out.append(sorted(part))
+        return sorted(out)
+
+    def _break_cycles(self, waiting: dict[str, list[str]], time: float) -> None:
+        """Standing cars whose requests wait for each other in a ring wait forever (first come, first
+        served cannot order a ring). The youngest request of each ring gives way: a chained request
+        asks for its next connection alone from now on (a curve to stand in beats the ring); a
+        plain one is booked anew from where the car stands (drops bookings it no longer needs) and
+        takes that connection, or another one, if it is free now."""
+        if len(waiting) < 2:
+            return
+        for part in self.cycles(self.wait_for(waiting)):
+            self.stats["cycles"] = self.stats.get("cycles", 0) + 1
+            self.cycle_log.append((time, part))
+            vid = max(part, key=lambda v: (self.cars[v].asked_at, v))
+            c = self.cars[vid]
+            if not c.unchained and waiting[vid] != self._next_connection(c, chain=False):
+                c.unchained = True
+                self.stats["unchained"] = self.stats.get("unchained", 0) + 1
+                ext = self._next_connection(c, chain=False)
+            else:
+                c = self._rebook(c)
+                self.stats["rebooked"] = self.stats.get("rebooked", 0) + 1
+                ext = self._next_connection(c, chain=False)
+            if ext is not None and self._free(c, ext):
+                self._grant(c, ext)
+            elif self.reroute_after is not None and self._detour(c):
+                self.stats["detours"] += 1
+            else:
+                self._deny(c)
+
+    def _rebook(self, c: _Car) -> _Car:
+        """Start ``c`` over from where it is, keeping its place in line and a hold by speed. A SUMO
+        stop not at its new authority end is removed (``_deny`` sets the right one)."""
+        vid, asked, held, stop = c.vid, c.asked_at, c.speed_held, c.stop
+        self._index_car(c, False)
+        self._add(vid, sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid))
+        c = self.cars[vid]
+        c.asked_at, c.speed_held = asked, held
+        lane = c.lanes[c.end_idx]
+        if stop is not None and stop != (self.edge_of[lane], self.length[lane]):
+            self._unstop(c, stop)
+        else:
+            c.stop = stop
+        self._index_car(c, True)
+        return c
+
+    # --- bookkeeping -----------------------------------------------------------------------
+
+    def _add(self, vid: str, lane: str, pos: float) -> None:
+        length = sumo.vehicle.getLength(vid)
+        if self.ignore_sumo_right_of_way:
+            sumo.vehicle.setSpeedMode(vid, 0b100111)  # safe speed, accel, decel; no right of way
+        vtype = sumo.vehicle.getTypeID(vid)
+        if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
+            sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
+            self._types.add(vtype)
+        min_gap = sumo.vehicle.getMinGap(vid)
+        c = _Car(vid, length, min_gap=min_gap, decel=sumo.vehicle.getDecel(vid),
+                 action_step=sumo.vehicle.getActionStepLength(vid), stop_len=2 * (length + min_gap))
+        seq = [lane]
+        entry = lane
+        if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
+            while entry in self.internal:
+                entry = sorted(self.pred.get(entry, []))[0]
+            seq = [entry]
+            l = lane
+            back = []
+            while l != entry:
+                back.append(l)
+                l = sorted(self.pred[l])[0]
+            seq += back[::-1]
+        # the rear may reach back into the lanes before the entry: own their ends (all of them, unknown which)
+        tails = sorted(self.pred.get(entry, []))
+        c.lanes, c.start, c._len = [], [], []
+        for p in tails:  # tails of possible predecessors, all placed just behind the entry's start
+            c.lanes.append(p)
+            c.start.append(-self.length[p])
+            c._len.append(self.length[p])
+        self._extend(c, seq, 0.0)
+        c.idx = len(c.lanes) - 1
+        c.end_idx = len(tails)  # authority ends at the end of the entry (behind the front if inside)
+        c.front = c.start[c.idx] + pos
+        self.cars[vid] = c
+        if c.end < c.front:
+            self.stats["forced"] += 1
+
+    def _extend(self, c: _Car, lanes, base: float) -> None:
+        """Append ``lanes`` to ``c``'s path, the first starting at path position ``base``."""
+        for l in lanes:
+            c.lanes.append(l)
+            c.start.append(base)
+            c._len.append(self.length[l])
+            base += self.length[l]
+
+    def _advance(self, c: _Car, lane: str, pos: float) -> None:
+        if c.lanes[c.idx] != lane:
+            for k in range(c.idx + 1, len(c.lanes)):
+                if c.lanes[k] == lane:
+                    c.idx = k
+                    break
+            else:
+                ext = self._next_connection(c) if c.idx >= c.end_idx else None
+                if ext and lane in ext and len(c.lanes) == c.end_idx + 1:
+                    # crept past the end of its authority (a stop is met a hair late): note where it is
+                    self._extend(c, ext[: ext.index(lane) + 1], c.end)
+                    c.idx = len(c.lanes) - 1
+                    self.stats["overruns"] = self.stats.get("overruns", 0) + 1
+                else:  # off its path (route changed under it): start over from here, keep its holds
+                    stop, held = c.stop, c.speed_held
+                    self._add(c.vid, lane, pos)
+                    self.cars[c.vid].stop, self.cars[c.vid].speed_held = stop, held
+                    return
+        start, idx = c.start, c.idx
+        c.front = front = start[idx] + pos
+        rear = front - c.length - self.margin
+        drop = 0  # (the lane its authority ends on stays: a car that crept past it still asks from there)
+        keep = idx if idx < c.end_idx else c.end_idx
+        lens = c._len
+        while drop < keep and start[drop] + lens[drop] < rear - 1e-9:
+            drop += 1
+        if drop:
+            del c.lanes[:drop], c.start[:drop], c._len[:drop]
+            c.idx -= drop
+            c.end_idx -= drop
+
+    def owned(self, c: _Car) -> list[tuple[str, float, float]]:
+        """(lane, from, to) stretches the car owns: rear to authority end."""
+        rear = c.front - c.length - self.margin
+        out = []
+        for k in range(max(c.end_idx, c.idx) + 1):
+            a, b = c.start[k], c.start[k] + c._len[k]
+            if b < rear:
+                continue
+            out.append((c.lanes[k], max(0.0, rear - a), c._len[k] if k <= c.end_idx else c.front - a))
+        return out
+
+    def _next_connection(self, c: _Car, chain: bool = True) -> list[str] | None:
+        last = c.lanes[c.end_idx]
+        if last in self.internal:
+            return None
+        route, ridx = self._route_at(c.vid)
+        # A denied car asks again the next step, mostly with nothing changed: the answer is a function
+        # of the key (its path, where it is on it, its route and the place on it, ``chain``; the maps
+        # and the car's constants do not change), kept with the car for the next call.
+        key = (ridx, chain, c.idx, c.end_idx, route, tuple(c.lanes))
+        memo = c._next
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        ext = self._next_connection_of(c, route, ridx, last, chain)
+        c._next = (key, ext)
+        return ext
+
+    def _next_connection_of(self, c: _Car, route: tuple, ridx: int, last: str, chain: bool) -> list[str] | None:
+        # number of normal lanes between the front's edge and the authority end
+        normal_front = c.idx
+        while normal_front > 0 and c.lanes[normal_front] in self.internal:
+            normal_front -= 1
+        internal = self.internal
+        j = ridx + 1
+        for l in c.lanes[normal_front + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
+        if j >= len(route) or route[j - 1] != self.edge_of[last]:
+            return None
+        ext = self.chain.get((last, route[j]))
+        # a car must not stand where starting again would curve too tightly: chain on through it
+        while chain and ext is not None and j + 1 < len(route) and not self._may_stop(c, ext):
+            more = self.chain.get((ext[-1], route[j + 1]))
+            if more is None:
+                break
+            ext, j = ext + more, j + 1
+        return ext
+
+    def _may_stop(self, c: _Car, ext: list[str]) -> bool:
+        """May ``c`` stand at the end of ``ext``? Long lanes: anywhere (a queue stops where it ends)."""
+        if self.stop_ok is None or len(ext) < 2:
+            return True
+        if self.length[ext[-1]] >= c.stop_len:
+            return True
+        key = (ext[-2], ext[-1])
+        ok = self._stop_ok_cache.get(key)
+        if ok is None:
+            ok = self._stop_ok_cache[key] = bool(self.stop_ok(*key))
+        return ok
+
+    def _arrives(self, c: _Car) -> bool:
+        last = c.lanes[c.end_idx]
+        if last in self.internal:
+            return False
+        route, ridx = self._route_at(c.vid)
+        return route[-1] == self.edge_of[last] and self.edge_of[last] in route[ridx:]
+
+    def _route(self, vid: str) -> tuple:
+        """``vehicle.getRoute`` (see :meth:`_route_at`)."""
+        return self._route_at(vid)[0]
+
+    def _route_at(self, vid: str) -> tuple[tuple, int]:
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``): the world's (``SumoWorld.route_at``, kept
+        across steps) where the step has one, else read once per step (a request asks for them several
+        times; no SUMO step runs within a step, and only a detour's ``setRoute`` changes them, and drops
+        them from here)."""
+        if not self._in_step:
+            return sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid)
+        if self._world is not None:
+            return self._world.route_at(vid)
+        got = self._routes.get(vid)
+        if got is None:
+            got = self._routes[vid] = (sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid))
+        return got
+
+    def _detour(self, c: _Car) -> bool:
+        """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
+        last = c.lanes[c.end_idx]
+        if last in self.internal or c.end < c.front - 1e-6:
+            return False
+        route, ridx = self._route_at(c.vid)
+        lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
+        road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
+        # what follows up to the free test is a function of the key (as _next_connection's answer)
+        key = (ridx, c.idx, c.end_idx, road, route, tuple(c.lanes))
+        memo = c._plan
+        if memo is None or memo[0] != key:
+            memo = c._plan = (key, self._detour_plan(c, route, ridx, road, last))
+        plan = memo[1]
+        if plan is None:
+            return False
+        head, dest, alternatives = plan
+        for nxt, ext, ext_key in alternatives:
+            if not self._free(c, ext, ext_key):
+                continue
+            tail = [nxt]
+            if dest != nxt:
+                vtype = sumo.vehicle.getTypeID(c.vid)
+                edges = (self._world.fastest_route(nxt, dest, vtype) if self._world is not None
+                         else sumo.simulation.findRoute(nxt, dest, vType=vtype).edges)
+                if edges:
+                    tail = list(edges)
+            self._routes.pop(c.vid, None)
+            try:
+                if self._world is not None:
+                    self._world.set_route(c.vid, list(head) + tail)
+                else:
+                    sumo.vehicle.setRoute(c.vid, list(head) + tail)
+                self.rerouted.add(c.vid)
+            except sumo.TraCIException:
+                continue
+            self._grant(c, ext)
+            return True
+        return False
+
+    def _detour_plan(self, c: _Car, route: tuple, ridx: int, road: str, last: str):
+        """(the route's head to the authority end, its destination, the other connections from there
+        as (next edge, chain, chain as a tuple)) of :meth:`_detour`, None where it cannot detour."""
+        if road != route[ridx]:
+            return None
+        internal = self.internal
+        j = ridx + 1  # (ridx + the number of normal lanes after the front's, + 1)
+        for l in c.lanes[c.idx + 1 : c.end_idx + 1]:
+            if l not in internal:
+                j += 1
+        head = route[ridx:j]
+        if not head or head[-1] != self.edge_of[last]:
+            return None
+        planned = route[j] if j < len(route) else None
+        by_lane = self._chain_by_lane
+        if by_lane is None:  # the chains from each lane, in the order of sorted(self.chain) (built once)
+            by_lane = self._chain_by_lane = {}
+            for (lane, nxt), ext in sorted(self.chain.items()):
+                by_lane.setdefault(lane, []).append((nxt, ext, tuple(ext)))
+        return head, route[-1], [a for a in by_lane.get(last, ()) if a[0] != planned]
+
+    def _index(self) -> None:
+        """Cars by the lane their authority ends on and by the lanes on their path (kept up to date
+        by :meth:`_grant` while requests are served), so a request looks at nearby cars only."""
+        self._ends: dict[str, set[str]] = {}
+        self._on: dict[str, set[str]] = {}
+        self._indexed = {}
+        for vid, o in self.cars.items():
+            self._index_car(o, True)
+        self._synced = True
+
+    def _sync_index(self) -> None:
+        """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
+        end changed since they were indexed (moved on, booked anew, removed) are indexed again.
+        The same sets as a rebuild (``tests/test_fast_paths_speed.py``); a rebuild every step was
+        ~4 % of a 1000-car loop."""
+        if self._ends is None:
+            self._index()
+            return
+        indexed, cars = self._indexed, self.cars
+        for vid in [v for v, rec in indexed.items() if cars.get(v) is not rec[0]]:
+            self._unindex(vid)
+        for vid, o in cars.items():
+            rec = indexed.get(vid)
+            if rec is None:
+                self._index_car(o, True)
+            elif rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]:
+                self._unindex(vid)
+                self._index_car(o, True)
+        self._synced = True
+
+    def _unindex(self, vid: str) -> None:
+        _, lanes, end = self._indexed.pop(vid)
+        self._ends.get(end, set()).discard(vid)
+        for l in lanes:
+            self._on.get(l, set()).discard(vid)
+
+    def _index_car(self, o: _Car, add: bool) -> None:
+        if self._ends is None:
+            return
+        if not add:
+            if o.vid in self._indexed:
+                self._unindex(o.vid)
+            return
+        if o.vid in self._indexed:
+            self._unindex(o.vid)
+        end = o.lanes[o.end_idx]
+        self._ends.setdefault(end, set()).add(o.vid)
+        for l in o.lanes:
+            self._on.setdefault(l, set()).add(o.vid)
+        self._indexed[o.vid] = (o, list(o.lanes), end)
+
+    def _free(self, c: _Car, ext: list[str], key: tuple | None = None) -> bool:
+        """May ``c`` extend its authority by ``ext``: a place to stand at its end, and no conflict on the way?
+
+        A request denied is mostly asked again the next step, and kept from it by the same car: the
+        blocker found last time for this car and ``ext`` is tested first (the same test that found
+        it), and only when it no longer blocks are all cars looked at. The answer is the same:
+        ``ext`` is free exactly when nothing blocks it."""
+        memo = self._blocked_by.get(c.vid)
+        if key is None:
+            key = tuple(ext)
+        last = memo.get(key) if memo is not None else None
+        if last is not None:
+            kind, oid = last
+            if kind == "stop":  # (the most common: _still_blocks's test inline)
+                if not self._synced:
+                    self._sync_index()
+                stop_at = ext[-1]
+                if oid != c.vid and oid in self._ends.get(stop_at, ()) \
+                        and self.length[stop_at] < 2 * (c.length + c.min_gap):
+                    return False
+            elif self._still_blocks(c, ext, kind, oid):
+                return False
+        found = next(self._blockers(c, ext), None)
+        if found is None:
+            if memo is not None:
+                memo.pop(key, None)
+            return True
+        if memo is None:
+            memo = self._blocked_by[c.vid] = {}
+        memo[key] = found
+        return False
+
+    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None) -> bool:
+        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?"""
+        if not self._synced:
+            self._sync_index()
+        if kind == "conflict":  # (a conflict means oid is on a partner lane of ext: no index test needed)
+            o = self.cars.get(oid)
+            return o is not None and oid != c.vid and self._conflicts(ext, o)
+        if kind == "port":
+            return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
+        stop_at = ext[-1]
+        need = c.length + c.min_gap
+        short = self.length[stop_at] < 2 * need
+        if kind == "stop":  # (oid in the pending cars of _blockers: ending on stop_at, not c)
+            return short and oid != c.vid and oid in self._ends.get(stop_at, ())
+        pending = self._ends.get(stop_at, set()) - {c.vid}
+        return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
+
+    def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
+        """A long exit lane without room behind the last car on it (and those headed there): those cars."""
+        on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
+        rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
+        if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
+            return set(on) | pending
+        return set()
+
+    def _blocking(self, c: _Car, ext: list[str]):
+        """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
+        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
+        return (oid for _, oid in self._blockers(c, ext))
+
+    def _blockers(self, c: _Car, ext: list[str]):
+        """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
+        stop_at = ext[-1]
+        need = c.length + c.min_gap
+        short = self.length[stop_at] < 2 * need
+        if not self._synced:
+            self._sync_index()
+        # (every test below is a conjunction over the other cars: their order does not matter)
+        for l in ext[:-1]:  # someone will stand on a port this car must drive through
+            if l not in self.internal:
+                for oid in self._ends.get(l, set()) - {c.vid}:
+                    yield "port", oid
+        pending = self._ends.get(stop_at, set()) - {c.vid}
+        if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
+            for oid in pending:
+                yield "stop", oid
+        if not short:  # a long exit lane: room behind the last car on it (and those headed there)
+            for oid in self._no_room(c, stop_at, need, pending):
+                yield "room", oid
+        # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
+        # a car owns stretches of its own lanes only
+        near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
+        for oid in set().union(*(self._on.get(l, ()) for l in near)):
+            if oid != c.vid and self._conflicts(ext, self.cars[oid]):
+                yield "conflict", oid
+
+    def _conflicts(self, ext: list[str], o: _Car) -> bool:
+        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
+        m = self.margin
+        cm, length = self.map, self.length
+        if type(m) not in _PY_NUMBERS:  # (a numpy margin: compared as ConflictMap.conflict compares it)
+            return any(lane != lane_o and cm.conflict(lane, -m, length[lane] + m, lane_o, b0 - m, b1 + m)
+                       for lane_o, b0, b1 in self.owned(o) for lane in ext)
+        # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
+        index, n = cm._index, cm._n_lanes
+        codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
+        for lane_o, b0, b1 in self.owned(o):
+            kb = index.get(lane_o)
+            if kb is None:
+                continue
+            lo, hi = b0 - m, b1 + m
+            f32 = type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS
+            for lane in ext:
+                if lane == lane_o:
+                    continue
+                ka = index.get(lane)
+                if ka is None:
+                    continue
+                if f32:
+                    hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
+                                               -m, length[lane] + m, lo, hi)
+                else:
+                    hit = cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi)
+                if hit:
+                    return True
+        return False
+
+    def _grant(self, c: _Car, ext: list[str]) -> None:
+        self._index_car(c, False)
+        del c.lanes[c.end_idx + 1 :], c.start[c.end_idx + 1 :], c._len[c.end_idx + 1 :]  # (lanes it is already on)
+        self._extend(c, ext, c.start[c.end_idx] + c._len[c.end_idx])
+        c.end_idx = len(c.lanes) - 1
+        c.asked_at = None
+        c.unchained = False
+        self._blocked_by.pop(c.vid, None)  # (its next requests start from a new authority end)
+        self._index_car(c, True)
+        self.stats["grants"] += 1
+        if c.stop is not None:
+            self._unstop(c, c.stop)
+        if c.speed_held:
+            sumo.vehicle.setSpeed(c.vid, -1.0)
+            c.speed_held = False
+
+    @staticmethod
+    def _unstop(c: _Car, stop) -> None:
+        try:
+            if sumo.vehicle.isStopped(c.vid):
+                sumo.vehicle.resume(c.vid)
+            else:
+                sumo.vehicle.replaceStop(c.vid, 0, "")  # remove the pending stop
+        except sumo.TraCIException:
+            pass
+        c.stop = None
+
+    def _deny(self, c: _Car) -> None:
+        self.stats["denials"] += 1
+        e = c.end_idx
+        lane = c.lanes[e]
+        if c.start[e] + c._len[e] < c.front + 0.01:  # (c.end) front already past the authority end (first seen in a junction): speed 0,
+            sumo.vehicle.setSpeed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
+            c.speed_held = True
+            return
+        if c.stop is not None:
+            return
+        edge, pos = self.edge_of[lane], self.length[lane]
+        try:
+            sumo.vehicle.setStop(c.vid, edge, pos, 0, 1e7)
+            c.stop = (edge, pos)
+            self.stats["stops_set"] += 1
+        except sumo.TraCIException:  # too close to brake (should not happen): hold it by speed instead
+            self.stats["forced"] += 1
+            sumo.vehicle.setSpeed(c.vid, 0.0)
+            c.speed_held = True

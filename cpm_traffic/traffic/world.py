@@ -1,0 +1,630 @@
+"""SUMO, in process (libsumo): lane-level routing and traffic for many vehicles.
+
+:class:`SumoWorld` owns the one libsumo simulation of a process. It defines
+the lab-scale vehicle type, inserts the controlled cars and the background
+traffic on seeded random (or explicit) routes, extends routes so cars keep
+driving, and after every step exposes the vehicles' state as arrays (one
+row per vehicle) read through a single subscription call.
+
+SUMO runs *ahead* of the cars by the planning lead: its vehicles are where
+the cars will be, so what SUMO decides (car following, junction right of
+way) becomes the trajectories the cars are sent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+try:
+    import libsumo as sumo
+except ImportError as exc:  # pragma: no cover - libsumo is a hard dependency
+    raise ImportError("cpm_traffic needs libsumo (pip install libsumo)") from exc
+import traci.constants as tc
+
+from cpm_traffic.network import NetworkSpec
+
+CONTROLLED_TYPE = "cpm_car"
+BACKGROUND_TYPE = "cpm_background"
+SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
+              tc.VAR_LANEPOSITION_LAT, tc.VAR_SPEED_LAT, tc.VAR_ROAD_ID)
+
+
+LATERAL_RESOLUTION = 0.045  #: m, the sublane model's sublane width on multi-lane nets (a quarter of a 1/18 lane)
+
+
+def has_multilane_edges(net_file) -> bool:
+    """Does the SUMO net have a normal (not internal) edge with more than one lane?"""
+    import xml.etree.ElementTree as ET
+
+    try:
+        for _, el in ET.iterparse(str(net_file), events=("end",)):
+            if el.tag == "edge":
+                if el.get("function") != "internal" and len(el.findall("lane")) > 1:
+                    return True
+                el.clear()
+    except (OSError, ET.ParseError):
+        pass  # (SUMO reports the file it cannot load)
+    return False
+
+
+class RoutingError(ValueError):
+    """A route cannot be found or the cars do not fit on the network."""
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """A SUMO vehicle type at lab scale (CPM car: 0.22 m x 0.108 m)."""
+
+    length: float = 0.22
+    width: float = 0.108
+    min_gap: float = 0.15
+    accel: float = 0.8
+    decel: float = 1.2
+    emergency_decel: float = 2.0
+    max_speed: float = 1.2
+    tau: float = 0.8
+    lat_speed: float = 0.1  #: m/s, continuous lane changes (smooth lateral motion)
+
+    def apply(self, type_id: str) -> None:
+        vt = sumo.vehicletype
+        vt.copy("DEFAULT_VEHTYPE", type_id)
+        vt.setLength(type_id, self.length)
+        vt.setWidth(type_id, self.width)
+        vt.setMinGap(type_id, self.min_gap)
+        vt.setAccel(type_id, self.accel)
+        vt.setDecel(type_id, self.decel)
+        vt.setEmergencyDecel(type_id, self.emergency_decel)
+        vt.setApparentDecel(type_id, self.decel)
+        vt.setMaxSpeed(type_id, self.max_speed)
+        vt.setTau(type_id, self.tau)
+        vt.setImperfection(type_id, 0.0)
+        vt.setSpeedFactor(type_id, 1.0)
+        vt.setSpeedDeviation(type_id, 0.0)
+        vt.setMaxSpeedLat(type_id, self.lat_speed)
+        vt.setMinGapLat(type_id, 0.03)
+
+
+@dataclass
+class VehicleArrays:
+    """State of a set of SUMO vehicles after a step, a row per vehicle (NaN where absent)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    angle: np.ndarray  #: SUMO heading, degrees clockwise from north
+    speed: np.ndarray
+    lane_pos: np.ndarray
+    lateral: np.ndarray
+    lateral_speed: np.ndarray
+    lane: list = field(default_factory=list)
+    edge: list = field(default_factory=list)
+    present: np.ndarray | None = None
+
+    @property
+    def yaw(self) -> np.ndarray:
+        """Heading in the lab's convention: radians counter-clockwise from +x."""
+        return np.deg2rad(90.0 - self.angle)
+
+
+def _empty(n: int) -> VehicleArrays:
+    nan = lambda: np.full(n, np.nan)  # noqa: E731
+    return VehicleArrays(nan(), nan(), nan(), nan(), nan(), nan(), nan(), [""] * n, [""] * n, np.zeros(n, dtype=bool))
+
+
+class FastestRoutes:
+    """SUMO's fastest routes between the drivable edges of a net, from one all-pairs search.
+
+    Why: ``simulation.findRoute`` is a Dijkstra over the whole net per call, and its cost grows
+    with the net (0.24 ms a call on grid:16x16, 0.66-0.88 ms on grid:28x28): the detours and
+    route extensions of a fleet made it the one term of the loop that grows with cars x net
+    size. Here each connection's cost is SUMO's own (``findRoute`` of the two edges, less the
+    first one's), scipy's Dijkstra finds every pair once, and a route is read off the
+    predecessor table in microseconds. The weights are those of the moment it is built: the
+    world drops it when told the net's speeds or permissions changed (``network_changed``).
+    """
+
+    MAX_EDGES = 6000  #: larger nets keep findRoute (the table is edges^2 entries: 72 MB at 6000)
+    _CHUNK = 256  #: sources per Dijkstra call (bounds the distance rows held at once)
+
+    def __init__(self, edges: list[str], vtype: str):
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        self.edges = list(edges)
+        self.index = {e: i for i, e in enumerate(self.edges)}
+        n = len(self.edges)
+        own = {}
+        for e in self.edges:  # (a route's cost counts its first edge: a connection's cost is the rest)
+            r = sumo.simulation.findRoute(e, e, vType=vtype)
+            if list(r.edges) == [e]:
+                own[e] = r.travelTime
+        src, dst, w = [], [], []
+        for e in self.edges:
+            if e not in own:
+                continue
+            nxt = {sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
+                   for link in sumo.lane.getLinks(f"{e}_{i}")}
+            for f in sorted(nxt & own.keys()):
+                r = sumo.simulation.findRoute(e, f, vType=vtype)
+                if list(r.edges) == [e, f]:
+                    src.append(self.index[e])
+                    dst.append(self.index[f])
+                    w.append(max(r.travelTime - own[e], 1e-12))  # (csgraph drops explicit zeros)
+        graph = csr_matrix((w, (src, dst)), shape=(n, n))
+        dtype = np.int16 if n < 2**15 else np.int32
+        self.pred = np.empty((n, n), dtype=dtype)
+        for a in range(0, n, self._CHUNK):
+            _, pred = dijkstra(graph, directed=True, indices=np.arange(a, min(n, a + self._CHUNK)),
+                               return_predecessors=True)
+            self.pred[a:a + pred.shape[0]] = pred  # (-9999 where unreachable: fits int16)
+        self._known = np.array([e in own for e in self.edges])
+
+    def route(self, a: str, b: str) -> tuple[str, ...] | None:
+        """The fastest route from edge ``a`` to edge ``b`` (both included), () if there is none,
+        None if either edge is not in the table (ask SUMO)."""
+        i, j = self.index.get(a), self.index.get(b)
+        if i is None or j is None or not (self._known[i] and self._known[j]):
+            return None
+        if i == j:
+            return (a,)
+        row, edges = self.pred[i], self.edges
+        out = [j]
+        k = j
+        while k != i:
+            k = int(row[k])
+            if k < 0:
+                return ()
+            out.append(k)
+        return tuple(edges[k] for k in reversed(out))
+
+
+class SumoWorld:
+    """The libsumo simulation: network, vehicle types, vehicles, one step at a time."""
+
+    _running = False
+
+    def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, action_step_s: float | None = None, seed: int = 0,
+                 controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
+                 extra_args: tuple[str, ...] = (), time_to_teleport: float = -1.0, trip_edges: int | None = None):
+        if SumoWorld._running:
+            raise RuntimeError("libsumo runs one simulation per process; close the other SumoWorld first "
+                               "(or run this one in a worker process, as cpm_traffic.rl.env does)")
+        self.net = net
+        self.step_s = step_s
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        #: random destinations at most this many edges away (None: anywhere on the network). SUMO's
+        #: step costs time per car in proportion to the route ahead (its lane look-ahead covers a
+        #: whole route at lab scale), so on big nets long trips make every car dearer.
+        self.trip_edges = trip_edges
+        self._near: dict[str, list[str]] = {}  # edge -> drivable edges within trip_edges (_destinations)
+        self._next_edges: dict[str, list[str]] | None = None  # drivable edge -> the drivable edges it leads to
+        args = ["sumo", "-n", str(net.net_file), "--step-length", f"{step_s}", "--seed", str(seed),
+                "--no-step-log", "true", "--step-method.ballistic", "true",
+                "--collision.action", "warn", "--collision.check-junctions", "true",
+                "--time-to-teleport", f"{time_to_teleport:g}", "--default.action-step-length", f"{action_step_s or step_s}",
+                ]
+        # Nets with multi-lane edges run SUMO's sublane model: it places each vehicle laterally and
+        # keeps lateral gaps (width, minGapLat) to every vehicle whose sublanes it shares, also while
+        # changing lanes. (Its continuous lane change without sublanes, --lanechange.duration, checks
+        # gaps on the lanes only: a car still half in a lane drove past a car standing in it.)
+        self.sublanes = has_multilane_edges(net.net_file)
+        # Nets of single-lane edges have no lane to change to: no lane-change option at all (the
+        # continuous one, --lanechange.duration 2, cost ~10 % of SUMO's step there, 1000 and 3000
+        # cars alike, and changed nothing: the default run's CSVs are the same bytes without it).
+        if self.sublanes:
+            args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
+        if net.route_files:
+            args += ["-r", ",".join(str(p) for p in net.route_files)]
+        args += list(extra_args) or ["--no-warnings", "true"]
+        try:
+            sumo.start(args)
+        except Exception as exc:  # libsumo raises its own error type
+            raise RoutingError(f"SUMO could not load network {net.net_file}: {exc}") from None
+        SumoWorld._running = True
+        controlled_type.apply(CONTROLLED_TYPE)
+        (background_type or controlled_type).apply(BACKGROUND_TYPE)
+        self.controlled_type = controlled_type
+        self.controlled: list[str] = []
+        self.background: list[str] = []
+        self._taken_out: list[str] = []
+        self.edges = self._drivable_edges()
+        if not self.edges:
+            self.close()
+            raise RoutingError(f"network {net.net_file} has no edge a car may drive on")
+        self.time_s = 0.0
+        self.controlled_state = _empty(0)
+        self.background_state = _empty(0)
+        self.present: set[str] = set()  #: vehicle ids SUMO had after the last step
+        self.results: dict = {}  #: the subscribed vehicles' variables as read after the last step (SUBSCRIBED), by id
+        # Routes as SUMO has them, kept across steps (read ~8 times per car and step by the intersection
+        # manager and extend_routes: ~3 % of a 1000-car loop). Only our own calls change a route here:
+        # set_route, and changed() for what else may (moveToXY, removal, insertion).
+        self._route_edges: dict[str, tuple] = {}
+        self._route_index: dict[str, int] = {}  # vid -> its route index, read since the last step
+        self._changed: set[str] = set()  # vids changed since the last step (read anew after it too)
+        self._fastest: dict[str, FastestRoutes | None] = {}  # vehicle type -> its route table (fastest_route)
+
+    # --- network -------------------------------------------------------------------
+
+    def _drivable_edges(self) -> list[str]:
+        """Edges a car may drive on, in the largest strongly connected part of the network
+        (so every random route can be extended forever; generated and imported nets have
+        dead ends and one-way pockets)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        edges = []
+        for e in sumo.edge.getIDList():
+            if e.startswith(":"):
+                continue
+            lanes = [f"{e}_{i}" for i in range(sumo.edge.getLaneNumber(e))]
+            if any("passenger" in sumo.lane.getAllowed(l) or not sumo.lane.getAllowed(l) for l in lanes):
+                edges.append(e)
+        edges.sort()
+        if not edges:
+            return edges
+        index = {e: i for i, e in enumerate(edges)}
+        src, dst = [], []
+        for e in edges:
+            for i in range(sumo.edge.getLaneNumber(e)):
+                for link in sumo.lane.getLinks(f"{e}_{i}"):
+                    to = sumo.lane.getEdgeID(link[0])
+                    if to in index:
+                        src.append(index[e])
+                        dst.append(index[to])
+        graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(len(edges), len(edges)))
+        _, label = connected_components(graph, directed=True, connection="strong")
+        biggest = np.bincount(label).argmax()
+        return [e for e, l in zip(edges, label) if l == biggest]
+
+    def _destinations(self, origin: str) -> list[str]:
+        """Random destinations from ``origin``: every drivable edge, or with ``trip_edges`` those
+        reached from it within that many edges (breadth first over the connections, sorted)."""
+        if self.trip_edges is None:
+            return self.edges
+        got = self._near.get(origin)
+        if got is None:
+            if self._next_edges is None:
+                drivable = set(self.edges)
+                self._next_edges = {e: sorted({sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
+                                               for link in sumo.lane.getLinks(f"{e}_{i}")} & drivable)
+                                    for e in self.edges}
+            seen, frontier = {origin}, [origin]
+            for _ in range(self.trip_edges):
+                frontier = [n for e in frontier for n in self._next_edges.get(e, ()) if n not in seen and not seen.add(n)]
+            got = self._near[origin] = sorted(seen - {origin}) or self.edges
+        return got
+
+    def random_route(self, origin: str | None = None, tries: int = 50, min_edges: int = 6) -> list[str]:
+        """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``."""
+        best: list[str] = []
+        for _ in range(tries):
+            a = origin or self.edges[self.rng.integers(len(self.edges))]
+            near = self._destinations(a)
+            b = near[self.rng.integers(len(near))]
+            if a == b:
+                continue
+            r = sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE)
+            if r.edges and len(r.edges) >= min_edges:
+                return list(r.edges)
+            if r.edges and len(r.edges) > len(best):
+                best = list(r.edges)
+        if len(best) >= 2:
+            return best
+        raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
+
+    def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
+        """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
+        :class:`FastestRoutes` table where the net is small enough for one (built on first use)."""
+        if vtype not in self._fastest:
+            self.prepare_routes((vtype,))
+        table = self._fastest[vtype]
+        got = table.route(a, b) if table is not None else None
+        return tuple(sumo.simulation.findRoute(a, b, vType=vtype).edges) if got is None else got
+
+    def prepare_routes(self, vtypes=(CONTROLLED_TYPE,)) -> None:
+        """Build the route tables of ``vtypes`` now (start-up), not at their first route."""
+        for t in vtypes:
+            self._fastest[t] = FastestRoutes(self.edges, t) if len(self.edges) <= FastestRoutes.MAX_EDGES else None
+
+    def network_changed(self) -> None:
+        """Edge speeds or permissions changed (lane speed limits, closures): the route tables are
+        built again when next used."""
+        self._fastest.clear()
+
+    # --- vehicles ------------------------------------------------------------------
+
+    def _start_slots(self, count: int | None) -> list[tuple[str, float]]:
+        """(edge, front position) start places at rest, spread over the network without overlap.
+
+        Edges are taken in a seeded random order, each once before any gets a
+        second car. ``count=None`` lists every place there is.
+        """
+        vt = self.controlled_type
+        spacing = vt.length + vt.min_gap + 0.05
+        order = [self.edges[i] for i in self.rng.permutation(len(self.edges))]
+        slots, per_edge = [], []
+        for e in order:
+            length = sumo.lane.getLength(f"{e}_0")
+            per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
+        rounds = 0
+        taken: dict[str, int] = {}
+        want = count if count is not None else 10**9
+        while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
+            added = False
+            for e, length, cap in per_edge:
+                j = taken.get(e, 0)
+                if j < cap and len(slots) < want:
+                    slots.append((e, max(length - j * spacing, min(length, vt.length))))
+                    taken[e] = j + 1
+                    added = True
+            rounds += 1
+            if not added:
+                break
+        return slots
+
+    def add_vehicles(self, count: int, *, prefix: str, type_id: str, routes: list[list[str]] | None = None,
+                     insert_within_s: float = 10.0) -> list[str]:
+        """Insert ``count`` vehicles at rest, spread over the network; returns their SUMO ids."""
+        taken = len(self.controlled) + len(self.background)
+        if routes:
+            plan = []
+            known = set(sumo.edge.getIDList())
+            for i in range(count):  # explicit routes: edges are waypoints, each leg the fastest path
+                way = list(routes[i])
+                for e in way:
+                    if e not in known:
+                        raise RoutingError(f"route of {prefix}{i}: edge {e!r} is not in {self.net.net_file}")
+                edges = [way[0]]
+                for a, b in zip(way, way[1:]):
+                    leg = sumo.simulation.findRoute(a, b, vType=CONTROLLED_TYPE).edges
+                    if not leg:
+                        raise RoutingError(f"route of {prefix}{i}: no connection from edge {a!r} to {b!r}")
+                    edges += list(leg[1:])
+                plan.append((edges, None, None))
+            # a car starts at the beginning of its first edge; cars sharing one spread over it
+            firsts = [edges[0] for edges, _, _ in plan]
+            plan = [(e, "free" if firsts.count(e[0]) > 1 else "base", o) for e, _, o in plan]
+            spare = []
+        else:
+            slots = self._start_slots(None)[taken:]
+            if len(slots) < count:
+                raise RoutingError(f"{count} cars do not fit on {self.net.net_file}: at most {len(slots)} start "
+                                   f"places ({self.controlled_type.length} m cars, {self.controlled_type.min_gap} m gaps)")
+            plan = [(self.random_route(e), f"{pos:.4f}", e) for e, pos in slots[:count]]
+            spare = list(slots[count:])
+        ids = [f"{prefix}{i}" for i in range(count)]
+        attempt = {}
+
+        def insert(vid, edges, depart_pos, origin=None):
+            for _ in range(20):
+                attempt[vid] = attempt.get(vid, -1) + 1
+                rid = f"route_{vid}_{attempt[vid]}"
+                sumo.route.add(rid, edges)
+                try:
+                    sumo.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=depart_pos,
+                                     departSpeed="0", departLane="best" if self.sublanes else "first")
+                    return
+                except sumo.TraCIException as exc:  # e.g. a lane on the route is closed to this type
+                    if routes:
+                        raise RoutingError(f"route of {vid} cannot be driven: {exc}") from None
+                    edges = self.random_route(origin)
+            raise RoutingError(f"no drivable random route for {vid} from edge {origin}")
+
+        for vid, (edges, pos, origin) in zip(ids, plan):
+            insert(vid, edges, pos, origin)
+        steps = 0
+        while True:
+            self.step()
+            steps += 1
+            present = set(sumo.vehicle.getIDList())
+            for v in ids:  # hold inserted ones still until everyone is in
+                if v in present:
+                    sumo.vehicle.setSpeed(v, 0.0)
+            missing = [v for v in ids if v not in present]
+            if not missing:
+                break
+            if steps * self.step_s >= insert_within_s or (not spare and not routes and steps > 3):
+                for v in missing:
+                    try:
+                        sumo.vehicle.remove(v)
+                    except Exception:
+                        pass
+                raise RoutingError(
+                    f"only {count - len(missing)} of {count} {prefix.rstrip('_')} vehicles fit on "
+                    f"{self.net.net_file} (SUMO could not insert {', '.join(missing[:5])}"
+                    f"{' ...' if len(missing) > 5 else ''})"
+                )
+            if spare and steps % 2 == 0:  # SUMO refused a start place: try another one
+                for v in missing:
+                    if not spare:
+                        break
+                    sumo.vehicle.remove(v)
+                    e, pos = spare.pop(0)
+                    insert(v, self.random_route(e), f"{pos:.4f}", e)
+        for v in ids:
+            sumo.vehicle.subscribe(v, SUBSCRIBED)
+        self.changed(ids)  # (an id may have been used before)
+        return ids
+
+    def add_controlled(self, count: int, routes=None) -> list[str]:
+        ids = self.add_vehicles(count, prefix="cpm_", type_id=CONTROLLED_TYPE, routes=routes)
+        self.controlled += ids
+        self.refresh()
+        return ids
+
+    def add_background(self, count: int, routes=None) -> list[str]:
+        ids = self.add_vehicles(count, prefix="bg_", type_id=BACKGROUND_TYPE, routes=routes)
+        self.background += ids
+        self.refresh()
+        return ids
+
+    # --- routes --------------------------------------------------------------------
+
+    def route_at(self, vid: str) -> tuple[tuple, int]:
+        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``) of ``vid``, without asking SUMO where
+        nothing changed since: the edges are kept until :meth:`set_route` or :meth:`changed`, the
+        index until the next step. (Not subscribed: VAR_ROUTE_INDEX in the subscription made every
+        SUMO step of a 1000-car loop ~25 % dearer, 4.6 -> 5.8 s per 20 simulated s.)"""
+        edges = self._route_edges.get(vid)
+        if edges is None:
+            edges = self._route_edges[vid] = sumo.vehicle.getRoute(vid)
+        idx = self._route_index.get(vid)
+        if idx is None:
+            idx = self._route_index[vid] = sumo.vehicle.getRouteIndex(vid)
+        return edges, idx
+
+    def set_route(self, vid: str, edges) -> None:
+        """``vehicle.setRoute`` (SUMO's TraCIException passes through), keeping :meth:`route_at` right."""
+        self.changed((vid,))
+        sumo.vehicle.setRoute(vid, edges)
+
+    def changed(self, ids) -> None:
+        """Vehicles whose route or place SUMO was told to change other than by :meth:`set_route`
+        (``moveToXY``, removed, inserted): :meth:`route_at` reads them anew, now and after the next
+        step (``moveToXY`` acts in the step)."""
+        for v in ids:
+            self._route_edges.pop(v, None)
+            self._route_index.pop(v, None)
+            self._changed.add(v)
+
+    def hold(self, ids, hold: bool = True) -> None:
+        """Stop vehicles where they are (speed 0) or hand them back to SUMO's car following."""
+        for v in ids:
+            if v in self.present:
+                sumo.vehicle.setSpeed(v, 0.0 if hold else -1.0)
+
+    def align_actions(self, ids, action_step_s: float) -> None:
+        """Restart the vehicles' decision cycle now, so they change acceleration only at
+        multiples of ``action_step_s`` from here (the planner's knots: between two knots
+        each car's motion is then exactly quadratic, which a Hermite segment reproduces)."""
+        for v in ids:
+            sumo.vehicle.setActionStepLength(v, action_step_s, True)
+
+    def extend_routes(self, ids) -> int:
+        """Give vehicles on the last edge of their route a new random destination; returns how many."""
+        n = 0
+        for v in ids:
+            if v not in self.present:
+                continue
+            route, idx = self.route_at(v)
+            if idx >= len(route) - 4:
+                last = route[-1]
+                near = self._destinations(last)
+                for _ in range(20):
+                    dest = near[self.rng.integers(len(near))]
+                    if dest == last:
+                        continue
+                    edges = self.fastest_route(last, dest)
+                    if len(edges) >= 2:
+                        try:  # SUMO refuses routes that clash with its stops or closed lanes
+                            self.set_route(v, list(route[idx:]) + list(edges[1:]))
+                        except sumo.TraCIException:
+                            continue
+                        n += 1
+                        break
+        return n
+
+    def repair_routes(self, ids) -> tuple[list[str], list[str]]:
+        """Routes that can no longer be driven (a lane closed under them): the fastest way to the
+        same destination, else to another reachable one. Returns (rerouted, unreachable)."""
+        rerouted, unreachable = [], []
+        for v in ids:
+            if v not in self.present or sumo.vehicle.isRouteValid(v):
+                continue
+            route, idx = self.route_at(v)
+            route, idx = list(route), max(idx, 0)
+            vtype = sumo.vehicle.getTypeID(v)
+            dests = [route[-1]] + [self.edges[k] for k in self.rng.permutation(len(self.edges))[:20]]
+            done = False
+            for dest in dests:
+                if dest == route[idx]:
+                    continue
+                try:
+                    edges = list(sumo.simulation.findRoute(route[idx], dest, vType=vtype).edges)
+                    if len(edges) < 2:
+                        continue
+                    self.set_route(v, edges)
+                except sumo.TraCIException:
+                    continue
+                if sumo.vehicle.isRouteValid(v):
+                    done = True
+                    break
+            (rerouted if done else unreachable).append(v)
+        return rerouted, unreachable
+
+    def remove(self, vehicle_id: str) -> None:
+        """Take a vehicle out of SUMO. Unsubscribe first: libsumo 1.28 fails every later step
+        ("Vehicle ... is not known") when a subscribed vehicle is removed through the API."""
+        sumo.vehicle.unsubscribe(vehicle_id)
+        sumo.vehicle.remove(vehicle_id)
+        self.changed((vehicle_id,))
+        self._taken_out.append(vehicle_id)  # (SUMO's arrived list does not show these)
+
+    def sumo_events(self) -> tuple[list[str], list[str]]:
+        """Vehicles SUMO teleported and vehicles it removed (or that arrived) in the last step."""
+        out, self._taken_out = self._taken_out, []
+        return list(sumo.simulation.getStartingTeleportIDList()), list(sumo.simulation.getArrivedIDList()) + out
+
+    # --- stepping ------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One SUMO step; then the states of controlled and background vehicles as arrays."""
+        sumo.simulationStep()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Read the states again without stepping (after vehicles were added)."""
+        self.time_s = sumo.simulation.getTime()
+        for v in self._changed:  # (moveToXY takes effect in the step: their routes are read anew)
+            self._route_edges.pop(v, None)
+        self._changed.clear()
+        self._route_index.clear()  # (cars moved on)
+        results = sumo.vehicle.getAllSubscriptionResults()
+        self.results = results  #: the subscribed vehicles' variables as read (SUBSCRIBED), by id
+        self.present = set(sumo.vehicle.getIDList())
+        self.controlled_state = self._arrays(self.controlled, results)
+        self.background_state = self._arrays(self.background, results)
+
+    @staticmethod
+    def _arrays(ids: list[str], results: dict) -> VehicleArrays:
+        n = len(ids)
+        a = _empty(n)
+        for i, v in enumerate(ids):
+            r = results.get(v)
+            if not r:
+                continue
+            a.x[i], a.y[i] = r[tc.VAR_POSITION]
+            a.angle[i] = r[tc.VAR_ANGLE]
+            a.speed[i] = r[tc.VAR_SPEED]
+            a.lane_pos[i] = r[tc.VAR_LANEPOSITION]
+            a.lateral[i] = r[tc.VAR_LANEPOSITION_LAT]
+            a.lateral_speed[i] = r[tc.VAR_SPEED_LAT]
+            a.lane[i] = r[tc.VAR_LANE_ID]
+            a.edge[i] = r[tc.VAR_ROAD_ID]
+            a.present[i] = True
+        return a
+
+    def collisions(self) -> list[tuple[str, str]]:
+        """Vehicle pairs SUMO itself saw collide in the last step."""
+        return [(c.collider, c.victim) for c in sumo.simulation.getCollisions()]
+
+    def lane_shapes(self) -> dict[str, np.ndarray]:
+        """Every lane's shape (internal lanes included), for geometry and plots."""
+        return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
+
+    def close(self) -> None:
+        if SumoWorld._running:
+            try:
+                sumo.close()
+            finally:
+                SumoWorld._running = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

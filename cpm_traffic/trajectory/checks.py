@@ -1,0 +1,629 @@
+"""Checks of a trajectory against the limits of ``vehicle_commands.md``.
+
+A sender calls these before publishing; the simulated vehicle applies the
+same ones on receipt. Every check returns a list of ``Violation`` (empty when
+fine) sorted by index, saying which point or segment fails and by how much.
+
+Conventions: a segment index i means points i..i+1 of the given order.
+Checks assume a time-ordered message (the lab firmware needs one);
+``check_spacing`` flags any step that is not increasing, the other checks
+skip such segments. Malformed input (shapes, dtypes, non-finite values,
+negative timestamps) raises ``TrajectoryError`` exactly as the vehicle would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cpm_traffic.trajectory.hermite import MIN_SPEED_FOR_CURVATURE, _curvature, _hermite, curvature, evaluate, hermite  # noqa: F401
+from cpm_traffic.trajectory.store import TrajectoryError, validate_points
+
+__all__ = [
+    "Violation",
+    "MIN_SPEED_FOR_HEADING",
+    "check_spacing",
+    "check_lead",
+    "check_limits",
+    "check_takeover",
+    "check_trajectory",
+    "max_curvature",
+    "max_acceleration",
+]
+
+#: Below this reference speed (m/s) the take-over heading check is skipped:
+#: the heading of a standing reference is undefined.
+MIN_SPEED_FOR_HEADING = 0.01
+
+_NS = 1e9
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One failed check; index is a point index or a segment index (i..i+1)."""
+
+    check: str
+    index: int
+    value: float
+    limit: float
+    message: str
+
+
+def _times(t_ns) -> np.ndarray:
+    t = np.asarray(t_ns)
+    if t.ndim != 1 or t.dtype.kind not in "iu":
+        raise TrajectoryError(f"t_ns: expected 1-D integer nanoseconds, got shape {t.shape} dtype {t.dtype}")
+    return t.astype(np.int64)
+
+
+def _by_index(violations: list[Violation]) -> list[Violation]:
+    return sorted(violations, key=lambda v: v.index)
+
+
+def check_spacing(t_ns, min_s: float = 0.1, max_s: float = 0.4) -> list[Violation]:
+    """Time between consecutive points must lie in [min_s, max_s] (spec)."""
+    t = _times(t_ns)
+    dt = (t[1:] - t[:-1]) / _NS
+    out = []
+    for i in np.flatnonzero((dt < min_s) | (dt > max_s)):
+        d = float(dt[i])
+        if d <= 0:
+            msg, limit = f"timestamps not increasing ({d * 1e3:.1f} ms step)", min_s
+        elif d < min_s:
+            msg, limit = f"spacing {d * 1e3:.1f} ms below minimum {min_s * 1e3:.0f} ms", min_s
+        else:
+            msg, limit = f"spacing {d * 1e3:.1f} ms above maximum {max_s * 1e3:.0f} ms", max_s
+        out.append(Violation("spacing", int(i), d, limit, f"segment {i} (t={int(t[i])}ns): {msg}"))
+    return out
+
+
+def check_lead(t_ns, send_time_ns: int, min_lead_s: float = 1.0) -> list[Violation]:
+    """The newest point must lie at least min_lead_s after the send time.
+
+    The message needs network and controller lead time (spec: 1 s should be
+    enough); the MPC also samples its reference up to 360 ms ahead.
+    """
+    t = _times(t_ns)
+    if t.size == 0:
+        return []
+    i = int(np.argmax(t))
+    lead = (int(t[i]) - int(send_time_ns)) / _NS
+    if lead >= min_lead_s:
+        return []
+    return [
+        Violation(
+            "lead",
+            i,
+            lead,
+            min_lead_s,
+            f"point {i} (t={int(t[i])}ns), the newest, is {lead:.3f} s after the send time, "
+            f"needs at least {min_lead_s} s",
+        )
+    ]
+
+
+def _segment_polys(t, p):
+    """Per segment: dt (s), ok mask, and tau-polynomial coefficients (S, 4, 2)."""
+    dt_ns = t[1:] - t[:-1]
+    ok = dt_ns > 0
+    dt = np.where(ok, dt_ns, 1) / _NS
+    return dt, ok, _tau_polys(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], dt)
+
+
+def _tau_polys(p0, v0, p1, v1, dt):
+    with np.errstate(over="ignore", invalid="ignore"):
+        m0 = v0 * dt[:, None]
+        m1 = v1 * dt[:, None]
+        d = p1 - p0
+        return np.stack([p0, m0, 3 * d - 2 * m0 - m1, m0 + m1 - 2 * d], axis=1)
+
+
+def _polymul(a, b):
+    """Product of ascending coefficient arrays (..., n) x (..., m), batched."""
+    out = np.zeros(a.shape[:-1] + (a.shape[-1] + b.shape[-1] - 1,))
+    for i in range(a.shape[-1]):  # loop over polynomial degree, not data
+        out[..., i : i + b.shape[-1]] += a[..., i : i + 1] * b
+    return out
+
+
+def _polyder(a):
+    return a[..., 1:] * np.arange(1, a.shape[-1])
+
+
+def _curvature_candidates(c: np.ndarray) -> np.ndarray:
+    """tau in [0, 1] of every stationary point of k(tau)^2 per segment, (S, 5).
+
+    k = N / D^(3/2) with N = V x A (quadratic in tau) and D = |V|^2 (quartic),
+    V, A the tau-derivatives. d(k^2)/dtau = N D^2 (2 N' D - 3 N D') / D^5, so
+    interior extrema of |k| are roots of the quintic P = 2 N' D - 3 N D'.
+    Roots come from batched companion-matrix eigenvalues; a negligible
+    leading coefficient is replaced by a tiny one (moves roots in [0, 1] by
+    rounding only, sends the spurious ones far away). All real parts are
+    clipped to [0, 1], so every candidate is a real point of the segment.
+    """
+    c1, c2, c3 = c[:, 1], c[:, 2], c[:, 3]
+
+    def cross(a, b):
+        return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+    n_poly = np.stack([2 * cross(c1, c2), 6 * cross(c1, c3), 6 * cross(c2, c3)], axis=-1)
+    vx = np.stack([c1[:, 0], 2 * c2[:, 0], 3 * c3[:, 0]], axis=-1)
+    vy = np.stack([c1[:, 1], 2 * c2[:, 1], 3 * c3[:, 1]], axis=-1)
+    d_poly = _polymul(vx, vx) + _polymul(vy, vy)
+    p = 2 * _polymul(_polyder(n_poly), d_poly) - 3 * _polymul(n_poly, _polyder(d_poly))  # (S, 6)
+    p[~np.isfinite(p).all(axis=-1)] = 0.0  # absurd values overflowed: the samples judge them
+
+    scale = np.max(np.abs(p), axis=-1, keepdims=True)
+    scale[scale == 0] = 1.0
+    p = p / scale
+    lead = p[:, 5].copy()
+    tiny = 1e-9
+    small = np.abs(lead) < tiny
+    lead[small] = np.where(lead[small] < 0, -tiny, tiny)
+    s = len(p)
+    comp = np.zeros((s, 5, 5))
+    comp[:, np.arange(1, 5), np.arange(4)] = 1.0
+    comp[:, :, 4] = -p[:, :5] / lead[:, None]
+    roots = np.linalg.eigvals(comp)
+    return np.clip(roots.real, 0.0, 1.0)
+
+
+def _segment_curvature(t, p, samples_per_segment: int):
+    """Max |k| per segment, its tau, and the ok mask (dt > 0)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _segment_curvature_raw(t, p, samples_per_segment)
+
+
+def _segment_curvature_raw(t, p, samples_per_segment):
+    dt, ok, c = _segment_polys(t, p)
+    k, tau = _curvature_maxima(p[:-1, :2], p[:-1, 2:], p[1:, :2], p[1:, 2:], dt, c, samples_per_segment)
+    k[~ok] = 0.0
+    return k, tau, ok
+
+
+def _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment):
+    s = len(dt)
+    if s == 0:
+        return np.zeros(0), np.zeros(0)
+    grid = np.linspace(0.0, 1.0, max(int(samples_per_segment), 2))
+    tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), _curvature_candidates(c)], axis=1)
+    _, vel, acc, _ = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau,
+                              (False, True, True, False))
+    k = np.abs(_curvature(vel, acc))
+    k[np.isnan(k)] = np.inf  # overflow from absurd values is a violation, not a pass
+    j = np.argmax(k, axis=1)
+    rows = np.arange(s)
+    return k[rows, j], tau[rows, j]
+
+
+def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
+    """Max |curvature| (1/m) and max |acceleration| (m/s^2) of many independent segments.
+
+    ``p0, v0, p1, v1`` are (S, 2), ``dt_s`` (S,) > 0: the same dense method as
+    :func:`check_limits` (stationary points of the curvature plus samples;
+    acceleration at the ends), for a fleet's new segments in one call.
+    """
+    p0, v0, p1, v1 = (np.asarray(a, dtype=np.float64) for a in (p0, v0, p1, v1))
+    dt = np.asarray(dt_s, dtype=np.float64)
+    # Segments are independent. The fleet runner checks each new segment as it sends it, the car
+    # checks it again on receipt, and the runner's next message repeats most of it: the rows of
+    # the last two calls are remembered (keyed by their exact bytes), so a call only computes
+    # segments not seen in those.
+    s = dt.shape[0] if dt.ndim == 1 else -1
+    if s > 0 and all(a.shape == (s, 2) for a in (p0, v0, p1, v1)):
+        rows = np.concatenate([p0, v0, p1, v1, dt[:, None]], axis=1)
+        keys = rows.view(np.dtype((np.void, rows.itemsize * 9))).ravel().tolist()
+        memory = _LAST_MAXIMA.get(samples_per_segment, ())
+        found = [None] * s
+        for seen in memory:
+            found = [f if f is not None else seen.get(key) for f, key in zip(found, keys)]
+        miss = [i for i, f in enumerate(found) if f is None]
+        if len(miss) < s:
+            hit = [i for i, f in enumerate(found) if f is not None]
+            k, a = np.empty(s), np.empty(s)
+            k[hit], a[hit] = np.array([found[i] for i in hit]).T
+        else:
+            k, a = np.empty(s), np.empty(s)
+        if miss:
+            k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+        _LAST_MAXIMA[samples_per_segment] = (dict(zip(keys, zip(k.tolist(), a.tolist()))),) + tuple(memory[:1])
+        return k, a
+    return _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+#: samples_per_segment -> ({row bytes: (k, a)} of the last segment_maxima call, the same of the call before)
+_LAST_MAXIMA: dict = {}
+
+
+def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
+    """``segment_maxima`` without its memory of the last call."""
+    if _kernel_inputs(p0, v0, p1, v1, dt):
+        s = dt.shape[0]
+        comp = np.zeros((s, 5, 5))
+        _companion_kernel(p0, v0, p1, v1, dt, comp)
+        cand = np.clip(np.linalg.eigvals(comp).real, 0.0, 1.0)
+        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
+        _maxima_kernel(p0, v0, p1, v1, dt, np.linspace(0.0, 1.0, max(int(samples_per_segment), 2)), cand, k, tau, acc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        return k, np.where(np.isnan(a), np.inf, a)
+    return _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:
+    """Float64 segments (S, 2) and durations (S,), S > 0: the compiled path takes them as they are."""
+    if not (isinstance(dt, np.ndarray) and dt.dtype == np.float64 and dt.ndim == 1 and dt.shape[0] > 0):
+        return False
+    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (dt.shape[0], 2)
+               for a in (p0, v0, p1, v1))
+
+
+def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment):
+    """The vectorised numpy version (the reference of the compiled path: the same bits)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        c = _tau_polys(p0, v0, p1, v1, dt)
+        k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment)
+        acc = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]),
+                       (False, False, True, False))[2]
+        a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1) if len(dt) else np.zeros(0)
+    a = np.where(np.isnan(a), np.inf, a)
+    return k, a
+
+
+def sampled_maxima(p0, v0, p1, v1, dt_s, samples: int = 17):
+    """Max |curvature| at ``samples`` evenly spaced points and max |acceleration| (exact: it is
+    linear along a cubic, so at an end) of many segments: a cheap lower bound of
+    :func:`segment_maxima`, for screening which segments need the exact check."""
+    if _kernel_inputs(p0, v0, p1, v1, dt_s) and samples >= 2:
+        s = dt_s.shape[0]
+        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
+        _maxima_kernel(p0, v0, p1, v1, dt_s, np.linspace(0.0, 1.0, samples), np.zeros((s, 0)), k, tau, acc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        return k, np.where(np.isnan(a), np.inf, a)
+    return _sampled_maxima_numpy(p0, v0, p1, v1, dt_s, samples)
+
+
+def _sampled_maxima_numpy(p0, v0, p1, v1, dt_s, samples: int = 17):
+    """``sampled_maxima`` vectorised in numpy (the reference of the compiled path)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        dt = np.asarray(dt_s, dtype=np.float64)[:, None]
+        tau = np.linspace(0.0, 1.0, samples)
+        _, vel, acc, _ = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt, tau,
+                                  (False, True, True, False))
+        k = np.abs(_curvature(vel, acc))
+        k = np.where(np.isnan(k), np.inf, k).max(axis=1)
+        a = np.hypot(acc[:, [0, -1], 0], acc[:, [0, -1], 1]).max(axis=1)
+    return k, np.where(np.isnan(a), np.inf, a)
+
+
+def _segment_acceleration(t, p):
+    """Max |a| per segment (exact: at an endpoint), its tau, the ok mask.
+
+    Each component of a(tau) is affine, so |a(tau)| is convex in tau and its
+    maximum over [0, 1] is at tau = 0 or 1.
+    """
+    dt, ok, _ = _segment_polys(t, p)
+    tau = np.array([0.0, 1.0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        acc = _hermite(p[:-1, None, :2], p[:-1, None, 2:], p[1:, None, :2], p[1:, None, 2:], dt[:, None], tau,
+                       (False, False, True, False))[2]
+    a = np.hypot(acc[..., 0], acc[..., 1])
+    a[np.isnan(a)] = np.inf  # overflow from absurd values is a violation, not a pass
+    a[~ok] = 0.0
+    j = np.argmax(a, axis=1)
+    rows = np.arange(len(dt))
+    return a[rows, j], tau[j], ok
+
+
+def max_curvature(t_ns, pv, samples_per_segment: int = 16) -> tuple[float, int]:
+    """(max |curvature| in 1/m over the whole trajectory, its segment index).
+
+    (0.0, -1) when there is no segment.
+    """
+    t, p = validate_points(t_ns, pv)
+    k, _, _ = _segment_curvature(t, p, samples_per_segment)
+    if k.size == 0:
+        return 0.0, -1
+    i = int(np.argmax(k))
+    return float(k[i]), i
+
+
+def max_acceleration(t_ns, pv) -> tuple[float, int]:
+    """(max |acceleration| in m/s^2 over the whole trajectory, its segment)."""
+    t, p = validate_points(t_ns, pv)
+    a, _, _ = _segment_acceleration(t, p)
+    if a.size == 0:
+        return 0.0, -1
+    i = int(np.argmax(a))
+    return float(a[i]), i
+
+
+def check_limits(
+    t_ns,
+    pv,
+    max_curvature: float = 3.0,
+    max_acceleration: float = 5.0,
+    samples_per_segment: int = 16,
+) -> list[Violation]:
+    """Curvature and acceleration limits, everywhere along every segment.
+
+    Acceleration: exact maximum (endpoint, see ``_segment_acceleration``).
+    Curvature: |k| is evaluated at both endpoints, at every stationary point
+    of k^2 inside the segment (roots of a quintic, see
+    ``_curvature_candidates``) and, as a safety net, at
+    ``samples_per_segment`` uniform samples. The maximum over [0, 1] of a
+    smooth function is at an endpoint or a stationary point, so the value
+    found is the true maximum up to rounding. Exception: k is defined 0
+    below MIN_SPEED_FOR_CURVATURE, so near a stop the supremum can sit at
+    that speed threshold; there |k| ~ 1/speed is huge and the samples catch it.
+    """
+    t, p = validate_points(t_ns, pv)
+    out = []
+    k, k_tau, _ = _segment_curvature(t, p, samples_per_segment)
+    for i in np.flatnonzero(k > max_curvature):
+        out.append(
+            Violation(
+                "curvature",
+                int(i),
+                float(k[i]),
+                max_curvature,
+                f"segment {i} (t={int(t[i])}ns): curvature {k[i]:.2f}/m exceeds {max_curvature}/m "
+                f"(peak at tau={k_tau[i]:.2f})",
+            )
+        )
+    a, a_tau, _ = _segment_acceleration(t, p)
+    for i in np.flatnonzero(a > max_acceleration):
+        at = "start" if a_tau[i] == 0.0 else "end"
+        out.append(
+            Violation(
+                "acceleration",
+                int(i),
+                float(a[i]),
+                max_acceleration,
+                f"segment {i} (t={int(t[i])}ns): acceleration {a[i]:.2f} m/s^2 exceeds "
+                f"{max_acceleration} m/s^2 (at the segment {at})",
+            )
+        )
+    return _by_index(out)
+
+
+def check_takeover(
+    t_ns,
+    pv,
+    x: float,
+    y: float,
+    yaw: float,
+    t_now_ns: int,
+    max_distance: float = 0.5,
+    max_yaw_deg: float = 30.0,
+) -> list[Violation]:
+    """On taking control, the reference at t_now must match the vehicle pose.
+
+    Spec: ~0.5 m and ~30 degrees are tolerated, beyond that the controller
+    stops the car. Heading comes from the reference velocity; the heading
+    part is skipped when the reference speed is below MIN_SPEED_FOR_HEADING.
+    The reference must have a segment at t_now (t_i <= t_now < t_(i+1)),
+    as the vehicle requires; points are sorted first as the vehicle does.
+    """
+    t, p = validate_points(t_ns, pv)
+    order = np.argsort(t, kind="stable")
+    t, p = t[order], p[order]
+    now = int(t_now_ns)
+    if not (t[0] <= now < t[-1]):
+        i = 0 if now < t[0] else len(t) - 1
+        late = (now - int(t[i])) / _NS
+        return [
+            Violation(
+                "takeover_time",
+                i,
+                late,
+                0.0,
+                f"no reference segment at t_now={now}ns: points cover [{int(t[0])}, {int(t[-1])}) ns "
+                f"(t_now is {abs(late):.3f} s {'before' if late < 0 else 'after'} point {i})",
+            )
+        ]
+    _, smp = evaluate(t, p, np.array([now], dtype=np.int64))
+    i = int(np.searchsorted(t, now, side="right") - 1)
+    pos = smp.position[0]
+    vel = smp.velocity[0]
+    out = []
+    dist = float(np.hypot(pos[0] - x, pos[1] - y))
+    if dist > max_distance:
+        out.append(
+            Violation(
+                "takeover_distance",
+                i,
+                dist,
+                max_distance,
+                f"segment {i} (t={int(t[i])}ns): reference at t_now is {dist:.2f} m from the vehicle, "
+                f"more than {max_distance} m",
+            )
+        )
+    if np.hypot(vel[0], vel[1]) >= MIN_SPEED_FOR_HEADING:
+        ref_yaw = np.arctan2(vel[1], vel[0])
+        err = float(np.degrees(abs((ref_yaw - yaw + np.pi) % (2 * np.pi) - np.pi)))
+        if err > max_yaw_deg:
+            out.append(
+                Violation(
+                    "takeover_yaw",
+                    i,
+                    err,
+                    max_yaw_deg,
+                    f"segment {i} (t={int(t[i])}ns): reference heading differs from the vehicle's by "
+                    f"{err:.1f} deg, more than {max_yaw_deg} deg",
+                )
+            )
+    return out
+
+
+_LIMIT_KEYS = {
+    "min_s": "spacing",
+    "max_s": "spacing",
+    "min_lead_s": "lead",
+    "max_curvature": "limits",
+    "max_acceleration": "limits",
+    "samples_per_segment": "limits",
+}
+
+
+def check_trajectory(t_ns, pv, send_time_ns: int | None = None, **limits) -> list[Violation]:
+    """Run every check that applies: spacing, limits, and lead if a send time
+    is given. ``limits`` are passed to the individual checks (min_s, max_s,
+    min_lead_s, max_curvature, max_acceleration, samples_per_segment).
+    Take-over needs a vehicle pose: call ``check_takeover`` for that.
+    """
+    unknown = set(limits) - set(_LIMIT_KEYS)
+    if unknown:
+        raise TypeError(f"unknown limits {sorted(unknown)}; known: {sorted(_LIMIT_KEYS)}")
+    t, p = validate_points(t_ns, pv)
+
+    def pick(group):
+        return {k: v for k, v in limits.items() if _LIMIT_KEYS[k] == group}
+
+    out = check_spacing(t, **pick("spacing"))
+    out += check_limits(t, p, **pick("limits"))
+    if send_time_ns is not None:
+        out += check_lead(t, send_time_ns, **pick("lead"))
+    return _by_index(out)
+
+
+# --- compiled paths of _segment_maxima and sampled_maxima -------------------------------------
+# The same IEEE operations in the same order as the numpy code above (_tau_polys, _polymul,
+# _polyder, _curvature_candidates up to the eigenvalues; _hermite's velocity and acceleration,
+# hermite._curvature, the argmax), so the same bits (tests/test_fast_paths_speed.py); the
+# eigenvalues stay numpy's (LAPACK), and so does hypot (numpy may use its own SIMD version).
+# Per call the numpy versions were ~60 array operations on a few dozen segments.
+
+from cpm_traffic.kernels.jit import F1, F2, F1W, F2W, F3W, kernel, njit, void  # noqa: E402
+
+_TINY_LEAD = 1e-9
+_MIN_S2 = MIN_SPEED_FOR_CURVATURE**2
+
+
+@kernel(void(F2, F2, F2, F2, F1, F3W))
+def _companion_kernel(p0, v0, p1, v1, dt, comp):
+    """Companion matrices (S, 5, 5) of the quintics whose roots are the curvature's stationary points."""
+    n = np.zeros(3)
+    vx = np.zeros(3)
+    vy = np.zeros(3)
+    d = np.zeros(5)
+    dn = np.zeros(2)
+    dd = np.zeros(4)
+    p = np.zeros(6)
+    q = np.zeros(6)
+    for r in range(dt.shape[0]):
+        h = dt[r]
+        c1x, c1y = v0[r, 0] * h, v0[r, 1] * h  # m0
+        m1x, m1y = v1[r, 0] * h, v1[r, 1] * h
+        dx, dy = p1[r, 0] - p0[r, 0], p1[r, 1] - p0[r, 1]
+        c2x, c2y = 3.0 * dx - 2.0 * c1x - m1x, 3.0 * dy - 2.0 * c1y - m1y
+        c3x, c3y = c1x + m1x - 2.0 * dx, c1y + m1y - 2.0 * dy
+        n[0] = 2.0 * (c1x * c2y - c1y * c2x)
+        n[1] = 6.0 * (c1x * c3y - c1y * c3x)
+        n[2] = 6.0 * (c2x * c3y - c2y * c3x)
+        vx[0], vx[1], vx[2] = c1x, 2.0 * c2x, 3.0 * c3x
+        vy[0], vy[1], vy[2] = c1y, 2.0 * c2y, 3.0 * c3y
+        for j in range(5):  # _polymul(vx, vx) + _polymul(vy, vy)
+            ax = 0.0
+            ay = 0.0
+            for i in range(3):
+                if 0 <= j - i < 3:
+                    ax += vx[i] * vx[j - i]
+                    ay += vy[i] * vy[j - i]
+            d[j] = ax + ay
+        dn[0], dn[1] = n[1] * 1.0, n[2] * 2.0
+        for i in range(4):
+            dd[i] = d[i + 1] * (i + 1.0)
+        finite = True
+        for j in range(6):  # 2 _polymul(dn, d) - 3 _polymul(n, dd)
+            a = 0.0
+            for i in range(2):
+                if 0 <= j - i < 5:
+                    a += dn[i] * d[j - i]
+            b = 0.0
+            for i in range(3):
+                if 0 <= j - i < 4:
+                    b += n[i] * dd[j - i]
+            p[j] = 2.0 * a - 3.0 * b
+            if not (p[j] - p[j] == 0.0):  # inf or NaN
+                finite = False
+        scale = 0.0
+        for j in range(6):
+            if not finite:
+                p[j] = 0.0
+            a = abs(p[j])
+            if a > scale:
+                scale = a
+        if scale == 0.0:
+            scale = 1.0
+        for j in range(6):
+            q[j] = p[j] / scale
+        lead = q[5]
+        if abs(lead) < _TINY_LEAD:
+            lead = -_TINY_LEAD if lead < 0 else _TINY_LEAD
+        for i in range(5):
+            for j in range(5):
+                comp[r, i, j] = 0.0
+        for i in range(1, 5):
+            comp[r, i, i - 1] = 1.0
+        for i in range(5):
+            comp[r, i, 4] = -q[i] / lead
+
+
+@njit
+def _acceleration_at(t, inv, dx, dy, ux0, uy0, ux1, uy1):
+    """Acceleration (x, y) at tau ``t`` of the cubic Hermite segment with chord (dx, dy), end
+    velocities u0, u1 and 1 / duration ``inv`` (the arithmetic every compiled check shares)."""
+    ddh01 = (6.0 - 12.0 * t) * (inv * inv)
+    ddh10 = (6.0 * t - 4.0) * inv
+    ddh11 = (6.0 * t - 2.0) * inv
+    return ddh01 * dx + ddh10 * ux0 + ddh11 * ux1, ddh01 * dy + ddh10 * uy0 + ddh11 * uy1
+
+
+@njit
+def _abs_curvature_at(t, inv, dx, dy, ux0, uy0, ux1, uy1):
+    """|curvature| at tau ``t`` of that segment (0 below the speed threshold, NaN as inf)."""
+    t2 = t * t
+    dh01 = (6.0 * (t - t2)) * inv
+    dh10 = 3.0 * t2 - 4.0 * t + 1.0
+    dh11 = 3.0 * t2 - 2.0 * t
+    vx = dh01 * dx + dh10 * ux0 + dh11 * ux1
+    vy = dh01 * dy + dh10 * uy0 + dh11 * uy1
+    ax, ay = _acceleration_at(t, inv, dx, dy, ux0, uy0, ux1, uy1)
+    num = vx * ay
+    num -= vy * ax
+    s2 = vx * vx
+    s2 += vy * vy
+    k = 0.0
+    if s2 >= _MIN_S2:
+        den = np.sqrt(s2)
+        den *= s2
+        k = num / den
+    k = abs(k)
+    if k != k:
+        k = np.inf
+    return k
+
+
+@kernel(void(F2, F2, F2, F2, F1, F1, F2, F1W, F1W, F3W))
+def _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k_out, tau_out, acc_ends):
+    """Per segment: the largest |curvature| at the taus ``grid`` then ``cand[r]`` (NaN counts as
+    inf, the first largest wins) and its tau; the acceleration at tau 0 and 1 (S, 2, 2)."""
+    ng, nc = grid.shape[0], cand.shape[1]
+    for r in range(dt.shape[0]):
+        inv = 1.0 / dt[r]
+        dx, dy = p1[r, 0] - p0[r, 0], p1[r, 1] - p0[r, 1]
+        ux0, uy0, ux1, uy1 = v0[r, 0], v0[r, 1], v1[r, 0], v1[r, 1]
+        best = -1.0
+        best_t = 0.0
+        for m in range(ng + nc):
+            t = grid[m] if m < ng else cand[r, m - ng]
+            k = _abs_curvature_at(t, inv, dx, dy, ux0, uy0, ux1, uy1)
+            if m == 0 or k > best:
+                best, best_t = k, t
+        k_out[r] = best
+        tau_out[r] = best_t
+        for e in range(2):
+            acc_ends[r, e, 0], acc_ends[r, e, 1] = _acceleration_at(float(e), inv, dx, dy, ux0, uy0, ux1, uy1)

@@ -1,0 +1,671 @@
+"""The per-vehicle command stack, for the whole fleet at once (reference section 3).
+
+Every car keeps, per command type, the newest received sample whose
+``valid_after_stamp`` has passed; a command is usable while its age is
+below 1 s. Each 20 ms tick picks, per car, the first usable command in the
+order Direct > SpeedCurvature > PathTracking > Trajectory (the order of
+``vehicle_commands.md``) and runs its controller; with none usable the car
+brakes actively to a stop.
+
+The trajectory controller deactivates (the car brakes; the reason is kept
+and logged) when:
+
+- taking over, the reference at that moment is more than 0.5 m from the car
+  or its heading more than 30 degrees off;
+- a received trajectory *significantly* exceeds the limits, which this
+  project fixes at 1.5 times the specification's limits: curvature above
+  4.5/m or acceleration above 7.5 m/s^2 anywhere along the stored spline
+  (the specification's 3/m and 5 m/s^2 are what a sender must respect;
+  the margin lets rounding and sampling of a compliant sender through);
+- the position fix is older than 3 s;
+- tracking has failed: the car is more than 0.5 m from its reference.
+
+A deactivation holds until a new trajectory is accepted; the take-over
+check then applies again. A command that fails validation is not applied;
+the car's state for that command type is cleared, so it never drives on in
+that mode, and the rejection is logged and raised to the sender. Validation
+happens on reception, also for a command valid only later; message objects
+are checked again (their fields may have been assigned after construction),
+and limits or samples that overflow count as beyond the limits (a path's
+spline is sampled at reception, at most ``MAX_PATH_SAMPLES`` points).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import math
+import operator
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Sequence
+
+import numpy as np
+
+from cpm_traffic.kernels import jit as _j
+from cpm_traffic.vehicle import messages as m
+from cpm_traffic.kernels.jit import B1, B1W, B2, B2W, F1, F1W, F2, F3, F3W, I1, I1W, f8, i8, kernel, njit, void
+from cpm_traffic.vehicle.controllers import (
+    TrajectoryTracker,
+    _gain_array,
+    _track_car,
+    curvature_feedforward,
+    nearest_on_path,
+    speed_control,
+    stanley,
+    stop_throttle,
+    WHEELBASE,
+)
+from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, model_array
+from cpm_traffic.trajectory.hermite import hermite
+from cpm_traffic.vehicle.positioning import wrap
+from cpm_traffic.trajectory.checks import check_takeover, max_acceleration, max_curvature, segment_maxima
+from cpm_traffic.trajectory.store import PAD_NS, TrajectoryError, TrajectoryStore, validate_points
+
+log = logging.getLogger(__name__)
+
+NONE_NS = -(2**62)  #: "no sample" stamp
+MAX_PATH_SAMPLES = 4096  #: a longer path is sampled more coarsely than ``path_sample_spacing``
+CRAWL_LOOKAHEAD_NS = 400_000_000  #: where a crawling reference goes, for the tracker's heading
+
+
+class Mode(IntEnum):
+    STOP = 0
+    DIRECT = 1
+    SPEED_CURVATURE = 2
+    PATH_TRACKING = 3
+    TRAJECTORY = 4
+
+
+MODE_NAMES = tuple(mode.name.lower() for mode in Mode)
+# plain ints for array operations (numpy converts an IntEnum operand slowly, ~2 us a call)
+_STOP, _DIRECT, _SPEED_CURVATURE, _PATH_TRACKING, _TRAJECTORY = (int(mode) for mode in Mode)
+
+
+class Deactivation(IntEnum):
+    NONE = 0
+    TAKEOVER_DISTANCE = 1
+    TAKEOVER_HEADING = 2
+    CURVATURE_LIMIT = 3
+    ACCELERATION_LIMIT = 4
+    POSITION_STALE = 5
+    TRACKING_ERROR = 6
+
+
+_NOT_DEACTIVATED = int(Deactivation.NONE)
+
+
+class CommandRejected(ValueError):
+    """A command the stack refused; the message names vehicle, field and value."""
+
+
+_KIND_OF = ((m.VehicleCommandDirect, "direct"), (m.VehicleCommandSpeedCurvature, "speed_curvature"),
+            (m.VehicleCommandPathTracking, "path_tracking"), (m.VehicleCommandTrajectory, "trajectory"))
+
+
+def _per_car(pv, k: int) -> np.ndarray:
+    """``pv`` as an array whose rows are the cars' windows; windows of unequal shape (checked per car) as objects."""
+    try:
+        return np.asarray(pv)
+    except ValueError as error:  # inhomogeneous
+        if not isinstance(pv, (list, tuple)) or len(pv) != k:
+            raise ValueError(f"pv: not one (m, 4) window per vehicle id ({error})") from None
+        rows = np.empty(k, dtype=object)
+        for i, row in enumerate(pv):
+            rows[i] = row
+        return rows
+
+
+def _valid_after(value) -> int:
+    """A valid_after stamp as int: integer nanoseconds in [0, int64 max) (ValueError naming it if not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"valid_after = {value!r} is not integer nanoseconds")
+    if not 0 <= value < PAD_NS:
+        raise ValueError(f"valid_after = {value} ns is outside [0, 2**63 - 1)")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    timeout_ns: int = 1_000_000_000
+    takeover_distance: float = 0.5
+    takeover_yaw_deg: float = 30.0
+    curvature_deactivate: float = 4.5  #: 1.5 x the 3/m limit
+    acceleration_deactivate: float = 7.5  #: 1.5 x the 5 m/s^2 limit
+    position_timeout_ns: int = 3_000_000_000
+    tracking_error_deactivate: float = 0.5
+    max_speed: float = 3.0  #: SpeedCurvature / PathTracking references are clamped to +-this
+    max_curvature: float = 4.3  #: about the servo's reach
+    path_sample_spacing: float = 0.01
+    trajectory_capacity: int = 128
+
+
+@dataclass(frozen=True)
+class StackEvent:
+    """Something a user should read: a deactivation or a rejected command."""
+
+    t_ns: int
+    vehicle_id: int
+    kind: str  #: "deactivation" or "rejected"
+    reason: str
+    value: float
+    limit: float
+    message: str
+
+
+class CommandStack:
+    """Command reception, mode selection and control for a fleet (rows = cars)."""
+
+    def __init__(
+        self,
+        vehicle_ids: Sequence[int],
+        params: ModelParameters = DEFAULT_PARAMETERS,
+        config: StackConfig = StackConfig(),
+    ):
+        ids = [int(v) for v in vehicle_ids]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"vehicle ids repeat: {ids}")
+        for v in ids:  # DDS ids are uint8; in-process fleets may be larger
+            if not 0 <= v < 2**31:
+                raise ValueError(f"vehicle id {v} is negative or too large")
+        self.vehicle_ids = np.array(ids, dtype=np.int64)
+        self.row_of = {v: i for i, v in enumerate(ids)}
+        self._lut = np.full(max(ids, default=0) + 1, -1, dtype=np.int64)
+        self._lut[ids] = np.arange(len(ids))
+        n = self.n = len(ids)
+        self.params, self.config = params, config
+        self.tracker = TrajectoryTracker(params)
+        # Active sample per type: valid_after stamp (NONE_NS = none) and payload.
+        self.direct_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.direct = np.zeros((n, 2))
+        self.sc_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.sc = np.zeros((n, 2))
+        self.path_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.path_speed = np.zeros(n)
+        self.path_xy = np.full((n, 2, 2), np.nan)
+        self.path_yaw = np.zeros((n, 2))
+        self.path_len = np.zeros(n, dtype=np.int64)
+        self.traj_va = np.full(n, NONE_NS, dtype=np.int64)
+        self.store = TrajectoryStore(n, capacity=config.trajectory_capacity)
+        # Trajectory controller state.
+        self.deactivated = np.zeros(n, dtype=np.int64)  # Deactivation per car
+        self.engaged = np.zeros(n, dtype=bool)  # trajectory controller in control last tick
+        self.integral = np.zeros(n)
+        self.mode = np.zeros(n, dtype=np.int64)
+        self.outputs = np.zeros((params.delay_steps, n, 2))  # own commands in flight, oldest first
+        self.tracking_error = np.full(n, np.nan)
+        self._gains_of, self._gains = None, None  # the tracker's gains, as the kernel takes them
+        self._query_offsets = None  # (n, 3) times after now of step's three trajectory queries
+        self.events: list[StackEvent] = []
+        self._pending: list[tuple[int, int, str, int, object]] = []  # heap of future samples
+        self._seq = itertools.count()
+        self._t_last = 0
+
+    # --- reception -------------------------------------------------------------------
+
+    def _row(self, vehicle_id: int) -> int:
+        try:
+            if isinstance(vehicle_id, bool):
+                raise TypeError
+            row = self.row_of.get(operator.index(vehicle_id))
+        except TypeError:
+            raise CommandRejected(f"vehicle_id {vehicle_id!r} is not an integer") from None
+        if row is None:
+            raise CommandRejected(f"vehicle_id {vehicle_id} is not in this fleet ({len(self.row_of)} cars)")
+        return row
+
+    def _reject(self, row: int, kind: str, t_now_ns: int, error: Exception) -> CommandRejected:
+        vid = int(self.vehicle_ids[row])
+        if kind == "direct":
+            self.direct_va[row] = NONE_NS
+        elif kind == "speed_curvature":
+            self.sc_va[row] = NONE_NS
+        elif kind == "path_tracking":
+            self.path_va[row] = NONE_NS
+        else:
+            self.traj_va[row] = NONE_NS
+            self.store.clear(row)
+        text = f"vehicle {vid} t={t_now_ns}ns: rejected {kind} command: {error}"
+        log.warning(text)
+        self.events.append(StackEvent(t_now_ns, vid, "rejected", kind, math.nan, math.nan, text))
+        return CommandRejected(text)
+
+    def receive(self, msg, t_now_ns: int) -> None:
+        """Take any command message (a ``messages`` object) addressed to a car of this fleet.
+
+        The message's checks run again (its fields may have been assigned since it was built).
+        """
+        kind = next((k for cls, k in _KIND_OF if isinstance(msg, cls)), None)
+        if kind is None:
+            raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
+        row = self._row(getattr(msg, "vehicle_id", None))
+        try:
+            m.check(msg)
+            if kind == "direct":
+                payload = (msg.motor_throttle, msg.steering_servo)
+            elif kind == "speed_curvature":
+                payload = (msg.speed, msg.curvature)
+            elif kind == "path_tracking":
+                payload = (*m.path_arrays(msg), msg.speed)
+            else:
+                payload = m.trajectory_arrays(msg)
+        except m.MessageError as error:
+            raise self._reject(row, kind, t_now_ns, error) from None
+        self._dispatch(row, kind, payload, msg.header.valid_after_stamp.nanoseconds, t_now_ns)
+
+    def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> None:
+        """Array fast path of :meth:`receive` for trajectories (same checks, no message objects)."""
+        self._dispatch(self._row(vehicle_id), "trajectory", (t_ns, pv), valid_after_ns, t_now_ns)
+
+    def receive_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> list[CommandRejected]:
+        """Fleet fast path: the same-timed trajectory window for many cars (``pv`` (k, m, 4)).
+
+        Same semantics and checks as :meth:`receive_trajectory` per car, but
+        merged and limit-checked for all cars in a few array operations; only
+        segments that changed are checked again. Returns the rejections (the
+        other cars are served regardless).
+        """
+        rows, keep, errors = self._rows_of(vehicle_ids)
+        try:
+            valid_after_ns = _valid_after(valid_after_ns)
+            pv = _per_car(pv, keep.size)
+            if pv.ndim < 1 or pv.shape[0] != keep.size:
+                raise ValueError(f"pv: expected shape ({keep.size}, m, 4) (one window per vehicle id), got {pv.shape}")
+        except (ValueError, TypeError) as error:  # nothing to give any car
+            return errors + [self._reject(int(row), "trajectory", t_now_ns, error) for row in rows]
+        pv = pv[keep]
+        done = np.zeros(rows.size, dtype=bool)
+        try:
+            t = np.asarray(t_ns)
+            # the fast path takes real numbers and int64 times only (the others get the precise error below)
+            fast = (t.ndim == 1 and t.size > 0 and t.dtype.kind in "iu" and int(t.max()) < PAD_NS
+                    and pv.dtype.kind in "fiu")
+        except (ValueError, TypeError):
+            fast = False
+        if fast and valid_after_ns <= t_now_ns:
+            done, changed = self.store.receive_window(rows, t_ns, pv, t_now_ns)
+        for i in np.flatnonzero(~done):
+            try:
+                self._dispatch(int(rows[i]), "trajectory", (t_ns, pv[i]), valid_after_ns, t_now_ns)
+            except CommandRejected as exc:
+                errors.append(exc)
+        if not done.any():
+            return errors
+        d = rows[done]
+        self.traj_va[d] = valid_after_ns
+        was_deactivated = d[self.deactivated[d] != Deactivation.NONE]
+        changed = changed[done]
+        r_i, s_i = np.nonzero(changed)
+        if r_i.size:
+            t = np.asarray(t_ns, dtype=np.int64)
+            pd = pv[done]
+            dt = (t[s_i + 1] - t[s_i]) / 1e9
+            k, a = segment_maxima(pd[r_i, s_i, :2], pd[r_i, s_i, 2:], pd[r_i, s_i + 1, :2], pd[r_i, s_i + 1, 2:], dt)
+            c = self.config
+            # not (<= limit): a segment whose maxima overflowed to NaN is beyond the limits too
+            for j in np.flatnonzero(~((k <= c.curvature_deactivate) & (a <= c.acceleration_deactivate))):
+                row = int(d[r_i[j]])
+                if self.deactivated[row] in (Deactivation.CURVATURE_LIMIT, Deactivation.ACCELERATION_LIMIT):
+                    continue
+                if not k[j] <= c.curvature_deactivate:
+                    self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, k[j], c.curvature_deactivate,
+                                     f"segment starting t={int(t[s_i[j]])}ns has curvature {k[j]:.4g}/m")
+                else:
+                    self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, a[j], c.acceleration_deactivate,
+                                     f"segment starting t={int(t[s_i[j]])}ns has acceleration {a[j]:.4g} m/s^2")
+        # a deactivated car is only released after a check of its whole stored trajectory
+        for row in was_deactivated:
+            self._check_limits(int(row), t_now_ns)
+        return errors
+
+    def _rows_of(self, vehicle_ids):
+        """(rows of the fleet's cars among ``vehicle_ids``, mask of those ids, rejections of the others)."""
+        try:
+            ids = np.asarray(vehicle_ids)
+        except (ValueError, TypeError):
+            ids = None
+        if ids is not None and ids.ndim == 1 and ids.dtype.kind in "iu":
+            bad = (ids >= self._lut.size) if ids.dtype.kind == "u" else (ids < 0) | (ids >= self._lut.size)
+            safe = np.where(bad, 0, ids).astype(np.int64)
+            rows = np.where(bad, -1, self._lut[safe])
+            keep = rows >= 0
+            errors = [CommandRejected(f"vehicle_id {int(v)} is not in this fleet ({self.n} cars)") for v in ids[~keep]]
+            return rows[keep], keep, errors
+        if (ids is not None and ids.ndim == 1 and ids.dtype.kind == "O") or isinstance(vehicle_ids, (list, tuple)):
+            rows, keep, errors = [], [], []
+            for v in vehicle_ids:
+                try:
+                    rows.append(self._row(v))
+                    keep.append(True)
+                except CommandRejected as exc:
+                    errors.append(exc)
+                    keep.append(False)
+            return np.array(rows, dtype=np.int64), np.array(keep, dtype=bool), errors
+        return (np.zeros(0, dtype=np.int64), np.zeros(np.size(ids) if ids is not None else 0, dtype=bool),
+                [CommandRejected(f"vehicle_ids must be a sequence of integer ids, got {vehicle_ids!r}")])
+
+    def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+        try:
+            valid_after_ns = _valid_after(valid_after_ns)
+            payload = self._validate(kind, payload)
+            if kind == "trajectory" and valid_after_ns > t_now_ns:
+                payload = validate_points(*payload)  # now, so that the sender hears of it
+        except (ValueError, TypeError) as error:
+            raise self._reject(row, kind, t_now_ns, error) from None
+        if valid_after_ns > t_now_ns:
+            heapq.heappush(self._pending, (int(valid_after_ns), next(self._seq), kind, row, payload))
+        else:
+            self._apply(row, kind, payload, int(valid_after_ns), t_now_ns)
+
+    def _validate(self, kind: str, payload):
+        if kind == "direct":
+            f, s = (float(x) for x in payload)
+            for name, x in (("motor_throttle", f), ("steering_servo", s)):
+                if not math.isfinite(x) or not -1.0 <= x <= 1.0:
+                    raise ValueError(f"{name} = {x!r} is not in [-1, 1]")
+            return f, s
+        if kind == "speed_curvature":
+            v, k = (float(x) for x in payload)
+            for name, x in (("speed", v), ("curvature", k)):
+                if not math.isfinite(x):
+                    raise ValueError(f"{name} = {x!r} is not finite")
+            return v, k
+        if kind == "path_tracking":
+            s, pose, speed = payload
+            s = np.asarray(s, dtype=float)
+            pose = np.asarray(pose, dtype=float)
+            if s.ndim != 1 or pose.shape != (s.size, 3):
+                raise ValueError(f"path has shape {pose.shape}, expected ({s.size}, 3)")
+            if s.size < 2:
+                raise ValueError(f"path has {s.size} point(s); at least 2 are needed")
+            bad = ~np.isfinite(pose).all(axis=1) | ~np.isfinite(s)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"path[{i}] is not finite: s={s[i]!r}, pose={pose[i].tolist()}")
+            with np.errstate(over="ignore", invalid="ignore"):
+                ds = np.diff(s)
+            if (ds <= 0).any():
+                i = int(np.argmax(ds <= 0)) + 1
+                raise ValueError(f"path[{i}].s = {s[i]!r} does not increase (previous {s[i - 1]!r})")
+            if not math.isfinite(float(s[-1]) - float(s[0])):
+                raise ValueError(f"path s runs from {s[0]!r} to {s[-1]!r}: not a finite length")
+            if not math.isfinite(float(speed)):
+                raise ValueError(f"speed = {speed!r} is not finite")
+            xy, yaw = self._sample_path(s, pose)
+            if not (np.isfinite(xy).all() and np.isfinite(yaw).all()):
+                raise ValueError("path: its spline overflows (coordinates or s too large)")
+            return xy, yaw, float(speed)
+        arrays = []
+        for name, x in zip(("t_ns", "pv"), payload):
+            try:
+                arrays.append(np.asarray(x))
+            except (ValueError, TypeError) as error:  # e.g. ragged lists: numpy's message names no field
+                raise ValueError(f"{name}: not an array ({error})") from None
+        return tuple(arrays)  # the store validates the values (it must leave the row unchanged on error)
+
+    def _apply(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+        c = self.config
+        if kind == "direct":
+            self.direct_va[row] = valid_after_ns
+            self.direct[row] = payload
+        elif kind == "speed_curvature":
+            v, k = payload
+            self.sc_va[row] = valid_after_ns
+            self.sc[row] = (np.clip(v, -c.max_speed, c.max_speed), np.clip(k, -c.max_curvature, c.max_curvature))
+        elif kind == "path_tracking":
+            xy, yaw, speed = payload
+            self._store_path(row, xy, yaw)
+            self.path_va[row] = valid_after_ns
+            self.path_speed[row] = np.clip(speed, -c.max_speed, c.max_speed)
+        else:
+            t_ns, pv = payload
+            try:
+                self.store.receive(row, t_ns, pv, t_now_ns)
+            except (TrajectoryError, ValueError, TypeError) as error:
+                raise self._reject(row, kind, t_now_ns, error) from None
+            self.traj_va[row] = valid_after_ns
+            self._check_limits(row, t_now_ns)
+
+    def _sample_path(self, s, pose):
+        """The path's Hermite spline (arc length as parameter) sampled densely for the tracker: (xy, yaw)."""
+        spacing = self.config.path_sample_spacing
+        total = s[-1] - s[0]
+        q = np.linspace(s[0], s[-1], min(MAX_PATH_SAMPLES, max(2, int(math.ceil(total / spacing)) + 1)))
+        seg = np.clip(np.searchsorted(s, q, side="right") - 1, 0, s.size - 2)
+        ds = s[seg + 1] - s[seg]
+        tau = (q - s[seg]) / ds
+        tangent = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            h = hermite(pose[seg, :2], tangent[seg], pose[seg + 1, :2], tangent[seg + 1], ds, tau)
+            return h.position, np.arctan2(h.velocity[:, 1], h.velocity[:, 0])
+
+    def _store_path(self, row: int, xy, yaw) -> None:
+        need = xy.shape[0]
+        if need > self.path_xy.shape[1]:
+            grow = np.full((self.n, need, 2), np.nan)
+            grow[:, : self.path_xy.shape[1]] = self.path_xy
+            self.path_xy = grow
+            gy = np.zeros((self.n, need))
+            gy[:, : self.path_yaw.shape[1]] = self.path_yaw
+            self.path_yaw = gy
+        self.path_xy[row] = np.nan
+        self.path_xy[row, :need] = xy
+        self.path_yaw[row, :need] = yaw
+        self.path_len[row] = need
+
+    def _check_limits(self, row: int, t_now_ns: int) -> None:
+        c = self.config
+        n = int(self.store.count[row])
+        t_ns, pv = self.store.t_ns[row, :n], self.store.pv[row, :n]
+        if n < 2:
+            self.deactivated[row] = Deactivation.NONE
+            return
+        kmax, kseg = max_curvature(t_ns, pv)
+        amax, aseg = max_acceleration(t_ns, pv)
+        # not (<= limit): maxima that overflowed to NaN are beyond the limits too
+        if not kmax <= c.curvature_deactivate:
+            self._deactivate(row, t_now_ns, Deactivation.CURVATURE_LIMIT, kmax, c.curvature_deactivate,
+                             f"segment starting t={int(t_ns[kseg])}ns has curvature {kmax:.4g}/m")
+        elif not amax <= c.acceleration_deactivate:
+            self._deactivate(row, t_now_ns, Deactivation.ACCELERATION_LIMIT, amax, c.acceleration_deactivate,
+                             f"segment starting t={int(t_ns[aseg])}ns has acceleration {amax:.4g} m/s^2")
+        elif self.deactivated[row] != Deactivation.NONE:
+            # A new trajectory within the limits lifts an earlier deactivation; take-over is checked anew.
+            self.deactivated[row] = Deactivation.NONE
+            self.engaged[row] = False
+
+    def _deactivate(self, row: int, t_ns: int, reason: Deactivation, value: float, limit: float, detail: str) -> None:
+        self.deactivated[row] = reason
+        self.engaged[row] = False
+        vid = int(self.vehicle_ids[row])
+        text = f"vehicle {vid} t={t_ns}ns: trajectory controller deactivated ({reason.name.lower()}): {detail}; value {value:.4g}, limit {limit:.4g}"
+        log.warning(text)
+        self.events.append(StackEvent(t_ns, vid, "deactivation", reason.name.lower(), float(value), float(limit), text))
+
+    def _release_pending(self, t_now_ns: int) -> None:
+        while self._pending and self._pending[0][0] <= t_now_ns:
+            va, _, kind, row, payload = heapq.heappop(self._pending)
+            try:
+                self._apply(row, kind, payload, va, t_now_ns)
+            except CommandRejected:
+                pass  # logged and recorded as an event; the tick goes on
+
+    # --- the 50 Hz tick ------------------------------------------------------------
+
+    def step(self, t_now_ns: int, x, y, yaw, v, fix_age_ns, voltage):
+        """One tick for every car: returns (throttle, servo, mode) arrays."""
+        c, n = self.config, self.n
+        self._t_last = t_now_ns
+        self._release_pending(t_now_ns)
+        # Trajectory: the reference now and when the new inputs start to act.
+        delay_ns = self.params.delay_steps * DT_NS
+        offsets = self._query_offsets
+        if offsets is None or offsets.shape[0] != n or (n and offsets[0, 1] != delay_ns):
+            offsets = self._query_offsets = np.tile(np.array([0, delay_ns, delay_ns + CRAWL_LOOKAHEAD_NS], dtype=np.int64), (n, 1))
+        q = offsets + np.int64(t_now_ns)  # (n, 3): now, when new inputs act, and the crawl's look ahead
+        valid, sample = self.store.segment_at(q)
+        x, y, yaw, v = np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float), \
+            np.asarray(v, dtype=float)
+        fix_age_ns = np.asarray(fix_age_ns, dtype=np.int64)
+        voltage = np.asarray(voltage, dtype=float)
+        if voltage.ndim == 0:
+            voltage = np.full(n, float(voltage))
+        # ok: usable direct, speed-curvature, path, trajectory; trajectory candidate (none of the others)
+        ok = np.empty((5, n), dtype=bool)
+        if _usable_kernel(int(t_now_ns), c.timeout_ns, self.direct_va, self.sc_va, self.path_va, self.traj_va, valid,
+                          self.deactivated, self.engaged, fix_age_ns, c.position_timeout_ns, x, y, sample.position,
+                          c.tracking_error_deactivate, ok):
+            self._trajectory_faults(t_now_ns, ok[4], x, y, yaw, fix_age_ns, sample)
+
+        if self.tracker.gains is not self._gains_of:
+            self._gains_of, self._gains = self.tracker.gains, _gain_array(self.tracker.gains)
+        mode = np.empty(n, dtype=np.int64)
+        throttle, servo = np.empty(n), np.empty(n)
+        if _control_kernel(ok, self.deactivated, self.mode, mode, self.integral, self.engaged, self.direct, x, y, yaw,
+                           v, voltage, model_array(self.tracker.params), self._gains, self.outputs, valid,
+                           sample.position, sample.velocity, sample.acceleration, throttle, servo, self.tracking_error):
+            # speed-curvature and path-tracking cars (numpy), then what the kernel left for them
+            r = np.flatnonzero(mode == _SPEED_CURVATURE)
+            if r.size:
+                throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
+                servo[r] = curvature_feedforward(self.sc[r, 1])
+            r = np.flatnonzero(mode == _PATH_TRACKING)
+            if r.size:
+                throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
+            _finish_kernel(throttle, servo, self.outputs)
+        self.mode = mode
+        return throttle, servo, mode
+
+    def _trajectory_faults(self, t_now_ns, candidate, x, y, yaw, fix_age_ns, sample) -> None:
+        """Deactivate cars about to run (or running) the trajectory controller on a bad basis."""
+        c = self.config
+        rows = np.flatnonzero(candidate & (self.deactivated == _NOT_DEACTIVATED))
+        if not rows.size:
+            return
+        stale = rows[fix_age_ns[rows] > c.position_timeout_ns]
+        for row in stale:
+            self._deactivate(row, t_now_ns, Deactivation.POSITION_STALE, fix_age_ns[row] * 1e-9,
+                             c.position_timeout_ns * 1e-9, "position fix too old (s)")
+        rows = rows[fix_age_ns[rows] <= c.position_timeout_ns]
+        dist = np.hypot(x[rows] - sample.position[rows, 0, 0], y[rows] - sample.position[rows, 0, 1])
+        starting = ~self.engaged[rows]
+        for i in np.flatnonzero(starting):
+            row = rows[i]
+            n = int(self.store.count[row])
+            bad = check_takeover(self.store.t_ns[row, :n], self.store.pv[row, :n], float(x[row]), float(y[row]),
+                                 float(yaw[row]), int(t_now_ns), c.takeover_distance, c.takeover_yaw_deg)
+            for vio in bad:
+                reason = Deactivation.TAKEOVER_DISTANCE if "dist" in vio.check else Deactivation.TAKEOVER_HEADING
+                self._deactivate(row, t_now_ns, reason, vio.value, vio.limit, vio.message)
+                break
+        lost = rows[~starting][dist[~starting] > c.tracking_error_deactivate]
+        for row in lost:
+            d = float(np.hypot(x[row] - sample.position[row, 0, 0], y[row] - sample.position[row, 0, 1]))
+            self._deactivate(row, t_now_ns, Deactivation.TRACKING_ERROR, d, c.tracking_error_deactivate,
+                             "car too far from its reference")
+
+    def _path_control(self, r, x, y, yaw, v):
+        fx, fy = x + WHEELBASE * np.cos(yaw), y + WHEELBASE * np.sin(yaw)
+        xy = self.path_xy[r]
+        idx = nearest_on_path(fx, fy, xy, self.path_len[r])
+        k = np.arange(r.size)
+        pyaw = self.path_yaw[r, idx]
+        ex, ey = xy[k, idx, 0] - fx, xy[k, idx, 1] - fy
+        cross = -ex * np.sin(yaw) + ey * np.cos(yaw)  # positive: the path lies to the car's left
+        heading_error = wrap(pyaw - yaw)
+        at_end = idx >= self.path_len[r] - 1
+        v_ref = np.where(at_end, 0.0, self.path_speed[r])
+        throttle, self.integral[r] = speed_control(v_ref, v, self.integral[r])
+        throttle = np.where(at_end, stop_throttle(v), throttle)
+        servo = stanley(heading_error, cross, v)
+        return throttle, servo
+
+    def drain_events(self) -> list[StackEvent]:
+        """Events since the last call (deactivations, rejections), oldest first."""
+        ev, self.events = self.events, []
+        return ev
+
+
+# --- the tick's kernels (see _jit) ---------------------------------------------------------
+
+
+@kernel(i8(i8, i8, I1, I1, I1, I1, B2, I1, B1, I1, i8, F1, F1, F3, f8, B2W))
+def _usable_kernel(t_now, timeout, direct_va, sc_va, path_va, traj_va, valid, deactivated, engaged, fix_age,
+                   position_timeout, x, y, position, track_limit, ok):
+    """ok (5, n): direct, speed-curvature, path, trajectory usable (a sample younger than the timeout; for a
+    trajectory also a segment now and at the delay) and trajectory candidate (usable, none of the others).
+    Returns the number of candidates :meth:`CommandStack._trajectory_faults` must look at: not deactivated
+    and stale, taking over, or (within rounding, that method decides) too far from the reference."""
+    attention = 0
+    for i in range(x.shape[0]):
+        d = direct_va[i] != NONE_NS and t_now - direct_va[i] < timeout
+        s = sc_va[i] != NONE_NS and t_now - sc_va[i] < timeout
+        p = path_va[i] != NONE_NS and t_now - path_va[i] < timeout
+        t = traj_va[i] != NONE_NS and t_now - traj_va[i] < timeout and valid[i, 0] and valid[i, 1]
+        cand = t and not d and not s and not p
+        ok[0, i], ok[1, i], ok[2, i], ok[3, i], ok[4, i] = d, s, p, t, cand
+        if cand and deactivated[i] == _NOT_DEACTIVATED:
+            dist = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
+            if fix_age[i] > position_timeout or not engaged[i] or dist > track_limit * (1.0 - 1e-9):
+                attention += 1
+    return attention
+
+
+@njit
+def _finish(throttle, servo, outputs):
+    """Inputs clipped to [-1, 1] and pushed into the inputs in flight (d, n, 2), oldest out."""
+    d = outputs.shape[0]
+    for i in range(throttle.shape[0]):
+        throttle[i] = _j.clip(throttle[i], -1.0, 1.0)
+        servo[i] = _j.clip(servo[i], -1.0, 1.0)
+        if d:
+            for k in range(d - 1):
+                outputs[k, i, 0], outputs[k, i, 1] = outputs[k + 1, i, 0], outputs[k + 1, i, 1]
+            outputs[d - 1, i, 0], outputs[d - 1, i, 1] = throttle[i], servo[i]
+
+
+@kernel(void(F1W, F1W, F3W))
+def _finish_kernel(throttle, servo, outputs):
+    _finish(throttle, servo, outputs)
+
+
+@kernel(i8(B2, I1, I1, I1W, F1W, B1W, F2, F1, F1, F1, F1, F1, F1, F1, F3W, B2, F3, F3, F3, F1W, F1W, F1W))
+def _control_kernel(ok, deactivated, prev_mode, mode, integral, engaged, direct, x, y, yaw, v, voltage, pp, gg,
+                    outputs, valid, position, velocity, acceleration, throttle, servo, tracking_error):
+    """Mode per car (the first usable type; a deactivated trajectory is not), its integral reset on a change,
+    and the inputs of the stopping, direct and trajectory cars (the tracker on the reference at the delay).
+    Returns the number of speed-curvature and path-tracking cars: their inputs are the caller's, who then
+    finishes (``_finish_kernel``); with none, the inputs are finished here."""
+    others = 0
+    for i in range(x.shape[0]):
+        if ok[0, i]:
+            md = _DIRECT
+        elif ok[1, i]:
+            md = _SPEED_CURVATURE
+        elif ok[2, i]:
+            md = _PATH_TRACKING
+        elif ok[3, i] and deactivated[i] == _NOT_DEACTIVATED:
+            md = _TRAJECTORY
+        else:
+            md = _STOP
+        mode[i] = md
+        if md != prev_mode[i]:
+            integral[i] = 0.0
+        engaged[i] = md == _TRAJECTORY
+        throttle[i] = _j.clip(-0.5 * v[i], -1.0, 1.0)  # stop_throttle
+        servo[i] = 0.0
+        tracking_error[i] = np.nan
+        if md == _DIRECT:
+            throttle[i], servo[i] = direct[i, 0], direct[i, 1]
+        elif md == _TRAJECTORY:
+            ahx, ahy = (position[i, 2, 0], position[i, 2, 1]) if valid[i, 2] else (np.nan, np.nan)
+            throttle[i], servo[i], _ = _track_car(
+                pp, gg, x[i], y[i], yaw[i], v[i], outputs, i, voltage[i], position[i, 1, 0], position[i, 1, 1],
+                velocity[i, 1, 0], velocity[i, 1, 1], acceleration[i, 1, 0], acceleration[i, 1, 1], True, ahx, ahy)
+            tracking_error[i] = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
+        elif md != _STOP:
+            others += 1
+    if not others:
+        _finish(throttle, servo, outputs)
+    return others

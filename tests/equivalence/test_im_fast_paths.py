@@ -1,0 +1,237 @@
+"""Fast paths of the intersection manager against the code or the SUMO getters they replace."""
+
+from __future__ import annotations
+
+import math
+import types
+
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+libsumo = pytest.importorskip("libsumo")
+
+from cpm_traffic.traffic import intersections as I  # noqa: E402
+from cpm_traffic.network import resolve_network  # noqa: E402
+from cpm_traffic.traffic.world import SumoWorld  # noqa: E402
+
+
+def _asks_before(gap, v, b, act, dt, horizon, accel):
+    """The request test as it was: the acceleration always read."""
+    v1, reach = v, 0.0
+    if act > dt:
+        a = max(accel, 0.0)
+        v1, reach = v + a * act, v * act + a * act * act / 2
+    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
+
+
+_num = st.floats(allow_nan=False, allow_infinity=False)
+_small = st.floats(-50.0, 50.0)
+
+
+@settings(max_examples=3000)
+@given(gap=st.one_of(_num, _small), v=st.one_of(_num, _small, st.just(0.0), st.just(-0.0)),
+       b=st.one_of(_num, st.floats(0.01, 10.0)), act=st.one_of(_num, st.sampled_from([0.1, 0.2, 0.3])),
+       dt=st.one_of(st.floats(1e-9, 1e300), st.sampled_from([0.1, 0.05])),
+       horizon=st.one_of(_num, st.just(0.15)), accel=st.one_of(_num, _small, st.just(0.0), st.just(-0.0)))
+@example(gap=0.1, v=-1.0, b=1.2, act=0.2, dt=0.1, horizon=0.15, accel=5.0)  # backwards: a brings v1 to 0
+@example(gap=0.1, v=0.0, b=1e308, act=0.2, dt=0.1, horizon=0.15, accel=1e308)  # 2 b overflows: inf / inf
+def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act, dt, horizon, accel):
+    reads = []
+
+    def get_acceleration(vid):
+        reads.append(vid)
+        return accel
+
+    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=get_acceleration))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(I, "sumo", fake)
+        try:
+            want = _asks_before(gap, v, b, act, dt, horizon, accel)
+        except ZeroDivisionError:
+            with pytest.raises(ZeroDivisionError):
+                I._asks(gap, v, b, act, dt, horizon, "car")
+            return
+        assert I._asks(gap, v, b, act, dt, horizon, "car") == want
+    if act <= dt:
+        assert not reads
+
+
+def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
+    """(0.2 s action steps, 0.1 s steps, 1.2 m/s^2: a car close to its authority end asks at a = 0.)"""
+    calls = []
+    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=lambda v: calls.append(v) or 0.5))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(I, "sumo", fake)
+        assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and not calls
+        assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and calls == ["x"]
+
+
+def test_route_ids_are_reused_so_routes_are_read_every_step():
+    """Why routes are not kept across steps keyed by the route id (SumoWorld.route_at keeps them until
+    told of a change instead): SUMO names a changed route
+    ``!vid!var#k`` with the least k not in use, so two changes give back the first id with other
+    edges (a car that did not ask in between would keep a stale route)."""
+    w = SumoWorld(resolve_network("cpm_lab"), seed=1)
+    try:
+        ids = w.add_controlled(2)
+        w.hold(ids, False)
+        v = ids[0]
+        seen = {}
+        reused = 0
+        for k in range(6):
+            route, rid = libsumo.vehicle.getRoute(v), libsumo.vehicle.getRouteID(v)
+            reused += rid in seen and seen[rid] != route
+            seen[rid] = route
+            idx = libsumo.vehicle.getRouteIndex(v)
+            if k % 2:
+                libsumo.vehicle.changeTarget(v, w.edges[(k * 13) % len(w.edges)])
+            else:
+                tail = libsumo.simulation.findRoute(route[-1], w.edges[(k * 7) % len(w.edges)]).edges
+                libsumo.vehicle.setRoute(v, list(route[idx:]) + list(tail[1:]))
+        assert reused > 0
+    finally:
+        w.close()
+
+
+class _Checked(I.IntersectionManager):
+    """The manager with every value it keeps instead of asking SUMO checked against SUMO's getters."""
+
+    checks: dict = {}
+
+    def _count(self, what):
+        self.checks[what] = self.checks.get(what, 0) + 1
+
+    def _step(self, world, states):
+        super()._step(world, states)
+        V = libsumo.vehicle
+        for vid, c in self.cars.items():  # constants read when the car was first seen
+            assert (c.min_gap, c.decel, c.action_step, c.length) == \
+                (V.getMinGap(vid), V.getDecel(vid), V.getActionStepLength(vid), V.getLength(vid)), vid
+            assert c.stop_len == 2 * (V.getLength(vid) + V.getMinGap(vid))
+            self._count("constants")
+
+    def _route_at(self, vid):
+        got = super()._route_at(vid)
+        assert got == (libsumo.vehicle.getRoute(vid), libsumo.vehicle.getRouteIndex(vid))
+        self._count("routes")
+        return got
+
+    def _next_connection(self, c, chain=True):  # the answer kept with the car: the answer computed anew
+        before = c._next
+        got = super()._next_connection(c, chain)
+        last = c.lanes[c.end_idx]
+        if last not in self.internal:
+            route, ridx = libsumo.vehicle.getRoute(c.vid), libsumo.vehicle.getRouteIndex(c.vid)
+            assert got == self._next_connection_of(c, route, ridx, last, chain)
+            self._count("kept answers" if c._next is before else "new answers")
+        return got
+
+    def _detour(self, c):
+        if self._in_step and c.vid in self._lane_now:
+            assert self.edge_of[self._lane_now[c.vid]] == libsumo.vehicle.getRoadID(c.vid)
+            self._count("roads")
+        last, before = c.lanes[c.end_idx], c._plan
+        fresh = planned = False
+        if last not in self.internal and not c.end < c.front - 1e-6:  # (else it plans nothing)
+            V = libsumo.vehicle
+            fresh = self._detour_plan(c, V.getRoute(c.vid), V.getRouteIndex(c.vid), V.getRoadID(c.vid), last)
+            planned = True
+        got = super()._detour(c)
+        if planned:  # the plan it used (kept or new) is the plan computed anew
+            assert c._plan[1] == fresh
+            self._count("kept plans" if c._plan is before else "new plans")
+        return got
+
+    def _deny(self, c):
+        super()._deny(c)
+        assert self._speed_now[c.vid] == libsumo.vehicle.getSpeed(c.vid)  # (after its setSpeed / setStop)
+        self._count("speeds")
+
+
+@pytest.mark.parametrize("net, cars, seconds", [("cpm_lab", 20, 40), ("grid:4x4", 60, 30)])
+def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, net, cars, seconds):
+    """In the runner (action steps aligned before the manager starts, routes extended and repaired,
+    detours): constants, routes, roads and speeds the manager keeps are what SUMO's getters say."""
+    from cpm_traffic.sim import runner as R
+    from cpm_traffic.vehicle.dynamics import DT_NS
+    from cpm_traffic.sim.scenario import Scenario
+
+    monkeypatch.setattr(R, "IntersectionManager", _Checked)
+    _Checked.checks = {}
+    r = R.FleetRunner(Scenario(network=net, vehicles=cars, duration=seconds, seed=0, record_states=False), None,
+                      progress=False)
+    r.start()
+    try:
+        r.step(int(round(seconds * 1e9 / DT_NS)))
+        stats = dict(r.intersections.stats)
+    finally:
+        r.finish()
+    checks = _Checked.checks
+    assert checks.get("constants", 0) > 0 and checks.get("routes", 0) > 0 and checks.get("speeds", 0) > 0, checks
+    assert checks.get("kept answers", 0) > checks.get("new answers", 0) > 0, checks
+    assert stats["grants"] > 0 and stats["denials"] > 0, stats
+    if net == "cpm_lab":
+        assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
+        assert checks.get("kept plans", 0) > checks.get("new plans", 0) > 0, checks
+
+
+@pytest.fixture(scope="module")
+def conflict_map():
+    import numpy as np
+
+    from tests.equivalence.test_lane_geometry_builds import _net
+
+    shapes, lengths, succ = _net(np.random.default_rng(11))
+    return I.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
+
+
+@settings(max_examples=2000)
+@given(data=st.data())
+def test_conflict_kernel_rounding_python_floats_equals_bound_then_kernel(conflict_map, data):
+    """``_conflict_kernel_f32`` (the manager's lookup) == ``_conflict_kernel`` after ``_bound``."""
+    from cpm_traffic.kernels.conflicts import _bound, _conflict_kernel, _conflict_kernel_f32
+
+    cm = conflict_map
+    pairs = cm.lane_pairs()
+    a, b = data.draw(st.sampled_from(pairs + [(pairs[0][0], pairs[-1][0])]))
+    ka, kb = cm._index[a], cm._index[b]
+    pb = [float(x) for x in cm.positions(b)]
+    near = st.sampled_from(pb).flatmap(lambda x: st.sampled_from([x, math.nextafter(x, 1.0), math.nextafter(x, -1.0),
+                                                                   x + 5e-9, x - 5e-9, (x + 1e-3)]))
+    ends = st.one_of(st.floats(-0.1, 2.0), near, st.integers(-1, 2))
+    a0, a1, b0, b1 = (data.draw(ends) for _ in range(4))
+    args = (cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts, ka * cm._n_lanes + kb, kb)
+    want = _conflict_kernel(*args, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
+    assert _conflict_kernel_f32(*args, a0, a1, b0, b1) == want == cm.conflict(a, a0, a1, b, b0, b1)
+
+
+def test_manager_conflicts_equal_conflict_map_lookups():
+    """``_conflicts`` (kernel called inline) == ``ConflictMap.conflict`` lane pair by lane pair, with
+    the margin a Python float and a numpy float (numpy scalars are not rounded to float32: that
+    margin takes ConflictMap.conflict's path)."""
+    import numpy as np
+
+    w = SumoWorld(resolve_network("cpm_lab"), seed=3)
+    try:
+        ids = w.add_controlled(20)
+        im = I.IntersectionManager()
+        w.hold(ids, False)
+        for _ in range(60):
+            w.step()
+            im.step(w)
+        seen = {}
+        for m in (0.03, np.float64(0.03), 0.0, np.float64(0.01)):
+            im.margin = m
+            for c in im.cars.values():
+                ext = im._next_connection(c, chain=False) or c.lanes[-2:]
+                for o in im.cars.values():
+                    if o is c:
+                        continue
+                    ref = any(lane != lane_o and im.map.conflict(lane, -m, im.length[lane] + m, lane_o, b0 - m, b1 + m)
+                              for lane_o, b0, b1 in im.owned(o) for lane in ext)
+                    assert im._conflicts(ext, o) == ref
+                    seen[ref] = seen.get(ref, 0) + 1
+        assert seen.get(True, 0) > 0 and seen.get(False, 0) > 0, seen
+    finally:
+        w.close()

@@ -1,0 +1,417 @@
+"""Fast paths of the SUMO-step side (lane geometry, intersection manager, checks) against the
+code they replaced: the same bits, or the same decisions."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cpm_traffic.planning import geometry
+
+
+def same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _net(rng, lanes=24):
+    """Random smooth-ish lanes that continue one another (two successors each), some of them short."""
+    shapes, succ = {}, {}
+    for k in range(lanes):
+        start = rng.uniform(-2, 2, 2)
+        h, length = rng.uniform(-math.pi, math.pi), (0.1 if k % 4 == 0 else rng.uniform(0.3, 1.5))
+        n = int(rng.integers(2, 9))
+        turn = rng.uniform(-2.5, 2.5) * length / max(n - 1, 1)
+        pts = [start]
+        for i in range(n - 1):
+            h += turn
+            pts.append(pts[-1] + length / (n - 1) * np.array([math.cos(h), math.sin(h)]))
+        shapes[f"l{k}"] = np.array(pts)
+    names = sorted(shapes)
+    for k, name in enumerate(names):
+        succ[name] = [names[(k + 1) % lanes], names[(k + 5) % lanes]]
+    lengths = {l: float(np.hypot(*np.diff(s, axis=0).T).sum()) * 1.01 for l, s in shapes.items()}
+    return shapes, lengths, succ
+
+
+class _OldLengths(geometry.LaneGeometry):
+    """The previous code: every length measured again, no window cache."""
+
+    def _len(self, lane):
+        return geometry._length(self.shapes[lane])
+
+    def window_curvature(self, key, s0, s1):
+        grid, kappa, lb = self._build(key, None, full=True)
+        sel = (grid - lb >= s0) & (grid - lb <= s1)
+        return float(np.abs(kappa[sel]).max(initial=0.0))
+
+
+def test_lane_geometry_fast_paths_equal_the_previous_code():
+    rng = np.random.default_rng(5)
+    shapes, lengths, succ = _net(rng)
+    new = geometry.LaneGeometry(shapes, lengths, succ, sigma=0.03)
+    new._META_ROWS = 4  # the per-entry arrays grow several times
+    old = _OldLengths(shapes, lengths, succ, sigma=0.03)
+    old_entries = {}
+    for lane in old.lanes:
+        for key in old._contexts(lane):
+            old_entries[key] = old.entry(key)
+    keys = list(old_entries)
+    rng.shuffle(keys)
+    ctx = [(p2, *k[1:4], n2) for k in keys[:40] for p2 in (None, keys[0][2]) for n2 in (None, keys[1][2])]
+    for key in ctx:
+        old_entries[key] = old.entry(key)
+    old_window = {(key, s0, s1): old.window_curvature(key, s0, s1) for key in old_entries
+                  for s0, s1 in ((-0.05, 0.15), (0.0, 0.2), (0.07, 0.27), (-1.0, 0.02), (0.05, 3.0),
+                                 (old._len(key[2]) - 0.14, old._len(key[2]) + 0.09))}
+    old._arrays()
+    for key in old_entries:  # the same entries in another order, flushed to the arrays in between
+        new.entry(key)
+        if rng.uniform() < 0.3:
+            new._arrays()
+    new._arrays()
+    assert new._window  # short lanes' contexts kept their curvature
+    for key, e in old_entries.items():
+        f = new.keys[key]
+        for attr in ("_xy", "_heading", "_kappa", "_stretch"):
+            assert same(getattr(new, attr)[f], getattr(old, attr)[e]), (key, attr)
+        assert (new._offsets[f] - new.offsets[f], new._counts[f], new._ratio[f], new._back[f], new._h[f]) == \
+            (0, old._counts[e], old._ratio[e], old._back[e], old._h[e])
+    for attr in ("offsets", "counts", "ratio", "back_m", "spacing"):
+        ref = np.array(getattr(new, "_" + {"offsets": "offsets", "counts": "counts", "ratio": "ratio",
+                                           "back_m": "back", "spacing": "h"}[attr]))
+        assert same(getattr(new, attr), ref), attr
+    for (key, s0, s1), k in old_window.items():
+        assert new.window_curvature(key, s0, s1) == k
+    # locate reads the grown arrays the same way
+    ids = np.array([new.keys[k] for k in old_entries])
+    pos = rng.uniform(0, 0.5, ids.size)
+    lat = rng.normal(0, 0.01, ids.size)
+    a = new.locate(ids, pos, lat, 0.11, with_rate=True)
+    b = old.locate(np.array([old_entries[k] for k in old_entries]), pos, lat, 0.11, with_rate=True)
+    assert all(same(x, y) for x, y in zip(a, b))
+
+
+def _index_from_scratch(m):
+    ends, on = {}, {}
+    for vid, o in m.cars.items():
+        ends.setdefault(o.lanes[o.end_idx], set()).add(vid)
+        for l in o.lanes:
+            on.setdefault(l, set()).add(vid)
+    return ends, on
+
+
+def _nonempty(index):
+    return {l: v for l, v in index.items() if v}
+
+
+@pytest.mark.parametrize("net, cars, steps", [("cpm_lab", 20, 900), ("grid:4x4", 60, 400)])
+def test_intersection_index_kept_between_steps_equals_a_rebuild(net, cars, steps):
+    """The cars-by-lane index is kept from step to step (only changed cars indexed again): after
+    every step (and so at every step's requests) it holds what a rebuild from the cars holds."""
+    import libsumo
+
+    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.traffic.world import SumoWorld
+
+    w = SumoWorld(resolve_network(net), seed=1)
+    try:
+        ids = w.add_controlled(cars)
+        m = IntersectionManager()
+        w.hold(ids, False)
+        m.step(w)
+        changed = 0
+        for k in range(steps):
+            w.step()
+            before = {v: (list(o.lanes), o.end_idx) for v, o in m.cars.items()}
+            m.step(w)
+            changed += sum(before.get(v) != (list(o.lanes), o.end_idx) for v, o in m.cars.items())
+            m._sync_index()
+            ends, on = _index_from_scratch(m)
+            assert _nonempty(m._ends) == ends and _nonempty(m._on) == on, k
+            assert set(m._indexed) == set(m.cars)
+            if k % 10 == 0:
+                w.extend_routes(ids)
+            if k == steps // 2:  # a car taken out: it leaves the index
+                gone = sorted(m.cars)[0]
+                w.remove(gone)
+        assert changed > steps  # (paths did change: the sync had work to do)
+        assert m.stats["grants"] > 0 and m.stats["denials"] > 0
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("net, cars, steps", [("cpm_lab", 20, 900), ("grid:4x4", 60, 400)])
+def test_intersection_requests_tested_against_their_last_blocker_first_give_the_same_answers(net, cars, steps):
+    """``_free`` tests the car that blocked the same request last time first; every answer equals
+    the full look at all cars (and many answers came from the remembered blocker)."""
+    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.traffic.world import SumoWorld
+
+    answers = {"memo": 0, "all": 0, "free": 0, "conflict": 0, "no conflict": 0}
+
+    class Checked(IntersectionManager):
+        def _free(self, c, ext, key=None):
+            assert key is None or key == tuple(ext)
+            last = self._blocked_by.get(c.vid, {}).get(tuple(ext))
+            got = super()._free(c, ext, key)
+            assert got == (next(self._blockers(c, ext), None) is None)
+            answers["free" if got else "memo" if last is not None and self._still_blocks(c, ext, *last) else "all"] += 1
+            return got
+
+        def _route_at(self, vid):  # a route (and index) read once per step is the route SUMO has now
+            import libsumo
+
+            got = super()._route_at(vid)
+            assert got == (libsumo.vehicle.getRoute(vid), libsumo.vehicle.getRouteIndex(vid))
+            answers["routes"] = answers.get("routes", 0) + 1
+            return got
+
+        def _conflicts(self, ext, o):  # against ConflictMap.conflict lane pair by lane pair
+            got = super()._conflicts(ext, o)
+            m = self.margin
+            ref = any(lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m)
+                      for lane_o, b0, b1 in self.owned(o) for lane in ext)
+            assert got == ref
+            answers["conflict" if got else "no conflict"] += 1
+            return got
+
+    w = SumoWorld(resolve_network(net), seed=2)
+    try:
+        ids = w.add_controlled(cars)
+        m = Checked()
+        w.hold(ids, False)
+        m.step(w)
+        for k in range(steps):
+            w.step()
+            m.step(w, states=w.results)
+            if k % 10 == 0:
+                w.extend_routes(ids)
+    finally:
+        w.close()
+    assert answers["memo"] > answers["all"] > 0 and answers["free"] > 0, answers
+    assert answers["conflict"] > 0 and answers["no conflict"] > 0 and answers["routes"] > 0, answers
+    assert m.stats["detours"] > 0, m.stats  # (routes were changed within steps)
+
+
+def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
+    """``step(world, states=world.results)`` (lane, position, speed from the subscription) runs the
+    same simulation as ``step(world)`` (asking SUMO for each)."""
+    import libsumo
+
+    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.traffic.world import SumoWorld
+
+    def run(use_states):
+        w = SumoWorld(resolve_network("cpm_lab"), seed=4)
+        try:
+            ids = w.add_controlled(20)
+            m = IntersectionManager()
+            w.hold(ids, False)
+            m.step(w)
+            for k in range(600):
+                w.step()
+                m.step(w, states=w.results if use_states else None)
+                if k % 10 == 0:
+                    w.extend_routes(ids)
+            return dict(m.stats), [(libsumo.vehicle.getLaneID(v), libsumo.vehicle.getLanePosition(v)) for v in ids]
+        finally:
+            w.close()
+
+    a, b = run(True), run(False)
+    assert a == b and a[0]["grants"] > 0
+
+
+def _segments(rng, s):
+    p0, v0 = rng.normal(size=(2, s, 2))
+    p1 = p0 + 0.2 * v0 + rng.normal(0, 0.05, (s, 2))
+    v1 = v0 + rng.normal(0, 0.3, (s, 2))
+    dt = rng.uniform(0.1, 0.4, s)
+    kind = rng.integers(0, 8, s)
+    v0[kind == 1] = 0.0  # starting from rest
+    v1[kind == 2] = 0.0  # coming to rest
+    v0[kind == 3], v1[kind == 3], p1[kind == 3] = 0.0, 0.0, p0[kind == 3]  # standing
+    p1[kind == 4] = p0[kind == 4] + 1e-4 * rng.normal(size=(int((kind == 4).sum()), 2))  # a crawl
+    v1[kind == 5] = -v0[kind == 5]  # a cusp
+    p1[kind == 6] *= 1e100  # absurd: overflow to inf/NaN in the polynomials
+    return p0, v0, p1, v1, dt
+
+
+def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
+    from cpm_traffic.trajectory import checks as TC
+
+    rng = np.random.default_rng(21)
+    for trial in range(60):
+        s = int(rng.integers(1, 60))
+        p0, v0, p1, v1, dt = _segments(rng, s)
+        if trial % 10 == 0:
+            v1[0] = np.nan
+        if trial % 10 == 1:
+            p1[-1] = np.inf
+        for samples in (16, 2, 5):
+            got = TC._segment_maxima(p0, v0, p1, v1, dt, samples)
+            ref = TC._segment_maxima_numpy(p0, v0, p1, v1, dt, samples)
+            assert same(got[0], ref[0]) and same(got[1], ref[1]), (trial, samples)
+        for samples in (17, 9, 2):
+            got = TC.sampled_maxima(p0, v0, p1, v1, dt, samples)
+            ref = TC._sampled_maxima_numpy(p0, v0, p1, v1, dt, samples)
+            assert same(got[0], ref[0]) and same(got[1], ref[1]), (trial, samples)
+    # views (the planner's and the runner's slices) and the empty case
+    p0, v0, p1, v1, dt = _segments(rng, 40)
+    pv = np.concatenate([p0, v0], axis=1)
+    got = TC._segment_maxima(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
+    ref = TC._segment_maxima_numpy(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
+    assert same(got[0], ref[0]) and same(got[1], ref[1])
+    e = np.zeros((0, 2))
+    assert all(x.size == 0 for x in TC._segment_maxima(e, e, e, e, np.zeros(0), 16))
+
+
+# The previous TrajectoryStore.receive_window (whole rows of the store read and written), verbatim.
+from cpm_traffic.trajectory.store import PAD_NS  # noqa: E402
+
+def _old_receive_window(self, rows, t_ns, pv, t_now_ns: int):
+    """Merge the same-timed window into many rows at once (the fleet runner's messages).
+
+    ``t_ns`` (m,) is shared, ``pv`` is (len(rows), m, 4). This is the
+    common case of ``receive``: the window starts at or before now and,
+    for a row, every stored point at or after the window's start is one
+    of its times and none lies beyond its end; the merge result is then
+    exactly the window. Returns ``(done, changed)``: which rows took the
+    fast path (the others need :meth:`receive`, which also gives the
+    precise error for bad values), and per done row which of its m - 1
+    segments differ from what was stored (so only those need checking).
+    Nothing is written for rows that are not done.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    t = np.asarray(t_ns)
+    p = np.asarray(pv, dtype=np.float64)
+    m = t.shape[0] if t.ndim == 1 else 0
+    none = np.zeros(rows.size, dtype=bool), np.zeros((rows.size, max(m - 1, 0)), dtype=bool)
+    if (t.ndim != 1 or t.dtype.kind not in "iu" or m < 2 or m > self.capacity or p.shape != (rows.size, m, 4)
+            or int(t[0]) > int(t_now_ns) or int(t[0]) < 0 or not (np.diff(t) > 0).all()):
+        return none
+    t = t.astype(np.int64)
+    done = np.isfinite(p).all(axis=(1, 2))
+    old_t = self.t_ns[rows]
+    old_p = self.pv[rows]
+    cnt = self.count[rows]
+    k = np.arange(self.capacity)[None, :]
+    stored = k < cnt[:, None]
+    last = np.where(cnt > 0, old_t[np.arange(rows.size), np.maximum(cnt - 1, 0)], -1)
+    done &= last <= t[-1]
+    idx = np.clip(np.searchsorted(t, old_t), 0, m - 1)
+    on_grid = t[idx] == old_t
+    within = stored & (old_t >= t[0])
+    done &= ~(within & ~on_grid).any(axis=1)
+    if not done.any():
+        return done, none[1]
+    # a window point is unchanged if it was stored with the same values
+    same = np.zeros((rows.size, m), dtype=bool)
+    r_i, k_i = np.nonzero(within & on_grid)
+    j = idx[r_i, k_i]
+    same[r_i, j] = (old_p[r_i, k_i] == p[r_i, j]).all(axis=1)
+    changed = ~(same[:, 1:] & same[:, :-1])
+    d = rows[done]
+    self.t_ns[d, :m] = t
+    self.t_ns[d, m:] = PAD_NS
+    self.pv[d, :m] = p[done]
+    self.pv[d, m:] = 0.0
+    self.count[d] = m
+    # power-form coefficients, as segment_coefficients computes them, for all rows at once
+    dt = (t[1:] - t[:-1]).astype(np.float64) / 1e9
+    pd = p[done]
+    p0, v0, p1, v1 = pd[:, :-1, :2], pd[:, :-1, 2:], pd[:, 1:, :2], pd[:, 1:, 2:]
+    inv = (1.0 / dt)[None, :, None]
+    slope = (p1 - p0) * inv
+    coef = np.zeros((d.size, self.capacity, 8))
+    coef[:, : m - 1, 0:2] = p0
+    coef[:, : m - 1, 2:4] = v0
+    coef[:, : m - 1, 4:6] = (3.0 * slope - 2.0 * v0 - v1) * inv
+    coef[:, : m - 1, 6:8] = (v0 + v1 - 2.0 * slope) * inv * inv
+    self._coef.reshape(self.n_vehicles, self.capacity, 8)[d] = coef
+    return done, changed
+
+
+def test_receive_window_on_occupied_columns_equals_whole_rows():
+    """Random windows (shifting, revised, some rows slow-pathed, cleared, non-finite) into two stores:
+    the same stored arrays and the same (done, changed) after every call."""
+    from cpm_traffic.trajectory.store import TrajectoryStore
+
+    rng = np.random.default_rng(8)
+    n, cap = 12, 16
+    a, b = TrajectoryStore(n, capacity=cap), TrajectoryStore(n, capacity=cap)
+    t0 = 1_000_000_000
+    for step in range(300):
+        m = int(rng.integers(2, 12))
+        start = t0 + 200_000_000 * int(rng.integers(0, 3))
+        t = start + 200_000_000 * np.arange(m, dtype=np.int64)
+        if rng.uniform() < 0.1:
+            t = t[rng.permutation(m)[: m // 2 + 1]]
+            t.sort()
+        rows = rng.permutation(n)[: int(rng.integers(1, n + 1))]
+        pv = rng.normal(size=(rows.size, t.size, 4))
+        if rng.uniform() < 0.5:  # mostly the points stored already, a few revised
+            for i, r in enumerate(rows):
+                cnt = int(a.count[r])
+                for j, tj in enumerate(t):
+                    hit = np.flatnonzero(a.t_ns[r, :cnt] == tj)
+                    if hit.size and rng.uniform() < 0.8:
+                        pv[i, j] = a.pv[r, hit[0]]
+        if rng.uniform() < 0.05:
+            pv[0, -1, 0] = np.nan
+        now = int(t[0]) + int(rng.integers(0, 300_000_000)) if rng.uniform() < 0.9 else int(t[0]) - 1
+        got = a.receive_window(rows, t, pv, now)
+        ref = _old_receive_window(b, rows, t, pv, now)
+        assert same(got[0], ref[0]) and same(got[1], ref[1]), step
+        for r in np.flatnonzero(~got[0]):  # the slow path for the others, in both
+            a.receive(int(rows[r]), t, pv[r], now) if np.isfinite(pv[r]).all() and (np.diff(t) > 0).all() else None
+            b.receive(int(rows[r]), t, pv[r], now) if np.isfinite(pv[r]).all() and (np.diff(t) > 0).all() else None
+        if rng.uniform() < 0.05:
+            r = int(rng.integers(n))
+            a.clear(r), b.clear(r)
+        t0 += 200_000_000 * int(rng.integers(0, 2))
+        for attr in ("t_ns", "pv", "count", "_coef"):
+            assert same(getattr(a, attr), getattr(b, attr)), (step, attr)
+
+
+def test_runner_gives_the_manager_only_states_sumo_still_has(tmp_path, monkeypatch):
+    """The runner hands the intersection manager the subscription results, without the twins it
+    put back this step (``_check_moves``): every state handed over is what SUMO's getters say at
+    that moment. The scenario of ``test_runner``'s stopped leader puts twins back."""
+    import libsumo
+    import sumolib
+
+    from cpm_traffic.sim import scenario as scn
+    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.network import resolve_network
+    from cpm_traffic.sim.runner import FleetRunner
+
+    seen = {"states": 0, "moved_steps": 0}
+    step = IntersectionManager.step
+
+    def checked(self, world=None, states=None):
+        for vid, r in (states or {}).items():
+            assert r[0x51] == libsumo.vehicle.getLaneID(vid)  # VAR_LANE_ID
+            assert r[0x56] == libsumo.vehicle.getLanePosition(vid)  # VAR_LANEPOSITION
+            assert r[0x40] == libsumo.vehicle.getSpeed(vid)  # VAR_SPEED
+            seen["states"] += 1
+        if states is not None and world is not None and len(states) < len(world.results):
+            seen["moved_steps"] += 1
+        return step(self, world, states)
+
+    monkeypatch.setattr(IntersectionManager, "step", checked)
+    net = sumolib.net.readNet(str(resolve_network("grid:3x3").net_file))
+    route = [sorted(e.getID() for e in net.getEdges())[0]]
+    for _ in range(3):
+        route.append(sorted(net.getEdge(route[-1]).getOutgoing(), key=lambda e: e.getID())[0].getID())
+    sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=30.0, routes=[route, route], seed=0)
+    r = FleetRunner(sc, tmp_path, progress=False)
+    r.start()
+    r.step(150)
+    r.fleet.positioning.blind[int(np.argmax(r.fleet.dynamics.odometer))] = True
+    r.step(900)
+    r.finish()
+    assert seen["states"] > 0 and seen["moved_steps"] > 0, seen
