@@ -6,3 +6,13 @@ command_stack -> controllers -> dynamics (simulated) or dds (real cars).
 """
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    """``cpm_traffic.sweep(...)``: imported on first use (pandas and the sweep machinery are not
+    needed to run one scenario)."""
+    if name == "sweep":
+        import importlib
+
+        return importlib.import_module("cpm_traffic.sweep")
+    raise AttributeError(f"module 'cpm_traffic' has no attribute {name!r}")

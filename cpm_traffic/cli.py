@@ -10,6 +10,7 @@ from pathlib import Path
 
 EXIT_SAFETY = 3  #: a safety invariant (collision, limit violation, deactivation) was broken
 EXIT_INPUT = 2  #: bad input: scenario, network, routes, options
+EXIT_INTERRUPTED = 130  #: Ctrl-C stopped a sweep (the shell's code for SIGINT)
 
 
 def _summary_line(summary: dict) -> str:
@@ -69,12 +70,61 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from cpm_traffic import sweep as sw
+
+    try:
+        result = sw.run_sweep(args.sweep, args.out, jobs=args.jobs, ray_address=args.ray_address,
+                              ray_shared=args.ray_shared, timeout=args.timeout,
+                              progress=False if args.quiet else None)
+    except (sw.SweepError, sw.MissingExtra) as exc:
+        print(f"cpm-traffic: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except sw.SweepInterrupted as exc:
+        print(f"cpm-traffic: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except ConnectionError as exc:  # Ray: no cluster at that address
+        print(f"cpm-traffic: cannot reach the Ray cluster at {args.ray_address}: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    rep = result.report
+    print(f"sweep {rep['name']}: {rep['runs']} runs ({rep['executed']} executed, {rep['skipped']} already finished), "
+          f"{rep['ok']} ok, {rep['with_violations']} with violations, {rep['failed']} failed; "
+          f"collisions {rep['totals']['collisions']}, limit violations {rep['totals']['limit_violations']}, "
+          f"deactivations {rep['totals']['deactivations']}: {rep['verdict'].upper()}")
+    print(f"table in {result.directory / 'sweep.csv'}")
+    if not result.passed:
+        for w in rep["worst"]:
+            print(f"SAFETY: run {w['key']}: {w['why']}; reproduce: {w['command']}", file=sys.stderr)
+        return EXIT_SAFETY
+    return 0
+
+
 def cmd_track(args) -> int:
     from cpm_traffic.vehicle.tracking import track_reference
 
     res = track_reference(args.shape, duration_s=args.duration, seed=args.seed)
     print(json.dumps(res, indent=2))
     return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +148,17 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("out", help="a run's output directory")
     rp.add_argument("--net", help="network file for the map plot (default: from run.json)")
     rp.set_defaults(func=cmd_report)
+
+    sw = sub.add_parser("sweep", help="run a scenario over many seeds and settings: one table, one verdict")
+    sw.add_argument("sweep", help="sweep TOML file: a base scenario and its axes (see README, Sweeps)")
+    sw.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes, one SUMO each (default 1)")
+    sw.add_argument("--ray-address", help="run on a Ray cluster instead: auto, ray://HOST:PORT or HOST:PORT")
+    sw.add_argument("--ray-shared", action="store_true",
+                    help="Ray: --out is a path every node sees; tasks write there (default: files come back to this machine)")
+    sw.add_argument("--out", default="runs", help="output root; runs go to OUT/<sweep name>/<key>/ (default: ./runs)")
+    sw.add_argument("--timeout", type=_positive_float, help="seconds a run may take before it is stopped and recorded failed")
+    sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
 
     t = sub.add_parser("track", help="simulated cars on a built-in trajectory, printing tracking figures")
     t.add_argument("shape", choices=["circle", "figure_eight"], nargs="?", default="circle")
