@@ -1,0 +1,56 @@
+"""The same sweep file on a local Ray cluster (loopback, started here) gives byte-identical runs."""
+
+import os
+import shutil
+import socket
+import subprocess
+import time
+
+import pandas as pd
+import pytest
+
+from tests.sweep.conftest import ROOT, cli, comparable, summary_without_wall_clock
+
+pytest.importorskip("ray")
+
+CSVS = ("commands.csv", "states.csv", "events.csv")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    """A one-node Ray cluster on loopback with 2 CPUs; its workers import this checkout."""
+    ray = shutil.which("ray")
+    assert ray, "the ray command is missing"
+    port = _free_port()
+    # a test cluster on loopback: no token to hand around
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run([ray, "start", "--head", "--port", str(port), "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
+                    "--include-dashboard=false", "--temp-dir", str(tmp_path / "ray")],
+                   env=env, check=True, capture_output=True, timeout=120)
+    try:
+        yield f"127.0.0.1:{port}", env
+    finally:
+        subprocess.run([ray, "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
+@pytest.mark.ray
+def test_ray_runs_equal_local_runs(ray_cluster, small_local, small_file, tmp_path):
+    address, env = ray_cluster
+    _, local = small_local
+    t0 = time.monotonic()
+    p = cli("sweep", small_file, "--ray-address", address, "--out", tmp_path, "-q", env=env)
+    assert p.returncode == 0, p.stderr
+    ray_dir = tmp_path / "small"
+    for key in (f"seed={s}" for s in range(4)):
+        assert summary_without_wall_clock(ray_dir / key) == summary_without_wall_clock(local / key), key
+        for name in CSVS:
+            assert (ray_dir / key / name).read_bytes() == (local / key / name).read_bytes(), (key, name)
+    pd.testing.assert_frame_equal(comparable(pd.read_csv(ray_dir / "sweep.csv")),
+                                  comparable(pd.read_csv(local / "sweep.csv")))
+    assert time.monotonic() - t0 < 600
