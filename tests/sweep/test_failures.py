@@ -47,6 +47,8 @@ def test_failed_runs_are_reported_and_the_rest_complete(tmp_path):
     assert list(df.index) == ["seed=0", RAISING, SLEEPING, BLOCKING, "seed=4"]
     assert list(df["status"]) == ["ok", "failed", "failed", "failed", "ok"]
     assert df.loc[RAISING, "error"].startswith("RuntimeError: planner exploded on purpose")
+    assert df.loc[SLEEPING, "error"] == "timed out after 25 s"  # stopped inside the run (SIGALRM)
+    assert df.loc[BLOCKING, "error"] == "timed out after 25 s (killed)"  # its process killed
     assert (df.loc[["seed=0", "seed=4"], "ticks"] == 150).all()
     rep = json.loads((sdir / "sweep.json").read_text())
     assert rep["verdict"] == "fail" and rep["failed"] == 3

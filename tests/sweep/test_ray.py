@@ -4,6 +4,7 @@ import os
 import shutil
 import socket
 import subprocess
+import tempfile
 import time
 
 import pandas as pd
@@ -23,20 +24,23 @@ def _free_port() -> int:
 
 
 @pytest.fixture
-def ray_cluster(tmp_path):
+def ray_cluster():
     """A one-node Ray cluster on loopback with 2 CPUs; its workers import this checkout."""
     ray = shutil.which("ray")
     assert ray, "the ray command is missing"
     port = _free_port()
     # a test cluster on loopback: no token to hand around
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
-    subprocess.run([ray, "start", "--head", "--port", str(port), "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
-                    "--include-dashboard=false", "--temp-dir", str(tmp_path / "ray")],
-                   env=env, check=True, capture_output=True, timeout=120)
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
+    p = subprocess.run([ray, "start", "--head", "--port", str(port), "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
+                        "--include-dashboard=false", "--temp-dir", temp],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
     try:
         yield f"127.0.0.1:{port}", env
     finally:
         subprocess.run([ray, "stop", "--force"], env=env, capture_output=True, timeout=120)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 @pytest.mark.ray
