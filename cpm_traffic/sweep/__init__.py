@@ -9,6 +9,7 @@ hold finished outputs, executes the rest on local processes or a Ray cluster
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 import types
@@ -89,6 +90,8 @@ def run_sweep(spec, out="runs", *, jobs: int = 1, ray_address: str | None = None
     for run in sweep.runs:
         folder = sweep_dir / run.key
         if not runfolder.finished(folder, run.scenario):
+            if folder.exists():  # a stale failed.json would read as this attempt's (see run_local)
+                shutil.rmtree(folder)
             jobs_todo.append(executors.Job(run.key, run.scenario, folder.resolve()))
     executed: list[str] = []
     if progress is None:
@@ -101,7 +104,7 @@ def run_sweep(spec, out="runs", *, jobs: int = 1, ray_address: str | None = None
     def on_done(job, result):
         executed.append(job.key)
         if not result["ok"]:
-            bar.write(f"run {job.key} failed: {result['error']}")
+            bar.write(f"run {job.key} failed: {result['error']}", file=sys.stderr)
         bar.update(1)
 
     t0 = time.perf_counter()

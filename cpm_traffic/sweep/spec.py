@@ -21,7 +21,9 @@ or, instead of ``[axes]``, an explicit list of runs, each a table of scenario ke
 A run's key names its axis values in the order the file gives them, e.g.
 ``seed=3,vehicles=20``; it is the run's folder name, with characters outside
 ``[A-Za-z0-9._=,+-]`` replaced by ``_``. Every run's scenario is checked
-before anything runs, so a bad value fails the whole sweep file at once.
+before anything runs, so a bad value fails the whole sweep file at once. Relative
+paths in the scenario keys are relative to the base scenario file when there is
+one, else to the sweep file.
 """
 
 from __future__ import annotations
