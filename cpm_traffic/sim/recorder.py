@@ -1,5 +1,10 @@
 """Run outputs written as the run goes: commands.csv, states.csv, events.csv, run.json.
 
+For the replay viewer (:mod:`cpm_traffic.view`) also network.json (the lanes,
+junctions and traffic lights, written at start) and, when the run has them,
+background.csv (SUMO's background vehicles at every SUMO step) and
+traffic_lights.csv (each signal state as it changes).
+
 Rows are buffered as numpy arrays and formatted in one vectorized pass per
 flush (every ``flush_interval_s`` of wall-clock time and at close), then
 written as whole lines with one unbuffered write, so a run that is killed,
@@ -37,6 +42,8 @@ DEFAULT_MODE_NAMES = ("stop", "direct", "speed_curvature", "path_tracking", "tra
 COMMANDS_HEADER = ("send_time_ns", "vehicle_id", "t_ns", "px", "py", "vx", "vy")
 STATES_HEADER = ("t_ns", "vehicle_id", "x", "y", "yaw", "speed", "mode")
 EVENTS_HEADER = ("t_ns", "vehicle_id", "kind", "value", "detail")
+BACKGROUND_HEADER = ("t_ns", "vehicle_id", "x", "y", "yaw")  # vehicle_id: index into run.json's background_ids
+TRAFFIC_LIGHTS_HEADER = ("t_ns", "tls", "state")
 
 # Event kinds the report counts (any other kind is kept and counted by name).
 EVENT_COLLISION = "collision"  # one row per pair at the first tick of overlap; detail "other=<id>"
@@ -46,7 +53,7 @@ EVENT_TELEPORT = "teleport"
 
 FLOAT_DECIMALS = 6
 _INT_COLUMNS = {"t_ns", "send_time_ns", "vehicle_id"}
-_STR_COLUMNS = {"mode", "kind", "detail"}
+_STR_COLUMNS = {"mode", "kind", "detail", "tls", "state"}
 
 # ---------------------------------------------------------------- formatting
 # A row is laid out as 4-byte words (little-endian uint32): digit groups from
@@ -207,6 +214,11 @@ class Recorder:
         self._pending_commands: list[tuple] = []
         self._pending_states: list[tuple] = []
         self._pending_events: list[str] = []
+        self._background: _CsvFile | None = None  # (opened by the first record_background)
+        self._pending_background: list[tuple] = []
+        self._traffic_lights: _CsvFile | None = None  # (opened by the first record_traffic_lights)
+        self._pending_traffic_lights: list[str] = []
+        self._signal_states: dict[str, str] = {}
         self._metadata: dict = {}
         self._last_flush = time.monotonic()
         self._closed = False
@@ -248,6 +260,37 @@ class Recorder:
         )
         self._maybe_flush()
 
+    def record_background(self, t_ns: int, x, y, yaw) -> None:
+        """SUMO's background vehicles' centres at ``t_ns``; row ``k`` of the arrays is vehicle ``k``
+        (absent vehicles are NaN and skipped)."""
+        self._check_open()
+        cols = [np.array(c, dtype=np.float64).ravel() for c in (x, y, yaw)]
+        keep = np.flatnonzero(np.isfinite(cols[0]))
+        if self._background is None:
+            self._background = _CsvFile(self.out_dir / "background.csv", BACKGROUND_HEADER)
+        if keep.size:
+            self._pending_background.append((np.full(keep.size, int(t_ns), np.int64), keep.astype(np.int64),
+                                             *(c[keep] for c in cols)))
+        self._maybe_flush()
+
+    def record_traffic_lights(self, t_ns: int, states: dict[str, str]) -> None:
+        """Each traffic light's state string, written only when it differs from the last one."""
+        self._check_open()
+        for tls, state in states.items():
+            if self._signal_states.get(tls) != state:
+                self._signal_states[tls] = state
+                self._pending_traffic_lights.append(f"{int(t_ns)},{_csv_text_field(tls)},{_csv_text_field(state)}\n")
+        if self._pending_traffic_lights and self._traffic_lights is None:
+            self._traffic_lights = _CsvFile(self.out_dir / "traffic_lights.csv", TRAFFIC_LIGHTS_HEADER)
+        self._maybe_flush()
+
+    def write_network(self, layout: dict) -> None:
+        """network.json: the lanes, junctions and traffic lights the viewer draws (compact JSON)."""
+        path = self.out_dir / "network.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(layout, separators=(",", ":"), default=_json_default))
+        os.replace(tmp, path)
+
     def write_metadata(self, metadata: dict) -> None:
         """Merge ``metadata`` into run.json and rewrite it atomically (call again to add wall time etc.)."""
         self._metadata.update(metadata)
@@ -280,14 +323,23 @@ class Recorder:
             text = "".join(self._pending_events)
             self._pending_events = []
             self._events.write(text.encode())
+        if self._pending_background:
+            t, vid, x, y, yaw = (np.concatenate(c) for c in zip(*self._pending_background))
+            self._pending_background = []
+            self._background.write(_csv_rows([("int", t), ("int", vid), ("float", x), ("float", y), ("float", yaw)]))
+        if self._pending_traffic_lights:
+            text = "".join(self._pending_traffic_lights)
+            self._pending_traffic_lights = []
+            self._traffic_lights.write(text.encode())
 
     def close(self) -> None:
         """Flush and close the files; safe to call twice."""
         if self._closed:
             return
         self.flush()
-        for f in (self._commands, self._states, self._events):
-            f.close()
+        for f in (self._commands, self._states, self._events, self._background, self._traffic_lights):
+            if f is not None:
+                f.close()
         self._closed = True
 
     def _check_open(self) -> None:

@@ -227,6 +227,12 @@ class FleetRunner:
         if self.out_dir is not None:
             self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
             self.recorder.write_metadata(self._metadata())
+            self.recorder.write_network(self.world.layout())
+            # SUMO already runs the lead ahead: its background poses since t0, and its signals now
+            for k, pose in enumerate(self.bg_history if self.world.background else ()):
+                self.recorder.record_background(self.t0_ns + k * self.step_ns, *pose)
+            if self.world.traffic_lights:
+                self.recorder.record_traffic_lights(_ns(self.world.time_s), self.world.traffic_light_states())
 
     def step(self, ticks: int = 1) -> None:
         """Advance the closed loop by ``ticks`` car ticks (20 ms each)."""
@@ -393,6 +399,11 @@ class FleetRunner:
         if self.resume_held and self.held.any():  # (a grant of the intersection manager releases its
             world.hold([self.sumo_ids[i] for i in np.flatnonzero(self.held)])  # own holds: keep ours)
         self._record_bg()
+        if self.recorder is not None:
+            if world.background:
+                self.recorder.record_background(_ns(world.time_s), *self.bg_history[-1])
+            if world.traffic_lights:
+                self.recorder.record_traffic_lights(_ns(world.time_s), world.traffic_light_states())
         self.stats["sumo_collisions"] += len(world.collisions())
         rel_sumo = _ns(world.time_s) - self.t0_ns
         if rel_sumo % self.planner.period_ns == 0:
@@ -632,7 +643,9 @@ class FleetRunner:
         meta = {k: v for k, v in asdict(sc).items() if k != "base_dir"}
         meta.update(network_file=str(self.net.net_file), network_name=self.net.name,
                     step_ns=self.step_ns, period_ns=self.planner.period_ns, lead_ns=self.planner.lead_ns,
-                    sumo_ids=getattr(self, "sumo_ids", []))
+                    sumo_ids=getattr(self, "sumo_ids", []),
+                    background_ids=list(getattr(getattr(self, "world", None), "background", [])),
+                    car_length=VehicleType().length, car_width=VehicleType().width)
         return meta
 
     def _live_summary(self) -> dict:

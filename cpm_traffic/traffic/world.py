@@ -230,6 +230,7 @@ class SumoWorld:
         self.controlled: list[str] = []
         self.background: list[str] = []
         self._taken_out: list[str] = []
+        self.traffic_lights: tuple[str, ...] = tuple(sumo.trafficlight.getIDList())
         self.edges = self._drivable_edges()
         if not self.edges:
             self.close()
@@ -615,6 +616,28 @@ class SumoWorld:
     def lane_shapes(self) -> dict[str, np.ndarray]:
         """Every lane's shape (internal lanes included), for geometry and plots."""
         return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
+
+    def layout(self) -> dict:
+        """The network as the replay viewer draws it: lane shapes (internal lanes included, with
+        their widths), junction areas, and each traffic light's controlled links as the points
+        where they start (the end of the incoming lane), in the order of its state string."""
+        lanes = [{"id": l, "w": round(float(sumo.lane.getWidth(l)), 4),
+                  "shape": [[round(x, 4), round(y, 4)] for x, y in sumo.lane.getShape(l)]}
+                 for l in sumo.lane.getIDList()]
+        junctions = [[[round(x, 4), round(y, 4)] for x, y in sumo.junction.getShape(j)]
+                     for j in sumo.junction.getIDList() if not j.startswith(":")]
+        lights = []
+        for tls in sumo.trafficlight.getIDList():
+            points = []
+            for links in sumo.trafficlight.getControlledLinks(tls):
+                x, y = sumo.lane.getShape(links[0][0])[-1] if links else (float("nan"), float("nan"))
+                points.append([round(x, 4), round(y, 4)])
+            lights.append({"id": tls, "links": points})
+        return {"lanes": lanes, "junctions": [j for j in junctions if len(j) >= 3], "traffic_lights": lights}
+
+    def traffic_light_states(self) -> dict[str, str]:
+        """Each traffic light's signal state string (one of rRyYgGuos per controlled link)."""
+        return {tls: sumo.trafficlight.getRedYellowGreenState(tls) for tls in self.traffic_lights}
 
     def close(self) -> None:
         if SumoWorld._running:
