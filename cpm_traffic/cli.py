@@ -1,4 +1,4 @@
-"""``cpm-traffic``: run fleet scenarios, rebuild reports, drive the built-in tracking demo."""
+"""``cpm-traffic``: run fleet scenarios, rebuild reports, view runs, drive the built-in tracking demo."""
 
 from __future__ import annotations
 
@@ -66,6 +66,63 @@ def cmd_report(args) -> int:
             net = None
     summary = report.report(out, net_file=net)
     print(_summary_line(summary))
+    if args.format == "parquet":
+        from cpm_traffic.view.tables import RunError, write_parquet
+
+        try:
+            written = write_parquet(out)
+        except RunError as exc:
+            print(f"cpm-traffic: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        print("tables in " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def cmd_view(args) -> int:
+    """The replay page (default) or a video of a run."""
+    out = Path(args.run)
+    if not (out / "states.csv").is_file():
+        print(f"cpm-traffic: {out} holds no run to view (no states.csv)", file=sys.stderr)
+        return EXIT_INPUT
+    if args.fps <= 0:
+        print(f"cpm-traffic: --fps must be positive, not {args.fps:g}", file=sys.stderr)
+        return EXIT_INPUT
+    if args.video and Path(args.video).suffix.lower() not in (".mp4", ".gif"):
+        print(f"cpm-traffic: --video {args.video}: the file must end in .mp4 or .gif", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        from cpm_traffic.view.frames import from_run
+
+        frames = from_run(out, fps=args.fps, t_from=args.t_from, t_to=args.t_to)
+    except ValueError as exc:
+        print(f"cpm-traffic: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    follow = None
+    if args.follow is not None:
+        hits = [k for k, v in enumerate(frames.car_ids) if int(v) == args.follow]
+        if not hits:
+            print(f"cpm-traffic: --follow {args.follow}: no such car in {out} (cars "
+                  f"{int(frames.car_ids.min())}..{int(frames.car_ids.max())})", file=sys.stderr)
+            return EXIT_INPUT
+        follow = hits[0]
+    if args.video:
+        try:
+            from cpm_traffic.view.video import write_video
+
+            path = write_video(frames, args.video, fps=args.fps, follow=follow, progress=not args.quiet)
+        except RuntimeError as exc:  # imageio missing: names the extra
+            print(f"cpm-traffic: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        print(path)
+        return 0
+    from cpm_traffic.view.html import write_html
+
+    path = write_html(frames, args.out or out / "replay.html", follow=follow)
+    print(path)
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
     return 0
 
 
@@ -97,7 +154,21 @@ def main(argv: list[str] | None = None) -> int:
     rp = sub.add_parser("report", help="rebuild summary.json and the plots from a run's CSVs")
     rp.add_argument("out", help="a run's output directory")
     rp.add_argument("--net", help="network file for the map plot (default: from run.json)")
+    rp.add_argument("--format", choices=["csv", "parquet"], default="csv",
+                    help="parquet: also write the tables as <table>.parquet (pandas + pyarrow)")
     rp.set_defaults(func=cmd_report)
+
+    v = sub.add_parser("view", help="a run as one self-contained HTML replay page, or as a video")
+    v.add_argument("run", help="a run's output directory")
+    v.add_argument("--out", help="the HTML file to write (default: RUN/replay.html)")
+    v.add_argument("--open", action="store_true", help="open the page in the web browser")
+    v.add_argument("--video", help="write a video instead (.mp4 or .gif)")
+    v.add_argument("--from", dest="t_from", type=float, help="start, seconds after the run's start")
+    v.add_argument("--to", dest="t_to", type=float, help="end, seconds after the run's start")
+    v.add_argument("--follow", type=int, metavar="CAR", help="keep this car (vehicle id) in the centre")
+    v.add_argument("--fps", type=float, default=10.0, help="display frames per second (default 10)")
+    v.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=cmd_view)
 
     t = sub.add_parser("track", help="simulated cars on a built-in trajectory, printing tracking figures")
     t.add_argument("shape", choices=["circle", "figure_eight"], nargs="?", default="circle")

@@ -55,6 +55,7 @@ class Frames:
     car_length: float = CAR_LENGTH
     car_width: float = CAR_WIDTH
     title: str = ""
+    _by_car: list | None = field(default=None, repr=False, compare=False)
 
     @property
     def cars(self) -> int:
@@ -66,10 +67,15 @@ class Frames:
 
     def trajectory_at(self, car: int, t_s: float):
         """Times and (px, py, vx, vy) of the newest message sent to ``car`` at or before ``t_s``."""
-        k = np.flatnonzero((self.msg_car == car) & (self.msg_t <= t_s + 1e-9))
-        if not k.size:
+        if self._by_car is None:  # each car's messages in send order, built on first use
+            order = np.lexsort((self.msg_t, self.msg_car))
+            bounds = np.searchsorted(self.msg_car[order], np.arange(self.cars + 1))
+            self._by_car = [(order[a:b], self.msg_t[order[a:b]]) for a, b in zip(bounds[:-1], bounds[1:])]
+        msgs, times = self._by_car[car]
+        k = int(np.searchsorted(times, t_s + 1e-9, side="right")) - 1
+        if k < 0:
             return self.pt_t[:0], self.pt_pv[:0]
-        m = k[np.argmax(self.msg_t[k])]
+        m = msgs[k]
         sl = slice(self.msg_start[m], self.msg_start[m + 1])
         return self.pt_t[sl], self.pt_pv[sl]
 
@@ -113,7 +119,8 @@ def from_run(run_dir, fps: float = 10.0, t_from: float | None = None, t_to: floa
     lo, hi = (t_from if t_from is not None else -np.inf), (t_to if t_to is not None else np.inf)
     keep = keep[(tick_s[keep] >= lo - 1e-9) & (tick_s[keep] <= hi + 1e-9)]
     if not keep.size:
-        raise ValueError(f"no states between {t_from} s and {t_to} s (the run spans 0..{tick_s[-1]:.1f} s)")
+        window = f"{'the start' if t_from is None else f'{t_from:g} s'} and {'the end' if t_to is None else f'{t_to:g} s'}"
+        raise ValueError(f"no states between {window} (the run spans 0..{tick_s[-1]:.1f} s)")
     frame_ticks = ticks[keep]
     car_ids, col = np.unique(states["vehicle_id"], return_inverse=True)
     mode_names = tuple(meta.get("mode_names") or ())

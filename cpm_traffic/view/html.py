@@ -103,12 +103,15 @@ def pack(fr: Frames) -> dict:
     return data
 
 
-def write_html(fr: Frames, path) -> Path:
-    """Write the replay page for ``fr`` to ``path``; returns the path."""
+def write_html(fr: Frames, path, follow: int | None = None) -> Path:
+    """Write the replay page for ``fr`` to ``path`` (``follow``: a car index the page starts
+    selected and followed); returns the path."""
     path = Path(path)
     script = (resources.files("cpm_traffic.view") / "viewer.js").read_text()
     css = (resources.files("cpm_traffic.view") / "viewer.css").read_text()
-    payload = json.dumps(pack(fr), separators=(",", ":")).replace("</", "<\\/")
+    data = pack(fr)
+    data["follow"] = -1 if follow is None else int(follow)
+    payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
     title = fr.title.replace("&", "&amp;").replace("<", "&lt;")
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>cpm_traffic replay: {title}</title>

@@ -109,7 +109,7 @@
     if (!isFinite(x0)) { x0 = y0 = 0; x1 = y1 = 1; }
     const r = map.getBoundingClientRect();
     V.view.cx = (x0 + x1) / 2; V.view.cy = (y0 + y1) / 2;
-    V.view.scale = 0.95 * Math.min(r.width / Math.max(x1 - x0, 0.1), r.height / Math.max(y1 - y0, 0.1));
+    V.view.scale = 0.92 * Math.min(r.width / Math.max(x1 - x0, 0.1), r.height / Math.max(y1 - y0, 0.1));
   }
   // world (m) -> CSS pixels, y up
   function toScreen(x, y) {
@@ -167,9 +167,6 @@
       ctx.lineWidth = Math.max(1, (l.w || 0.15) * s);
       poly(l.shape.map((p) => toScreen(p[0], p[1]))); ctx.stroke();
     }
-    ctx.strokeStyle = "#fff"; ctx.lineWidth = 1; ctx.setLineDash([4, 4]);
-    for (const l of lanes) if (!(l.id && l.id[0] === ":")) { poly(l.shape.map((p) => toScreen(p[0], p[1]))); ctx.stroke(); }
-    ctx.setLineDash([]);
     for (const tl of lights) {
       const st = signalState(tl.id, t);
       tl.links.forEach((p, k) => {
@@ -345,7 +342,8 @@
     requestAnimationFrame(tick);
   }
   window.addEventListener("resize", resize);
-  fit(); resize();
+  if (D.follow >= 0) { V.selected = D.follow; V.follow = true; document.getElementById("follow").checked = true; }
+  resize(); fit(); draw();
   V.ready = true;
   requestAnimationFrame(tick);
 })().catch((e) => { (window.viewer = window.viewer || {}).failed = String(e); console.error(e); });
