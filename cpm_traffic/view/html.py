@@ -117,7 +117,7 @@ def write_html(fr: Frames, path, follow: int | None = None) -> Path:
 <html lang="en"><head><meta charset="utf-8"><title>cpm_traffic replay: {title}</title>
 <style>{css}</style></head>
 <body>
-<div id="main"><canvas id="map"></canvas>
+<div id="main"><div id="mapbox"><canvas id="map"></canvas></div>
 <div id="side"><h3 id="sel-title">click a car</h3>
 <div class="lbl">speed (m/s)</div><canvas id="speed-plot" width="300" height="110"></canvas>
 <div class="lbl">tracking error (m)</div><canvas id="err-plot" width="300" height="110"></canvas>

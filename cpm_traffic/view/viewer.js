@@ -74,8 +74,8 @@
     while (lo < hi) { const mid = (lo + hi + 1) >> 1; if (T[mid] <= t + 1e-9) lo = mid; else hi = mid - 1; }
     return lo;
   }
-  function poseAt(series, n, c, t) { // linear between frames; yaw the short way round
-    const f = frameIndex(t), g = Math.min(f + 1, F - 1);
+  function poseAt(series, n, c, t, fi) { // linear between frames; yaw the short way round
+    const f = fi === undefined ? frameIndex(t) : fi, g = Math.min(f + 1, F - 1);
     const a = f === g ? 0 : Math.max(0, Math.min(1, (t - T[f]) / (T[g] - T[f])));
     const i = c * F + f, j = c * F + g;
     let dy = series.yaw[j] - series.yaw[i];
@@ -85,7 +85,7 @@
   }
   const CARS = { x: X, y: Y, yaw: YAW };
   V.poseAt = (c, t) => poseAt(CARS, N, c, t);
-  V.modeAt = (c, t) => { const m = MODE[c * F + frameIndex(t)]; return m === 255 ? null : D.modes[m]; };
+  V.modeAt = (c, t, fi) => { const m = MODE[c * F + (fi === undefined ? frameIndex(t) : fi)]; return m === 255 ? null : D.modes[m]; };
   V.latestMessage = (c, t) => { // index of the newest message sent at or before t
     const ms = carMsgs[c], tm = Math.round(t * 1000);
     let lo = 0, hi = ms.length - 1, best = -1;
@@ -97,7 +97,7 @@
   const map = document.getElementById("map"), ctx = map.getContext("2d");
   function resize() {
     const r = map.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
-    map.width = Math.max(1, r.width * dpr); map.height = Math.max(1, r.height * dpr);
+    map.width = Math.max(1, Math.round(r.width * dpr)); map.height = Math.max(1, Math.round(r.height * dpr));
     const tl = document.getElementById("timeline"); tl.width = tl.getBoundingClientRect().width * dpr;
     tl.height = 34 * dpr; drawTimeline(); draw();
   }
@@ -154,19 +154,48 @@
   }
   function poly(pts) { ctx.beginPath(); pts.forEach((p, i) => i ? ctx.lineTo(p[0], p[1]) : ctx.moveTo(p[0], p[1])); }
 
-  function draw() {
-    const dpr = window.devicePixelRatio || 1, t = V.time, s = V.view.scale;
-    if (V.follow && V.selected >= 0) { const p = V.poseAt(V.selected, t); V.view.cx = p.x; V.view.cy = p.y; }
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.clearRect(0, 0, map.width, map.height);
-    ctx.fillStyle = "#eceff3";
-    for (const j of junctions) { poly(j.map((p) => toScreen(p[0], p[1]))); ctx.fill(); }
-    ctx.lineCap = "round"; ctx.lineJoin = "round";
+  function lanePath(filter) { // all lanes passing filter as one path
+    const path = new Path2D();
     for (const l of lanes) {
-      ctx.strokeStyle = l.id && l.id[0] === ":" ? "#dde2e8" : "#cfd5dc";
-      ctx.lineWidth = Math.max(1, (l.w || 0.15) * s);
-      poly(l.shape.map((p) => toScreen(p[0], p[1]))); ctx.stroke();
+      if (!filter(l)) continue;
+      l.shape.forEach((p, i) => { const [x, y] = toScreen(p[0], p[1]); if (i) path.lineTo(x, y); else path.moveTo(x, y); });
     }
+    return path;
+  }
+  function addPoly(path, pts) { pts.forEach((p, i) => i ? path.lineTo(p[0], p[1]) : path.moveTo(p[0], p[1])); path.closePath(); }
+
+  // the network drawn once per view (pan, zoom, size) into an offscreen canvas
+  let layer = null, layerKey = "";
+  function networkLayer(dpr) {
+    const key = [V.view.cx, V.view.cy, V.view.scale, map.width, map.height].join();
+    if (layer && key === layerKey) return layer;
+    layer = layer || document.createElement("canvas");
+    layer.width = map.width; layer.height = map.height; layerKey = key;
+    const g = layer.getContext("2d"), s = V.view.scale;
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
+    g.fillStyle = "#eceff3";
+    const jp = new Path2D();
+    for (const j of junctions) addPoly(jp, j.map((p) => toScreen(p[0], p[1])));
+    g.fill(jp);
+    g.lineCap = "round"; g.lineJoin = "round";
+    g.lineWidth = Math.max(1, (lanes.length ? (lanes[0].w || 0.15) : 0.15) * s);
+    g.strokeStyle = "#dde2e8"; g.stroke(lanePath((l) => l.id && l.id[0] === ":"));
+    g.strokeStyle = "#cfd5dc"; g.stroke(lanePath((l) => !(l.id && l.id[0] === ":")));
+    return layer;
+  }
+
+  function draw() {
+    const dpr = window.devicePixelRatio || 1, t = V.time, s = V.view.scale, fi = frameIndex(t);
+    const r = map.getBoundingClientRect(); // (the layout may have settled since the last resize)
+    if (map.width !== Math.round(r.width * dpr) || map.height !== Math.round(r.height * dpr)) {
+      map.width = Math.round(r.width * dpr); map.height = Math.round(r.height * dpr);
+    }
+    if (V.follow && V.selected >= 0) { const p = V.poseAt(V.selected, t); V.view.cx = p.x; V.view.cy = p.y; }
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, map.width, map.height);
+    ctx.drawImage(networkLayer(dpr), 0, 0);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.lineCap = "round"; ctx.lineJoin = "round";
     for (const tl of lights) {
       const st = signalState(tl.id, t);
       tl.links.forEach((p, k) => {
@@ -177,42 +206,41 @@
       });
     }
     if (BG) {
-      ctx.fillStyle = "#9aa3ad";
-      const f = frameIndex(t);
+      const bp = new Path2D();
       for (let b = 0; b < BG.n; b++) {
-        if (!BG.on[b * F + f]) continue;
-        const p = poseAt(BG, BG.n, b, t);
-        poly(box(p.x, p.y, p.yaw, D.car[0], D.car[1])); ctx.fill();
+        if (!BG.on[b * F + fi]) continue;
+        const p = poseAt(BG, BG.n, b, t, fi);
+        addPoly(bp, box(p.x, p.y, p.yaw, D.car[0], D.car[1]));
       }
+      ctx.fillStyle = "#9aa3ad"; ctx.fill(bp);
     }
-    const drawn = [];
-    ctx.lineWidth = 1.5;
+    const drawn = [], paths = new Path2D(), boxes = {};
+    let selPath = null;
     for (let c = 0; c < N; c++) {
-      const mode = V.modeAt(c, t); if (mode === null) continue;
-      const m = V.latestMessage(c, t);
-      if (m >= 0) {
-        const path = hermitePath(m, t);
-        if (path.length) {
-          ctx.strokeStyle = c === V.selected ? "rgba(230,120,0,0.95)" : "rgba(31,119,180,0.45)";
-          poly(path.map((p) => toScreen(p[0], p[1]))); ctx.stroke();
-        }
-      }
-    }
-    ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "center";
-    for (let c = 0; c < N; c++) {
-      const mode = V.modeAt(c, t); if (mode === null) continue;
-      const p = V.poseAt(c, t);
+      const mode = V.modeAt(c, t, fi); if (mode === null) continue;
+      const p = poseAt(CARS, N, c, t, fi);
       drawn.push({ car: c, id: D.ids[c], x: p.x, y: p.y, yaw: p.yaw, mode: mode });
-      poly(box(p.x, p.y, p.yaw, D.car[0], D.car[1]));
-      ctx.fillStyle = MODE_COLORS[mode] || "#555"; ctx.fill();
-      if (c === V.selected) { ctx.strokeStyle = "#000"; ctx.lineWidth = 2; ctx.stroke(); }
-      if (s * D.car[0] > 14 || N <= 60) {
-        const [sx, sy] = toScreen(p.x, p.y);
-        ctx.fillStyle = "#000"; ctx.fillText(String(D.ids[c]), sx, sy - Math.max(8, 0.09 * s));
+      addPoly(boxes[mode] = boxes[mode] || new Path2D(), box(p.x, p.y, p.yaw, D.car[0], D.car[1]));
+      const m = V.latestMessage(c, t);
+      if (m < 0) continue;
+      const path = hermitePath(m, t).map((q) => toScreen(q[0], q[1]));
+      if (path.length < 2) continue;
+      const target = c === V.selected ? (selPath = new Path2D()) : paths;
+      path.forEach((q, i) => i ? target.lineTo(q[0], q[1]) : target.moveTo(q[0], q[1]));
+    }
+    ctx.lineWidth = N > 100 ? 1 : 1.5;  // (opaque thin lines: software rendering strokes them fastest)
+    ctx.strokeStyle = "#7fa9cf"; ctx.stroke(paths);
+    if (selPath) { ctx.lineWidth = 2; ctx.strokeStyle = "#e67800"; ctx.stroke(selPath); }
+    for (const mode in boxes) { ctx.fillStyle = MODE_COLORS[mode] || "#555"; ctx.fill(boxes[mode]); }
+    ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "center"; ctx.fillStyle = "#000";
+    const labels = s * D.car[0] > 14 || N <= 60;
+    for (const d of drawn) {
+      if (d.car === V.selected) {
+        ctx.strokeStyle = "#000"; ctx.lineWidth = 2; poly(box(d.x, d.y, d.yaw, D.car[0], D.car[1])); ctx.closePath(); ctx.stroke();
       }
+      if (labels) { const [sx, sy] = toScreen(d.x, d.y); ctx.fillText(String(d.id), sx, sy - Math.max(8, 0.09 * s)); }
     }
     V.drawn = drawn;
-    const fi = frameIndex(t);
     document.getElementById("clock").textContent = `t = ${t.toFixed(2)} s / ${T[F - 1].toFixed(1)} s`;
     document.getElementById("scrub").value = String(T[F - 1] > T[0] ? 1000 * (t - T[0]) / (T[F - 1] - T[0]) : 0);
     drawCursor(); drawPanel(fi);
@@ -332,6 +360,7 @@
 
   let last = null;
   function tick(now) {
+    if (!V.ready) { resize(); fit(); draw(); V.ready = true; } // the first frame: the layout has settled
     if (V.playing) {
       if (last !== null) V.time += V.rate * (now - last) / 1000;
       if (V.time >= T[F - 1]) { V.time = T[F - 1]; V.playing = false; }
@@ -344,6 +373,5 @@
   window.addEventListener("resize", resize);
   if (D.follow >= 0) { V.selected = D.follow; V.follow = true; document.getElementById("follow").checked = true; }
   resize(); fit(); draw();
-  V.ready = true;
   requestAnimationFrame(tick);
 })().catch((e) => { (window.viewer = window.viewer || {}).failed = String(e); console.error(e); });
