@@ -145,6 +145,7 @@
     return pts;
   }
   V.hermitePath = hermitePath;
+  V.signalState = signalState;
 
   function box(x, y, yaw, L, W) {
     const c = Math.cos(yaw), s = Math.sin(yaw), out = [];
