@@ -123,7 +123,6 @@ def from_run(run_dir, fps: float = 10.0, t_from: float | None = None, t_to: floa
         raise ValueError(f"no states between {window} (the run spans 0..{tick_s[-1]:.1f} s)")
     frame_ticks = ticks[keep]
     car_ids, col = np.unique(states["vehicle_id"], return_inverse=True)
-    mode_names = tuple(meta.get("mode_names") or ())
     names, mode_code = np.unique(states["mode"], return_inverse=True)
     order = list(DEFAULT_MODE_NAMES) + [n for n in names if n not in DEFAULT_MODE_NAMES]
     mode_names = tuple(order)

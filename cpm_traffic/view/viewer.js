@@ -206,11 +206,13 @@
         ctx.beginPath(); ctx.arc(sx, sy, Math.max(2, 0.03 * s), 0, 2 * Math.PI); ctx.fill();
       });
     }
+    V.drawnBackground = [];
     if (BG) {
       const bp = new Path2D();
       for (let b = 0; b < BG.n; b++) {
         if (!BG.on[b * F + fi]) continue;
         const p = poseAt(BG, BG.n, b, t, fi);
+        V.drawnBackground.push({ index: b, x: p.x, y: p.y, yaw: p.yaw });
         addPoly(bp, box(p.x, p.y, p.yaw, D.car[0], D.car[1]));
       }
       ctx.fillStyle = "#9aa3ad"; ctx.fill(bp);

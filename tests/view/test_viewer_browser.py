@@ -85,3 +85,20 @@ def test_a_1000_car_10_minute_page_loads_within_the_bound(tmp_path):
         assert errors == []
     print(f"1000 cars x 10 min: {size_mb:.1f} MB, loaded in {load_s:.2f} s")
     assert load_s < LARGE_LOAD_BOUND_S
+
+
+def test_background_vehicles_are_drawn_where_recorded(tmp_path):
+    frames = circling_frames(cars=4, minutes=0.5)
+    frames.bg_x, frames.bg_y, frames.bg_yaw = frames.x[:, :3] + 0.3, frames.y[:, :3].copy(), frames.yaw[:, :3].copy()
+    frames.bg_x[:100, 1] = np.nan  # background vehicle 1 enters at 10 s
+    html = write_html(frames, tmp_path / "bg.html")
+    with chromium_page() as (page, errors):
+        open_viewer(page, html)
+        for t, present in ((5.0, [0, 2]), (20.0, [0, 1, 2])):
+            page.evaluate(f"viewer.setTime({t})")
+            drawn = page.evaluate("viewer.drawnBackground")
+            assert [d["index"] for d in drawn] == present
+            f = frames.frame_at(t)
+            for d in drawn:
+                assert np.hypot(d["x"] - frames.bg_x[f, d["index"]], d["y"] - frames.bg_y[f, d["index"]]) < 0.01
+        assert errors == []
