@@ -84,7 +84,7 @@ def instrument(closed: bool) -> None:
     _wrap(routing.SumoWorld, "_arrays")
     if not closed:
         return
-    from cpm_traffic.traffic import intersections
+    from cpm_traffic.traffic import intersection_manager as intersections
     from cpm_traffic.sim import runner
     from cpm_traffic.vehicle import fleet as vehicle_sim
     from cpm_traffic.planning import agent

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cpm_traffic.planning.geometry import LaneGeometry
-from cpm_traffic.traffic.world import SumoWorld, VehicleArrays
+from cpm_traffic.traffic.provider import CONTROLLED_TYPE, TrafficProvider, VehicleArrays
 
 
 @dataclass(frozen=True)
@@ -58,15 +58,13 @@ class Agent:
     and refers every point to the car's centre (SUMO positions are front bumpers).
     """
 
-    def setup(self, world: SumoWorld, config: PlannerConfig) -> None:
+    def setup(self, world: TrafficProvider, config: PlannerConfig) -> None:
         """Called once after the vehicles are inserted."""
-        import libsumo
-
         self.world = world
         self.config = config
         shapes = world.lane_shapes()
-        lengths = {l: libsumo.lane.getLength(l) for l in shapes}
-        self._links = {l: [(link[0], link[4]) for link in libsumo.lane.getLinks(l)] for l in shapes}
+        lengths = {l: world.lane_length(l) for l in shapes}
+        self._links = {l: world.lane_links(l) for l in shapes}
         successors = {l: [via or to for to, via in links] for l, links in self._links.items()}
         self.geometry = LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
         self.half_length = world.controlled_type.length / 2
@@ -87,37 +85,31 @@ class Agent:
         self.lat_sumo = np.zeros(n)  # SUMO's offset at the last plan, on ``lat_lane``
         self.lat_lane = [""] * n
         self._limit_lane_speeds(world, config)
-        self.lane_changes = any(libsumo.edge.getLaneNumber(e) > 1 for e in libsumo.edge.getIDList() if not e.startswith(":"))
+        self.lane_changes = any(world.lane_count(e) > 1 for e in world.edge_ids() if not e.startswith(":"))
         if self.lane_changes:  # SUMO keeps lateral gaps for a box that does not turn: a car changing
             # lanes is yawed by up to atan(LAT_SPEED_FACTOR), its corners that much further out
-            from cpm_traffic.planning.routing import CONTROLLED_TYPE
-
             t = world.controlled_type
-            libsumo.vehicletype.setWidth(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
+            world.set_type_width(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
             for v in world.controlled:  # they stand until released: the bound of a standing car from now
                 # (the runner steps SUMO over the planning lead before the first before_step; at the
                 # type's lateral speed a held twin slid a whole lane away from its car)
-                libsumo.vehicle.setMaxSpeedLat(v, LAT_SPEED_STANDING)
+                world.set_max_lateral_speed(v, LAT_SPEED_STANDING)
 
-    def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
-        """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound."""
-        import libsumo
-
+    def _limit_lane_speeds(self, world: TrafficProvider, config: PlannerConfig) -> None:
+        """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound (its
+        fastest routes are found with these speeds from then on)."""
         self.lane_speed = {}
         for lane in self.geometry.lanes:
             k = self.geometry.max_curvature(lane)
-            limit = libsumo.lane.getMaxSpeed(lane)
+            limit = world.lane_max_speed(lane)
             if k > 1e-6:
                 limit = min(limit, float(np.sqrt(config.lateral_accel / k)))
             limit = max(limit, 0.1)
-            libsumo.lane.setMaxSpeed(lane, limit)
+            world.set_lane_max_speed(lane, limit)
             self.lane_speed[lane] = limit
-        world.network_changed()  # (travel times changed: SUMO's fastest routes may too)
 
     def _lanes_ahead(self, lane: str, route: tuple, route_index: int, count: int = 8) -> list[str]:
         """The lanes a car on ``lane`` drives next along its route (internal lanes included)."""
-        import libsumo
-
         out, cur, r = [], lane, route_index  # r: route index of the edge `cur` is on, or came from
         while len(out) < count:
             links = self._links.get(cur, [])
@@ -131,7 +123,7 @@ class Agent:
             else:
                 if r + 1 >= len(route):
                     break
-                match = [(to, via) for to, via in links if libsumo.lane.getEdgeID(to) == route[r + 1]]
+                match = [(to, via) for to, via in links if self.world.lane_edge(to) == route[r + 1]]
                 if not match:
                     break  # a lane change comes first; the path is rebuilt when it happens
                 to, via = match[0]
@@ -162,8 +154,6 @@ class Agent:
                 self.lat_lane[i] = ""
 
     def _update_paths(self, state: VehicleArrays) -> None:
-        import libsumo
-
         changed = []  # (car, key of its lane, key of the lane before or None)
         for i, lane in enumerate(state.lane):
             if lane == self.lane_now[i] or not lane:
@@ -206,18 +196,16 @@ class Agent:
                 self.entries[i] = next(ids)
                 self.prev_entries[i] = -1 if prev is None else next(ids)
 
-    def before_step(self, world: SumoWorld) -> None:
+    def before_step(self, world: TrafficProvider) -> None:
         """Called before every SUMO step. The default leaves SUMO to its own models, except that
         on nets with lane changes a car may move sideways only as fast as its heading allows
         (SUMO's continuous lane change moves at a constant lateral speed, standing too)."""
         if not self.lane_changes:
             return
-        import libsumo
-
         speed = np.nan_to_num(world.controlled_state.speed)
         for i, v in enumerate(world.controlled):
             if v in world.present:
-                libsumo.vehicle.setMaxSpeedLat(v, max(LAT_SPEED_STANDING, LAT_SPEED_FACTOR * float(speed[i])))
+                world.set_max_lateral_speed(v, max(LAT_SPEED_STANDING, LAT_SPEED_FACTOR * float(speed[i])))
 
     def _centre(self, state: VehicleArrays):
         """Each car's centre on its path: on the lane its centre is on (the one before its front's,

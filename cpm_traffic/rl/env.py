@@ -133,14 +133,13 @@ STATE_BOUND = 1000.0
 # ======================================================================================
 
 def _make_runner_classes():
-    """Imported in the worker only (libsumo lives there)."""
-    import libsumo
-
+    """Imported in the worker only (SUMO lives there)."""
     from cpm_traffic.vehicle import messages as m
     from cpm_traffic.vehicle.command_stack import Mode
     from cpm_traffic.planning.agent import Agent
     from cpm_traffic.sim.runner import FleetRunner
     from cpm_traffic.trajectory.checks import segment_maxima
+    from cpm_traffic.traffic.provider import TrafficError
 
     class PolicyAgent(Agent):
         """The default route-to-trajectory agent, with SUMO steered by the high-level actions."""
@@ -160,8 +159,8 @@ def _make_runner_classes():
             change = self.steer & (self.speed_factor != self._applied)
             for i in np.flatnonzero(change):
                 try:
-                    libsumo.vehicle.setSpeedFactor(ids[i], float(self.speed_factor[i]))
-                except libsumo.TraCIException:
+                    world.set_speed_factor(ids[i], float(self.speed_factor[i]))
+                except TrafficError:
                     pass
                 self._applied[i] = self.speed_factor[i]
             # Lateral motion of a slow car is a tight curve (the cars cannot move sideways): only
@@ -169,8 +168,8 @@ def _make_runner_classes():
             fast = np.nan_to_num(world.controlled_state.speed) >= LANE_CHANGE_SPEED
             for i in np.flatnonzero(self.steer & (self.lane_request != 0) & fast):
                 try:
-                    libsumo.vehicle.changeLaneRelative(ids[i], int(self.lane_request[i]), 1.0)
-                except libsumo.TraCIException:
+                    world.change_lane_relative(ids[i], int(self.lane_request[i]), 1.0)
+                except TrafficError:
                     pass  # no lane there
             self.lane_request[:] = 0
 
@@ -240,7 +239,7 @@ def _make_runner_classes():
                 for v in followed:
                     try:
                         n += base(world, [v])
-                    except libsumo.TraCIException:
+                    except TrafficError:
                         pass
                 return n
 
@@ -255,11 +254,10 @@ def _make_runner_classes():
                 for i in follow:
                     x = d.x[i] + h * np.cos(d.yaw[i])  # SUMO positions are front bumpers
                     y = d.y[i] + h * np.sin(d.yaw[i])
-                    try:
-                        libsumo.vehicle.moveToXY(self.sumo_ids[i], "", -1, float(x), float(y),
-                                                 float(90.0 - np.rad2deg(d.yaw[i])), 2)
-                        self.world.changed([self.sumo_ids[i]])  # (keepRoute 2: SUMO may give it another route)
-                    except libsumo.TraCIException:
+                    try:  # (keep_route 2: SUMO may give it another route; the world reads it anew)
+                        self.world.move_to_xy(self.sumo_ids[i], float(x), float(y),
+                                              float(90.0 - np.rad2deg(d.yaw[i])), keep_route=2)
+                    except TrafficError:
                         pass  # off the map: SUMO keeps its last position
             super()._sumo_step()
 

@@ -29,11 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from cpm_traffic.sim import report as report_mod
-import libsumo
 
 from cpm_traffic.vehicle import messages as m_
 from cpm_traffic.sim.collisions import find_overlaps
-from cpm_traffic.traffic.intersections import IntersectionManager
+from cpm_traffic.traffic.intersection_manager import IntersectionManager
 from cpm_traffic.vehicle.command_stack import MODE_NAMES, Deactivation, Mode, StackConfig
 from cpm_traffic.vehicle.dynamics import DT_NS
 from cpm_traffic.trajectory.checks import segment_maxima
@@ -42,6 +41,7 @@ from cpm_traffic.trajectory.shaping import JOINT_KNOTS, PlanBuffer
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
 from cpm_traffic.sim.recorder import EVENT_TELEPORT, Recorder
+from cpm_traffic.traffic.provider import TrafficError
 from cpm_traffic.traffic.world import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType
 from cpm_traffic.sim.scenario import Scenario, ScenarioError
 from cpm_traffic.vehicle.fleet import SimulatedFleet
@@ -183,12 +183,12 @@ class FleetRunner:
         self.intersections = None
         use = sc.intersection_manager
         if use == "auto":
-            use = all(libsumo.edge.getLaneNumber(e) == 1 for e in self.world.edges)
+            use = all(self.world.lane_count(e) == 1 for e in self.world.edges)
         if use:
             geometry = getattr(self.agent, "geometry", None)
             slack = None if geometry is None else {l: geometry.lane_deviation(l) for l in geometry.lanes}
-            self.intersections = IntersectionManager(stop_ok=self._stop_ok, slack=slack)
-            self.intersections.step(self.world)
+            self.intersections = IntersectionManager(self.world, stop_ok=self._stop_ok, slack=slack)
+            self.intersections.step()
         self.last_pairs: set = set()
 
     def _stop_ok(self, incoming: str, port: str) -> bool:
@@ -386,7 +386,7 @@ class FleetRunner:
             self._check_moves()
         if self.intersections is not None:
             results = world.results
-            self.intersections.step(world, states=results if not moved else
+            self.intersections.step(states=results if not moved else
                                     {v: r for v, r in results.items() if v not in moved})
             if self.intersections.rerouted:
                 self.agent.route_changed(sorted(self.intersections.rerouted))
@@ -503,9 +503,9 @@ class FleetRunner:
         x, y, yaw = float(d.x[i]), float(d.y[i]), float(d.yaw[i])
         fx, fy = x + half * np.cos(yaw), y + half * np.sin(yaw)
         try:
-            was = (libsumo.vehicle.getLaneID(sid), libsumo.vehicle.getLanePosition(sid))
-            libsumo.vehicle.moveToXY(sid, "", -1, fx, fy, float((90.0 - np.degrees(yaw)) % 360.0), keepRoute=1)
-        except libsumo.TraCIException:
+            was = (self.world.vehicle_lane(sid), self.world.vehicle_lane_position(sid))
+            self.world.move_to_xy(sid, fx, fy, float((90.0 - np.degrees(yaw)) % 360.0), keep_route=1)
+        except TrafficError:
             return False
         self._moving[i] = (was, fx, fy)  # checked after the next SUMO step (see _check_moves)
         self.world.changed([sid])
@@ -519,12 +519,12 @@ class FleetRunner:
             sid = self.sumo_ids[i]
             if sid not in self.world.present:
                 continue
-            px, py = libsumo.vehicle.getPosition(sid)
+            px, py = self.world.vehicle_position(sid)
             if np.hypot(px - fx, py - fy) <= MOVE_TOLERANCE:
                 continue
             try:
-                libsumo.vehicle.moveTo(sid, lane, pos)
-            except libsumo.TraCIException:
+                self.world.move_to(sid, lane, pos)
+            except TrafficError:
                 pass
             self.world.changed([sid])
             self.agent.moved([sid])

@@ -1,5 +1,10 @@
 """SUMO, in process (libsumo): lane-level routing and traffic for many vehicles.
 
+This module is the package's one gateway to SUMO: the only one that imports libsumo or traci
+(``tests/traffic/test_gateway.py``). :class:`SumoWorld` is the
+:class:`~cpm_traffic.traffic.provider.TrafficProvider` the rest of the package calls, and SUMO's
+``TraCIException`` leaves it as :class:`~cpm_traffic.traffic.provider.TrafficError`.
+
 :class:`SumoWorld` owns the one libsumo simulation of a process. It defines
 the lab-scale vehicle type, inserts the controlled cars and the background
 traffic on seeded random (or explicit) routes, extends routes so cars keep
@@ -13,9 +18,6 @@ way) becomes the trajectories the cars are sent.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-
 import numpy as np
 
 try:
@@ -25,11 +27,19 @@ except ImportError as exc:  # pragma: no cover - libsumo is a hard dependency
 import traci.constants as tc
 
 from cpm_traffic.network import NetworkSpec
+from cpm_traffic.traffic import provider as _p
+from cpm_traffic.traffic.provider import (BACKGROUND_TYPE, CONTROLLED_TYPE, Route, RoutingError, TrafficError,
+                                          VehicleArrays, VehicleParams, VehicleType, empty_arrays)
+from cpm_traffic.traffic.routes import FastestRoutes
 
-CONTROLLED_TYPE = "cpm_car"
-BACKGROUND_TYPE = "cpm_background"
+__all__ = ["SumoWorld", "BACKGROUND_TYPE", "CONTROLLED_TYPE", "FastestRoutes", "LATERAL_RESOLUTION", "RoutingError",
+           "TrafficError", "VehicleArrays", "VehicleType", "has_multilane_edges"]
+
+#: the subscribed variables: the provider's state keys, which are TraCI's ids
 SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
               tc.VAR_LANEPOSITION_LAT, tc.VAR_SPEED_LAT, tc.VAR_ROAD_ID)
+if SUBSCRIBED != _p.STATE_KEYS:  # pragma: no cover - TraCI's ids are part of its protocol
+    raise ImportError("traci.constants' variable ids differ from cpm_traffic.traffic.provider's state keys")
 
 
 LATERAL_RESOLUTION = 0.045  #: m, the sublane model's sublane width on multi-lane nets (a quarter of a 1/18 lane)
@@ -50,138 +60,29 @@ def has_multilane_edges(net_file) -> bool:
     return False
 
 
-class RoutingError(ValueError):
-    """A route cannot be found or the cars do not fit on the network."""
-
-
-@dataclass(frozen=True)
-class VehicleType:
-    """A SUMO vehicle type at lab scale (CPM car: 0.22 m x 0.108 m)."""
-
-    length: float = 0.22
-    width: float = 0.108
-    min_gap: float = 0.15
-    accel: float = 0.8
-    decel: float = 1.2
-    emergency_decel: float = 2.0
-    max_speed: float = 1.2
-    tau: float = 0.8
-    lat_speed: float = 0.1  #: m/s, continuous lane changes (smooth lateral motion)
-
-    def apply(self, type_id: str) -> None:
-        vt = sumo.vehicletype
-        vt.copy("DEFAULT_VEHTYPE", type_id)
-        vt.setLength(type_id, self.length)
-        vt.setWidth(type_id, self.width)
-        vt.setMinGap(type_id, self.min_gap)
-        vt.setAccel(type_id, self.accel)
-        vt.setDecel(type_id, self.decel)
-        vt.setEmergencyDecel(type_id, self.emergency_decel)
-        vt.setApparentDecel(type_id, self.decel)
-        vt.setMaxSpeed(type_id, self.max_speed)
-        vt.setTau(type_id, self.tau)
-        vt.setImperfection(type_id, 0.0)
-        vt.setSpeedFactor(type_id, 1.0)
-        vt.setSpeedDeviation(type_id, 0.0)
-        vt.setMaxSpeedLat(type_id, self.lat_speed)
-        vt.setMinGapLat(type_id, 0.03)
-
-
-@dataclass
-class VehicleArrays:
-    """State of a set of SUMO vehicles after a step, a row per vehicle (NaN where absent)."""
-
-    x: np.ndarray
-    y: np.ndarray
-    angle: np.ndarray  #: SUMO heading, degrees clockwise from north
-    speed: np.ndarray
-    lane_pos: np.ndarray
-    lateral: np.ndarray
-    lateral_speed: np.ndarray
-    lane: list = field(default_factory=list)
-    edge: list = field(default_factory=list)
-    present: np.ndarray | None = None
-
-    @property
-    def yaw(self) -> np.ndarray:
-        """Heading in the lab's convention: radians counter-clockwise from +x."""
-        return np.deg2rad(90.0 - self.angle)
-
-
-def _empty(n: int) -> VehicleArrays:
-    nan = lambda: np.full(n, np.nan)  # noqa: E731
-    return VehicleArrays(nan(), nan(), nan(), nan(), nan(), nan(), nan(), [""] * n, [""] * n, np.zeros(n, dtype=bool))
-
-
-class FastestRoutes:
-    """SUMO's fastest routes between the drivable edges of a net, from one all-pairs search.
-
-    Why: ``simulation.findRoute`` is a Dijkstra over the whole net per call, and its cost grows
-    with the net (0.24 ms a call on grid:16x16, 0.66-0.88 ms on grid:28x28): the detours and
-    route extensions of a fleet made it the one term of the loop that grows with cars x net
-    size. Here each connection's cost is SUMO's own (``findRoute`` of the two edges, less the
-    first one's), scipy's Dijkstra finds every pair once, and a route is read off the
-    predecessor table in microseconds. The weights are those of the moment it is built: the
-    world drops it when told the net's speeds or permissions changed (``network_changed``).
-    """
-
-    MAX_EDGES = 6000  #: larger nets keep findRoute (the table is edges^2 entries: 72 MB at 6000)
-    _CHUNK = 256  #: sources per Dijkstra call (bounds the distance rows held at once)
-
-    def __init__(self, edges: list[str], vtype: str):
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import dijkstra
-
-        self.edges = list(edges)
-        self.index = {e: i for i, e in enumerate(self.edges)}
-        n = len(self.edges)
-        own = {}
-        for e in self.edges:  # (a route's cost counts its first edge: a connection's cost is the rest)
-            r = sumo.simulation.findRoute(e, e, vType=vtype)
-            if list(r.edges) == [e]:
-                own[e] = r.travelTime
-        src, dst, w = [], [], []
-        for e in self.edges:
-            if e not in own:
-                continue
-            nxt = {sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
-                   for link in sumo.lane.getLinks(f"{e}_{i}")}
-            for f in sorted(nxt & own.keys()):
-                r = sumo.simulation.findRoute(e, f, vType=vtype)
-                if list(r.edges) == [e, f]:
-                    src.append(self.index[e])
-                    dst.append(self.index[f])
-                    w.append(max(r.travelTime - own[e], 1e-12))  # (csgraph drops explicit zeros)
-        graph = csr_matrix((w, (src, dst)), shape=(n, n))
-        dtype = np.int16 if n < 2**15 else np.int32
-        self.pred = np.empty((n, n), dtype=dtype)
-        for a in range(0, n, self._CHUNK):
-            _, pred = dijkstra(graph, directed=True, indices=np.arange(a, min(n, a + self._CHUNK)),
-                               return_predecessors=True)
-            self.pred[a:a + pred.shape[0]] = pred  # (-9999 where unreachable: fits int16)
-        self._known = np.array([e in own for e in self.edges])
-
-    def route(self, a: str, b: str) -> tuple[str, ...] | None:
-        """The fastest route from edge ``a`` to edge ``b`` (both included), () if there is none,
-        None if either edge is not in the table (ask SUMO)."""
-        i, j = self.index.get(a), self.index.get(b)
-        if i is None or j is None or not (self._known[i] and self._known[j]):
-            return None
-        if i == j:
-            return (a,)
-        row, edges = self.pred[i], self.edges
-        out = [j]
-        k = j
-        while k != i:
-            k = int(row[k])
-            if k < 0:
-                return ()
-            out.append(k)
-        return tuple(edges[k] for k in reversed(out))
+def _define_type(type_id: str, t: VehicleType) -> None:
+    """Define SUMO vehicle type ``type_id`` as a copy of SUMO's default with ``t``'s values."""
+    vt = sumo.vehicletype
+    vt.copy("DEFAULT_VEHTYPE", type_id)
+    vt.setLength(type_id, t.length)
+    vt.setWidth(type_id, t.width)
+    vt.setMinGap(type_id, t.min_gap)
+    vt.setAccel(type_id, t.accel)
+    vt.setDecel(type_id, t.decel)
+    vt.setEmergencyDecel(type_id, t.emergency_decel)
+    vt.setApparentDecel(type_id, t.decel)
+    vt.setMaxSpeed(type_id, t.max_speed)
+    vt.setTau(type_id, t.tau)
+    vt.setImperfection(type_id, 0.0)
+    vt.setSpeedFactor(type_id, 1.0)
+    vt.setSpeedDeviation(type_id, 0.0)
+    vt.setMaxSpeedLat(type_id, t.lat_speed)
+    vt.setMinGapLat(type_id, 0.03)
 
 
 class SumoWorld:
-    """The libsumo simulation: network, vehicle types, vehicles, one step at a time."""
+    """The libsumo simulation: network, vehicle types, vehicles, one step at a time (a
+    :class:`~cpm_traffic.traffic.provider.TrafficProvider`)."""
 
     _running = False
 
@@ -224,8 +125,9 @@ class SumoWorld:
         except Exception as exc:  # libsumo raises its own error type
             raise RoutingError(f"SUMO could not load network {net.net_file}: {exc}") from None
         SumoWorld._running = True
-        controlled_type.apply(CONTROLLED_TYPE)
-        (background_type or controlled_type).apply(BACKGROUND_TYPE)
+        self.delta_t = sumo.simulation.getDeltaT()  #: s per step as SUMO keeps it (a millisecond clock)
+        _define_type(CONTROLLED_TYPE, controlled_type)
+        _define_type(BACKGROUND_TYPE, background_type or controlled_type)
         self.controlled_type = controlled_type
         self.controlled: list[str] = []
         self.background: list[str] = []
@@ -235,8 +137,8 @@ class SumoWorld:
             self.close()
             raise RoutingError(f"network {net.net_file} has no edge a car may drive on")
         self.time_s = 0.0
-        self.controlled_state = _empty(0)
-        self.background_state = _empty(0)
+        self.controlled_state = empty_arrays(0)
+        self.background_state = empty_arrays(0)
         self.present: set[str] = set()  #: vehicle ids SUMO had after the last step
         self.results: dict = {}  #: the subscribed vehicles' variables as read after the last step (SUBSCRIBED), by id
         # Routes as SUMO has them, kept across steps (read ~8 times per car and step by the intersection
@@ -289,9 +191,7 @@ class SumoWorld:
         if got is None:
             if self._next_edges is None:
                 drivable = set(self.edges)
-                self._next_edges = {e: sorted({sumo.lane.getEdgeID(link[0]) for i in range(sumo.edge.getLaneNumber(e))
-                                               for link in sumo.lane.getLinks(f"{e}_{i}")} & drivable)
-                                    for e in self.edges}
+                self._next_edges = {e: sorted(self.successor_edges(e) & drivable) for e in self.edges}
             seen, frontier = {origin}, [origin]
             for _ in range(self.trip_edges):
                 frontier = [n for e in frontier for n in self._next_edges.get(e, ()) if n not in seen and not seen.add(n)]
@@ -323,17 +223,97 @@ class SumoWorld:
             self.prepare_routes((vtype,))
         table = self._fastest[vtype]
         got = table.route(a, b) if table is not None else None
-        return tuple(sumo.simulation.findRoute(a, b, vType=vtype).edges) if got is None else got
+        return self.find_route(a, b, vtype).edges if got is None else got
+
+    def find_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> Route:
+        """``simulation.findRoute(a, b, vType=vtype)``: SUMO's own search (a Dijkstra over the net)."""
+        try:
+            r = sumo.simulation.findRoute(a, b, vType=vtype)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+        return Route(tuple(r.edges), r.travelTime)
 
     def prepare_routes(self, vtypes=(CONTROLLED_TYPE,)) -> None:
         """Build the route tables of ``vtypes`` now (start-up), not at their first route."""
         for t in vtypes:
-            self._fastest[t] = FastestRoutes(self.edges, t) if len(self.edges) <= FastestRoutes.MAX_EDGES else None
+            self._fastest[t] = FastestRoutes(self, self.edges, t) if len(self.edges) <= FastestRoutes.MAX_EDGES else None
 
     def network_changed(self) -> None:
         """Edge speeds or permissions changed (lane speed limits, closures): the route tables are
         built again when next used."""
         self._fastest.clear()
+
+    def edge_ids(self) -> list[str]:
+        return list(sumo.edge.getIDList())
+
+    def lane_count(self, edge: str) -> int:
+        try:
+            return sumo.edge.getLaneNumber(edge)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def successor_edges(self, edge: str) -> set[str]:
+        """The edges the lanes of ``edge`` lead to."""
+        return {sumo.lane.getEdgeID(link[0]) for i in range(self.lane_count(edge))
+                for link in sumo.lane.getLinks(f"{edge}_{i}")}
+
+    def lane_ids(self) -> list[str]:
+        return list(sumo.lane.getIDList())
+
+    def lane_shapes(self) -> dict[str, np.ndarray]:
+        """Every lane's shape (internal lanes included), for geometry and plots."""
+        return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
+
+    def lane_length(self, lane: str) -> float:
+        try:
+            return sumo.lane.getLength(lane)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def lane_edge(self, lane: str) -> str:
+        try:
+            return sumo.lane.getEdgeID(lane)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def lane_links(self, lane: str) -> list[tuple[str, str]]:
+        """(next lane, internal lane on the way or "") per connection (``lane.getLinks``' first and fifth)."""
+        try:
+            return [(link[0], link[4]) for link in sumo.lane.getLinks(lane)]
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def lane_max_speed(self, lane: str) -> float:
+        try:
+            return sumo.lane.getMaxSpeed(lane)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_lane_max_speed(self, lane: str, speed: float) -> None:
+        """``lane.setMaxSpeed``; travel times change with it, so the route tables are dropped."""
+        try:
+            sumo.lane.setMaxSpeed(lane, speed)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+        self.network_changed()
+
+    def lane_vehicles(self, lane: str) -> list[str]:
+        try:
+            return list(sumo.lane.getLastStepVehicleIDs(lane))
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_type_width(self, type_id: str, width: float) -> None:
+        try:
+            sumo.vehicletype.setWidth(type_id, width)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_type_parameter(self, type_id: str, key: str, value: str) -> None:
+        try:
+            sumo.vehicletype.setParameter(type_id, key, value)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
 
     # --- vehicles ------------------------------------------------------------------
 
@@ -478,14 +458,17 @@ class SumoWorld:
         return edges, idx
 
     def set_route(self, vid: str, edges) -> None:
-        """``vehicle.setRoute`` (SUMO's TraCIException passes through), keeping :meth:`route_at` right."""
+        """``vehicle.setRoute`` (a route SUMO refuses raises TrafficError), keeping :meth:`route_at` right."""
         self.changed((vid,))
-        sumo.vehicle.setRoute(vid, edges)
+        try:
+            sumo.vehicle.setRoute(vid, edges)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
 
     def changed(self, ids) -> None:
         """Vehicles whose route or place SUMO was told to change other than by :meth:`set_route`
-        (``moveToXY``, removed, inserted): :meth:`route_at` reads them anew, now and after the next
-        step (``moveToXY`` acts in the step)."""
+        (:meth:`move_to_xy`, :meth:`move_to`, removed, inserted, or SUMO's API called directly):
+        :meth:`route_at` reads them anew, now and after the next step (a move acts in the step)."""
         for v in ids:
             self._route_edges.pop(v, None)
             self._route_index.pop(v, None)
@@ -503,6 +486,127 @@ class SumoWorld:
         each car's motion is then exactly quadratic, which a Hermite segment reproduces)."""
         for v in ids:
             sumo.vehicle.setActionStepLength(v, action_step_s, True)
+
+    # --- one vehicle: state and requests ------------------------------------------------
+    # (SUMO's getters and setters, its TraCIException raised as TrafficError)
+
+    def vehicle_lane(self, vid: str) -> str:
+        try:
+            return sumo.vehicle.getLaneID(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_lane_position(self, vid: str) -> float:
+        try:
+            return sumo.vehicle.getLanePosition(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_position(self, vid: str) -> tuple[float, float]:
+        try:
+            return sumo.vehicle.getPosition(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_speed(self, vid: str) -> float:
+        try:
+            return sumo.vehicle.getSpeed(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_acceleration(self, vid: str) -> float:
+        try:
+            return sumo.vehicle.getAcceleration(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_edge(self, vid: str) -> str:
+        try:
+            return sumo.vehicle.getRoadID(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_type(self, vid: str) -> str:
+        try:
+            return sumo.vehicle.getTypeID(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_length(self, vid: str) -> float:
+        try:
+            return sumo.vehicle.getLength(vid)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def vehicle_params(self, vid: str) -> VehicleParams:
+        V = sumo.vehicle
+        try:
+            return VehicleParams(V.getTypeID(vid), V.getLength(vid), V.getMinGap(vid), V.getDecel(vid),
+                                 V.getActionStepLength(vid))
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_speed(self, vid: str, speed: float) -> None:
+        try:
+            sumo.vehicle.setSpeed(vid, speed)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_speed_mode(self, vid: str, mode: int) -> None:
+        try:
+            sumo.vehicle.setSpeedMode(vid, mode)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_speed_factor(self, vid: str, factor: float) -> None:
+        try:
+            sumo.vehicle.setSpeedFactor(vid, factor)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_max_lateral_speed(self, vid: str, speed: float) -> None:
+        try:
+            sumo.vehicle.setMaxSpeedLat(vid, speed)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def change_lane_relative(self, vid: str, offset: int, duration: float) -> None:
+        try:
+            sumo.vehicle.changeLaneRelative(vid, offset, duration)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def set_stop(self, vid: str, edge: str, pos: float, lane_index: int, duration: float) -> None:
+        try:
+            sumo.vehicle.setStop(vid, edge, pos, lane_index, duration)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def cancel_stop(self, vid: str) -> None:
+        """``vehicle.resume`` where it stands at its stop, else ``replaceStop(vid, 0, "")`` (drops it)."""
+        try:
+            if sumo.vehicle.isStopped(vid):
+                sumo.vehicle.resume(vid)
+            else:
+                sumo.vehicle.replaceStop(vid, 0, "")
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+
+    def move_to_xy(self, vid: str, x: float, y: float, angle: float, keep_route: int = 1) -> None:
+        """``vehicle.moveToXY(vid, "", -1, x, y, angle, keep_route)``; :meth:`route_at` reads it anew."""
+        try:
+            sumo.vehicle.moveToXY(vid, "", -1, x, y, angle, keep_route)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+        self.changed((vid,))
+
+    def move_to(self, vid: str, lane: str, pos: float) -> None:
+        """``vehicle.moveTo``; :meth:`route_at` reads it anew."""
+        try:
+            sumo.vehicle.moveTo(vid, lane, pos)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+        self.changed((vid,))
 
     def extend_routes(self, ids) -> int:
         """Give vehicles on the last edge of their route a new random destination; returns how many."""
@@ -522,7 +626,7 @@ class SumoWorld:
                     if len(edges) >= 2:
                         try:  # SUMO refuses routes that clash with its stops or closed lanes
                             self.set_route(v, list(route[idx:]) + list(edges[1:]))
-                        except sumo.TraCIException:
+                        except TrafficError:
                             continue
                         n += 1
                         break
@@ -544,11 +648,11 @@ class SumoWorld:
                 if dest == route[idx]:
                     continue
                 try:
-                    edges = list(sumo.simulation.findRoute(route[idx], dest, vType=vtype).edges)
+                    edges = list(self.find_route(route[idx], dest, vtype).edges)
                     if len(edges) < 2:
                         continue
                     self.set_route(v, edges)
-                except sumo.TraCIException:
+                except TrafficError:
                     continue
                 if sumo.vehicle.isRouteValid(v):
                     done = True
@@ -592,29 +696,25 @@ class SumoWorld:
     @staticmethod
     def _arrays(ids: list[str], results: dict) -> VehicleArrays:
         n = len(ids)
-        a = _empty(n)
+        a = empty_arrays(n)
         for i, v in enumerate(ids):
             r = results.get(v)
             if not r:
                 continue
-            a.x[i], a.y[i] = r[tc.VAR_POSITION]
-            a.angle[i] = r[tc.VAR_ANGLE]
-            a.speed[i] = r[tc.VAR_SPEED]
-            a.lane_pos[i] = r[tc.VAR_LANEPOSITION]
-            a.lateral[i] = r[tc.VAR_LANEPOSITION_LAT]
-            a.lateral_speed[i] = r[tc.VAR_SPEED_LAT]
-            a.lane[i] = r[tc.VAR_LANE_ID]
-            a.edge[i] = r[tc.VAR_ROAD_ID]
+            a.x[i], a.y[i] = r[_p.POSITION]
+            a.angle[i] = r[_p.ANGLE]
+            a.speed[i] = r[_p.SPEED]
+            a.lane_pos[i] = r[_p.LANE_POSITION]
+            a.lateral[i] = r[_p.LANE_POSITION_LAT]
+            a.lateral_speed[i] = r[_p.SPEED_LAT]
+            a.lane[i] = r[_p.LANE_ID]
+            a.edge[i] = r[_p.ROAD_ID]
             a.present[i] = True
         return a
 
     def collisions(self) -> list[tuple[str, str]]:
         """Vehicle pairs SUMO itself saw collide in the last step."""
         return [(c.collider, c.victim) for c in sumo.simulation.getCollisions()]
-
-    def lane_shapes(self) -> dict[str, np.ndarray]:
-        """Every lane's shape (internal lanes included), for geometry and plots."""
-        return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
 
     def close(self) -> None:
         if SumoWorld._running:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import types
 
 import pytest
 from hypothesis import example, given, settings
@@ -11,7 +10,8 @@ from hypothesis import strategies as st
 
 libsumo = pytest.importorskip("libsumo")
 
-from cpm_traffic.traffic import intersections as I  # noqa: E402
+from cpm_traffic.traffic import conflict_map as CM  # noqa: E402
+from cpm_traffic.traffic import intersection_manager as I  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import SumoWorld  # noqa: E402
 
@@ -43,16 +43,13 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
         reads.append(vid)
         return accel
 
-    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=get_acceleration))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(I, "sumo", fake)
-        try:
-            want = _asks_before(gap, v, b, act, dt, horizon, accel)
-        except ZeroDivisionError:
-            with pytest.raises(ZeroDivisionError):
-                I._asks(gap, v, b, act, dt, horizon, "car")
-            return
-        assert I._asks(gap, v, b, act, dt, horizon, "car") == want
+    try:
+        want = _asks_before(gap, v, b, act, dt, horizon, accel)
+    except ZeroDivisionError:
+        with pytest.raises(ZeroDivisionError):
+            I._asks(gap, v, b, act, dt, horizon, "car", get_acceleration)
+        return
+    assert I._asks(gap, v, b, act, dt, horizon, "car", get_acceleration) == want
     if act <= dt:
         assert not reads
 
@@ -60,11 +57,9 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
 def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
     """(0.2 s action steps, 0.1 s steps, 1.2 m/s^2: a car close to its authority end asks at a = 0.)"""
     calls = []
-    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=lambda v: calls.append(v) or 0.5))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(I, "sumo", fake)
-        assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and not calls
-        assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and calls == ["x"]
+    acceleration = lambda v: calls.append(v) or 0.5  # noqa: E731
+    assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and not calls
+    assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and calls == ["x"]
 
 
 def test_route_ids_are_reused_so_routes_are_read_every_step():
@@ -102,8 +97,8 @@ class _Checked(I.IntersectionManager):
     def _count(self, what):
         self.checks[what] = self.checks.get(what, 0) + 1
 
-    def _step(self, world, states):
-        super()._step(world, states)
+    def _step(self, states):
+        super()._step(states)
         V = libsumo.vehicle
         for vid, c in self.cars.items():  # constants read when the car was first seen
             assert (c.min_gap, c.decel, c.action_step, c.length) == \
@@ -183,7 +178,7 @@ def conflict_map():
     from tests.equivalence.test_lane_geometry_builds import _net
 
     shapes, lengths, succ = _net(np.random.default_rng(11))
-    return I.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
+    return CM.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
 
 
 @settings(max_examples=2000)
@@ -215,11 +210,11 @@ def test_manager_conflicts_equal_conflict_map_lookups():
     w = SumoWorld(resolve_network("cpm_lab"), seed=3)
     try:
         ids = w.add_controlled(20)
-        im = I.IntersectionManager()
+        im = I.IntersectionManager(w)
         w.hold(ids, False)
         for _ in range(60):
             w.step()
-            im.step(w)
+            im.step()
         seen = {}
         for m in (0.03, np.float64(0.03), 0.0, np.float64(0.01)):
             im.margin = m

@@ -111,21 +111,21 @@ def test_intersection_index_kept_between_steps_equals_a_rebuild(net, cars, steps
     every step (and so at every step's requests) it holds what a rebuild from the cars holds."""
     import libsumo
 
-    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.traffic.intersection_manager import IntersectionManager
     from cpm_traffic.network import resolve_network
     from cpm_traffic.traffic.world import SumoWorld
 
     w = SumoWorld(resolve_network(net), seed=1)
     try:
         ids = w.add_controlled(cars)
-        m = IntersectionManager()
+        m = IntersectionManager(w)
         w.hold(ids, False)
-        m.step(w)
+        m.step()
         changed = 0
         for k in range(steps):
             w.step()
             before = {v: (list(o.lanes), o.end_idx) for v, o in m.cars.items()}
-            m.step(w)
+            m.step()
             changed += sum(before.get(v) != (list(o.lanes), o.end_idx) for v, o in m.cars.items())
             m._sync_index()
             ends, on = _index_from_scratch(m)
@@ -146,7 +146,7 @@ def test_intersection_index_kept_between_steps_equals_a_rebuild(net, cars, steps
 def test_intersection_requests_tested_against_their_last_blocker_first_give_the_same_answers(net, cars, steps):
     """``_free`` tests the car that blocked the same request last time first; every answer equals
     the full look at all cars (and many answers came from the remembered blocker)."""
-    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.traffic.intersection_manager import IntersectionManager
     from cpm_traffic.network import resolve_network
     from cpm_traffic.traffic.world import SumoWorld
 
@@ -181,12 +181,12 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
     w = SumoWorld(resolve_network(net), seed=2)
     try:
         ids = w.add_controlled(cars)
-        m = Checked()
+        m = Checked(w)
         w.hold(ids, False)
-        m.step(w)
+        m.step()
         for k in range(steps):
             w.step()
-            m.step(w, states=w.results)
+            m.step(states=w.results)
             if k % 10 == 0:
                 w.extend_routes(ids)
     finally:
@@ -197,11 +197,11 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
 
 
 def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
-    """``step(world, states=world.results)`` (lane, position, speed from the subscription) runs the
-    same simulation as ``step(world)`` (asking SUMO for each)."""
+    """``step(states=world.results)`` (lane, position, speed from the subscription) runs the
+    same simulation as ``step()`` (asking the world for each)."""
     import libsumo
 
-    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.traffic.intersection_manager import IntersectionManager
     from cpm_traffic.network import resolve_network
     from cpm_traffic.traffic.world import SumoWorld
 
@@ -209,12 +209,12 @@ def test_intersection_manager_with_subscribed_states_decides_as_with_getters():
         w = SumoWorld(resolve_network("cpm_lab"), seed=4)
         try:
             ids = w.add_controlled(20)
-            m = IntersectionManager()
+            m = IntersectionManager(w)
             w.hold(ids, False)
-            m.step(w)
+            m.step()
             for k in range(600):
                 w.step()
-                m.step(w, states=w.results if use_states else None)
+                m.step(states=w.results if use_states else None)
                 if k % 10 == 0:
                     w.extend_routes(ids)
             return dict(m.stats), [(libsumo.vehicle.getLaneID(v), libsumo.vehicle.getLanePosition(v)) for v in ids]
@@ -385,22 +385,22 @@ def test_runner_gives_the_manager_only_states_sumo_still_has(tmp_path, monkeypat
     import sumolib
 
     from cpm_traffic.sim import scenario as scn
-    from cpm_traffic.traffic.intersections import IntersectionManager
+    from cpm_traffic.traffic.intersection_manager import IntersectionManager
     from cpm_traffic.network import resolve_network
     from cpm_traffic.sim.runner import FleetRunner
 
     seen = {"states": 0, "moved_steps": 0}
     step = IntersectionManager.step
 
-    def checked(self, world=None, states=None):
+    def checked(self, states=None):
         for vid, r in (states or {}).items():
             assert r[0x51] == libsumo.vehicle.getLaneID(vid)  # VAR_LANE_ID
             assert r[0x56] == libsumo.vehicle.getLanePosition(vid)  # VAR_LANEPOSITION
             assert r[0x40] == libsumo.vehicle.getSpeed(vid)  # VAR_SPEED
             seen["states"] += 1
-        if states is not None and world is not None and len(states) < len(world.results):
+        if states is not None and len(states) < len(self.world.results):
             seen["moved_steps"] += 1
-        return step(self, world, states)
+        return step(self, states)
 
     monkeypatch.setattr(IntersectionManager, "step", checked)
     net = sumolib.net.readNet(str(resolve_network("grid:3x3").net_file))

@@ -8,7 +8,6 @@ from hypothesis import strategies as st
 
 libsumo = pytest.importorskip("libsumo")
 
-from cpm_traffic.traffic import world as routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.planning.agent import Agent, PlannerConfig  # noqa: E402
 from cpm_traffic.traffic.world import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType  # noqa: E402

@@ -7,7 +7,7 @@ import pytest
 
 libsumo = pytest.importorskip("libsumo")
 
-from cpm_traffic.traffic import world as routing  # noqa: E402
+from cpm_traffic.traffic import routes as routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import CONTROLLED_TYPE, SumoWorld  # noqa: E402
 from tests.traffic.test_fastest_routes import _cost, _sumo  # noqa: E402

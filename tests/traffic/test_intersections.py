@@ -11,7 +11,8 @@ import pytest
 libsumo = pytest.importorskip("libsumo")
 
 from cpm_traffic.sim.collisions import find_overlaps  # noqa: E402
-from cpm_traffic.traffic.intersections import ConflictMap, IntersectionManager  # noqa: E402
+from cpm_traffic.traffic.conflict_map import ConflictMap  # noqa: E402
+from cpm_traffic.traffic.intersection_manager import IntersectionManager  # noqa: E402
 from cpm_traffic.network import NetworkSpec, resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import SumoWorld  # noqa: E402
 
@@ -50,15 +51,15 @@ def run_cross(net, routes, seconds, hold_first=False, **kw):
     w = SumoWorld(net)
     try:
         ids = w.add_controlled(len(routes), routes=routes)
-        m = IntersectionManager(**kw)
+        m = IntersectionManager(w, **kw)
         w.hold(ids, False)
         if hold_first:
             w.hold(ids[:1])
-        m.step(w)
+        m.step()
         log, collisions = [], 0
         for _ in range(int(seconds / w.step_s)):
             w.step()
-            m.step(w)
+            m.step()
             collisions += len(w.collisions())
             present = set(libsumo.vehicle.getIDList())
             log.append({v: (libsumo.vehicle.getLaneID(v), round(libsumo.vehicle.getLanePosition(v), 6),
@@ -72,7 +73,7 @@ def run_cross(net, routes, seconds, hold_first=False, **kw):
 def test_conflict_map_sees_the_crossing_not_the_successor(cross_net):
     w = SumoWorld(cross_net)
     try:
-        m = IntersectionManager()
+        m = IntersectionManager(w)
         straight = {libsumo.lane.getLinks(f"{e}_0")[0][4]: e for e in ("WC", "SC")}
         a, b = next(v for v, e in straight.items() if e == "WC"), next(v for v, e in straight.items() if e == "SC")
         la, lb = m.length[a], m.length[b]
@@ -170,13 +171,13 @@ def test_lab_map_20_cars_10_minutes_keep_driving_without_collisions():
     w = SumoWorld(resolve_network("cpm_lab"), seed=0)
     try:
         ids = w.add_controlled(20)
-        m = IntersectionManager()
+        m = IntersectionManager(w)
         w.hold(ids, False)
-        m.step(w)
+        m.step()
         collisions = teleports = 0
         for k in range(6000):
             w.step()
-            m.step(w)
+            m.step()
             collisions += len(w.collisions())
             teleports += libsumo.simulation.getStartingTeleportNumber()
             if k % 10 == 0:
@@ -198,13 +199,13 @@ def test_a_car_past_its_authority_end_asks_from_there(cross_net):
     w = SumoWorld(cross_net)
     try:
         ids = w.add_controlled(2, routes=[["CE"], ["WC", "CE"]])
-        m = IntersectionManager(reroute_after=None)
+        m = IntersectionManager(w, reroute_after=None)
         w.hold(ids, False)
         w.hold(ids[:1])
-        m.step(w)
+        m.step()
         for _ in range(100):
             w.step()
-            m.step(w)
+            m.step()
         assert libsumo.vehicle.getLaneID("cpm_1") == "WC_0" and libsumo.vehicle.getSpeed("cpm_1") < 1e-3
         inside = m.chain[("WC_0", "CE")][0]
         libsumo.vehicle.moveTo("cpm_1", inside, m.length[inside] - 0.12)
@@ -212,7 +213,7 @@ def test_a_car_past_its_authority_end_asks_from_there(cross_net):
         lanes = []
         for _ in range(100):  # 10 s, well before rebook_after
             w.step()
-            m.step(w)
+            m.step()
             lanes.append(libsumo.vehicle.getLaneID("cpm_1") if "cpm_1" in w.present else "")
         assert m.stats.get("overruns") == 1 and "rebooked" not in m.stats
         assert "CE_0" in lanes or lanes[-1] == ""
@@ -228,13 +229,13 @@ def test_cars_that_decide_every_period_still_stop_at_their_authority_end():
     try:
         ids = w.add_controlled(20)
         w.align_actions(ids, 0.2)
-        m = IntersectionManager()
+        m = IntersectionManager(w)
         w.hold(ids, False)
-        m.step(w)
+        m.step()
         collisions = 0
         for k in range(1200):
             w.step()
-            m.step(w)
+            m.step()
             collisions += len(w.collisions())
             if k % 10 == 0:
                 w.extend_routes(ids)
@@ -260,14 +261,14 @@ def _ring(net, seconds, **kw):
     try:
         ids = w.add_controlled(2, routes=[["P0", "P1", "P2", "P3"], ["P2", "P3", "P0", "P1"]])
         # nobody may stand on P1 or P3: a car on P0 asks for P0 -> P2 at once, one on P2 for P2 -> P0
-        m = IntersectionManager(stop_ok=lambda incoming, port: port not in ("P1_0", "P3_0"), reroute_after=None,
+        m = IntersectionManager(w, stop_ok=lambda incoming, port: port not in ("P1_0", "P3_0"), reroute_after=None,
                                 chain_patience=1e9, **kw)
         w.hold(ids, False)
-        m.step(w)
+        m.step()
         edges, collisions = {v: set() for v in ids}, 0
         for _ in range(int(seconds / w.step_s)):
             w.step()
-            m.step(w)
+            m.step()
             collisions += len(w.collisions())
             for v in ids:
                 if v in w.present:

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("libsumo")
 
-from cpm_traffic.traffic.intersections import ConflictMap  # noqa: E402
+from cpm_traffic.traffic.conflict_map import ConflictMap  # noqa: E402
 
 
 def _random_net(seed: int):

@@ -8,12 +8,9 @@ The lab's own central routing avoids that by reserving space; this module
 does the same on top of SUMO, every SUMO step:
 
 * **Space.** Every lane (internal junction lanes and port edges) is sampled
-  every ``spacing`` metres. Two points on different lanes *conflict* when they
-  are closer than ``conflict_distance`` (car width plus margin) and are not
-  simply one after the other on a path (a point reachable from the other
-  within ``follow_distance`` along the lanes: car following keeps those
-  apart). Crossings, merges, diverges and the X lanes all become conflicts,
-  whatever netconvert marked as foes.
+  every ``spacing`` metres; points of different lanes closer than
+  ``conflict_distance`` that are not one after the other on a path conflict
+  (:class:`~cpm_traffic.traffic.conflict_map.ConflictMap`).
 * **Authority.** Each vehicle owns a stretch of its path, from its rear
   (front minus length minus ``margin``) to the end of its *authority*, which
   always ends at the end of a port edge (the entry of a junction; a car
@@ -51,35 +48,29 @@ vehicle types get ``jmIgnoreKeepClearTime=0`` (SUMO otherwise refuses to
 leave a junction onto a 0.1 m port that cannot take the whole car).
 
 Deterministic: no wall clock, no randomness, all iteration sorted. Assumes
-single-lane edges (as in the converted CommonRoad maps).
+single-lane edges (as in the converted CommonRoad maps). It reads and steers SUMO through its
+:class:`~cpm_traffic.traffic.provider.TrafficProvider` only.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
-import traci.constants as tc
-from scipy.spatial import cKDTree
 
-from cpm_traffic.kernels.conflicts import _bound, _conflict_kernel, _conflict_kernel_f32, _pair
+from cpm_traffic.kernels.conflicts import _conflict_kernel_f32
+from cpm_traffic.traffic.conflict_map import ConflictMap
+from cpm_traffic.traffic.provider import LANE_ID as _LANE_ID
+from cpm_traffic.traffic.provider import LANE_POSITION as _LANE_POS
+from cpm_traffic.traffic.provider import SPEED as _SPEED
+from cpm_traffic.traffic.provider import TrafficError, TrafficProvider
 
-try:
-    import libsumo as sumo
-except ImportError:  # pragma: no cover
-    raise
-
-__all__ = ["IntersectionManager", "ConflictMap"]
-
-_LANE_ID, _LANE_POS, _SPEED = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED  #: keys of ``step``'s states
+__all__ = ["IntersectionManager"]
 
 _PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
-HALF_LENGTH = 0.11  #: m, half a CPM car's length (how far its corner reaches past its side when turned)
-_POINT_BLOCK = 4096  #: points whose neighbours are found at once while building a ConflictMap (bounds its temporaries)
 
 
-def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str) -> bool:
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str, acceleration) -> bool:
     """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
     braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
     point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
@@ -87,169 +78,16 @@ def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float,
     early enough to stop at the authority end from there (else SUMO drops the stop and the car
     runs into the junction).
 
-    The acceleration is read only when the answer depends on it: the bound grows with a >= 0
-    (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not overflow), so a
-    car that asks at a = 0 asks at any a (``tests/test_im_fast_paths.py``)."""
+    The acceleration (``acceleration(vid)``) is read only when the answer depends on it: the bound
+    grows with a >= 0 (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not
+    overflow), so a car that asks at a = 0 asks at any a (``tests/equivalence/test_im_fast_paths.py``)."""
     v1, reach = v, 0.0
     if act > dt:
         if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
             return True
-        a = max(sumo.vehicle.getAcceleration(vid), 0.0)
+        a = max(acceleration(vid), 0.0)
         v1, reach = v + a * act, v * act + a * act * act / 2
     return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
-
-
-class ConflictMap:
-    """Geometric conflicts between points of different lanes (see module docstring)."""
-
-    def __init__(self, shapes: dict[str, np.ndarray], lengths: dict[str, float],
-                 successors: dict[str, list[str]], *, conflict_distance: float = 0.125,
-                 follow_distance: float = 0.35, spacing: float = 0.02, slack: dict[str, float] | None = None,
-                 heading_reach: float = HALF_LENGTH):
-        self.lanes = sorted(shapes)
-        self.lengths = {l: float(lengths[l]) for l in self.lanes}
-        self.successors = {l: sorted(set(successors.get(l, []))) for l in self.lanes}
-        pts, lane_idx, pos, heading, counts_per_lane = [], [], [], [], []
-        for k, l in enumerate(self.lanes):
-            shape = np.asarray(shapes[l], dtype=float)
-            seg = np.hypot(*np.diff(shape, axis=0).T)
-            s = np.concatenate([[0.0], np.cumsum(seg)])
-            total = s[-1] if s[-1] > 0 else 1.0
-            n = max(2, int(np.ceil(total / spacing)) + 1)
-            t = np.linspace(0.0, total, n)
-            xy = np.column_stack([np.interp(t, s, shape[:, 0]), np.interp(t, s, shape[:, 1])])
-            pts.append(xy)
-            d = np.gradient(xy, axis=0) if n > 1 else np.zeros_like(xy)
-            heading.append(np.arctan2(d[:, 1], d[:, 0]))
-            lane_idx.append(np.full(n, k))
-            counts_per_lane.append(n)
-            pos.append(t * self.lengths[l] / total)  # lane positions (SUMO length may differ from shape)
-        pts, lane_idx, heading = np.vstack(pts), np.concatenate(lane_idx), np.concatenate(heading)
-        # positions in the table as float32 (a micrometre at 10 m)
-        pos = np.concatenate(pos).astype(np.float32)
-        # slack: how far the paths cars drive may lie from a lane's shape (smoothing cuts corners)
-        lane_slack = np.array([float((slack or {}).get(l, 0.0)) for l in self.lanes])
-        point_slack = lane_slack[lane_idx]
-        # two cars side by side at a heading difference: the corner of one reaches
-        # heading_reach x |sin| further towards the other than its side does
-        radius = conflict_distance + heading_reach + 2 * lane_slack.max(initial=0.0)
-        tree = cKDTree(pts)
-        reach = {l: self._reach(l, follow_distance) for l in self.lanes}
-        # Vectorised over the point pairs (the same decisions as ``_follows`` pair by pair), a
-        # block of points at a time, each block's conflicts kept as runs (below): lane pairs as
-        # codes a * L + b, reach offsets looked up by code.
-        n_lanes = len(self.lanes)
-        index = {l: k for k, l in enumerate(self.lanes)}
-        r_code = np.array([index[a] * n_lanes + index[b] for a in self.lanes for b in reach[a]], dtype=np.int64)
-        r_off = np.array([off for a in self.lanes for off in reach[a].values()], dtype=float)
-        order = np.argsort(r_code, kind="stable")
-        r_code, r_off = r_code[order], r_off[order]
-
-        def follows(code, s_from, s_to):  # _follows: b reachable from a with off + sb - sa in [-1e-6, limit]
-            if not r_code.size:
-                return np.zeros(code.shape, dtype=bool)
-            k = np.minimum(np.searchsorted(r_code, code), r_code.size - 1)
-            d = r_off[k] + s_to - s_from
-            return (r_code[k] == code) & (-1e-6 <= d) & (d <= follow_distance)
-
-        def point_pairs():  # (i, j) within radius, both orders: a block of points i at a time, so
-            # that the pair list never exists whole; j ascending for each i (the runs below need it)
-            for c0 in range(0, len(pts), _POINT_BLOCK):
-                nb = tree.query_ball_point(pts[c0 : c0 + _POINT_BLOCK], radius, return_sorted=True)
-                counts = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
-                j = np.fromiter(itertools.chain.from_iterable(nb), dtype=np.int64, count=int(counts.sum()))
-                i = np.repeat(np.arange(c0, c0 + len(nb), dtype=np.int64), counts)
-                yield i, j
-
-        kept = []
-        for i, j in point_pairs():
-            m = lane_idx[i] != lane_idx[j]
-            i, j = i[m], j[m]
-            if lane_slack.any() or heading_reach:
-                lo, hi = np.minimum(i, j), np.maximum(i, j)  # the pair's test in one order for both directions
-                d = np.hypot(*(pts[lo] - pts[hi]).T)
-                m = d <= conflict_distance + point_slack[lo] + point_slack[hi] \
-                    + heading_reach * np.abs(np.sin(heading[lo] - heading[hi]))
-                i, j = i[m], j[m]
-            la, lb = lane_idx[i].astype(np.int64), lane_idx[j].astype(np.int64)
-            sa, sb = pos[i], pos[j]
-            m = ~(follows(la * n_lanes + lb, sa, sb) | follows(lb * n_lanes + la, sb, sa))
-            i, j = i[m], j[m]
-            if not i.size:
-                continue
-            # runs: the points j of one lane that conflict with point i, one after the other
-            new = np.ones(i.size, dtype=bool)
-            new[1:] = (i[1:] != i[:-1]) | (j[1:] != j[:-1] + 1) | (lane_idx[j[1:]] != lane_idx[j[:-1]])
-            first = np.flatnonzero(new)
-            last = np.r_[first[1:] - 1, i.size - 1].astype(np.int64)
-            i, j0, j1 = i[first], j[first], j[last]
-            kept.append((lane_idx[i].astype(np.int64) * n_lanes + lane_idx[j0],
-                         np.column_stack([pos[i], pos[j0], pos[j1]])))
-        del tree
-        code = np.concatenate([c for c, _ in kept]) if kept else np.zeros(0, np.int64)
-        runs = np.concatenate([r for _, r in kept]) if kept else np.zeros((0, 3), np.float32)
-        del kept
-        # One table in CSR form, no object per lane pair (60 000 at grid:28x28): the runs sorted by
-        # lane pair code a * L + b (then the point on a), the codes present and where their runs start.
-        order = np.argsort(code, kind="stable")
-        code, self._table = code[order], runs[order]
-        del runs, order
-        first = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if code.size else np.zeros(0, np.int64)
-        self._codes = code[first]  #: lane pair codes with conflicts, ascending
-        self._starts = np.r_[first, code.size].astype(np.int64)  #: their runs: _table[_starts[k]:_starts[k + 1]]
-        del code
-        #: rows of _table: (position of a point on lane a, first and last position of a run of
-        #: consecutive points of lane b it conflicts with), float32
-        self._index = index
-        self._n_lanes = n_lanes
-        self._pos = pos  #: float32 positions of every lane's points, lane after lane
-        self._lane_starts = np.r_[0, np.cumsum(counts_per_lane)].astype(np.int64)
-        self.partners: dict[str, list[str]] = {}
-        for c in self._codes.tolist():  # ascending codes: partners in lane (name) order
-            self.partners.setdefault(self.lanes[c // n_lanes], []).append(self.lanes[c % n_lanes])
-
-    def positions(self, lane: str) -> np.ndarray:
-        """The float32 positions of ``lane``'s points (the table's positions on it)."""
-        k = self._index[lane]
-        return self._pos[self._lane_starts[k] : self._lane_starts[k + 1]]
-
-    def lane_pairs(self) -> list[tuple[str, str]]:
-        """The (lane a, lane b) pairs with conflicts (both orders), sorted."""
-        n = self._n_lanes
-        return [(self.lanes[c // n], self.lanes[c % n]) for c in self._codes.tolist()]
-
-    def runs(self, a: str, b: str) -> np.ndarray:
-        """(n, 3) float32 rows of lane pair (a, b): a point of a, the first and last point of a run of
-        consecutive points of b it conflicts with (positions along the lanes); n = 0 without conflicts."""
-        ka, kb = self._index.get(a), self._index.get(b)
-        k = -1 if ka is None or kb is None else _pair(self._codes, ka * self._n_lanes + kb)
-        return self._table[self._starts[k] : self._starts[k + 1]] if k >= 0 else self._table[:0]
-
-    def _reach(self, lane: str, limit: float) -> dict[str, float]:
-        """Lanes reachable from ``lane`` (offset of their start from ``lane``'s start), within ``limit`` of its end."""
-        out: dict[str, float] = {}
-        frontier = [(s, self.lengths[lane]) for s in self.successors[lane]]
-        while frontier:
-            l, off = frontier.pop()
-            if l in out and out[l] <= off:
-                continue
-            out[l] = off
-            if off - self.lengths[lane] < limit:
-                frontier += [(s, off + self.lengths[l]) for s in self.successors.get(l, [])]
-        return out
-
-    @staticmethod
-    def _follows(reach, a, sa, b, sb, limit) -> bool:
-        off = reach[a].get(b)
-        return off is not None and -1e-6 <= off + sb - sa <= limit
-
-    def conflict(self, a: str, a0: float, a1: float, b: str, b0: float, b1: float) -> bool:
-        """Do the stretch [a0, a1] of lane ``a`` and [b0, b1] of lane ``b`` conflict?"""
-        ka, kb = self._index.get(a), self._index.get(b)
-        if ka is None or kb is None:
-            return False
-        return _conflict_kernel(self._codes, self._starts, self._table, self._pos, self._lane_starts,
-                                ka * self._n_lanes + kb, kb, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
 
 
 @dataclass
@@ -282,9 +120,10 @@ class _Car:
 
 
 class IntersectionManager:
-    """Grants space to SUMO vehicles first come, first served; call :meth:`step` after every SUMO step."""
+    """Grants space to the vehicles of ``world`` first come, first served; call :meth:`step` after
+    every step of the world."""
 
-    def __init__(self, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
+    def __init__(self, world: TrafficProvider, *, conflict_distance: float = 0.125, follow_distance: float = 0.35, margin: float = 0.03,
                  horizon: float = 0.15, decel: float | None = None, ignore_sumo_right_of_way: bool = True,
                  reroute_after: float | None = 2.0, vehicles=None, stop_ok=None, slack=None,
                  chain_patience: float = 10.0, cycle_every: int = 10):
@@ -303,20 +142,22 @@ class IntersectionManager:
         self.ignore_sumo_right_of_way = ignore_sumo_right_of_way
         self.reroute_after = reroute_after
         self.only = None if vehicles is None else set(vehicles)
-        lanes = sorted(sumo.lane.getIDList())
-        self.length = {l: sumo.lane.getLength(l) for l in lanes}
-        self.edge_of = {l: sumo.lane.getEdgeID(l) for l in lanes}
+        self.world = world
+        lanes = sorted(world.lane_ids())
+        self.length = {l: world.lane_length(l) for l in lanes}
+        self.edge_of = {l: world.lane_edge(l) for l in lanes}
         self.internal = {l for l in lanes if l.startswith(":")}
         succ: dict[str, list[str]] = {}
         #: (normal lane, next edge) -> lanes from after the lane to the next edge's lane (internal ..., next lane)
         self.chain: dict[tuple[str, str], list[str]] = {}
+        links = {l: world.lane_links(l) for l in lanes}
         for l in lanes:
-            succ[l] = [link[4] or link[0] for link in sumo.lane.getLinks(l)]
+            succ[l] = [via or to for to, via in links[l]]
         for l in lanes:
             if l in self.internal:
                 continue
-            for link in sumo.lane.getLinks(l):
-                seq, nxt = [], link[4] or link[0]
+            for to, via in links[l]:
+                seq, nxt = [], via or to
                 while nxt in self.internal:
                     seq.append(nxt)
                     nxt = succ[nxt][0]
@@ -326,7 +167,7 @@ class IntersectionManager:
         for l, ss in succ.items():
             for s in ss:
                 self.pred.setdefault(s, []).append(l)
-        self.map = ConflictMap({l: np.array(sumo.lane.getShape(l)) for l in lanes}, self.length, succ,
+        self.map = ConflictMap(world.lane_shapes(), self.length, succ,
                                conflict_distance=conflict_distance, follow_distance=follow_distance, slack=slack)
         self.cars: dict[str, _Car] = {}
         self._types: set[str] = set()
@@ -336,35 +177,30 @@ class IntersectionManager:
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
-        self._routes: dict[str, tuple] = {}  # vid -> its route and route index, while a step runs (_route_at)
         self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
-        self._world = None  # the SumoWorld of the step running (route_at, set_route), or None
 
     # --- per step --------------------------------------------------------------------------
 
-    def step(self, world=None, states: dict | None = None) -> None:
+    def step(self, states: dict | None = None) -> None:
         """Update every managed vehicle's position, release passed space, serve requests.
 
-        ``states``: vehicle id -> its subscription results (``SumoWorld.results``) where they are
-        still what SUMO's getters return now (read after the last SUMO step, nothing moved since):
-        their lane, position and speed are taken from there instead of asked one by one."""
-        self._routes = {}  # (routes change between steps: read anew)
-        self._world = world  # (its route_at keeps routes across steps)
+        ``states``: vehicle id -> its row of the world's ``results`` where it is still what the
+        world's getters return now (read after the last step, nothing moved since): their lane,
+        position and speed are taken from there instead of asked one by one."""
         self._in_step = True
         try:
-            self._step(world, states or {})
+            self._step(states or {})
         finally:
             self._in_step = False
-            self._routes = {}
-            self._world = None
 
-    def _step(self, world, states: dict) -> None:
+    def _step(self, states: dict) -> None:
         self.rerouted = set()
-        time = sumo.simulation.getTime()
-        present = sorted(sumo.vehicle.getIDList()) if world is None else sorted(world.present)
+        world = self.world
+        time = world.time_s
+        present = sorted(world.present)
         if self.only is not None:
             present = [v for v in present if v in self.only]
         here = set(present)
@@ -373,7 +209,8 @@ class IntersectionManager:
             self._blocked_by.pop(vid, None)
         cars, length, horizon = self.cars, self.length, self.horizon
         requests, waiting = [], {}
-        dt = sumo.simulation.getDeltaT()
+        dt = world.delta_t
+        acceleration = world.vehicle_acceleration
         self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
         self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
         # (each car's update and request look at that car alone: one pass over the cars)
@@ -382,7 +219,7 @@ class IntersectionManager:
             if r is not None:
                 lane, pos = r[_LANE_ID], r[_LANE_POS]
             else:
-                lane, pos = sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid)
+                lane, pos = world.vehicle_lane(vid), world.vehicle_lane_position(vid)
             if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
             lanes_now[vid] = lane
@@ -392,10 +229,11 @@ class IntersectionManager:
             else:
                 self._advance(c, lane, pos)
             c = cars[vid]
-            v = r[_SPEED] if r is not None else sumo.vehicle.getSpeed(vid)
+            v = r[_SPEED] if r is not None else world.vehicle_speed(vid)
             speeds[vid] = v
             e = c.end_idx
-            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid):
+            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid,
+                     acceleration):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -505,7 +343,7 @@ class IntersectionManager:
         stop not at its new authority end is removed (``_deny`` sets the right one)."""
         vid, asked, held, stop = c.vid, c.asked_at, c.speed_held, c.stop
         self._index_car(c, False)
-        self._add(vid, sumo.vehicle.getLaneID(vid), sumo.vehicle.getLanePosition(vid))
+        self._add(vid, self.world.vehicle_lane(vid), self.world.vehicle_lane_position(vid))
         c = self.cars[vid]
         c.asked_at, c.speed_held = asked, held
         lane = c.lanes[c.end_idx]
@@ -519,16 +357,15 @@ class IntersectionManager:
     # --- bookkeeping -----------------------------------------------------------------------
 
     def _add(self, vid: str, lane: str, pos: float) -> None:
-        length = sumo.vehicle.getLength(vid)
+        world = self.world
+        p = world.vehicle_params(vid)
         if self.ignore_sumo_right_of_way:
-            sumo.vehicle.setSpeedMode(vid, 0b100111)  # safe speed, accel, decel; no right of way
-        vtype = sumo.vehicle.getTypeID(vid)
-        if vtype not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
-            sumo.vehicletype.setParameter(vtype, "junctionModel.jmIgnoreKeepClearTime", "0")
-            self._types.add(vtype)
-        min_gap = sumo.vehicle.getMinGap(vid)
-        c = _Car(vid, length, min_gap=min_gap, decel=sumo.vehicle.getDecel(vid),
-                 action_step=sumo.vehicle.getActionStepLength(vid), stop_len=2 * (length + min_gap))
+            world.set_speed_mode(vid, 0b100111)  # safe speed, accel, decel; no right of way
+        if p.type_id not in self._types:  # SUMO must not hold cars short of a junction they cannot clear
+            world.set_type_parameter(p.type_id, "junctionModel.jmIgnoreKeepClearTime", "0")
+            self._types.add(p.type_id)
+        c = _Car(vid, p.length, min_gap=p.min_gap, decel=p.decel, action_step=p.action_step,
+                 stop_len=2 * (p.length + p.min_gap))
         seq = [lane]
         entry = lane
         if lane in self.internal:  # first seen inside a junction (e.g. it crept off its start port)
@@ -662,23 +499,10 @@ class IntersectionManager:
         route, ridx = self._route_at(c.vid)
         return route[-1] == self.edge_of[last] and self.edge_of[last] in route[ridx:]
 
-    def _route(self, vid: str) -> tuple:
-        """``vehicle.getRoute`` (see :meth:`_route_at`)."""
-        return self._route_at(vid)[0]
-
     def _route_at(self, vid: str) -> tuple[tuple, int]:
-        """(``vehicle.getRoute``, ``vehicle.getRouteIndex``): the world's (``SumoWorld.route_at``, kept
-        across steps) where the step has one, else read once per step (a request asks for them several
-        times; no SUMO step runs within a step, and only a detour's ``setRoute`` changes them, and drops
-        them from here)."""
-        if not self._in_step:
-            return sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid)
-        if self._world is not None:
-            return self._world.route_at(vid)
-        got = self._routes.get(vid)
-        if got is None:
-            got = self._routes[vid] = (sumo.vehicle.getRoute(vid), sumo.vehicle.getRouteIndex(vid))
-        return got
+        """(route edges, route index) of ``vid``: the world's ``route_at`` (kept across steps until a
+        route changes; a request asks for them several times)."""
+        return self.world.route_at(vid)
 
     def _detour(self, c: _Car) -> bool:
         """A car waiting too long takes another free connection from where it stands (breaks gridlock rings)."""
@@ -687,7 +511,7 @@ class IntersectionManager:
             return False
         route, ridx = self._route_at(c.vid)
         lane_now = self._lane_now.get(c.vid) if self._in_step else None  # (the lane SUMO gave this step)
-        road = self.edge_of[lane_now] if lane_now is not None else sumo.vehicle.getRoadID(c.vid)
+        road = self.edge_of[lane_now] if lane_now is not None else self.world.vehicle_edge(c.vid)
         # what follows up to the free test is a function of the key (as _next_connection's answer)
         key = (ridx, c.idx, c.end_idx, road, route, tuple(c.lanes))
         memo = c._plan
@@ -702,19 +526,13 @@ class IntersectionManager:
                 continue
             tail = [nxt]
             if dest != nxt:
-                vtype = sumo.vehicle.getTypeID(c.vid)
-                edges = (self._world.fastest_route(nxt, dest, vtype) if self._world is not None
-                         else sumo.simulation.findRoute(nxt, dest, vType=vtype).edges)
+                edges = self.world.fastest_route(nxt, dest, self.world.vehicle_type(c.vid))
                 if edges:
                     tail = list(edges)
-            self._routes.pop(c.vid, None)
             try:
-                if self._world is not None:
-                    self._world.set_route(c.vid, list(head) + tail)
-                else:
-                    sumo.vehicle.setRoute(c.vid, list(head) + tail)
+                self.world.set_route(c.vid, list(head) + tail)
                 self.rerouted.add(c.vid)
-            except sumo.TraCIException:
+            except TrafficError:
                 continue
             self._grant(c, ext)
             return True
@@ -754,7 +572,7 @@ class IntersectionManager:
     def _sync_index(self) -> None:
         """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
         end changed since they were indexed (moved on, booked anew, removed) are indexed again.
-        The same sets as a rebuild (``tests/test_fast_paths_speed.py``); a rebuild every step was
+        The same sets as a rebuild (``tests/equivalence/test_lane_geometry_builds.py``); a rebuild every step was
         ~4 % of a 1000-car loop."""
         if self._ends is None:
             self._index()
@@ -843,8 +661,9 @@ class IntersectionManager:
 
     def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
         """A long exit lane without room behind the last car on it (and those headed there): those cars."""
-        on = [v for v in sumo.lane.getLastStepVehicleIDs(stop_at) if v != c.vid]
-        rears = [sumo.vehicle.getLanePosition(v) - sumo.vehicle.getLength(v) for v in on]
+        world = self.world
+        on = [v for v in world.lane_vehicles(stop_at) if v != c.vid]
+        rears = [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on]
         if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
             return set(on) | pending
         return set()
@@ -924,17 +743,13 @@ class IntersectionManager:
         if c.stop is not None:
             self._unstop(c, c.stop)
         if c.speed_held:
-            sumo.vehicle.setSpeed(c.vid, -1.0)
+            self.world.set_speed(c.vid, -1.0)
             c.speed_held = False
 
-    @staticmethod
-    def _unstop(c: _Car, stop) -> None:
+    def _unstop(self, c: _Car, stop) -> None:
         try:
-            if sumo.vehicle.isStopped(c.vid):
-                sumo.vehicle.resume(c.vid)
-            else:
-                sumo.vehicle.replaceStop(c.vid, 0, "")  # remove the pending stop
-        except sumo.TraCIException:
+            self.world.cancel_stop(c.vid)  # (resumed if it stands there, else the pending stop removed)
+        except TrafficError:
             pass
         c.stop = None
 
@@ -943,17 +758,17 @@ class IntersectionManager:
         e = c.end_idx
         lane = c.lanes[e]
         if c.start[e] + c._len[e] < c.front + 0.01:  # (c.end) front already past the authority end (first seen in a junction): speed 0,
-            sumo.vehicle.setSpeed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
+            self.world.set_speed(c.vid, 0.0)  # every step (someone else's setSpeed(-1) must not release it)
             c.speed_held = True
             return
         if c.stop is not None:
             return
         edge, pos = self.edge_of[lane], self.length[lane]
         try:
-            sumo.vehicle.setStop(c.vid, edge, pos, 0, 1e7)
+            self.world.set_stop(c.vid, edge, pos, 0, 1e7)
             c.stop = (edge, pos)
             self.stats["stops_set"] += 1
-        except sumo.TraCIException:  # too close to brake (should not happen): hold it by speed instead
+        except TrafficError:  # too close to brake (should not happen): hold it by speed instead
             self.stats["forced"] += 1
-            sumo.vehicle.setSpeed(c.vid, 0.0)
+            self.world.set_speed(c.vid, 0.0)
             c.speed_held = True
