@@ -57,6 +57,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from cpm_traffic.kernels.conflicts import _conflict_kernel_f32
 from cpm_traffic.traffic.conflict_map import ConflictMap
@@ -274,41 +276,21 @@ class IntersectionManager:
 
     @staticmethod
     def cycles(graph: dict[str, list[str]]) -> list[list[str]]:
-        """Strongly connected parts of ``graph`` with a cycle (Tarjan), each sorted, in sorted order."""
-        index, low, on, stack, out = {}, {}, set(), [], []
-        for root in sorted(graph):
-            if root in index:
-                continue
-            work = [(root, iter(graph.get(root, ())))]
-            index[root] = low[root] = len(index)
-            stack.append(root)
-            on.add(root)
-            while work:
-                v, it = work[-1]
-                for w in it:
-                    if w not in index:
-                        index[w] = low[w] = len(index)
-                        stack.append(w)
-                        on.add(w)
-                        work.append((w, iter(graph.get(w, ()))))
-                        break
-                    if w in on:
-                        low[v] = min(low[v], index[w])
-                else:
-                    work.pop()
-                    if work:
-                        low[work[-1][0]] = min(low[work[-1][0]], low[v])
-                    if low[v] == index[v]:
-                        part = []
-                        while True:
-                            w = stack.pop()
-                            on.discard(w)
-                            part.append(w)
-                            if w == v:
-                                break
-                        if len(part) > 1:
-                            out.append(sorted(part))
-        return sorted(out)
+        """The strongly connected parts of ``graph`` with more than one car (its wait-for cycles; a car
+        never waits for itself), each sorted, in sorted order (scipy's strongly connected components:
+        the parts are the graph's, whatever order a search visits it in, and sorted so is the list)."""
+        nodes = sorted(set(graph).union(*graph.values()))
+        if len(nodes) < 2:
+            return []
+        index = {v: i for i, v in enumerate(nodes)}
+        src = [index[v] for v, ws in graph.items() for _ in ws]
+        dst = [index[w] for ws in graph.values() for w in ws]
+        adjacency = csr_matrix((np.ones(len(src)), (src, dst)), shape=(len(nodes), len(nodes)))
+        _, label = connected_components(adjacency, directed=True, connection="strong")
+        parts: dict[int, list[str]] = {}
+        for v, k in zip(nodes, label.tolist()):
+            parts.setdefault(k, []).append(v)  # (nodes in sorted order: each part sorted)
+        return sorted(p for p in parts.values() if len(p) > 1)
 
     def _break_cycles(self, waiting: dict[str, list[str]], time: float) -> None:
         """Standing cars whose requests wait for each other in a ring wait forever (first come, first

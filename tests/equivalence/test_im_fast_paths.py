@@ -230,3 +230,70 @@ def test_manager_conflicts_equal_conflict_map_lookups():
         assert seen.get(True, 0) > 0 and seen.get(False, 0) > 0, seen
     finally:
         w.close()
+
+
+def _tarjan_cycles(graph):
+    """The wait-for cycles as a hand-written Tarjan search finds them (the oracle of ``cycles``)."""
+    index, low, on, stack, out = {}, {}, set(), [], []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(graph.get(root, ())))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            for w in it:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(graph.get(w, ()))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    part = []
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        part.append(w)
+                        if w == v:
+                            break
+                    if len(part) > 1:
+                        out.append(sorted(part))
+    return sorted(out)
+
+
+def _reach(graph, v):
+    seen, todo = {v}, [v]
+    while todo:
+        for w in graph.get(todo.pop(), ()):
+            if w not in seen:
+                seen.add(w)
+                todo.append(w)
+    return seen
+
+
+_cars = st.sampled_from([f"cpm_{k}" for k in range(12)] + ["bg_0", "bg_1"])
+
+
+@settings(max_examples=1500)
+@given(graph=st.dictionaries(_cars, st.lists(_cars, max_size=4)))
+def test_wait_for_cycles_are_the_strongly_connected_parts(graph):
+    """``cycles`` (scipy's strongly connected components) gives the hand-written Tarjan's list, and
+    each part is a largest set of cars that all reach each other (more than one car)."""
+    graph = {v: sorted({w for w in ws if w != v}) for v, ws in graph.items()}  # (wait_for: nobody waits for itself)
+    got = I.IntersectionManager.cycles(graph)
+    assert got == _tarjan_cycles(graph)
+    reach = {v: _reach(graph, v) for v in set(graph).union(*graph.values())}
+    for part in got:
+        assert part == sorted(part) and len(part) > 1
+        assert all(w in reach[v] for v in part for w in part)
+        assert not any(v in reach[o] and o in reach[v] for v in part for o in reach if o not in part)
+    assert sorted(v for p in got for v in p) == sorted(v for v in reach if any(v in reach[w] for w in reach[v] - {v}))
