@@ -387,7 +387,7 @@ class FleetRunner:
         if self.intersections is not None:
             results = world.results
             self.intersections.step(states=results if not moved else
-                                    {v: r for v, r in results.items() if v not in moved})
+                                           {v: r for v, r in results.items() if v not in moved})
             if self.intersections.rerouted:
                 self.agent.route_changed(sorted(self.intersections.rerouted))
         if self.resume_held and self.held.any():  # (a grant of the intersection manager releases its
