@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import types
 
 import pytest
 from hypothesis import example, given, settings
@@ -11,7 +10,8 @@ from hypothesis import strategies as st
 
 libsumo = pytest.importorskip("libsumo")
 
-from cpm_traffic.traffic import intersections as I  # noqa: E402
+from cpm_traffic.traffic import conflict_map as CM  # noqa: E402
+from cpm_traffic.traffic import intersection_manager as I  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import SumoWorld  # noqa: E402
 
@@ -43,16 +43,13 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
         reads.append(vid)
         return accel
 
-    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=get_acceleration))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(I, "sumo", fake)
-        try:
-            want = _asks_before(gap, v, b, act, dt, horizon, accel)
-        except ZeroDivisionError:
-            with pytest.raises(ZeroDivisionError):
-                I._asks(gap, v, b, act, dt, horizon, "car")
-            return
-        assert I._asks(gap, v, b, act, dt, horizon, "car") == want
+    try:
+        want = _asks_before(gap, v, b, act, dt, horizon, accel)
+    except ZeroDivisionError:
+        with pytest.raises(ZeroDivisionError):
+            I._asks(gap, v, b, act, dt, horizon, "car", get_acceleration)
+        return
+    assert I._asks(gap, v, b, act, dt, horizon, "car", get_acceleration) == want
     if act <= dt:
         assert not reads
 
@@ -60,11 +57,9 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
 def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
     """(0.2 s action steps, 0.1 s steps, 1.2 m/s^2: a car close to its authority end asks at a = 0.)"""
     calls = []
-    fake = types.SimpleNamespace(vehicle=types.SimpleNamespace(getAcceleration=lambda v: calls.append(v) or 0.5))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(I, "sumo", fake)
-        assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and not calls
-        assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x") and calls == ["x"]
+    acceleration = lambda v: calls.append(v) or 0.5  # noqa: E731
+    assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and not calls
+    assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and calls == ["x"]
 
 
 def test_route_ids_are_reused_so_routes_are_read_every_step():
@@ -102,8 +97,8 @@ class _Checked(I.IntersectionManager):
     def _count(self, what):
         self.checks[what] = self.checks.get(what, 0) + 1
 
-    def _step(self, world, states):
-        super()._step(world, states)
+    def _step(self, states):
+        super()._step(states)
         V = libsumo.vehicle
         for vid, c in self.cars.items():  # constants read when the car was first seen
             assert (c.min_gap, c.decel, c.action_step, c.length) == \
@@ -183,7 +178,7 @@ def conflict_map():
     from tests.equivalence.test_lane_geometry_builds import _net
 
     shapes, lengths, succ = _net(np.random.default_rng(11))
-    return I.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
+    return CM.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
 
 
 @settings(max_examples=2000)
@@ -215,11 +210,11 @@ def test_manager_conflicts_equal_conflict_map_lookups():
     w = SumoWorld(resolve_network("cpm_lab"), seed=3)
     try:
         ids = w.add_controlled(20)
-        im = I.IntersectionManager()
+        im = I.IntersectionManager(w)
         w.hold(ids, False)
         for _ in range(60):
             w.step()
-            im.step(w)
+            im.step()
         seen = {}
         for m in (0.03, np.float64(0.03), 0.0, np.float64(0.01)):
             im.margin = m
@@ -235,3 +230,70 @@ def test_manager_conflicts_equal_conflict_map_lookups():
         assert seen.get(True, 0) > 0 and seen.get(False, 0) > 0, seen
     finally:
         w.close()
+
+
+def _tarjan_cycles(graph):
+    """The wait-for cycles as a hand-written Tarjan search finds them (the oracle of ``cycles``)."""
+    index, low, on, stack, out = {}, {}, set(), [], []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(graph.get(root, ())))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            for w in it:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(graph.get(w, ()))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    part = []
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        part.append(w)
+                        if w == v:
+                            break
+                    if len(part) > 1:
+                        out.append(sorted(part))
+    return sorted(out)
+
+
+def _reach(graph, v):
+    seen, todo = {v}, [v]
+    while todo:
+        for w in graph.get(todo.pop(), ()):
+            if w not in seen:
+                seen.add(w)
+                todo.append(w)
+    return seen
+
+
+_cars = st.sampled_from([f"cpm_{k}" for k in range(12)] + ["bg_0", "bg_1"])
+
+
+@settings(max_examples=1500)
+@given(graph=st.dictionaries(_cars, st.lists(_cars, max_size=4)))
+def test_wait_for_cycles_are_the_strongly_connected_parts(graph):
+    """``cycles`` (scipy's strongly connected components) gives the hand-written Tarjan's list, and
+    each part is a largest set of cars that all reach each other (more than one car)."""
+    graph = {v: sorted({w for w in ws if w != v}) for v, ws in graph.items()}  # (wait_for: nobody waits for itself)
+    got = I.IntersectionManager.cycles(graph)
+    assert got == _tarjan_cycles(graph)
+    reach = {v: _reach(graph, v) for v in set(graph).union(*graph.values())}
+    for part in got:
+        assert part == sorted(part) and len(part) > 1
+        assert all(w in reach[v] for v in part for w in part)
+        assert not any(v in reach[o] and o in reach[v] for v in part for o in reach if o not in part)
+    assert sorted(v for p in got for v in p) == sorted(v for v in reach if any(v in reach[w] for w in reach[v] - {v}))
