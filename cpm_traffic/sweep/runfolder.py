@@ -138,12 +138,9 @@ def execute(sc: Scenario, folder: Path, timeout: float | None = None) -> dict:
 
 def _close_sumo() -> None:
     """A run that raised may leave the process's one libsumo simulation open."""
-    try:
-        import libsumo
+    from cpm_traffic.traffic.world import SumoWorld
 
-        libsumo.close()
-    except Exception:  # noqa: BLE001 - nothing open
-        pass
+    SumoWorld.close_any()
 
 
 def _main_thread() -> bool:

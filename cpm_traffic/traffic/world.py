@@ -746,6 +746,15 @@ class SumoWorld:
             finally:
                 SumoWorld._running = False
 
+    @staticmethod
+    def close_any() -> None:
+        """Close the process's simulation whoever opened it (a run that raised may leave it open)."""
+        try:
+            sumo.close()
+        except Exception:  # noqa: BLE001 - nothing open
+            pass
+        SumoWorld._running = False
+
     def __enter__(self):
         return self
 
