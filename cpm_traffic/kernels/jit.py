@@ -29,16 +29,15 @@ from numba import types
 __all__ = ["njit", "kernel", "clip", "maximum", "minimum", "sign", "wrap", "nan_to_num"]
 
 def _kernel_sources() -> list[Path]:
-    """The package's files that compile kernels: every module importing this one.
+    """The files that compile kernels: every module of this folder.
 
     Numba checks only the file that defines a cached function, not the helpers and constants it
     uses from other files; so the cache lives in a directory named by a hash of all of them, and
     an edit of any recompiles every kernel (~6 s once) instead of leaving a kernel with a stale
-    helper. Found by reading the package, so a new kernel module needs no list to be kept.
+    helper. Every kernel, every helper it calls and every global it reads is defined in this
+    folder (``tests/kernels/test_kernel_sources.py`` checks it), so these files are all there is.
     """
-    package = Path(__file__).resolve().parents[1]
-    return sorted(p for p in package.rglob("*.py")
-                  if p.name == "jit.py" and p.parent.name == "kernels" or any(s in p.read_text() for s in ("kernels.jit import", "kernels import jit")))
+    return sorted(Path(__file__).resolve().parent.glob("*.py"))
 
 
 def _cache_dir() -> str:

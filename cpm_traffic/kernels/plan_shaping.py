@@ -4,9 +4,9 @@ The guard levels are arguments, not constants compiled in, since they are the sh
 tuning.
 
 The screen is the numpy code it replaces, car by car, in the same IEEE operations in the same
-order: ``sampled_maxima`` (17 samples, the loop of ``trajectory_checks._maxima_kernel``) of the
+order: ``sampled_maxima`` (17 samples, the loop of ``kernels/checks.py``'s ``_maxima_kernel``) of the
 segments left-knot-right, with the knot's velocity as it is and positions as ``_search``'s score
-places them. ``hypot`` is the C library's, as numpy's (``tests/test_plan_buffer_fast_paths.py``
+places them. ``hypot`` is the C library's, as numpy's (``tests/equivalence/test_plan_buffer_fast_paths.py``
 compares them bit for bit).
 """
 
@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from cpm_traffic.kernels.jit import B1W, F1, F2, F2W, I1, b1, f8, kernel, njit, void
-from cpm_traffic.trajectory.checks import _abs_curvature_at, _acceleration_at
+from cpm_traffic.kernels.hermite import abs_curvature_at, hermite_acceleration
 
 
 @njit
@@ -28,13 +28,14 @@ def _sampled_ratio(p0x, p0y, u0x, u0y, p1x, p1y, u1x, u1y, dt, grid, gk, ga):
     dx, dy = p1x - p0x, p1y - p0y
     best = -1.0
     for m in range(grid.shape[0]):
-        k = _abs_curvature_at(grid[m], inv, dx, dy, u0x, u0y, u1x, u1y)
+        k = abs_curvature_at(grid[m], inv, dx, dy, u0x, u0y, u1x, u1y)
         if m == 0 or k > best:
             best = k
     a = -1.0
     nan = False
     for e in range(2):
-        ax, ay = _acceleration_at(float(e), inv, dx, dy, u0x, u0y, u1x, u1y)
+        ax = hermite_acceleration(float(e), inv, dx, u0x, u1x)
+        ay = hermite_acceleration(float(e), inv, dy, u0y, u1y)
         h = math.hypot(ax, ay)
         if h != h:
             nan = True

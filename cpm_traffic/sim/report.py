@@ -24,20 +24,12 @@ from cpm_traffic.sim.recorder import (
     read_csv,
 )
 
-try:  # the project's Hermite evaluator (cpm_traffic/hermite.py)
-    from cpm_traffic.trajectory.hermite import hermite as _hermite_sample
+from cpm_traffic.trajectory.hermite import _hermite
 
-    def _hermite_position(p0, v0, p1, v1, dt_s, tau):
-        return _hermite_sample(p0, v0, p1, v1, dt_s, tau).position
 
-except ImportError:  # pragma: no cover - only before hermite.py exists
-
-    def _hermite_position(p0, v0, p1, v1, dt_s, tau):
-        """Position on cubic Hermite segments (reference section 4)."""
-        t = np.asarray(tau, float)[..., None]
-        dt = np.asarray(dt_s, float)[..., None]
-        t2, t3 = t * t, t * t * t
-        return (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * dt * v0 + (3 * t2 - 2 * t3) * p1 + (t3 - t2) * dt * v1
+def _hermite_position(p0, v0, p1, v1, dt_s, tau):
+    """Position on cubic Hermite segments (reference section 4): the project's numpy Hermite arithmetic."""
+    return _hermite(p0, v0, p1, v1, dt_s, tau, (True, False, False, False))[0]
 
 
 __all__ = ["summarize", "plot", "report", "reference_positions", "lanes_from_net"]

@@ -35,7 +35,8 @@ from cpm_traffic.vehicle import messages as m_
 from cpm_traffic.sim.collisions import find_overlaps
 from cpm_traffic.traffic.intersections import IntersectionManager
 from cpm_traffic.vehicle.command_stack import MODE_NAMES, Deactivation, Mode, StackConfig
-from cpm_traffic.vehicle.dynamics import DT_NS
+from cpm_traffic.vehicle.controllers.registry import DEFAULT_TRACKER, make_tracker
+from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters
 from cpm_traffic.trajectory.checks import segment_maxima
 from cpm_traffic.network import NetworkSpec, resolve_network
 from cpm_traffic.trajectory.shaping import JOINT_KNOTS, PlanBuffer
@@ -89,6 +90,17 @@ def load_agent(spec: str, search: tuple[Path, ...] = ()) -> Agent:
     return agent
 
 
+def load_tracker(spec: str, params: ModelParameters, search: tuple[Path, ...] = ()):
+    """The cars' trajectory controller the scenario key ``tracker`` names: None for the default
+    (the command stack's compiled one), else an instance (ScenarioError, one line, if it cannot be made)."""
+    if spec == DEFAULT_TRACKER:
+        return None
+    try:
+        return make_tracker(spec, params, search)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key {exc}" if str(exc).startswith("tracker =") else str(exc)) from None
+
+
 @dataclass
 class RunResult:
     summary: dict
@@ -109,6 +121,7 @@ class FleetRunner:
         self.out_dir = Path(out_dir) if out_dir is not None else None
         base = Path(sc.base_dir).resolve()
         self.agent = agent or load_agent(sc.agent, (base, base.parent))
+        self.tracker = load_tracker(sc.tracker, DEFAULT_PARAMETERS, (base, base.parent))
         self.progress = sys.stderr.isatty() and not os.environ.get("CI") if progress is None else progress
         self.planner = PlannerConfig(period_ns=_ns(sc.trajectory_period), lead_ns=_ns(sc.lead),
                                      lateral_accel=sc.lateral_accel)
@@ -156,7 +169,8 @@ class FleetRunner:
             self.fleet = make_fleet_link(sc, self.vehicle_ids, (first[:, 0], first[:, 1], yaw), self.t0_ns)
         else:
             pos = PositioningConfig() if sc.positioning_noise else NOISELESS
-            self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns)
+            self.fleet = SimulatedFleet(self.vehicle_ids, seed=sc.seed, positioning=pos, t0_ns=self.t0_ns,
+                                        tracker=self.tracker)
         self.fleet.place(self.vehicle_ids, first[:, 0], first[:, 1], yaw)
         # SUMO runs `lead` ahead: plan standing points over the lead, then release.
         self.bg_history: deque = deque(maxlen=int(self.sumo_lead_ns // self.step_ns) + 1)

@@ -20,6 +20,8 @@ A scenario is one flat TOML table; every key is optional::
     lateral_accel = 1.0          # m/s^2, curve speed bound
     positioning_noise = true     # simulated positioning noise, delay and dropouts
     agent = "default"            # or "module:Class" of a cpm_traffic.planner.Agent subclass
+    tracker = "cpm_lab"          # the cars' trajectory controller: a name of vehicle.controllers.TRACKERS
+                                 # ("cpm_lab", "pure_pursuit") or "module:Class" of a Tracker; sim only
     record_states = true         # write states.csv (one row per car per 20 ms)
     intersection_manager = "auto" # first-come-first-served junction reservations, as the lab's
                                  # central routing does; "auto": on for nets of single-lane edges
@@ -71,6 +73,7 @@ class Scenario:
     lateral_accel: float = 1.0
     positioning_noise: bool = True
     agent: str = "default"
+    tracker: str = "cpm_lab"
     record_states: bool = True
     intersection_manager: Any = "auto"
     time_to_teleport: float = -1.0
@@ -116,6 +119,15 @@ class Scenario:
             raise ScenarioError(f"scenario key 'intersection_manager' = {self.intersection_manager!r}; use \"auto\", true or false")
         if not isinstance(self.agent, str) or not (self.agent == "default" or _AGENT.fullmatch(self.agent)):
             raise ScenarioError(f"scenario key 'agent' = {self.agent!r}; use \"default\" or \"module:Class\"")
+        if self.tracker != "cpm_lab":
+            from cpm_traffic.vehicle.controllers.registry import check_tracker_spec
+
+            try:
+                check_tracker_spec(self.tracker)
+            except ValueError as exc:
+                raise ScenarioError(f"scenario key {exc}") from None
+            if self.transport != "sim":
+                raise ScenarioError(f"scenario key 'tracker' = {self.tracker!r} is for simulated cars (transport = \"sim\")")
         for name in ("positioning_noise", "record_states"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")

@@ -5,20 +5,22 @@ A trajectory is ``t_ns`` (int64 absolute nanoseconds, shape ``(n,)``) and
 is done in float64 *seconds relative to a knot*, computed from int64
 differences: absolute epoch nanoseconds (~1.7e18) do not fit a float64 mantissa.
 
-All functions are vectorized; nothing loops over points or segments in Python:
-the loops over query times (segment search, Horner, curvature) are compiled
-kernels (``_jit.kernel``) with the arithmetic of the numpy code they replaced,
-in its order, so the same bits.
+All functions are vectorized; nothing loops over points or segments in Python.
+:func:`hermite` (basis form) is the numpy version of the Hermite arithmetic; the loops over
+query times (segment search, Horner, curvature) are the compiled kernels of
+``kernels/hermite.py``, whose scalar basis form has ``_hermite``'s operations in its order, so
+the same bits.
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
 
-from cpm_traffic.kernels.jit import B1W, F1, F1W, F2, F3W, I1, I1W, kernel, njit, void
+from cpm_traffic.kernels.hermite import (  # noqa: F401 (_segment: re-exported)
+    MIN_SPEED_FOR_CURVATURE, _NS_PER_S, _curvature_kernel, _evaluate_kernel, _segment, _segment_index_kernel,
+)
 
 __all__ = [
     "MIN_SPEED_FOR_CURVATURE",
@@ -33,14 +35,7 @@ __all__ = [
     "yaw_rate",
 ]
 
-#: Below this speed (m/s) curvature (and so yaw rate) is reported as 0: the
-#: formula divides by |v|^3 and the heading of a (nearly) standing reference is
-#: meaningless, so a stop would otherwise produce arbitrary huge values.
-MIN_SPEED_FOR_CURVATURE = 1e-3
-
-_NS_PER_S = 1e9
-
-#: Block size of the former numpy evaluation; the kernels need none (tests use it as a large size).
+#: A query count larger than any cache-sized block (the kernels need no blocking; tests sample this many).
 BLOCK = 16384
 
 
@@ -99,18 +94,6 @@ def _curvature(v: np.ndarray, a: np.ndarray) -> np.ndarray:
     out = np.empty(vx.shape)
     _curvature_kernel(vx.reshape(-1), vy.reshape(-1), ax.reshape(-1), ay.reshape(-1), out.reshape(-1))
     return out
-
-
-@kernel(void(F1, F1, F1, F1, F1W))
-def _curvature_kernel(vx, vy, ax, ay, out):
-    """(vx ay - vy ax) / (sqrt(s2) s2) with s2 = vx^2 + vy^2 where s2 >= MIN_SPEED_FOR_CURVATURE^2,
-    else 0 (also for NaN); the numpy code's operations in its order."""
-    lim = MIN_SPEED_FOR_CURVATURE**2
-    for j in range(out.shape[0]):
-        x, y = vx[j], vy[j]
-        num = x * ay[j] - y * ax[j]
-        s2 = x * x + y * y
-        out[j] = num / (math.sqrt(s2) * s2) if s2 >= lim else 0.0
 
 
 def yaw_rate(sample: HermiteSample) -> np.ndarray:
@@ -209,34 +192,6 @@ def segment_coefficients(t_ns, pv) -> tuple[np.ndarray, np.ndarray]:
     return dt, c.reshape(8, len(dt))
 
 
-@njit
-def _segment(t_ns, q, i):
-    """The segment of query time q: i with t_i <= q < t_(i+1), clipped to [0, n - 2] (numpy's
-    ``clip(searchsorted(t, q, 'right') - 1, 0, n - 2)`` on sorted knots). ``i`` is a guess (the
-    previous query's segment): kept if right, else its successor if right, else bisection."""
-    last = t_ns.shape[0] - 2
-    if (i == 0 or t_ns[i] <= q) and (i == last or q < t_ns[i + 1]):
-        return i
-    if i < last and t_ns[i + 1] <= q and (i + 1 == last or q < t_ns[i + 2]):
-        return i + 1
-    lo, hi = 0, last + 2  # the number of knots <= q
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if t_ns[mid] <= q:
-            lo = mid + 1
-        else:
-            hi = mid
-    return min(max(lo - 1, 0), last)
-
-
-@kernel(void(I1, I1, I1W))
-def _segment_index_kernel(t_ns, q, out):
-    i = 0
-    for j in range(q.shape[0]):
-        i = _segment(t_ns, q[j], i)
-        out[j] = i
-
-
 def segment_index(t_ns, query_ns) -> np.ndarray:
     """Index i with t_i <= q < t_(i+1), clipped to [0, n-2] (any query shape; knots in order).
 
@@ -286,33 +241,6 @@ def evaluate(t_ns, pv, query_ns) -> tuple[np.ndarray, HermiteSample]:
     valid = np.empty(m, dtype=bool)
     _evaluate_kernel(t_ns, coef, query.reshape(-1), out, valid)
     return valid.reshape(shape), _sample_from(out, shape)
-
-
-@kernel(void(I1, F2, I1, F3W, B1W))
-def _evaluate_kernel(t_ns, coef, q, out, valid):
-    """Per query: valid = t_0 <= q <= t_last; its segment's power-form cubic (rows of ``coef`` as
-    ``segment_coefficients`` returns them) at s = (q - t_i) / 1e9 into out (4, 2, m): position,
-    velocity, acceleration, jerk of x and y; NaN where invalid."""
-    t_first, t_last = t_ns[0], t_ns[t_ns.shape[0] - 1]
-    i = 0
-    for j in range(q.shape[0]):
-        qq = q[j]
-        ok = t_first <= qq and qq <= t_last
-        valid[j] = ok
-        if not ok:
-            for f in range(4):
-                out[f, 0, j] = out[f, 1, j] = np.nan
-            continue
-        i = _segment(t_ns, qq, i)
-        s = (qq - t_ns[i]) * (1.0 / _NS_PER_S)  # small exact int64 difference -> s
-        s3 = s * 3.0
-        s6 = s3 + s3
-        for a in range(2):  # x, y
-            c0, c1, c2, c3 = coef[a, i], coef[2 + a, i], coef[4 + a, i], coef[6 + a, i]
-            out[0, a, j] = ((c3 * s + c2) * s + c1) * s + c0
-            out[1, a, j] = (c3 * s3 + c2 + c2) * s + c1
-            out[2, a, j] = c3 * s6 + c2 + c2
-            out[3, a, j] = c3 * 6.0
 
 
 def _sample_from(out: np.ndarray, shape: tuple) -> HermiteSample:

@@ -43,13 +43,16 @@ from typing import Sequence
 
 import numpy as np
 
-from cpm_traffic.kernels import jit as _j
+from cpm_traffic.kernels.control import (  # noqa: F401 (the mode numbers: importable from here)
+    NONE_NS, _DIRECT, _NOT_DEACTIVATED, _PATH_TRACKING, _SPEED_CURVATURE, _STOP, _TRAJECTORY, _control_kernel,
+    _finish_kernel, _usable_kernel,
+)
 from cpm_traffic.vehicle import messages as m
-from cpm_traffic.kernels.jit import B1, B1W, B2, B2W, F1, F1W, F2, F3, F3W, I1, I1W, f8, i8, kernel, njit, void
 from cpm_traffic.vehicle.controllers import (
+    Reference,
+    Tracker,
     TrajectoryTracker,
     _gain_array,
-    _track_car,
     curvature_feedforward,
     nearest_on_path,
     speed_control,
@@ -65,26 +68,25 @@ from cpm_traffic.trajectory.store import PAD_NS, TrajectoryError, TrajectoryStor
 
 log = logging.getLogger(__name__)
 
-NONE_NS = -(2**62)  #: "no sample" stamp
 MAX_PATH_SAMPLES = 4096  #: a longer path is sampled more coarsely than ``path_sample_spacing``
 CRAWL_LOOKAHEAD_NS = 400_000_000  #: where a crawling reference goes, for the tracker's heading
 
 
 class Mode(IntEnum):
-    STOP = 0
-    DIRECT = 1
-    SPEED_CURVATURE = 2
-    PATH_TRACKING = 3
-    TRAJECTORY = 4
+    """The controller a car runs (the numbers the kernels of kernels/control.py use)."""
+
+    STOP = _STOP
+    DIRECT = _DIRECT
+    SPEED_CURVATURE = _SPEED_CURVATURE
+    PATH_TRACKING = _PATH_TRACKING
+    TRAJECTORY = _TRAJECTORY
 
 
 MODE_NAMES = tuple(mode.name.lower() for mode in Mode)
-# plain ints for array operations (numpy converts an IntEnum operand slowly, ~2 us a call)
-_STOP, _DIRECT, _SPEED_CURVATURE, _PATH_TRACKING, _TRAJECTORY = (int(mode) for mode in Mode)
 
 
 class Deactivation(IntEnum):
-    NONE = 0
+    NONE = _NOT_DEACTIVATED
     TAKEOVER_DISTANCE = 1
     TAKEOVER_HEADING = 2
     CURVATURE_LIMIT = 3
@@ -93,7 +95,6 @@ class Deactivation(IntEnum):
     TRACKING_ERROR = 6
 
 
-_NOT_DEACTIVATED = int(Deactivation.NONE)
 
 
 class CommandRejected(ValueError):
@@ -162,7 +163,11 @@ class CommandStack:
         vehicle_ids: Sequence[int],
         params: ModelParameters = DEFAULT_PARAMETERS,
         config: StackConfig = StackConfig(),
+        tracker: Tracker | None = None,
     ):
+        """``tracker``: the trajectory controller (default: the compiled delay-compensating
+        :class:`TrajectoryTracker`); any other :class:`Tracker` is called for the rows in
+        trajectory mode each tick. ``self.tracker`` may also be replaced later."""
         ids = [int(v) for v in vehicle_ids]
         if len(set(ids)) != len(ids):
             raise ValueError(f"vehicle ids repeat: {ids}")
@@ -175,7 +180,7 @@ class CommandStack:
         self._lut[ids] = np.arange(len(ids))
         n = self.n = len(ids)
         self.params, self.config = params, config
-        self.tracker = TrajectoryTracker(params)
+        self.tracker: Tracker = TrajectoryTracker(params) if tracker is None else tracker
         # Active sample per type: valid_after stamp (NONE_NS = none) and payload.
         self.direct_va = np.full(n, NONE_NS, dtype=np.int64)
         self.direct = np.zeros((n, 2))
@@ -518,14 +523,23 @@ class CommandStack:
                           c.tracking_error_deactivate, ok):
             self._trajectory_faults(t_now_ns, ok[4], x, y, yaw, fix_age_ns, sample)
 
-        if self.tracker.gains is not self._gains_of:
-            self._gains_of, self._gains = self.tracker.gains, _gain_array(self.tracker.gains)
+        tracker = self.tracker
+        compiled = type(tracker) is TrajectoryTracker  # the default runs inside the kernel
+        if compiled and tracker.gains is not self._gains_of:
+            self._gains_of, self._gains = tracker.gains, _gain_array(tracker.gains)
         mode = np.empty(n, dtype=np.int64)
         throttle, servo = np.empty(n), np.empty(n)
         if _control_kernel(ok, self.deactivated, self.mode, mode, self.integral, self.engaged, self.direct, x, y, yaw,
-                           v, voltage, model_array(self.tracker.params), self._gains, self.outputs, valid,
-                           sample.position, sample.velocity, sample.acceleration, throttle, servo, self.tracking_error):
-            # speed-curvature and path-tracking cars (numpy), then what the kernel left for them
+                           v, voltage, model_array(tracker.params if compiled else self.params),
+                           self._gains if compiled else _NO_GAINS, compiled,
+                           self.outputs, valid, sample.position, sample.velocity, sample.acceleration, throttle, servo,
+                           self.tracking_error):
+            # speed-curvature, path-tracking (numpy) and trajectory cars of another tracker, then what
+            # the kernel left for them
+            if not compiled:
+                r = np.flatnonzero(mode == _TRAJECTORY)
+                if r.size:
+                    throttle[r], servo[r] = self._track(r, x, y, yaw, v, voltage, valid, sample)
             r = np.flatnonzero(mode == _SPEED_CURVATURE)
             if r.size:
                 throttle[r], self.integral[r] = speed_control(self.sc[r, 0], v[r], self.integral[r])
@@ -536,6 +550,14 @@ class CommandStack:
             _finish_kernel(throttle, servo, self.outputs)
         self.mode = mode
         return throttle, servo, mode
+
+    def _track(self, r, x, y, yaw, v, voltage, valid, sample):
+        """Inputs of the trajectory cars ``r`` from a tracker other than the compiled default: its
+        ``control`` on the reference at the delay (with the crawl's look-ahead where known)."""
+        ahead = np.where(valid[r, 2, None], sample.position[r, 2], np.nan)
+        ref = Reference(sample.position[r, 1], sample.velocity[r, 1], sample.acceleration[r, 1], ahead)
+        throttle, servo, _ = self.tracker.control(x[r], y[r], yaw[r], v[r], self.outputs[:, r], voltage[r], ref)
+        return throttle, servo
 
     def _trajectory_faults(self, t_now_ns, candidate, x, y, yaw, fix_age_ns, sample) -> None:
         """Deactivate cars about to run (or running) the trajectory controller on a bad basis."""
@@ -587,85 +609,4 @@ class CommandStack:
         return ev
 
 
-# --- the tick's kernels (see _jit) ---------------------------------------------------------
-
-
-@kernel(i8(i8, i8, I1, I1, I1, I1, B2, I1, B1, I1, i8, F1, F1, F3, f8, B2W))
-def _usable_kernel(t_now, timeout, direct_va, sc_va, path_va, traj_va, valid, deactivated, engaged, fix_age,
-                   position_timeout, x, y, position, track_limit, ok):
-    """ok (5, n): direct, speed-curvature, path, trajectory usable (a sample younger than the timeout; for a
-    trajectory also a segment now and at the delay) and trajectory candidate (usable, none of the others).
-    Returns the number of candidates :meth:`CommandStack._trajectory_faults` must look at: not deactivated
-    and stale, taking over, or (within rounding, that method decides) too far from the reference."""
-    attention = 0
-    for i in range(x.shape[0]):
-        d = direct_va[i] != NONE_NS and t_now - direct_va[i] < timeout
-        s = sc_va[i] != NONE_NS and t_now - sc_va[i] < timeout
-        p = path_va[i] != NONE_NS and t_now - path_va[i] < timeout
-        t = traj_va[i] != NONE_NS and t_now - traj_va[i] < timeout and valid[i, 0] and valid[i, 1]
-        cand = t and not d and not s and not p
-        ok[0, i], ok[1, i], ok[2, i], ok[3, i], ok[4, i] = d, s, p, t, cand
-        if cand and deactivated[i] == _NOT_DEACTIVATED:
-            dist = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
-            if fix_age[i] > position_timeout or not engaged[i] or dist > track_limit * (1.0 - 1e-9):
-                attention += 1
-    return attention
-
-
-@njit
-def _finish(throttle, servo, outputs):
-    """Inputs clipped to [-1, 1] and pushed into the inputs in flight (d, n, 2), oldest out."""
-    d = outputs.shape[0]
-    for i in range(throttle.shape[0]):
-        throttle[i] = _j.clip(throttle[i], -1.0, 1.0)
-        servo[i] = _j.clip(servo[i], -1.0, 1.0)
-        if d:
-            for k in range(d - 1):
-                outputs[k, i, 0], outputs[k, i, 1] = outputs[k + 1, i, 0], outputs[k + 1, i, 1]
-            outputs[d - 1, i, 0], outputs[d - 1, i, 1] = throttle[i], servo[i]
-
-
-@kernel(void(F1W, F1W, F3W))
-def _finish_kernel(throttle, servo, outputs):
-    _finish(throttle, servo, outputs)
-
-
-@kernel(i8(B2, I1, I1, I1W, F1W, B1W, F2, F1, F1, F1, F1, F1, F1, F1, F3W, B2, F3, F3, F3, F1W, F1W, F1W))
-def _control_kernel(ok, deactivated, prev_mode, mode, integral, engaged, direct, x, y, yaw, v, voltage, pp, gg,
-                    outputs, valid, position, velocity, acceleration, throttle, servo, tracking_error):
-    """Mode per car (the first usable type; a deactivated trajectory is not), its integral reset on a change,
-    and the inputs of the stopping, direct and trajectory cars (the tracker on the reference at the delay).
-    Returns the number of speed-curvature and path-tracking cars: their inputs are the caller's, who then
-    finishes (``_finish_kernel``); with none, the inputs are finished here."""
-    others = 0
-    for i in range(x.shape[0]):
-        if ok[0, i]:
-            md = _DIRECT
-        elif ok[1, i]:
-            md = _SPEED_CURVATURE
-        elif ok[2, i]:
-            md = _PATH_TRACKING
-        elif ok[3, i] and deactivated[i] == _NOT_DEACTIVATED:
-            md = _TRAJECTORY
-        else:
-            md = _STOP
-        mode[i] = md
-        if md != prev_mode[i]:
-            integral[i] = 0.0
-        engaged[i] = md == _TRAJECTORY
-        throttle[i] = _j.clip(-0.5 * v[i], -1.0, 1.0)  # stop_throttle
-        servo[i] = 0.0
-        tracking_error[i] = np.nan
-        if md == _DIRECT:
-            throttle[i], servo[i] = direct[i, 0], direct[i, 1]
-        elif md == _TRAJECTORY:
-            ahx, ahy = (position[i, 2, 0], position[i, 2, 1]) if valid[i, 2] else (np.nan, np.nan)
-            throttle[i], servo[i], _ = _track_car(
-                pp, gg, x[i], y[i], yaw[i], v[i], outputs, i, voltage[i], position[i, 1, 0], position[i, 1, 1],
-                velocity[i, 1, 0], velocity[i, 1, 1], acceleration[i, 1, 0], acceleration[i, 1, 1], True, ahx, ahy)
-            tracking_error[i] = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
-        elif md != _STOP:
-            others += 1
-    if not others:
-        _finish(throttle, servo, outputs)
-    return others
+_NO_GAINS = np.zeros(9)  #: the kernel's gains argument when the tracker is not the compiled one

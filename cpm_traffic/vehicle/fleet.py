@@ -36,12 +36,15 @@ class SimulatedFleet:
         params: ModelParameters = DEFAULT_PARAMETERS,
         stack_config: StackConfig = StackConfig(),
         t0_ns: int = 0,
+        tracker=None,
     ):
+        """``tracker``: the trajectory controller of every car (a ``vehicle.controllers.Tracker``;
+        None: the default, compiled one)."""
         self.vehicle_ids = np.array([int(v) for v in vehicle_ids], dtype=np.int64)
         n = self.n = self.vehicle_ids.size
         self.rng = np.random.default_rng(seed)
         self.params = params
-        self.stack = CommandStack(self.vehicle_ids, params, stack_config)
+        self.stack = CommandStack(self.vehicle_ids, params, stack_config, tracker)
         self.dynamics = FleetDynamics(n, params)
         self.positioning = Positioning(n, positioning, self.rng)
         self.estimate = StateEstimator(n, positioning)
