@@ -54,8 +54,8 @@ def _track_car(pp, gg, x, y, yaw, v, inputs, i, voltage, rpx, rpy, rvx, rvy, rax
     """The tracker for car i (row i of the inputs in flight (d, n, 2)): (throttle, servo, error).
 
     ``x, y, yaw, v, voltage``: the car's; ``rp*, rv*, ra*``: its reference position, velocity and
-    acceleration; ``ah*``: the reference ahead (read only if ``has_ahead``). The operations of the
-    vectorised code in its order (its branches were masks).
+    acceleration; ``ah*``: the reference ahead (read only if ``has_ahead``). The operations of a
+    vectorised version in its order (its masks are branches here).
     """
     d = inputs.shape[0]
     min_speed, max_k, max_a, kv = gg[_MIN_SPEED], gg[_MAX_K], gg[_MAX_A], gg[_KV_LONG]

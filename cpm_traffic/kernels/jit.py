@@ -1,7 +1,7 @@
 """Compiled per-tick kernels: the numba decorator and scalar helpers with numpy's semantics.
 
-At a fleet of 20 cars a numpy call costs ~1 µs whatever it computes, and a tick was ~300 of
-them; the kernels loop over the cars instead, in one compiled call per stage.
+At a fleet of 20 cars a numpy call costs ~1 µs whatever it computes, and a tick in numpy would be
+~300 of them; the kernels loop over the cars instead, in one compiled call per stage.
 
 - ``kernel(signature)``: ``numba.njit(signature, cache=True)`` for the kernels called from
   Python (one compiled version each, loaded at import); ``njit`` for the scalar helpers they
