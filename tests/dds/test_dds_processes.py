@@ -1,6 +1,5 @@
 """DDS cars in their own processes on loopback: typeof, a four-car run, a killed sender."""
 
-import os
 import re
 import signal
 import subprocess
@@ -15,35 +14,11 @@ from cyclonedds.topic import Topic
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.dds import topics
 from cpm_traffic.dds.link import DdsFleetLink
-from tests.support.dds import circle_pose, drive_circles, new_domain
-from tests.vehicle.test_messages import REFERENCE_FIELDS
+from tests.support.dds import car_environment, car_process, circle_pose, drive_circles, finish, new_domain
+from tests.support.messages import REFERENCE_FIELDS
 
 ROOT = Path(__file__).resolve().parents[2]
 S = 1_000_000_000
-
-
-def _env(cfg):
-    env = topics.environment(cfg)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["COLUMNS"] = "200"  # Cyclone's CLI prints through rich; no wrapping
-    return env
-
-
-def _car(vid, domain, cfg, pose, *extra):
-    cmd = [sys.executable, "-m", "cpm_traffic.dds.cli", "vehicle", "--id", str(vid), "--domain", str(domain),
-           "--loopback", f"--x={pose[0]!r}", f"--y={pose[1]!r}", f"--yaw={pose[2]!r}", *extra]
-    return subprocess.Popen(cmd, env=_env(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _finish(procs, timeout=10):
-    out = []
-    for p in procs:
-        try:
-            out.append(p.communicate(timeout=timeout)[0])
-        except subprocess.TimeoutExpired:
-            p.kill()
-            out.append(p.communicate()[0])
-    return out
 
 
 def _structs(idl: str) -> dict[str, list[tuple[str, str]]]:
@@ -62,7 +37,7 @@ def _structs(idl: str) -> dict[str, list[tuple[str, str]]]:
 
 def test_cyclone_typeof_reconstructs_the_reference_field_lists():
     d, cfg = new_domain()
-    car = _car(7, d, cfg, (2.0, 2.0, 0.0), "--simulated-time")
+    car = car_process(7, d, cfg, (2.0, 2.0, 0.0), "--simulated-time")
     try:
         # This process publishes the two topics neither the car nor the link use.
         dp = topics.participant(d, cfg)
@@ -72,10 +47,10 @@ def test_cyclone_typeof_reconstructs_the_reference_field_lists():
                 for n in ("vehicleStateList", "stopRequest")]
         link = DdsFleetLink([7], domain=d, config=cfg, simulated_time=True, wait_s=30)
         res = subprocess.run(["cyclonedds", "typeof", ".*", "-i", str(d), "-r", "2s", "--suppress-progress-bar",
-                              "--color", "none"], env=_env(cfg), capture_output=True, text=True, timeout=60)
+                              "--color", "none"], env=car_environment(cfg), capture_output=True, text=True, timeout=60)
         link.close()
     finally:
-        _finish([car])
+        finish([car])
     structs = _structs(res.stdout)
     assert {name: [f for _, f in fs] for name, fs in structs.items()} == REFERENCE_FIELDS, res.stdout
     decl = {(s, f): dcl for s, fs in structs.items() for dcl, f in fs}
@@ -91,7 +66,7 @@ def test_cyclone_typeof_reconstructs_the_reference_field_lists():
 def test_four_dds_cars_in_their_own_processes_follow_circles():
     d, cfg = new_domain()
     phases = [0.0, np.pi / 2, np.pi, 3 * np.pi / 2]
-    cars = [_car(i + 1, d, cfg, circle_pose(ph), "--simulated-time") for i, ph in enumerate(phases)]
+    cars = [car_process(i + 1, d, cfg, circle_pose(ph), "--simulated-time") for i, ph in enumerate(phases)]
     try:
         link = DdsFleetLink([1, 2, 3, 4], domain=d, config=cfg, simulated_time=True, wait_s=60)
         t0 = time.perf_counter()
@@ -99,7 +74,7 @@ def test_four_dds_cars_in_their_own_processes_follow_circles():
         wall = time.perf_counter() - t0
         link.close()
     finally:
-        logs = _finish(cars)
+        logs = finish(cars)
     assert np.isfinite(errs).all()
     mean, worst = errs.mean(axis=0), errs.max(axis=0)
     print(f"4 cars, 12 s simulated in {wall:.1f} s: tracking mean {mean.round(4)} max {worst.round(4)} m")
@@ -113,14 +88,14 @@ def test_four_dds_cars_in_their_own_processes_follow_circles():
 
 def _sender(domain, cfg, vid):
     return subprocess.Popen([sys.executable, str(ROOT / "tests" / "support" / "dds_procs.py"), "sender", "--domain", str(domain),
-                             "--id", str(vid)], env=_env(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             "--id", str(vid)], env=car_environment(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
 
 
 def test_car_brakes_to_a_stop_within_one_second_plus_a_tick_when_the_sender_is_killed():
     d, cfg = new_domain()
     pose = circle_pose(0.0)
-    car = _car(1, d, cfg, pose)  # real time
+    car = car_process(1, d, cfg, pose)  # real time
     sender = _sender(d, cfg, 1)
     dp = topics.participant(d, cfg)
     states = DataReader(dp, Topic(dp, "vehicleState", m.VehicleState, qos=topics.qos("vehicleState")),
@@ -149,7 +124,7 @@ def test_car_brakes_to_a_stop_within_one_second_plus_a_tick_when_the_sender_is_k
     finally:
         car.terminate()
         sender.kill()
-        _finish([car, sender])
+        finish([car, sender])
     st = np.array(sorted(seen))
     t, v, thr, servo = st.T
     t = t.astype(np.int64)

@@ -27,8 +27,7 @@ from cpm_traffic.dds.link import DdsFleetLink
 from cpm_traffic.dds.timing import Coordinator, PeriodicTimer, first_deadline
 from cpm_traffic.dds.vehicle import STOP_MAX_TICKS, STOPPED_SPEED
 from cpm_traffic.vehicle.dynamics import DT_NS
-from tests.support.dds import new_domain
-from tests.dds.test_dds_processes import _car, _finish
+from tests.support.dds import car_process, finish, new_domain
 
 MS = 1_000_000
 
@@ -81,7 +80,7 @@ class _Lab:
 def _run_start_stop(lead_ns=500 * MS):
     """Two real-time cars: commands before the start, start, car 1 driven, stop, commands after the stop."""
     d, cfg = new_domain()
-    cars = [_car(1, d, cfg, (1.0, 1.0, 0.0)), _car(2, d, cfg, (1.0, 2.0, 0.0))]
+    cars = [car_process(1, d, cfg, (1.0, 1.0, 0.0)), car_process(2, d, cfg, (1.0, 2.0, 0.0))]
     lab = _Lab(d, cfg)
     try:
         lab.lcc.wait_for(["vehicle_1", "vehicle_2"], timeout_s=60)
@@ -115,7 +114,7 @@ def _run_start_stop(lead_ns=500 * MS):
                 codes.append(None)
         lab.collect()
     finally:
-        logs = _finish(cars)
+        logs = finish(cars)
     return announced, before, start, lab, codes, logs
 
 
@@ -169,7 +168,7 @@ def test_a_car_that_misses_the_start_trigger_stays_put_until_the_link_closes():
     link = DdsFleetLink([3], domain=d, config=cfg, wait_s=None)  # real time: the control center's side
     lab = _Lab(d, cfg)
     link.coordinator.start(0)  # the trigger goes out before the car exists (volatile: it never sees it)
-    car = _car(3, d, cfg, (2.0, 2.0, 0.0))
+    car = car_process(3, d, cfg, (2.0, 2.0, 0.0))
     try:
         link.coordinator.wait_for(["vehicle_3"], timeout_s=60)
         end = time.monotonic() + 6.0
@@ -185,7 +184,7 @@ def test_a_car_that_misses_the_start_trigger_stays_put_until_the_link_closes():
         link.close()  # the stop trigger: a car waiting for its start ends at once
         code = car.wait(10)
     finally:
-        (log,) = _finish([car])
+        (log,) = finish([car])
     assert lab.sources.count("vehicle_3") >= 2  # it announced itself again while it waited (every 2 s)
     assert alive and not lab.states, "the car published or drove without a start"
     assert code == 0, log

@@ -180,9 +180,9 @@ def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, 
 def conflict_map():
     import numpy as np
 
-    from tests.equivalence.test_lane_geometry_builds import _net
+    from tests.support.lanes import chained_lanes
 
-    shapes, lengths, succ = _net(np.random.default_rng(11))
+    shapes, lengths, succ = chained_lanes(np.random.default_rng(11))
     return I.ConflictMap(shapes, lengths, succ, conflict_distance=0.125, follow_distance=0.35, spacing=0.02)
 
 

@@ -1,37 +1,12 @@
 """Fast paths of the SUMO-step side (lane geometry, intersection manager, checks) against the
 code they replaced: the same bits, or the same decisions."""
 
-import math
-
 import numpy as np
 import pytest
 
 from cpm_traffic.planning import geometry
-
-
-def same(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
-
-
-def _net(rng, lanes=24):
-    """Random smooth-ish lanes that continue one another (two successors each), some of them short."""
-    shapes, succ = {}, {}
-    for k in range(lanes):
-        start = rng.uniform(-2, 2, 2)
-        h, length = rng.uniform(-math.pi, math.pi), (0.1 if k % 4 == 0 else rng.uniform(0.3, 1.5))
-        n = int(rng.integers(2, 9))
-        turn = rng.uniform(-2.5, 2.5) * length / max(n - 1, 1)
-        pts = [start]
-        for i in range(n - 1):
-            h += turn
-            pts.append(pts[-1] + length / (n - 1) * np.array([math.cos(h), math.sin(h)]))
-        shapes[f"l{k}"] = np.array(pts)
-    names = sorted(shapes)
-    for k, name in enumerate(names):
-        succ[name] = [names[(k + 1) % lanes], names[(k + 5) % lanes]]
-    lengths = {l: float(np.hypot(*np.diff(s, axis=0).T).sum()) * 1.01 for l, s in shapes.items()}
-    return shapes, lengths, succ
+from tests.support.arrays import same
+from tests.support.lanes import chained_lanes
 
 
 class _OldLengths(geometry.LaneGeometry):
@@ -48,7 +23,7 @@ class _OldLengths(geometry.LaneGeometry):
 
 def test_lane_geometry_fast_paths_equal_the_previous_code():
     rng = np.random.default_rng(5)
-    shapes, lengths, succ = _net(rng)
+    shapes, lengths, succ = chained_lanes(rng)
     new = geometry.LaneGeometry(shapes, lengths, succ, sigma=0.03)
     new._META_ROWS = 4  # the per-entry arrays grow several times
     old = _OldLengths(shapes, lengths, succ, sigma=0.03)

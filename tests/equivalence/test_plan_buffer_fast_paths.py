@@ -14,11 +14,7 @@ from cpm_traffic.trajectory import shaping
 from cpm_traffic.kernels.plan_shaping import _screen_kernel
 from cpm_traffic.trajectory.shaping import (FINE_ANGLES, FINE_SCALES, GUARD_ACCEL, GUARD_CURVATURE, GUARD_EXACT,
                                             GUARD_SCALES, SCREEN, _screen, _segment_maxima)
-
-
-def same(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+from tests.support.arrays import same
 
 
 class RefBuffer(shaping.PlanBuffer):

@@ -10,11 +10,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.ndimage import gaussian_filter1d
 
 from cpm_traffic.planning import geometry
-
-
-def same(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+from tests.support.arrays import same
 
 
 def _polyline(rng, start, h, length, n, turn):

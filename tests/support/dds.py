@@ -1,8 +1,11 @@
-"""Shared bits of the DDS tests: unique domains, in-process cars, circle driving."""
+"""Shared bits of the DDS tests: unique domains, in-process cars, car processes, circle driving."""
 
 import itertools
 import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 
@@ -13,6 +16,7 @@ from cpm_traffic.trajectory.reference import circle, window
 # A fresh domain per test (no crosstalk between tests, or with another run's leftovers).
 _domains = itertools.count(100 + (os.getpid() % 8) * 15)
 S = 1_000_000_000
+ROOT = Path(__file__).resolve().parents[2]  # the checkout whose package the car processes run
 
 
 def new_domain() -> tuple[int, str]:
@@ -58,3 +62,30 @@ def drive_circles(link, phases, seconds, settle_s=2.0, radius=1.0, speed=1.0, ho
             errs.append(link.tracking_error.copy())
             poses.append(np.stack([link.x, link.y], -1).copy())
     return np.array(errs), np.array(poses)
+
+
+def car_environment(cfg):
+    """The environment of a car process: the DDS config, this checkout first on the path."""
+    env = topics.environment(cfg)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["COLUMNS"] = "200"  # Cyclone's CLI prints through rich; no wrapping
+    return env
+
+
+def car_process(vid, domain, cfg, pose, *extra):
+    """A DDS car (``cpm_traffic.dds.cli vehicle``) in its own process on loopback, output piped."""
+    cmd = [sys.executable, "-m", "cpm_traffic.dds.cli", "vehicle", "--id", str(vid), "--domain", str(domain),
+           "--loopback", f"--x={pose[0]!r}", f"--y={pose[1]!r}", f"--yaw={pose[2]!r}", *extra]
+    return subprocess.Popen(cmd, env=car_environment(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(procs, timeout=10):
+    """The output of each process once it ends (killed after ``timeout`` s)."""
+    out = []
+    for p in procs:
+        try:
+            out.append(p.communicate(timeout=timeout)[0])
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out.append(p.communicate()[0])
+    return out

@@ -12,6 +12,7 @@ from cpm_traffic.traffic import world as routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.planning.agent import Agent, PlannerConfig  # noqa: E402
 from cpm_traffic.traffic.world import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType  # noqa: E402
+from tests.support.routes import route_cost, sumo_route  # noqa: E402
 
 
 @pytest.fixture(scope="module", params=["cpm_lab", "grid:6x6"])
@@ -27,17 +28,6 @@ def world(request):
         w.close()
 
 
-def _sumo(a, b, vtype):
-    return tuple(libsumo.simulation.findRoute(a, b, vType=vtype).edges)
-
-
-def _cost(route, vtype):
-    """A route's travel time as SUMO's router adds it up: its first edge, then each connection."""
-    own = lambda e: libsumo.simulation.findRoute(e, e, vType=vtype).travelTime  # noqa: E731
-    return own(route[0]) + sum(libsumo.simulation.findRoute(e, f, vType=vtype).travelTime - own(e)
-                               for e, f in zip(route, route[1:]))
-
-
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_table_routes_are_sumo_fastest_routes(world, data):
@@ -47,16 +37,16 @@ def test_table_routes_are_sumo_fastest_routes(world, data):
     edges = world.edges
     a, b = data.draw(st.sampled_from(edges)), data.draw(st.sampled_from(edges))
     vtype = data.draw(st.sampled_from([CONTROLLED_TYPE, BACKGROUND_TYPE]))
-    got, want = world._fastest[vtype].route(a, b), _sumo(a, b, vtype)
+    got, want = world._fastest[vtype].route(a, b), sumo_route(a, b, vtype)
     assert got is not None and got[0] == a and got[-1] == b
     assert all(f in {libsumo.lane.getEdgeID(l[0]) for l in libsumo.lane.getLinks(f"{e}_0")} for e, f in zip(got, got[1:]))
-    assert _cost(got, vtype) == pytest.approx(libsumo.simulation.findRoute(a, b, vType=vtype).travelTime, rel=1e-9)
+    assert route_cost(got, vtype) == pytest.approx(libsumo.simulation.findRoute(a, b, vType=vtype).travelTime, rel=1e-9)
     if world.net.net_file.name.startswith("cpm_lab") and vtype == CONTROLLED_TYPE:
         assert got == want
     assert world.fastest_route(a, b, vtype) == got
 
 
-def test_edges_outside_the_table_ask_sumo(world):
+def test_edges_outside_the_table_asksumo_route(world):
     inner = [e for e in libsumo.edge.getIDList() if e.startswith(":")][0]  # (a junction's internal edge)
     assert world._fastest[CONTROLLED_TYPE].route(inner, world.edges[0]) is None
-    assert world.fastest_route(inner, world.edges[0]) == _sumo(inner, world.edges[0], CONTROLLED_TYPE)
+    assert world.fastest_route(inner, world.edges[0]) == sumo_route(inner, world.edges[0], CONTROLLED_TYPE)

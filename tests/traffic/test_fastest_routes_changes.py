@@ -10,7 +10,7 @@ libsumo = pytest.importorskip("libsumo")
 from cpm_traffic.traffic import world as routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import CONTROLLED_TYPE, SumoWorld  # noqa: E402
-from tests.traffic.test_fastest_routes import _cost, _sumo  # noqa: E402
+from tests.support.routes import route_cost, sumo_route  # noqa: E402
 
 
 def test_changed_speeds_rebuild_the_table_when_told():
@@ -25,18 +25,18 @@ def test_changed_speeds_rebuild_the_table_when_told():
         slow = before[via][len(before[via]) // 2]
         for i in range(libsumo.edge.getLaneNumber(slow)):
             libsumo.lane.setMaxSpeed(f"{slow}_{i}", 0.001)
-        assert _sumo(*via, CONTROLLED_TYPE) != before[via]
+        assert sumo_route(*via, CONTROLLED_TYPE) != before[via]
         assert w.fastest_route(*via) == before[via]  # (stale until told)
         w.network_changed()
         for p in pairs:  # (as fast as SUMO's: equally fast routes may differ, see test_fastest_routes.py)
-            assert _cost(w.fastest_route(*p), CONTROLLED_TYPE) == pytest.approx(
+            assert route_cost(w.fastest_route(*p), CONTROLLED_TYPE) == pytest.approx(
                 libsumo.simulation.findRoute(*p, vType=CONTROLLED_TYPE).travelTime, rel=1e-9)
         assert slow not in w.fastest_route(*via)
     finally:
         w.close()
 
 
-def test_nets_above_the_size_limit_ask_sumo(monkeypatch):
+def test_nets_above_the_size_limit_asksumo_route(monkeypatch):
     monkeypatch.setattr(routing.FastestRoutes, "MAX_EDGES", 10)
     calls = []
     real = libsumo.simulation.findRoute

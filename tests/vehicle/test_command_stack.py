@@ -12,39 +12,8 @@ from cpm_traffic.vehicle.command_stack import CommandRejected, CommandStack, Dea
 from cpm_traffic.vehicle.dynamics import DT_NS
 from cpm_traffic.vehicle.positioning import NOISELESS
 from cpm_traffic.vehicle.fleet import SimulatedFleet
+from tests.support.commands import MAKERS, MS, S, direct, straight
 
-S = 1_000_000_000
-MS = 1_000_000
-
-
-def straight(t0_ns, x0=0.0, y0=0.0, yaw=0.0, speed=0.5, duration_s=3.0, spacing_s=0.2):
-    n = int(round(duration_s / spacing_s)) + 1
-    t = t0_ns + np.arange(n, dtype=np.int64) * int(spacing_s * S)
-    s = speed * (t - t0_ns) / S
-    pv = np.stack([x0 + s * math.cos(yaw), y0 + s * math.sin(yaw),
-                   np.full(n, speed * math.cos(yaw)), np.full(n, speed * math.sin(yaw))], -1)
-    return t, pv
-
-
-def direct(vid, t_create, va=None, f=0.3, s=0.1):
-    return m.VehicleCommandDirect(vid, m.header(t_create, va), f, s)
-
-
-def speed_curv(vid, t_create, va=None, v=0.5, k=0.5):
-    return m.VehicleCommandSpeedCurvature(vid, m.header(t_create, va), v, k)
-
-
-def path(vid, t_create, va=None, speed=0.5):
-    pts = [m.PathPoint(m.Pose2D(0.1 * i, 0.0, 0.0), 0.1 * i) for i in range(20)]
-    return m.VehicleCommandPathTracking(vid, m.header(t_create, va), pts, speed)
-
-
-def trajectory(vid, t_create, va=None):
-    t, pv = straight(t_create)
-    return m.trajectory_command(vid, t, pv, t_create, va)
-
-
-MAKERS = {"direct": direct, "speed_curvature": speed_curv, "path_tracking": path, "trajectory": trajectory}
 MODE_OF = {"direct": Mode.DIRECT, "speed_curvature": Mode.SPEED_CURVATURE, "path_tracking": Mode.PATH_TRACKING,
            "trajectory": Mode.TRAJECTORY}
 T_NOW = 10 * S
@@ -321,3 +290,12 @@ def test_hostile_trajectory_arrays_never_crash_the_stack(values, times):
     f, s, mode = stack.step(0, z, z, z, z, np.zeros(1, dtype=np.int64), np.full(1, 7.8))
     assert np.isfinite(f).all() and np.isfinite(s).all()
     assert -1 <= f[0] <= 1 and -1 <= s[0] <= 1
+
+
+def test_step_takes_plain_sequences_and_scalars():
+    """Lists and a scalar voltage are taken (converted once) like arrays."""
+    stack = CommandStack([1, 2])
+    stack.receive(direct(1, T_NOW), T_NOW)
+    f, s, mode = stack.step(T_NOW, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.5, 0.5], [0, 0], 7.8)
+    assert mode.tolist() == [Mode.DIRECT, Mode.STOP]
+    assert f.tolist() == [0.3, -0.25] and s.tolist() == [0.1, 0.0]

@@ -1,73 +1,29 @@
-"""Each compiled kernel (cpm_traffic.kernels.jit users) against a numpy/plain-Python reference on random inputs.
+"""Guards the compiled kernels (``cpm_traffic.kernels.jit`` users) against the numpy code they
+replaced, on random inputs: the model's derivatives and inverses, the fleet step, the prediction
+through the delay, the tracker, the estimator, the positioning picture, the separating-axis overlap
+test, the trajectory store's lookup, Hermite evaluation and curvature.
 
-The references are the vectorised numpy code the kernels replaced (test_fast_paths keeps the
-tracker's and the model's; the estimator's, the separating-axis test's and the store's are
-below, and the Hermite evaluation's). Same arithmetic in the same order: equal within 1e-12 relative (numpy's AVX-512
-atan2/pow/sinh differ from the C library's in the last bits), exactly where only +-*/, sqrt,
-sin, cos and mod are involved.
+The references are in ``tests.equivalence.oracles``. Same arithmetic in the same order: equal within
+1e-12 relative (numpy's AVX-512 atan2/pow/sinh differ from the C library's in the last bits), exactly
+where only +-*/, sqrt, sin, cos and mod are involved.
 """
-
-import math
 
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
 from cpm_traffic.sim import collisions as C
-from cpm_traffic.vehicle.controllers import Reference, TrajectoryTracker, predict_through_delay, wrap
-from cpm_traffic.vehicle.dynamics import DT, FleetDynamics, ModelParameters, derivatives
 from cpm_traffic.trajectory import hermite as H
-from cpm_traffic.vehicle import positioning as P
-from cpm_traffic.vehicle.positioning import PositioningConfig, StateEstimator
 from cpm_traffic.trajectory.store import TrajectoryStore
-from tests.equivalence.test_fast_paths import OldTracker, close, old_derivatives, old_dynamics_step, old_predict_through_delay, same
-
-def horner(g, ds_ns, out):
-    """The numpy power-form Horner that hermite.evaluate and the fleet store used (g (8, m), out (4, 2, m))."""
-    s = ds_ns * (1.0 / 1e9)
-    s3 = s * 3.0
-    s6 = s3 + s3
-    c0, c1, c2, c3 = g[0:2], g[2:4], g[4:6], g[6:8]
-    out[2] = c3 * s6
-    out[2] += c2
-    out[2] += c2
-    out[1] = c3 * s3
-    out[1] += c2
-    out[1] += c2
-    out[1] *= s
-    out[1] += c1
-    out[0] = c3 * s
-    out[0] += c2
-    out[0] *= s
-    out[0] += c1
-    out[0] *= s
-    out[0] += c0
-    out[3] = c3 * 6.0
-
-
-def numpy_evaluate(t_ns, pv, q):
-    """hermite.evaluate's former gather path: searchsorted, coefficient gather, horner, NaN outside."""
-    n = len(t_ns)
-    idx = np.clip(np.searchsorted(t_ns, q, side="right") - 1, 0, n - 2)
-    _, coef = H.segment_coefficients(t_ns, pv)
-    out = np.empty((4, 2, q.size))
-    with np.errstate(invalid="ignore", over="ignore"):
-        horner(coef[:, idx], q - t_ns[idx], out)
-    valid = (q >= t_ns[0]) & (q <= t_ns[-1])
-    out[:, :, ~valid] = np.nan
-    return valid, out
-
-
-def numpy_curvature(v, a):
-    """hermite.curvature's former numpy code."""
-    num = v[..., 0] * a[..., 1]
-    num -= v[..., 1] * a[..., 0]
-    s2 = v[..., 0] * v[..., 0]
-    s2 += v[..., 1] * v[..., 1]
-    den = np.sqrt(s2)
-    den *= s2
-    out = np.zeros_like(num)
-    np.divide(num, den, out=out, where=s2 >= H.MIN_SPEED_FOR_CURVATURE**2)
-    return out
+from cpm_traffic.vehicle import positioning as P
+from cpm_traffic.vehicle.controllers import Reference, TrajectoryTracker, predict_through_delay
+from cpm_traffic.vehicle.dynamics import FleetDynamics, ModelParameters, derivatives
+from cpm_traffic.vehicle.positioning import PositioningConfig, StateEstimator
+from tests.equivalence.oracles.collisions import numpy_sat
+from tests.equivalence.oracles.trajectory import horner, numpy_curvature, numpy_evaluate
+from tests.equivalence.oracles.vehicle import (
+    NumpyEstimator, OldTracker, numpy_observe, old_derivatives, old_dynamics_step, old_predict_through_delay,
+)
+from tests.support.arrays import close, same
 
 
 SEED = st.integers(0, 2**32 - 1)
@@ -144,45 +100,6 @@ def test_tracker_equals_numpy(n, seed, p, with_ahead):
     assert all(close(u, w) for u, w in zip(a, b))
 
 
-class NumpyEstimator:
-    """The estimator's previous numpy code (ring of the last d + 1 estimates)."""
-
-    def __init__(self, n, config):
-        self.config, self.n = config, n
-        self.x, self.y, self.yaw, self.v = np.zeros((4, n))
-        self.last_fix_ns = np.full(n, -1, dtype=np.int64)
-        self.initialised = np.zeros(n, dtype=bool)
-        self._hist = np.zeros((config.delay_steps + 1, n, 3))
-        self._head = config.delay_steps
-
-    def predict(self, speed, yaw_rate):
-        self.v = np.asarray(speed, dtype=float).copy()
-        self.x += self.v * np.cos(self.yaw) * DT
-        self.y += self.v * np.sin(self.yaw) * DT
-        self.yaw = wrap(self.yaw + yaw_rate * DT)
-        self._head = (self._head + 1) % self._hist.shape[0]
-        h = self._hist[self._head]
-        h[:, 0], h[:, 1], h[:, 2] = self.x, self.y, self.yaw
-
-    def correct(self, valid, fixes, stamp_ns):
-        g = self.config.fusion_gain
-        new = valid & ~self.initialised
-        if new.any():
-            self.x[new], self.y[new], self.yaw[new] = fixes[new, 0], fixes[new, 1], fixes[new, 2]
-            self._hist[:, new, 0], self._hist[:, new, 1], self._hist[:, new, 2] = self.x[new], self.y[new], self.yaw[new]
-            self.initialised |= new
-        upd = valid & ~new
-        if upd.any():
-            past = self._hist[(self._head + 1) % self._hist.shape[0], upd]
-            d = np.stack([fixes[upd, 0] - past[:, 0], fixes[upd, 1] - past[:, 1], wrap(fixes[upd, 2] - past[:, 2])], -1) * g
-            self.x[upd] += d[:, 0]
-            self.y[upd] += d[:, 1]
-            self.yaw[upd] = wrap(self.yaw[upd] + d[:, 2])
-            self._hist[:, upd] += d[None]
-            self._hist[:, upd, 2] = wrap(self._hist[:, upd, 2])
-        self.last_fix_ns[valid] = stamp_ns
-
-
 @EXAMPLES
 @given(CARS, SEED, st.integers(0, 4), st.floats(0.05, 1.0))
 def test_estimator_equals_numpy(n, seed, delay, gain):
@@ -206,28 +123,6 @@ def test_estimator_equals_numpy(n, seed, delay, gain):
             assert same(getattr(new, a), getattr(old, a)), a  # sin, cos, mod: the same bits
 
 
-def numpy_observe(pos, t_ns, x, y, yaw):
-    """Positioning.observe's previous numpy body (its picture of this tick into the ring)."""
-    c = pos.config
-    if not pos._drawn:
-        pos._draw()
-    k = pos.DRAW_TICKS - pos._drawn
-    pos._drawn -= 1
-    noise, kept = pos._noise[k], pos._kept[k]
-    slots = pos._stamp.size
-    h = pos._head = (pos._head + 1) % slots
-    line = pos._line[h]
-    np.add(x, noise[:, 0], out=line[:, 0])
-    np.add(y, noise[:, 1], out=line[:, 1])
-    line[:, 2] = P.wrap(yaw + noise[:, 2])
-    np.logical_and(kept, ~pos.blind, out=pos._valid[h])
-    pos._stamp[h] = t_ns
-    o = (h + 1) % slots
-    if t_ns - pos._stamp[o] != c.delay_steps * 20_000_000:
-        return np.zeros(pos.n, dtype=bool), pos._line[o].copy(), int(pos._stamp[o])
-    return pos._valid[o].copy(), pos._line[o].copy(), int(pos._stamp[o])
-
-
 @EXAMPLES
 @given(CARS, SEED, st.integers(0, 4), st.floats(0.0, 0.5))
 def test_positioning_picture_equals_numpy(n, seed, delay, drop):
@@ -242,25 +137,6 @@ def test_positioning_picture_equals_numpy(n, seed, delay, drop):
         got, want = new.observe(k * 20_000_000, x, y, yaw), numpy_observe(old, k * 20_000_000, x, y, yaw)
         assert same(got[0], want[0]) and same(got[1], want[1]) and got[2] == want[2]
         assert same(new._line, old._line) and same(new._valid, old._valid)
-
-
-def numpy_sat(x, y, yaw, hl, hw, i, j):
-    """The separating-axis test's previous numpy code."""
-    ci, si = np.cos(yaw[i]), np.sin(yaw[i])
-    cj, sj = np.cos(yaw[j]), np.sin(yaw[j])
-    dx, dy = x[j] - x[i], y[j] - y[i]
-    c_ll = np.abs(ci * cj + si * sj)
-    c_lw = np.abs(-ci * sj + si * cj)
-    if np.ndim(hl):
-        hli, hwi, hlj, hwj = hl[i], hw[i], hl[j], hw[j]
-    else:
-        hli = hlj = hl
-        hwi = hwj = hw
-    ok = np.abs(dx * ci + dy * si) <= hli + hlj * c_ll + hwj * c_lw
-    ok &= np.abs(-dx * si + dy * ci) <= hwi + hlj * c_lw + hwj * c_ll
-    ok &= np.abs(dx * cj + dy * sj) <= hlj + hli * c_ll + hwi * c_lw
-    ok &= np.abs(-dx * sj + dy * cj) <= hwj + hli * c_lw + hwi * c_ll
-    return ok
 
 
 @settings(max_examples=60, deadline=None)
@@ -319,22 +195,6 @@ def test_store_locate_and_segment_equal_numpy(n, cap, m, seed):
         for f, field in enumerate(sample):
             ref = np.moveaxis(out[f].reshape(2, n, m), 0, -1)
             assert np.array_equal(field, ref, equal_nan=True) and field.shape == (n, m, 2)
-
-
-def test_kernel_helpers_follow_numpy():
-    from cpm_traffic.kernels import jit as J
-
-    vals = [-np.inf, -7.0, -math.pi, -1.0, -0.0, 0.0, 0.3, 1.0, math.pi, 3 * math.pi, 1e300, np.inf, np.nan]
-    for a in vals:
-        for b in vals:
-            for got, ref in ((J.maximum(a, b), np.maximum(a, b)), (J.minimum(a, b), np.minimum(a, b))):
-                # value and NaN; numpy itself returns either zero of a (-0.0, 0.0) tie, depending on its loop
-                assert got == ref or (np.isnan(got) and np.isnan(ref)), (a, b)
-        assert same(np.float64(J.clip(a, -1.0, 1.0)), np.clip(np.float64(a), -1.0, 1.0)) or np.isnan(a)
-        assert same(np.float64(J.sign(a)), np.sign(np.float64(a))) or np.isnan(a)
-        assert same(np.float64(J.nan_to_num(a)), np.nan_to_num(np.float64(a)))
-        if np.isfinite(a):
-            assert same(np.float64(J.wrap(a)), wrap(np.float64(a)))
 
 
 @EXAMPLES
