@@ -131,17 +131,17 @@ def test_car_keeps_tracking_a_circle_with_20_percent_of_commands_dropped(car_and
     assert (link.mode == 4).all()
 
 
-def test_simulated_time_is_deterministic_and_faster_than_real_time(car_and_link):
+def test_simulated_time_is_deterministic_and_not_the_wall_clock(car_and_link):
+    """Two runs give the same states at the same stamps, and the stamps are the simulated clock (from 0,
+    one per 20 ms tick), not Unix time: nothing waits for the wall clock."""
     runs = []
     for _ in range(2):
         car, link = car_and_link(pose=circle_pose(0.0))
-        t0 = time.perf_counter()
         drive_circles(link, [0.0], seconds=4.0, settle_s=0.0)
-        wall = time.perf_counter() - t0
-        runs.append((link.x.copy(), link.y.copy(), link.state_t_ns.copy(), wall))
-    (x1, y1, t1, w1), (x2, y2, t2, _) = runs
-    assert (t1 == t2).all() and (x1 == x2).all() and (y1 == y2).all()
-    assert w1 < 4.0
+        runs.append((link.x.copy(), link.y.copy(), link.state_t_ns.copy(), link.t_ns))
+    (x1, y1, t1, now1), (x2, y2, t2, now2) = runs
+    assert (t1 == t2).all() and (x1 == x2).all() and (y1 == y2).all() and now1 == now2
+    assert 4 * S <= now1 < 10 * S and (t1 == now1 - 20_000_000).all()
 
 
 def test_cars_follow_a_coordinator_whose_clock_starts_later(car_and_link):

@@ -1,4 +1,4 @@
-import time
+"""Car overlap detection (sim.collisions.find_overlaps): edge cases, shapely as the reference, large fleets."""
 
 import numpy as np
 import pytest
@@ -81,14 +81,14 @@ def test_dense_fleet_matches_brute_force():
 
 
 @pytest.mark.parametrize("n", [1000, 3000])
-def test_speed_linear(n):
+def test_large_fleets_match_shapely(n):
+    """The k-d tree path (above the all-pairs limit) at the benchmark's sizes finds exactly shapely's pairs;
+    its speed is measured by bench/bench_components.py."""
     rng = np.random.default_rng(n)
     side = np.sqrt(n * CAR_LENGTH * CAR_WIDTH / 0.1)  # 10 % of the area covered
     x, y, yaw = rng.uniform(0, side, n), rng.uniform(0, side, n), rng.uniform(-3, 3, n)
-    find_overlaps(x, y, yaw)
-    best = float("inf")
-    for _ in range(20):
-        t = time.perf_counter()
-        find_overlaps(x, y, yaw)
-        best = min(best, time.perf_counter() - t)
-    assert best < 5e-3 * n / 3000 * 2  # generous bound for slow CI machines
+    ps = polys(x, y, yaw)
+    a, b = STRtree(ps).query(ps, predicate="intersects")
+    want = {(int(i), int(j)) for i, j in zip(a, b) if i < j}
+    assert len(want) > n // 20
+    assert pairs(x, y, yaw) == want

@@ -114,15 +114,20 @@ def test_sigkill_mid_run_leaves_parseable_csvs(tmp_path):
     assert np.array_equal(s["vehicle_id"], np.arange(s["x"].size) % 500)
 
 
-def test_record_states_speed(tmp_path):
+def test_a_large_fleet_over_many_ticks_reads_back_row_for_row(tmp_path):
+    """1000 cars for 200 ticks (the benchmark's load; its speed: bench/bench_components.py): every row
+    back, in order, at 6 decimals."""
     n, ticks = 1000, 200
     rng = np.random.default_rng(0)
     cols = rng.uniform(-50, 50, (4, n))
     mode = rng.integers(0, 5, n)
-    with Recorder(tmp_path) as rec:
-        t0 = time.perf_counter()
+    with Recorder(tmp_path, flush_interval_s=0.0) as rec:
         for k in range(ticks):
             rec.record_states(k * 20_000_000, np.arange(n), *cols, mode)
-        rec.flush()
-        per_tick = (time.perf_counter() - t0) / ticks
-    assert per_tick < 2e-3  # measured about 0.35 ms; the bound leaves room for slow CI
+    s = read_csv(tmp_path / "states.csv")
+    assert s["x"].size == n * ticks
+    assert np.array_equal(s["t_ns"], np.repeat(np.arange(ticks) * 20_000_000, n))
+    assert np.array_equal(s["vehicle_id"], np.tile(np.arange(n), ticks))
+    for name, col in zip(("x", "y", "yaw", "speed"), cols):
+        assert np.abs(s[name] - np.tile(col, ticks)).max() <= 5e-7, name
+    assert (s["mode"] == np.tile(np.array(rec.mode_names)[mode], ticks)).all()
