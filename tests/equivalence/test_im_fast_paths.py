@@ -1,4 +1,7 @@
-"""Fast paths of the intersection manager against the code or the SUMO getters they replace."""
+"""Guards the intersection manager's fast paths against what they replace: the request test that reads
+SUMO's acceleration only when the answer depends on it (against ``oracles.intersections.old_asks``), the
+values the manager keeps instead of asking SUMO (against SUMO's getters, in the runner), and the
+float32 conflict lookup (against bounding then the float64 kernel)."""
 
 from __future__ import annotations
 
@@ -14,15 +17,7 @@ libsumo = pytest.importorskip("libsumo")
 from cpm_traffic.traffic import intersections as I  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
 from cpm_traffic.traffic.world import SumoWorld  # noqa: E402
-
-
-def _asks_before(gap, v, b, act, dt, horizon, accel):
-    """The request test as it was: the acceleration always read."""
-    v1, reach = v, 0.0
-    if act > dt:
-        a = max(accel, 0.0)
-        v1, reach = v + a * act, v * act + a * act * act / 2
-    return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
+from tests.equivalence.oracles.intersections import old_asks  # noqa: E402
 
 
 _num = st.floats(allow_nan=False, allow_infinity=False)
@@ -47,7 +42,7 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(I, "sumo", fake)
         try:
-            want = _asks_before(gap, v, b, act, dt, horizon, accel)
+            want = old_asks(gap, v, b, act, dt, horizon, accel)
         except ZeroDivisionError:
             with pytest.raises(ZeroDivisionError):
                 I._asks(gap, v, b, act, dt, horizon, "car")

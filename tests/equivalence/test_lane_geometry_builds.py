@@ -1,24 +1,16 @@
-"""Fast paths of the SUMO-step side (lane geometry, intersection manager, checks) against the
-code they replaced: the same bits, or the same decisions."""
+"""Guards the fast paths of the SUMO-step side against the code they replaced, the same bits or the same
+decisions: LaneGeometry's length and window caches (against ``oracles.planning.OldLengths``), the
+conflict map's index, the trajectory checks' compiled segment maxima (against their numpy version)
+and TrajectoryStore.receive_window (against ``oracles.store.old_receive_window``)."""
 
 import numpy as np
 import pytest
 
 from cpm_traffic.planning import geometry
+from tests.equivalence.oracles.planning import OldLengths
+from tests.equivalence.oracles.store import old_receive_window
 from tests.support.arrays import same
 from tests.support.lanes import chained_lanes
-
-
-class _OldLengths(geometry.LaneGeometry):
-    """The previous code: every length measured again, no window cache."""
-
-    def _len(self, lane):
-        return geometry._length(self.shapes[lane])
-
-    def window_curvature(self, key, s0, s1):
-        grid, kappa, lb = self._build(key, None, full=True)
-        sel = (grid - lb >= s0) & (grid - lb <= s1)
-        return float(np.abs(kappa[sel]).max(initial=0.0))
 
 
 def test_lane_geometry_fast_paths_equal_the_previous_code():
@@ -26,7 +18,7 @@ def test_lane_geometry_fast_paths_equal_the_previous_code():
     shapes, lengths, succ = chained_lanes(rng)
     new = geometry.LaneGeometry(shapes, lengths, succ, sigma=0.03)
     new._META_ROWS = 4  # the per-entry arrays grow several times
-    old = _OldLengths(shapes, lengths, succ, sigma=0.03)
+    old = OldLengths(shapes, lengths, succ, sigma=0.03)
     old_entries = {}
     for lane in old.lanes:
         for key in old._contexts(lane):
@@ -244,72 +236,6 @@ def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
     assert all(x.size == 0 for x in TC._segment_maxima(e, e, e, e, np.zeros(0), 16))
 
 
-# The previous TrajectoryStore.receive_window (whole rows of the store read and written), verbatim.
-from cpm_traffic.trajectory.store import PAD_NS  # noqa: E402
-
-def _old_receive_window(self, rows, t_ns, pv, t_now_ns: int):
-    """Merge the same-timed window into many rows at once (the fleet runner's messages).
-
-    ``t_ns`` (m,) is shared, ``pv`` is (len(rows), m, 4). This is the
-    common case of ``receive``: the window starts at or before now and,
-    for a row, every stored point at or after the window's start is one
-    of its times and none lies beyond its end; the merge result is then
-    exactly the window. Returns ``(done, changed)``: which rows took the
-    fast path (the others need :meth:`receive`, which also gives the
-    precise error for bad values), and per done row which of its m - 1
-    segments differ from what was stored (so only those need checking).
-    Nothing is written for rows that are not done.
-    """
-    rows = np.asarray(rows, dtype=np.int64)
-    t = np.asarray(t_ns)
-    p = np.asarray(pv, dtype=np.float64)
-    m = t.shape[0] if t.ndim == 1 else 0
-    none = np.zeros(rows.size, dtype=bool), np.zeros((rows.size, max(m - 1, 0)), dtype=bool)
-    if (t.ndim != 1 or t.dtype.kind not in "iu" or m < 2 or m > self.capacity or p.shape != (rows.size, m, 4)
-            or int(t[0]) > int(t_now_ns) or int(t[0]) < 0 or not (np.diff(t) > 0).all()):
-        return none
-    t = t.astype(np.int64)
-    done = np.isfinite(p).all(axis=(1, 2))
-    old_t = self.t_ns[rows]
-    old_p = self.pv[rows]
-    cnt = self.count[rows]
-    k = np.arange(self.capacity)[None, :]
-    stored = k < cnt[:, None]
-    last = np.where(cnt > 0, old_t[np.arange(rows.size), np.maximum(cnt - 1, 0)], -1)
-    done &= last <= t[-1]
-    idx = np.clip(np.searchsorted(t, old_t), 0, m - 1)
-    on_grid = t[idx] == old_t
-    within = stored & (old_t >= t[0])
-    done &= ~(within & ~on_grid).any(axis=1)
-    if not done.any():
-        return done, none[1]
-    # a window point is unchanged if it was stored with the same values
-    same = np.zeros((rows.size, m), dtype=bool)
-    r_i, k_i = np.nonzero(within & on_grid)
-    j = idx[r_i, k_i]
-    same[r_i, j] = (old_p[r_i, k_i] == p[r_i, j]).all(axis=1)
-    changed = ~(same[:, 1:] & same[:, :-1])
-    d = rows[done]
-    self.t_ns[d, :m] = t
-    self.t_ns[d, m:] = PAD_NS
-    self.pv[d, :m] = p[done]
-    self.pv[d, m:] = 0.0
-    self.count[d] = m
-    # power-form coefficients, as segment_coefficients computes them, for all rows at once
-    dt = (t[1:] - t[:-1]).astype(np.float64) / 1e9
-    pd = p[done]
-    p0, v0, p1, v1 = pd[:, :-1, :2], pd[:, :-1, 2:], pd[:, 1:, :2], pd[:, 1:, 2:]
-    inv = (1.0 / dt)[None, :, None]
-    slope = (p1 - p0) * inv
-    coef = np.zeros((d.size, self.capacity, 8))
-    coef[:, : m - 1, 0:2] = p0
-    coef[:, : m - 1, 2:4] = v0
-    coef[:, : m - 1, 4:6] = (3.0 * slope - 2.0 * v0 - v1) * inv
-    coef[:, : m - 1, 6:8] = (v0 + v1 - 2.0 * slope) * inv * inv
-    self._coef.reshape(self.n_vehicles, self.capacity, 8)[d] = coef
-    return done, changed
-
-
 def test_receive_window_on_occupied_columns_equals_whole_rows():
     """Random windows (shifting, revised, some rows slow-pathed, cleared, non-finite) into two stores:
     the same stored arrays and the same (done, changed) after every call."""
@@ -339,7 +265,7 @@ def test_receive_window_on_occupied_columns_equals_whole_rows():
             pv[0, -1, 0] = np.nan
         now = int(t[0]) + int(rng.integers(0, 300_000_000)) if rng.uniform() < 0.9 else int(t[0]) - 1
         got = a.receive_window(rows, t, pv, now)
-        ref = _old_receive_window(b, rows, t, pv, now)
+        ref = old_receive_window(b, rows, t, pv, now)
         assert same(got[0], ref[0]) and same(got[1], ref[1]), step
         for r in np.flatnonzero(~got[0]):  # the slow path for the others, in both
             a.receive(int(rows[r]), t, pv[r], now) if np.isfinite(pv[r]).all() and (np.diff(t) > 0).all() else None

@@ -1,8 +1,8 @@
-"""PlanBuffer's fast paths against the code they replace, bit for bit: the compiled screen of
-``_search`` (``_plan_kernels._screen_kernel``) and its one-call exact scores, against the numpy
-``_search`` it replaced (kept verbatim below as ``RefBuffer._search``), on random fleets of cars on
-tight curves with rest points, starts and stops (so the guard's search, its deeper stages and
-``_joint`` run); and numba's hypot (the C library's) against numpy's."""
+"""Guards PlanBuffer's fast paths against the code they replace, bit for bit: the compiled screen of
+``_search`` (``kernels.plan_shaping._screen_kernel``) and its one-call exact scores against the numpy
+``_search`` (``oracles.shaping.RefBuffer``, its screen alone ``oracles.shaping.screen_reference``), on
+random fleets of cars on tight curves with rest points, starts and stops (so the guard's search, its
+deeper stages and ``_joint`` run); and numba's hypot (the C library's) against numpy's."""
 
 import math
 
@@ -12,93 +12,9 @@ from hypothesis import given, settings, strategies as st
 
 from cpm_traffic.trajectory import shaping
 from cpm_traffic.kernels.plan_shaping import _screen_kernel
-from cpm_traffic.trajectory.shaping import (FINE_ANGLES, FINE_SCALES, GUARD_ACCEL, GUARD_CURVATURE, GUARD_EXACT,
-                                            GUARD_SCALES, SCREEN, _screen, _segment_maxima)
+from cpm_traffic.trajectory.shaping import GUARD_ACCEL, GUARD_CURVATURE, SCREEN
 from tests.support.arrays import same
-
-
-class RefBuffer(shaping.PlanBuffer):
-    """PlanBuffer with ``_search`` as it was before the compiled screen (commit 8806781)."""
-
-    def _search(self, left: np.ndarray, knot: np.ndarray, right: np.ndarray, dt1: float, dt2: float,
-                rows: np.ndarray, stop_follow: bool) -> np.ndarray:
-        """Search ``knot``'s velocity for ``rows`` whose segments left-knot-right are near a limit;
-        returns the rows still near one."""
-        sl, sk, sr = (np.hypot(a[rows, 2], a[rows, 3]) for a in (left, knot, right))
-        ok = (sk > 0) & np.isfinite(left[rows]).all(axis=1) & np.isfinite(knot[rows]).all(axis=1) \
-            & np.isfinite(right[rows]).all(axis=1) & (stop_follow | (sr > 0))
-        cand = rows[ok]
-        if not cand.size:
-            return cand
-        stopping = sr[ok] == 0  # right is a rest point: it follows knot's tangent
-        starting = sl[ok] == 0  # knot is the first moving one: it turns about its rest point
-        dist = np.hypot(*(right[cand, :2] - knot[cand, :2]).T)
-        dist0 = np.hypot(*(knot[cand, :2] - left[cand, :2]).T)
-
-        def score(v: np.ndarray, i: np.ndarray, maxima=_segment_maxima) -> np.ndarray:  # v (m, C, 2), rows cand[i]
-            m, c = v.shape[:2]
-            r = cand[i]
-            u = v / np.maximum(np.hypot(v[..., 0], v[..., 1]), 1e-12)[..., None]
-            p1 = np.where(starting[i, None, None], left[r, None, :2] + dist0[i, None, None] * u, knot[r, None, :2])
-            p2 = np.where(stopping[i, None, None], p1 + dist[i, None, None] * u, right[r, None, :2])
-            v2 = np.broadcast_to(right[r, None, 2:], v.shape)
-            p0 = np.broadcast_to(left[r, None, :2], v.shape)
-            v0 = np.broadcast_to(left[r, None, 2:], v.shape)
-            flat = lambda a: np.ascontiguousarray(a).reshape(-1, 2)
-            k1, a1 = maxima(flat(p0), flat(v0), flat(p1), flat(v), np.full(m * c, dt1), 16)
-            k2, a2 = maxima(flat(p1), flat(v), flat(p2), flat(v2), np.full(m * c, dt2), 16)
-            return np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE,
-                                      a2 / GUARD_ACCEL]).reshape(m, c)
-
-        # screen with samples (a lower bound), then the exact maxima for the rows near a limit
-        near = np.flatnonzero(score(knot[cand, None, 2:], np.arange(cand.size), _screen)[:, 0] > SCREEN)
-        if not near.size:
-            return near
-        now = np.zeros(cand.size)
-        now[near] = score(knot[cand[near], None, 2:], near)[:, 0]
-        bad = np.flatnonzero(now > 1.0)
-        if not bad.size:
-            return bad
-        ang, scale = np.meshgrid(np.deg2rad(np.arange(-30.0, 30.5, 2.0)), GUARD_SCALES)
-        ang, scale = ang.ravel(), scale.ravel()
-        c, s = np.cos(ang), np.sin(ang)
-        v = knot[cand[bad], 2:]
-        rot = np.stack([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=-1) * scale[:, None]
-        penalty = 1e-3 * (np.abs(ang) + np.abs(scale - 1.0))  # the smallest change among equals
-        # every candidate sampled, the best few exactly
-        top = np.argsort(score(rot, bad, _screen) + penalty, axis=1, kind="stable")[:, :GUARD_EXACT]
-        sel = np.arange(bad.size)
-        rot = rot[sel[:, None], top]
-        j = score(rot, bad) + penalty[top]
-        best = np.argmin(j, axis=1)
-        # then finer, around the best
-        pen = penalty[top][sel, best]
-        c, s = np.cos(FINE_ANGLES), np.sin(FINE_ANGLES)
-        v = rot[sel, best]
-        fine = np.stack([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=-1)
-        fine = np.concatenate([fine[:, None] * FINE_SCALES[None, :, None, None]], axis=1).reshape(bad.size, -1, 2)
-        fine_pen = 1e-3 * (np.abs(FINE_ANGLES)[None, :] + np.abs(FINE_SCALES - 1.0)[:, None]).ravel()
-        jf = score(fine, bad) + pen[:, None] + fine_pen
-        bf = np.argmin(jf, axis=1)
-        finer = jf[sel, bf] < j[sel, best]
-        rot = np.concatenate([rot, fine], axis=1)
-        j = np.concatenate([j, jf], axis=1)
-        best = np.where(finer, rot.shape[1] - fine.shape[1] + bf, best)
-        found = np.minimum(j[sel, best], now[bad])
-        rested, rest_score = self._rest_instead(left, knot, right, dt1, dt2, cand[bad], stopping[bad], starting[bad],
-                                                found)
-        better = (j[sel, best] < now[bad]) & ~rested
-        i = bad[better]
-        r = cand[i]
-        knot[r, 2:] = rot[sel[better], best[better]]
-        u = knot[r, 2:] / np.hypot(knot[r, 2], knot[r, 3])[:, None]
-        go = starting[i]
-        knot[r[go], :2] = left[r[go], :2] + dist0[i[go], None] * u[go]
-        st = stopping[i]
-        target = knot[r[st], :2] + dist[i[st], None] * u[st]
-        self.rest_offset[r[st]] += target - right[r[st], :2]
-        right[r[st], :2] = target
-        return cand[bad][np.where(rested, rest_score, np.minimum(j[sel, best], now[bad])) > 1.0]
+from tests.equivalence.oracles.shaping import RefBuffer, screen_reference
 
 
 def _fleet(seed: int, n: int, steps: int, radius: float, noise_deg: float, stop_p: float):
@@ -168,28 +84,6 @@ def test_fleets_reach_the_deep_paths():
     assert calls["bad"] > 2 and calls["joint"] > 2
 
 
-def _screen_reference(left, knot, right, dt1, dt2, rows, stop_follow):
-    """The old _search's screen: (ok, near in cand indices, p1, p2 of the cand rows)."""
-    sl, sk, sr = (np.hypot(a[rows, 2], a[rows, 3]) for a in (left, knot, right))
-    ok = (sk > 0) & np.isfinite(left[rows]).all(axis=1) & np.isfinite(knot[rows]).all(axis=1) \
-        & np.isfinite(right[rows]).all(axis=1) & (stop_follow | (sr > 0))
-    cand = rows[ok]
-    stopping, starting = sr[ok] == 0, sl[ok] == 0
-    dist = np.hypot(*(right[cand, :2] - knot[cand, :2]).T)
-    dist0 = np.hypot(*(knot[cand, :2] - left[cand, :2]).T)
-    v = knot[cand, None, 2:]
-    u = v / np.maximum(np.hypot(v[..., 0], v[..., 1]), 1e-12)[..., None]
-    p1 = np.where(starting[:, None, None], left[cand, None, :2] + dist0[:, None, None] * u, knot[cand, None, :2])
-    p2 = np.where(stopping[:, None, None], p1 + dist[:, None, None] * u, right[cand, None, :2])
-    p1, p2, v = p1[:, 0], p2[:, 0], v[:, 0]
-    if not cand.size:
-        return ok, np.zeros(0, dtype=np.int64), p1, p2
-    k1, a1 = _screen(left[cand, :2], left[cand, 2:], p1, v, np.full(cand.size, dt1), 16)
-    k2, a2 = _screen(p1, v, p2, right[cand, 2:], np.full(cand.size, dt2), 16)
-    sc = np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE, a2 / GUARD_ACCEL])
-    return ok, np.flatnonzero(sc > SCREEN), p1, p2
-
-
 @settings(max_examples=100, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30), stop_follow=st.booleans(), subset=st.booleans())
 def test_screen_kernel_equals_numpy(seed, n, stop_follow, subset):
@@ -207,7 +101,7 @@ def test_screen_kernel_equals_numpy(seed, n, stop_follow, subset):
     with np.errstate(all="ignore"):
         _screen_kernel(left, knot, right, rows, 0.2, 0.2, stop_follow, shaping._SCREEN_GRID, GUARD_CURVATURE,
                        GUARD_ACCEL, SCREEN, ok, near, pos)
-        ok_r, near_r, p1, p2 = _screen_reference(left, knot, right, 0.2, 0.2, rows, stop_follow)
+        ok_r, near_r, p1, p2 = screen_reference(left, knot, right, 0.2, 0.2, rows, stop_follow)
     assert same(ok, ok_r)
     assert same(np.flatnonzero(near[ok]), near_r)
     assert same(pos[ok][:, :2], p1) and same(pos[ok][:, 2:], p2)
@@ -221,7 +115,7 @@ def test_screen_kernel_finds_near_rows():
     ok, near, pos = np.empty(40, dtype=bool), np.empty(40, dtype=bool), np.empty((40, 4))
     _screen_kernel(left, knot, right, rows, 0.2, 0.2, True, shaping._SCREEN_GRID, GUARD_CURVATURE, GUARD_ACCEL,
                    SCREEN, ok, near, pos)
-    ok_r, near_r, _, _ = _screen_reference(left, knot, right, 0.2, 0.2, rows, True)
+    ok_r, near_r, _, _ = screen_reference(left, knot, right, 0.2, 0.2, rows, True)
     assert near_r.size > 3 and same(np.flatnonzero(near[ok]), near_r)
 
 

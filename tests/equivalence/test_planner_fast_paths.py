@@ -1,6 +1,6 @@
-"""Fast paths of Agent.plan's lane geometry against the code they replace, bit for bit: contexts
-built together (LaneGeometry.entries / _build_many) against one at a time (entry / _build), the
-stacked-column helpers against numpy/scipy called per array, the lanes' cached densified segments
+"""Guards Agent.plan's lane-geometry fast paths against the code they replace, bit for bit: contexts
+built together (LaneGeometry.entries / _build_many) against one at a time (``oracles.planning.OneAtATime``),
+the stacked-column helpers against numpy/scipy called per array, the lanes' cached densified segments
 against densifying the joined polyline."""
 
 import math
@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.ndimage import gaussian_filter1d
 
 from cpm_traffic.planning import geometry
+from tests.equivalence.oracles.planning import OneAtATime
 from tests.support.arrays import same
 
 
@@ -39,19 +40,6 @@ def _net(rng, lanes=24):
     return shapes, lengths, succ
 
 
-class _OneAtATime(geometry.LaneGeometry):
-    """The previous code: every context built alone, the joined polyline densified as a whole."""
-
-    def _densified(self, lanes, parts):
-        return geometry._densify_straights(np.concatenate([parts[0]] + [q[1:] for q in parts[1:]]))
-
-    def entries(self, keys):
-        return [self.entry(k) for k in keys]
-
-    def _alias(self, key):  # every key built, also one whose filled context an earlier key has
-        return False
-
-
 def _keys(rng, g):
     keys = [key for lane in g.lanes for key in g._contexts(lane)]
     names = g.lanes
@@ -62,7 +50,7 @@ def _keys(rng, g):
 
 
 def _check(shapes, lengths, succ, rng, batch):
-    old = _OneAtATime(shapes, lengths, succ, sigma=0.03)
+    old = OneAtATime(shapes, lengths, succ, sigma=0.03)
     new = geometry.LaneGeometry(shapes, lengths, succ, sigma=0.03)
     keys = _keys(rng, old)
     old_ids = old.entries(keys)
