@@ -50,6 +50,7 @@ PLAUSIBLE = {
     "lead": st.sampled_from([1.0, 1.1, 1.2, 1.6, 10.0, 11.0]), "max_speed": st.floats(0, 4),
     "lateral_accel": st.floats(0, 6), "positioning_noise": st.booleans(),
     "agent": st.sampled_from(["default", "agents.platoon:Platoon", "x", "a:", ":b", "1a:B"]),
+    "tracker": st.sampled_from(["cpm_lab", "pure_pursuit", "nope", "a:", "os:system", 3]),
     "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
     "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
     "trip_edges": st.sampled_from([1, 2, 40, 2.5, True, -3, 10**6]),
@@ -109,6 +110,7 @@ def check_result(data, build):
     assert sc.intersection_manager == "auto" or type(sc.intersection_manager) is bool
     assert sc.trip_edges is None or (type(sc.trip_edges) is int and 2 <= sc.trip_edges <= 100_000)
     assert isinstance(sc.agent, str) and (sc.agent == "default" or ":" in sc.agent)
+    assert isinstance(sc.tracker, str)
     assert isinstance(sc.network_path, str) and sc.transport in ("sim", "dds")
     assert sc.routes == "random" or (isinstance(sc.routes, list) and len(sc.routes) == sc.vehicles)
     return sc
