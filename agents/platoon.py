@@ -7,10 +7,10 @@ are sent is the default agent's trajectory of that SUMO motion.
 
 import libsumo
 
-from cpm_traffic.planning.agent import Agent
+from cpm_traffic.planning.lane_following import LaneFollowingAgent
 
 
-class PlatoonAgent(Agent):
+class PlatoonAgent(LaneFollowingAgent):
     time_gap = 0.4  #: s, desired headway inside the platoon (the default car keeps 0.8 s)
     speed = 0.8  #: m/s, the platoon's cruise speed
 

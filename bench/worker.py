@@ -19,7 +19,7 @@ dynamics + collision checks. Timed: ``step(ticks)`` for ``duration``.
 :class:`~cpm_traffic.traffic.world.SumoWorld` (net, lab vehicle type, seed, step
 length, action step = trajectory period), the same cars and random routes
 (``add_controlled`` with the same seed), the agent's lane speed limits
-(``Agent.setup``, outside the timing, so SUMO drives the same traffic),
+(``LaneFollowingAgent.setup``, outside the timing, so SUMO drives the same traffic),
 actions aligned to the period, cars released (``hold(ids, False)``); then ``world.step()`` for ``duration`` with
 ``extend_routes`` every simulated second, exactly what the runner does
 with SUMO. ``simulation_step_s`` is the part spent inside libsumo's
@@ -85,19 +85,20 @@ def instrument(closed: bool) -> None:
     if not closed:
         return
     from cpm_traffic.traffic import intersections
-    from cpm_traffic.sim import runner
+    from cpm_traffic.sim import runner, safety
     from cpm_traffic.vehicle import fleet as vehicle_sim
-    from cpm_traffic.planning import agent
+    from cpm_traffic.planning import lane_following
     from cpm_traffic.trajectory import shaping
 
     _wrap(intersections.IntersectionManager, "step")
-    _wrap(agent.Agent, "plan")
-    _wrap(agent.Agent, "before_step")
+    _wrap(lane_following.LaneFollowingAgent, "plan")
+    _wrap(lane_following.LaneFollowingAgent, "before_step")
     _wrap(shaping.PlanBuffer, "append")
     _wrap(vehicle_sim.SimulatedFleet, "tick")
     _wrap(vehicle_sim.SimulatedFleet, "send_trajectories")
-    for m in ("_sumo_step", "_send", "_check_collisions", "_check_message", "_record_bg"):
+    for m in ("_sumo_step", "_send", "_check_collisions", "_check_message"):
         _wrap(runner.FleetRunner, m)
+    _wrap(safety.SafetyMonitor, "record_background")
 
 
 def maxrss_mb() -> float:
@@ -208,7 +209,8 @@ def run_sumo(a) -> dict:
     import libsumo
 
     from cpm_traffic.network import resolve_network
-    from cpm_traffic.planning.agent import Agent, PlannerConfig
+    from cpm_traffic.planning.agent import PlannerConfig
+    from cpm_traffic.planning.lane_following import LaneFollowingAgent
     from cpm_traffic.traffic.world import SumoWorld, VehicleType
 
     sc = scenario(a)
@@ -219,8 +221,8 @@ def run_sumo(a) -> dict:
     ids = world.add_controlled(sc.vehicles)
     lane_limits = True
     try:  # the agent's lane speed limits, so SUMO drives the traffic the closed loop drives
-        Agent().setup(world, PlannerConfig(period_ns=int(sc.trajectory_period * 1e9), lead_ns=int(sc.lead * 1e9),
-                                           lateral_accel=sc.lateral_accel))
+        LaneFollowingAgent().setup(world, PlannerConfig(period_ns=int(sc.trajectory_period * 1e9),
+                                                        lead_ns=int(sc.lead * 1e9), lateral_accel=sc.lateral_accel))
     except Exception as exc:  # planner under edit: measure SUMO without them, and say so
         lane_limits = f"failed: {exc!r}"
     period_steps = round(sc.trajectory_period / sc.step_length)

@@ -1,9 +1,8 @@
 """The fleet runner's vehicle link over DDS, to real CPM cars or DDS simulated ones.
 
-:class:`DdsFleetLink` has the interface the runner uses on
-:class:`~cpm_traffic.vehicle.fleet.SimulatedFleet` (``send``,
-``send_trajectory``, ``send_trajectories``, ``tick``, ``t_ns``, ``place``,
-``dynamics``, ``mode``, ``stack.tracking_error``, ``drain_events``), so a
+:class:`DdsFleetLink` implements the fleet interface the loop uses
+(:class:`~cpm_traffic.vehicle.fleet_interface.Fleet`, as
+:class:`~cpm_traffic.vehicle.fleet.SimulatedFleet` does), so a
 scenario runs unchanged against cars it cannot see inside: what it knows of
 them is the newest ``vehicleState`` per id. In simulated time it is the
 coordinator (``tick`` triggers the cars' step and waits for their answers);
@@ -32,19 +31,20 @@ What the runner reads, and what it means over DDS:
 
 * ``x``, ``y``, ``yaw``, ``speed``, ``odometer``: the newest ``vehicleState``
   as published (the car's own estimate, stamped ``state_t_ns``).
-* ``dynamics``: those states *predicted to* ``t_ns`` (constant speed and yaw
+* ``poses()``: those states *predicted to* ``t_ns`` (constant speed and yaw
   rate over the state's age, at most :data:`MAX_PREDICT_NS`). A car's state
   stamped t carries its estimate at t, and arrives when the link's clock is
-  already t + 20 ms; the in-process fleet's ``dynamics`` is the true pose at
+  already t + 20 ms; the in-process fleet's ``poses()`` are the true poses at
   ``t_ns``. Without the prediction the recorded poses would lag by one tick
   (2 cm at 1 m/s, as much as the whole tracking budget).
-* ``stack.tracking_error``: computed here, the distance of each car's newest
+* ``tracking_error``: computed here, the distance of each car's newest
   state to the last trajectory sent to it, evaluated at the state's stamp
   (not predicted); NaN for a car with no trajectory or no state.
 * ``mode``: inferred (cars do not publish it); see :attr:`DdsFleetLink.mode`.
   A car that shows the braking signature while it is being sent trajectories
   has stopped on its own (deactivated, timed out, rejected a command): that
   is reported once as a ``deactivation`` event with reason ``inferred_stop``.
+* ``deactivation_reasons``: None; the cars do not publish why they stopped.
 """
 
 from __future__ import annotations
@@ -53,7 +53,6 @@ import atexit
 import logging
 import math
 import time
-from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -66,6 +65,7 @@ from cpm_traffic.trajectory import hermite
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.vehicle.command_stack import CommandRejected, Mode, StackEvent
 from cpm_traffic.vehicle.dynamics import DT_NS
+from cpm_traffic.vehicle.fleet_interface import Fleet, FleetPoses
 from cpm_traffic.dds import fastcdr, topics
 from cpm_traffic.dds.fastcdr import decode_states
 from cpm_traffic.dds.timing import ANY, START_LEAD_NS, Coordinator, PeriodicTimer
@@ -91,7 +91,7 @@ _MODE_OF = {
 }
 
 
-class DdsFleetLink:
+class DdsFleetLink(Fleet):
     """Commands to vehicle ids over DDS; the cars' states back as arrays (one row per car)."""
 
     def __init__(
@@ -413,8 +413,7 @@ class DdsFleetLink:
 
     # --- what the runner reads -------------------------------------------------------
 
-    @property
-    def dynamics(self) -> SimpleNamespace:
+    def poses(self) -> FleetPoses:
         """The cars at ``t_ns``: the newest states predicted over their age (see the module docstring)."""
         age = np.clip(self.t_ns - self.state_t_ns, 0, MAX_PREDICT_NS) * 1e-9
         age = np.where(self.state_t_ns < 0, 0.0, age)
@@ -423,8 +422,8 @@ class DdsFleetLink:
         # Constant speed and turn rate; the chord of the arc, so a straight line is exact as well.
         mid = self.yaw + 0.5 * w * age
         chord = v * age * np.sinc(0.5 * w * age / np.pi)
-        return SimpleNamespace(x=self.x + chord * np.cos(mid), y=self.y + chord * np.sin(mid),
-                               yaw=np.arctan2(np.sin(yaw), np.cos(yaw)), v=v.copy(), odometer=self.odometer.copy())
+        return FleetPoses(self.x + chord * np.cos(mid), self.y + chord * np.sin(mid),
+                          np.arctan2(np.sin(yaw), np.cos(yaw)), v.copy(), self.odometer.copy())
 
     def _check_stopped(self) -> None:
         """Report once when a car brakes on its own while it is being sent trajectories."""
@@ -456,9 +455,9 @@ class DdsFleetLink:
         return (self.servo == 0.0) & (self.throttle <= 0.0) & (self.state_t_ns >= 0) & settled
 
     @property
-    def stack(self) -> "DdsFleetLink":
-        """The runner reads ``fleet.stack.tracking_error``; over DDS the link computes it (see below)."""
-        return self
+    def deactivation_reasons(self) -> None:
+        """Unknown over DDS: a car stopping on its own shows only as braking (see :attr:`mode`)."""
+        return None
 
     @property
     def tracking_error(self) -> np.ndarray:

@@ -138,11 +138,11 @@ def _make_runner_classes():
 
     from cpm_traffic.vehicle import messages as m
     from cpm_traffic.vehicle.command_stack import Mode
-    from cpm_traffic.planning.agent import Agent
+    from cpm_traffic.planning.lane_following import LaneFollowingAgent
     from cpm_traffic.sim.runner import FleetRunner
     from cpm_traffic.trajectory.checks import segment_maxima
 
-    class PolicyAgent(Agent):
+    class PolicyAgent(LaneFollowingAgent):
         """The default route-to-trajectory agent, with SUMO steered by the high-level actions."""
 
         def setup(self, world, config):

@@ -16,14 +16,16 @@ import numpy as np
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.vehicle.command_stack import CommandStack, StackConfig, StackEvent
 from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, FleetDynamics, ModelParameters
+from cpm_traffic.vehicle.fleet_interface import Fleet, FleetPoses
 from cpm_traffic.vehicle.positioning import Positioning, PositioningConfig, StateEstimator
 
 #: Vehicles stamp their messages valid_after = create + 60 ms.
 STATE_VALID_AFTER_NS = 60_000_000
 
 
-class SimulatedFleet:
-    """A fleet of simulated CPM cars, one array row per car."""
+class SimulatedFleet(Fleet):
+    """A fleet of simulated CPM cars, one array row per car (the :class:`Fleet` interface in process;
+    ``stack`` and ``dynamics`` are its own command stack and true dynamics, for tests and the RL env)."""
 
     is_real = False
 
@@ -95,12 +97,28 @@ class SimulatedFleet:
         for _ in range(int(duration_ns // DT_NS)):
             self.tick()
 
+    def poses(self) -> FleetPoses:
+        """The true poses (the dynamics' own arrays, not the cars' estimates)."""
+        d = self.dynamics
+        return FleetPoses(d.x, d.y, d.yaw, d.v, d.odometer)
+
     @property
     def mode(self) -> np.ndarray:
         return self.stack.mode
 
+    @property
+    def deactivation_reasons(self) -> np.ndarray:
+        return self.stack.deactivated
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        return self.stack.tracking_error
+
     def drain_events(self) -> list[StackEvent]:
         return self.stack.drain_events()
+
+    def close(self) -> None:
+        """Nothing to release in process."""
 
     def vehicle_states(self) -> list[m.VehicleState]:
         """The cars' ``VehicleState`` messages (what each car publishes at 50 Hz)."""

@@ -151,7 +151,7 @@ def test_cars_follow_a_coordinator_whose_clock_starts_later(car_and_link):
     try:
         errs, _ = drive_circles(link, [0.0], seconds=4.0)
         assert link.state_t_ns[0] == link.t_ns - 20_000_000
-        assert errs.max() < 0.05 and (link.stack.tracking_error < 0.05).all()
+        assert errs.max() < 0.05 and (link.tracking_error < 0.05).all()
         assert not car.car.fleet.drain_events()
     finally:
         link.close()

@@ -10,7 +10,8 @@ libsumo = pytest.importorskip("libsumo")
 
 from cpm_traffic.traffic import world as routing  # noqa: E402
 from cpm_traffic.network import resolve_network  # noqa: E402
-from cpm_traffic.planning.agent import Agent, PlannerConfig  # noqa: E402
+from cpm_traffic.planning.agent import PlannerConfig  # noqa: E402
+from cpm_traffic.planning.lane_following import LaneFollowingAgent  # noqa: E402
 from cpm_traffic.traffic.world import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType  # noqa: E402
 
 
@@ -20,7 +21,7 @@ def world(request):
     w = SumoWorld(resolve_network(request.param), seed=0, background_type=VehicleType(max_speed=0.3))
     try:
         w.add_controlled(4)
-        Agent().setup(w, PlannerConfig())
+        LaneFollowingAgent().setup(w, PlannerConfig())
         w.prepare_routes((CONTROLLED_TYPE, BACKGROUND_TYPE))
         yield w
     finally:

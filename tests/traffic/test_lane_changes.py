@@ -11,7 +11,7 @@ import pytest
 from cpm_traffic.sim import scenario as scn
 from cpm_traffic.network import resolve_network
 from cpm_traffic.network._tools import tool
-from cpm_traffic.planning.agent import LAT_SPEED_FACTOR
+from cpm_traffic.planning.lane_following import LAT_SPEED_FACTOR
 from cpm_traffic.sim.runner import FleetRunner
 
 TICKS_PER_S = 50

@@ -1,0 +1,248 @@
+"""The default agent: trajectory points on the smoothed centre line of each car's lane.
+
+It does not use SUMO's x, y directly: it places the car on the smoothed centre
+line of its lane (:class:`~cpm_traffic.planning.geometry.LaneGeometry`), at SUMO's lane
+position and lateral offset, with the velocity along the smoothed tangent, and tells SUMO each
+lane's top speed so cars slow down before curves. On nets with lane changes it bounds SUMO's
+lateral speed by the car's speed and filters SUMO's lateral offset along the distance driven.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cpm_traffic.planning.agent import Agent, PlannerConfig
+from cpm_traffic.planning.geometry import LaneGeometry
+from cpm_traffic.traffic.world import SumoWorld, VehicleArrays
+
+
+LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this times its speed (8.5 deg off)
+LAT_SPEED_STANDING = 1e-3  #: m/s; (0 leaves a car that must change lanes standing where it stands forever)
+LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
+
+
+class LaneFollowingAgent(Agent):
+    """The default agent: turns SUMO's state of the controlled cars into one trajectory point each per period.
+
+    Subclass it and override :meth:`plan` to change what is sent, :meth:`before_step` to
+    steer SUMO (speeds, lanes, targets). Both see the whole fleet as arrays.
+    It follows the lanes each car's route actually uses (internal
+    junction lanes included), smoothed in that context (:class:`LaneGeometry`),
+    and refers every point to the car's centre (SUMO positions are front bumpers).
+    """
+
+    def setup(self, world: SumoWorld, config: PlannerConfig) -> None:
+        """Called once after the vehicles are inserted."""
+        import libsumo
+
+        self.world = world
+        self.config = config
+        shapes = world.lane_shapes()
+        lengths = {l: libsumo.lane.getLength(l) for l in shapes}
+        self._links = {l: [(link[0], link[4]) for link in libsumo.lane.getLinks(l)] for l in shapes}
+        successors = {l: [via or to for to, via in links] for l, links in self._links.items()}
+        self.geometry = LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
+        self.half_length = world.controlled_type.length / 2
+        n = len(world.controlled)
+        self.paths: list[list[str]] = [[] for _ in range(n)]
+        self.path_index = np.zeros(n, dtype=np.int64)
+        self.lane_now = [""] * n
+        self.entries = np.full(n, -1, dtype=np.int64)
+        # the lane before, for points (the car's centre) that still lie on it
+        self.prev_entries = np.full(n, -1, dtype=np.int64)
+        self.prev_length = np.zeros(n)
+        self._lengths = lengths
+        # the lateral offset the points use: SUMO's, filtered along the distance driven (SUMO's
+        # continuous lane change moves sideways at a constant speed, even standing: a kink in
+        # heading the cars cannot drive)
+        self.lat = np.zeros(n)
+        self.dlat = np.zeros(n)  # d lat / d s
+        self.lat_sumo = np.zeros(n)  # SUMO's offset at the last plan, on ``lat_lane``
+        self.lat_lane = [""] * n
+        self._limit_lane_speeds(world, config)
+        self.lane_changes = any(libsumo.edge.getLaneNumber(e) > 1 for e in libsumo.edge.getIDList() if not e.startswith(":"))
+        if self.lane_changes:  # SUMO keeps lateral gaps for a box that does not turn: a car changing
+            # lanes is yawed by up to atan(LAT_SPEED_FACTOR), its corners that much further out
+            from cpm_traffic.planning.routing import CONTROLLED_TYPE
+
+            t = world.controlled_type
+            libsumo.vehicletype.setWidth(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
+            for v in world.controlled:  # they stand until released: the bound of a standing car from now
+                # (the runner steps SUMO over the planning lead before the first before_step; at the
+                # type's lateral speed a held twin slid a whole lane away from its car)
+                libsumo.vehicle.setMaxSpeedLat(v, LAT_SPEED_STANDING)
+
+    def _limit_lane_speeds(self, world: SumoWorld, config: PlannerConfig) -> None:
+        """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound."""
+        import libsumo
+
+        self.lane_speed = {}
+        for lane in self.geometry.lanes:
+            k = self.geometry.max_curvature(lane)
+            limit = libsumo.lane.getMaxSpeed(lane)
+            if k > 1e-6:
+                limit = min(limit, float(np.sqrt(config.lateral_accel / k)))
+            limit = max(limit, 0.1)
+            libsumo.lane.setMaxSpeed(lane, limit)
+            self.lane_speed[lane] = limit
+        world.network_changed()  # (travel times changed: SUMO's fastest routes may too)
+
+    def _lanes_ahead(self, lane: str, route: tuple, route_index: int, count: int = 8) -> list[str]:
+        """The lanes a car on ``lane`` drives next along its route (internal lanes included)."""
+        import libsumo
+
+        out, cur, r = [], lane, route_index  # r: route index of the edge `cur` is on, or came from
+        while len(out) < count:
+            links = self._links.get(cur, [])
+            if cur.startswith(":"):
+                if not links:
+                    break
+                to, via = links[0]
+                if not via:  # leaving the junction onto the next edge of the route
+                    r += 1
+                cur = via or to
+            else:
+                if r + 1 >= len(route):
+                    break
+                match = [(to, via) for to, via in links if libsumo.lane.getEdgeID(to) == route[r + 1]]
+                if not match:
+                    break  # a lane change comes first; the path is rebuilt when it happens
+                to, via = match[0]
+                if not via:
+                    r += 1
+                cur = via or to
+            out.append(cur)
+        return out
+
+    def route_changed(self, vehicle_ids) -> None:
+        """Vehicles whose SUMO route was changed (a detour): their lanes ahead are re-read."""
+        index = {v: i for i, v in enumerate(self.world.controlled)}
+        for v in vehicle_ids:
+            i = index.get(v)
+            if i is not None:
+                # drop the old lanes ahead; the current lane keeps its geometry (switching it
+                # under a moving car would jump its points), the next lane starts the new path
+                self.paths[i] = self.paths[i][: int(self.path_index[i]) + 1]
+
+    def moved(self, vehicle_ids) -> None:
+        """Vehicles put elsewhere in SUMO (``moveToXY``): their paths are rebuilt from where they are."""
+        index = {v: i for i, v in enumerate(self.world.controlled)}
+        for v in vehicle_ids:
+            i = index.get(v)
+            if i is not None:
+                self.paths[i], self.path_index[i], self.lane_now[i] = [], 0, ""
+                self.prev_entries[i] = -1
+                self.lat_lane[i] = ""
+
+    def _update_paths(self, state: VehicleArrays) -> None:
+        import libsumo
+
+        changed = []  # (car, key of its lane, key of the lane before or None)
+        for i, lane in enumerate(state.lane):
+            if lane == self.lane_now[i] or not lane:
+                continue
+            path = self.paths[i]
+            j0 = int(self.path_index[i])
+            try:
+                j = path.index(lane, j0, j0 + 8)
+            except ValueError:
+                j = -1
+            if j < 0 or j + 3 >= len(path):
+                vid = self.world.controlled[i]
+                route, r = self.world.route_at(vid)
+                if j >= 0:
+                    behind = path[max(0, j - 2): j]
+                else:  # not on the path: it skipped past its end (short lanes) or changed lanes
+                    old = path[max(0, j0 - 1):]
+                    connected = old and lane in self.geometry.successors.get(old[-1], [])
+                    successor = self.lane_now[i] and lane in self.geometry.successors.get(self.lane_now[i], [])
+                    behind = old[-2:] if connected else ([self.lane_now[i]] if successor else [])
+                    if not behind:  # changed lanes (or moved here): a lane that leads into this one, not
+                        # the one beside it (chained end to start, the two made a path doubling back)
+                        behind = sorted(self.geometry.predecessors.get(lane, []))[:1]
+                path = behind + [lane] + self._lanes_ahead(lane, route, max(r, 0))
+                j = len(behind)
+                self.paths[i] = path
+            self.path_index[i] = j
+            self.lane_now[i] = lane
+            key = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 2, j + 3))
+            if j >= 1:
+                prev = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 3, j + 2))
+                self.prev_length[i] = self._lengths.get(path[j - 1], 0.0)
+                changed.append((i, key, prev))
+            else:
+                changed.append((i, key, None))
+        if changed:  # the new contexts of all cars built together (LaneGeometry.entries)
+            keys = [k for _, key, prev in changed for k in (key, prev) if k is not None]
+            ids = iter(self.geometry.entries(keys))
+            for i, key, prev in changed:
+                self.entries[i] = next(ids)
+                self.prev_entries[i] = -1 if prev is None else next(ids)
+
+    def before_step(self, world: SumoWorld) -> None:
+        """Called before every SUMO step. The default leaves SUMO to its own models, except that
+        on nets with lane changes a car may move sideways only as fast as its heading allows
+        (SUMO's continuous lane change moves at a constant lateral speed, standing too)."""
+        if not self.lane_changes:
+            return
+        import libsumo
+
+        speed = np.nan_to_num(world.controlled_state.speed)
+        for i, v in enumerate(world.controlled):
+            if v in world.present:
+                libsumo.vehicle.setMaxSpeedLat(v, max(LAT_SPEED_STANDING, LAT_SPEED_FACTOR * float(speed[i])))
+
+    def _centre(self, state: VehicleArrays):
+        """Each car's centre on its path: on the lane its centre is on (the one before its front's,
+        right after a lane change of the front), so a point never switches smoothings mid-lane."""
+        self._update_paths(state)
+        pos = np.nan_to_num(state.lane_pos)
+        back = (pos < self.half_length) & (self.prev_entries >= 0)
+        entries = np.where(back, self.prev_entries, self.entries)
+        at = np.where(back, self.prev_length + pos - self.half_length, pos)
+        behind = np.where(back, 0.0, self.half_length)
+        return self.geometry.locate(entries, at, self.lat, behind, with_rate=True)
+
+    def _follow_lateral(self, state: VehicleArrays) -> None:
+        """Move the points' lateral offset towards SUMO's, as a critically damped response over the
+        distance driven (length ``LANE_CHANGE_LENGTH``). SUMO's lateral speed is bounded by the
+        speed (:meth:`before_step`), so its offset changes at most ``LAT_SPEED_FACTOR`` per metre:
+        the response rounds the kinks at the start and end of a lane change to well below 1/m and
+        lags SUMO by at most 2 x length x factor (2.4 cm; a longer filter left cars that stopped
+        mid-change across the lane boundary their twins had crossed, and a car on the other lane
+        hit them). Standing, it stays. A lane change re-refers SUMO's offset to the new lane;
+        the filter's state is re-referred with it. (Nets without lane changes: always 0.)"""
+        if not self.lane_changes:
+            return
+        lat = np.nan_to_num(state.lateral)
+        dt = self.config.period_ns * 1e-9
+        for i, lane in enumerate(state.lane):
+            old = self.lat_lane[i]
+            if lane == old or not lane:
+                continue
+            if not old:  # new, or put elsewhere: start where SUMO is
+                self.lat[i], self.dlat[i] = lat[i], 0.0
+            elif lane not in self.geometry.successors.get(old, []) and old not in self.geometry.successors.get(lane, []):
+                self.lat[i] += lat[i] - self.lat_sumo[i] - np.nan_to_num(state.lateral_speed[i]) * dt
+            self.lat_lane[i] = lane
+        self.lat_sumo = lat
+        ds = np.nan_to_num(state.speed) * dt
+        ell = LANE_CHANGE_LENGTH
+        e0, d0 = self.lat - lat, self.dlat
+        decay = np.exp(-ds / ell)
+        c = d0 + e0 / ell
+        self.lat = lat + (e0 + c * ds) * decay
+        self.dlat = (d0 - c * ds / ell) * decay
+
+    def plan(self, state: VehicleArrays) -> np.ndarray:
+        """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
+        self._follow_lateral(state)
+        xy, tangent, normal, rate = self._centre(state)
+        speed = np.nan_to_num(state.speed) * rate
+        v = tangent * speed[:, None] + normal * (self.dlat * speed)[:, None]
+        return np.concatenate([xy, v], axis=1)
+
+    def heading(self, state: VehicleArrays) -> np.ndarray:
+        """Heading (rad) of each car's path at its centre."""
+        _, tangent, _, _ = self._centre(state)
+        return np.arctan2(tangent[:, 1], tangent[:, 0])

@@ -1,0 +1,130 @@
+"""The loop's safety monitor: collisions, trajectory-message checks and the cars' own events.
+
+It watches what the loop does and counts what goes wrong, without steering
+anything (the twin supervisor, :mod:`cpm_traffic.sim.twins`, acts on it):
+
+* collisions: the cars' true boxes against each other and against SUMO's
+  background vehicles *as they were at the cars' time* (SUMO runs the lead
+  ahead, so their boxes are kept in :attr:`SafetyMonitor.bg_history`, one
+  entry per SUMO step). A pair is counted once when it starts to overlap and
+  again only after it was apart.
+* message checks: point spacing and lead of every window sent, and the
+  curvature and acceleration of the segments a new point can still reshape
+  (each segment beyond a limit is reported once).
+* the fleet's events (deactivations, rejected commands), counted and recorded.
+
+Counts go into the run's :class:`~cpm_traffic.sim.statistics.RunStatistics`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from cpm_traffic.sim.collisions import find_overlaps
+from cpm_traffic.sim.statistics import RunStatistics
+from cpm_traffic.trajectory.checks import segment_maxima
+from cpm_traffic.trajectory.shaping import JOINT_KNOTS
+from cpm_traffic.traffic.world import SumoWorld
+from cpm_traffic.vehicle.fleet_interface import FleetPoses
+
+S_NS = 1_000_000_000
+CURVATURE_LIMIT = 3.0  #: 1/m, the lab's trajectory controller deactivates at this curvature
+ACCELERATION_LIMIT = 5.0  #: m/s^2, and at this acceleration
+
+
+class SafetyMonitor:
+    """Counts collisions, limit violations and the fleet's events of one run (see the module docstring)."""
+
+    def __init__(self, world: SumoWorld, vehicle_ids: np.ndarray, stats: RunStatistics, history: int):
+        self.world = world
+        self.vehicle_ids = vehicle_ids
+        self.stats = stats.counts
+        #: background vehicles' centres and yaws, one entry per SUMO step over the lead (oldest first)
+        self.bg_history: deque = deque(maxlen=history)
+        self.last_pairs: set = set()  #: the overlapping pairs of the last check (rows; background after the cars)
+        self._reported: set = set()  # (row, segment start) of the limit violations reported
+
+    def record_background(self) -> None:
+        """Background vehicles' centres (SUMO reports front bumpers) at SUMO's time."""
+        b = self.world.background_state
+        yaw = b.yaw
+        half = self.world.controlled_type.length / 2
+        self.bg_history.append((b.x - half * np.cos(yaw), b.y - half * np.sin(yaw), yaw.copy()))
+
+    def check_collisions(self, poses: FleetPoses, rec, t: int) -> None:
+        """Count and record the pairs of boxes that started to overlap since the last check."""
+        n = poses.x.size
+        x, y, yaw = poses.x, poses.y, poses.yaw
+        present = None  # background vehicles SUMO has (their boxes follow the cars' in x, y, yaw)
+        if self.bg_history and self.bg_history[0][0].size:
+            bx, by, byaw = self.bg_history[0]
+            present = ~np.isnan(bx)
+            if present.any():
+                x = np.concatenate([x, bx[present]])
+                y = np.concatenate([y, by[present]])
+                yaw = np.concatenate([yaw, byaw[present]])
+        i, j = find_overlaps(x, y, yaw)
+        pairs = set(zip(i.tolist(), j.tolist()))
+        new = sorted(pairs - self.last_pairs)
+        bg_ids = np.flatnonzero(present) if new and present is not None else None
+        for a, b in new:
+            if b < n:
+                self.stats["collisions"] += 1
+                kind, other = "collision", int(self.vehicle_ids[b])
+                detail = f"cars {int(self.vehicle_ids[a])} and {other} overlap"
+            elif a < n:
+                self.stats["background_collisions"] += 1
+                kind, other = "background_collision", -1
+                detail = f"car {int(self.vehicle_ids[a])} overlaps background vehicle {self.world.background[bg_ids[b - n]]}"
+            else:
+                continue  # two background vehicles: SUMO's own business
+            if rec is not None:
+                rec.record_event(t, int(self.vehicle_ids[a]), kind, float(other), detail)
+        self.last_pairs = pairs
+
+    def check_message(self, t: int, t_w: np.ndarray, pts: np.ndarray, rec, live: np.ndarray) -> None:
+        """The window ``t_w`` / ``pts`` (m, n, 4) about to be sent at ``t`` to the cars ``live``."""
+        st = self.stats
+        spacing = np.diff(t_w) / 1e6
+        st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
+        st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
+        st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
+        # The segments a new point can still reshape: appending one may revise the knots sent the
+        # last JOINT_KNOTS - 1 times (PlanBuffer). Older segments do not change (checking every
+        # segment found the same counts). Each bad segment is reported once, for the cars the
+        # message goes to (a held car's plan follows a twin that may be put back).
+        cars = np.flatnonzero(live)
+        n = cars.size
+        if not n:
+            return
+        t_w = t_w[-(JOINT_KNOTS + 1):]
+        sent = pts[-(JOINT_KNOTS + 1):, cars]
+        p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
+        dt = np.repeat(np.diff(t_w) / S_NS, n)
+        k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
+        st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
+        st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
+        bad = (k >= CURVATURE_LIMIT) | (a >= ACCELERATION_LIMIT)
+        for row in np.flatnonzero(bad):
+            j, c = divmod(int(row), n)
+            i = int(cars[c])
+            key = (i, int(t_w[j]))
+            if key in self._reported:
+                continue
+            self._reported.add(key)
+            st["limit_violations"] += 1
+            if rec is not None:
+                rec.record_event(int(t_w[j]), int(self.vehicle_ids[i]), "limit_violation",
+                                 float(max(k[row] / CURVATURE_LIMIT, a[row] / ACCELERATION_LIMIT)),
+                                 f"segment t={int(t_w[j])}ns: curvature {k[row]:.3f}/m (limit 3), "
+                                 f"acceleration {a[row]:.3f} m/s^2 (limit 5)")
+
+    def count_events(self, events, rec) -> None:
+        """The fleet's events: deactivations and rejected commands, counted and recorded."""
+        for ev in events:
+            key = "deactivations" if ev.kind == "deactivation" else "rejected"
+            self.stats[key] += 1
+            if rec is not None:
+                rec.record_event(ev.t_ns, ev.vehicle_id, ev.kind, ev.value, f"{ev.reason}: {ev.message}")

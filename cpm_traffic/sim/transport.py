@@ -1,0 +1,27 @@
+"""The transport choice: which :class:`~cpm_traffic.vehicle.fleet_interface.Fleet` drives a scenario.
+
+``transport = "simulated"``: the in-process :class:`~cpm_traffic.vehicle.fleet.SimulatedFleet`
+(the scenario's seed and positioning noise). ``transport = "dds"``: a
+:class:`~cpm_traffic.dds.link.DdsFleetLink` to spawned DDS simulated cars or real ones
+(:func:`~cpm_traffic.dds.link.make_fleet_link`; Cyclone DDS is imported only then). The loop
+then places the cars at ``poses`` through the interface.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cpm_traffic.sim.scenario import Scenario
+from cpm_traffic.vehicle.fleet import SimulatedFleet
+from cpm_traffic.vehicle.fleet_interface import Fleet, require_fleet
+from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
+
+
+def make_fleet(scenario: Scenario, vehicle_ids: np.ndarray, poses, t0_ns: int) -> Fleet:
+    """The scenario's fleet; ``poses`` = (x, y, yaw) arrays of the start poses, one entry per car."""
+    if scenario.transport == "dds":  # DDS cars (spawned simulated ones, or real ones placed by hand) at these poses
+        from cpm_traffic.dds.link import make_fleet_link
+
+        return require_fleet(make_fleet_link(scenario, vehicle_ids, poses, t0_ns))
+    pos = PositioningConfig() if scenario.positioning_noise else NOISELESS
+    return SimulatedFleet(vehicle_ids, seed=scenario.seed, positioning=pos, t0_ns=t0_ns)
