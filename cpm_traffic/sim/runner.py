@@ -73,7 +73,10 @@ def load_agent(spec: str, search: tuple[Path, ...] = ()) -> Agent:
     finally:
         for p in extra:
             sys.path.remove(p)
-    agent = cls()
+    try:
+        agent = cls()
+    except TypeError as exc:  # (an Agent subclass that leaves an abstract method unwritten says which)
+        raise ScenarioError(f"agent {spec!r} cannot be made: {exc}") from None
     if not isinstance(agent, Agent):
         raise ScenarioError(f"agent {spec!r} is not a cpm_traffic.planning.agent.Agent")
     return agent
