@@ -11,6 +11,14 @@ SUMO's background vehicles as they were at the cars' time.
 
 A controlled car that leaves trajectory mode (deactivated, stopped) is held
 still in SUMO, so the traffic behind it queues instead of driving into it.
+
+This module is the loop and its order of operations; the parts it calls
+each live in their own module: the cars behind the
+:class:`~cpm_traffic.vehicle.fleet_interface.Fleet` interface (chosen by
+:mod:`~cpm_traffic.sim.transport`), the safety monitor
+(:mod:`~cpm_traffic.sim.safety`), the SUMO-twin supervisor
+(:mod:`~cpm_traffic.sim.twins`) and the run statistics
+(:mod:`~cpm_traffic.sim.statistics`).
 """
 
 from __future__ import annotations
