@@ -1,4 +1,4 @@
-"""Compiled lookup of the ConflictMap's table (``traffic.intersections.ConflictMap.conflict``)."""
+"""Compiled lookup of the ConflictMap's table (``traffic.conflict_map.ConflictMap.conflict``)."""
 
 from __future__ import annotations
 

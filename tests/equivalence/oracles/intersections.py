@@ -1,5 +1,5 @@
 """The intersection manager's request test reading SUMO's acceleration on every call: the reference for
-``cpm_traffic.traffic.intersections._asks``, which reads it only when the answer depends on it.
+``cpm_traffic.traffic.intersection_manager._asks``, which reads it only when the answer depends on it.
 
 This copy stays as it is: changing it changes what the equivalence tests guard.
 """
