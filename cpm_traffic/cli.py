@@ -34,7 +34,7 @@ def cmd_run(args) -> int:
 
     try:
         sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
-        sc = sc.override(network=args.net, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
+        sc = sc.override(network=args.net, scale=args.scale, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
                          background=args.background, transport=args.transport)
         if args.net:
             sc = sc.override(base_dir=Path.cwd())
@@ -48,6 +48,21 @@ def cmd_run(args) -> int:
         for v in result.violations:
             print(f"SAFETY: {v}", file=sys.stderr)
         return EXIT_SAFETY
+    return 0
+
+
+def cmd_net_info(args) -> int:
+    from cpm_traffic.network import NetworkError
+    from cpm_traffic.network.info import describe
+
+    if not (args.scale > 0):
+        print(f"cpm-traffic: --scale must be > 0, got {args.scale}", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        print(describe(args.net, args.scale))
+    except NetworkError as exc:
+        print(f"cpm-traffic: {exc}", file=sys.stderr)
+        return EXIT_INPUT
     return 0
 
 
@@ -85,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     r = sub.add_parser("run", help="run a fleet scenario (default: CPM Lab map, 20 cars, headless)")
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: the CPM Lab map, 20 cars, 10 min)")
     r.add_argument("--net", help="network: cpm_lab, grid:RxC, or a .net.xml/.sumocfg path")
+    r.add_argument("--scale", type=float, help="full-size network -> lab size, e.g. 0.0556 for 1:18 (default 1)")
     r.add_argument("--vehicles", type=int, help="number of controlled cars")
     r.add_argument("--background", type=int, help="number of SUMO-only background vehicles")
     r.add_argument("--duration", type=float, help="simulated seconds")
@@ -93,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", default="out", help="output directory (default: ./out)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    ni = sub.add_parser("net-info", help="lanes, drivable part, junctions, traffic lights, what scaling closes, "
+                                         "how many cars fit")
+    ni.add_argument("net", help="network: cpm_lab, grid:RxC, or a .net.xml/.net.xml.gz/.sumocfg path")
+    ni.add_argument("--scale", type=float, default=1.0, help="full-size network -> lab size (default 1)")
+    ni.set_defaults(func=cmd_net_info)
 
     rp = sub.add_parser("report", help="rebuild summary.json and the plots from a run's CSVs")
     rp.add_argument("out", help="a run's output directory")

@@ -1,4 +1,4 @@
-"""Making a scaled-down network drivable by the 1:18 cars (used by ``network._scaled``).
+"""Making a scaled-down or lab-size network drivable by the 1:18 cars (used by :mod:`.scaling`).
 
 netconvert rounds the turns inside junctions to the junction radius, but not
 every corner a car drives is such a turn. At 1/18 the others are far tighter
@@ -16,11 +16,17 @@ the lab's turning radius: 4.2-6.2/m where the circles have 3.1/m).
 
 :func:`round_corners` turns bends and kinks into junction turns and arcs in the
 plain XML before netconvert builds the net; :func:`shape_connections` gives every
-turn of the built net a circular arc as its custom shape, and deletes the turns
+turn of the built net a circular arc as its custom shape, and excludes the turns
 whose arc is still too tight (turnarounds, sharp turns); :func:`tight_connections`
 then checks each connection's path (the end of the lane before, the junction
 lanes, the start of the lane after) as the cars would drive it, so that
-``_scaled`` can delete what is left and SUMO routes around it.
+:mod:`.scaling` can exclude what is left and SUMO routes around it.
+
+A turn is excluded by its permissions (``disallow="all"`` on the connection), not
+deleted: the connection, its internal lane and its traffic-light link stay, so the
+net keeps every link index its traffic-light programs (also those in additional
+files) refer to. Only the turns a car may take are looked at; sidewalks, bike lanes
+and rail keep what netconvert made.
 """
 
 from __future__ import annotations
@@ -33,9 +39,12 @@ import numpy as np
 
 from cpm_traffic.network import geometry as geo
 
-__all__ = ["round_corners", "shape_connections", "tight_connections", "delete_connections", "DRIVABLE_CURVATURE"]
+__all__ = ["round_corners", "shape_connections", "tight_connections", "exclude_connections", "DRIVABLE_CURVATURE",
+           "CAR_CLASS"]
 
-#: 1/m; a connection whose path is tighter (measured with geometry.max_curvature) is deleted.
+CAR_CLASS = "passenger"  #: the vehicle class whose turns are shaped and checked
+
+#: 1/m; a connection whose path is tighter (measured with geometry.max_curvature) is excluded.
 #: Below the cars' 3/m so that what the planner smooths and the cars track stays below it too.
 DRIVABLE_CURVATURE = 2.5
 _MIN_DEFLECTION = math.radians(4.0)  #: bends below this are left to the planner's smoothing
@@ -219,10 +228,15 @@ def _chain(net, lane, con, lead: float):
     return np.vstack(out)
 
 
+def _car_may_take(con) -> bool:
+    return con.allows(CAR_CLASS) and con.getFromLane().allows(CAR_CLASS) and con.getToLane().allows(CAR_CLASS)
+
+
 def tight_connections(net_file: Path, limit: float = DRIVABLE_CURVATURE, lead: float = 0.3) -> list[tuple]:
     """Connections of ``net_file`` whose path a car cannot drive: (from edge, to edge, from lane index,
     to lane index, curvature 1/m) for each whose path (see :func:`_chain`) is above ``limit``
-    after the wheelbase smoothing of :func:`geometry.max_curvature`."""
+    after the wheelbase smoothing of :func:`geometry.max_curvature`. Only connections a car
+    may take (``CAR_CLASS`` on both lanes and on the connection) are looked at."""
     import sumolib
 
     net = sumolib.net.readNet(str(net_file), withInternal=True)
@@ -230,6 +244,8 @@ def tight_connections(net_file: Path, limit: float = DRIVABLE_CURVATURE, lead: f
     for e in net.getEdges(withInternal=False):
         for ln in e.getLanes():
             for con in ln.getOutgoing():
+                if not _car_may_take(con):
+                    continue
                 k = geo.max_curvature(_chain(net, ln, con, lead))
                 if k > limit:
                     out.append((e.getID(), con.getTo().getID(), ln.getIndex(), con.getToLane().getIndex(), k))
@@ -277,10 +293,10 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
 
     netconvert's turns are Bezier curves, tighter in the middle than the circle that
     fits between the same lane ends (see the module doc); a turn whose circle is still
-    tighter than ``limit`` (turnarounds, sharp turns) is deleted instead, so that
-    SUMO routes around it. Connections that already have a custom shape, turn by
+    tighter than ``limit`` (turnarounds, sharp turns) is excluded instead (see the module
+    doc), so that SUMO routes around it. Connections that already have a custom shape, turn by
     less than ``min_deflection`` or bridge less than ``min_gap`` m keep theirs.
-    Returns the deleted connections as (from edge, to edge, from lane, to lane,
+    Returns the excluded connections as (from edge, to edge, from lane, to lane,
     curvature of the best arc 1/m).
     """
     import sumolib
@@ -288,15 +304,18 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
     net = sumolib.net.readNet(str(net_file), withInternal=True)
     tree = ET.parse(con_file)
     root = tree.getroot()
-    deleted = []
+    excluded = []
     for el in list(root.iter("connection")):
-        if el.get("shape"):
+        if el.get("shape") or el.get("disallow") == "all":
             continue
         try:
             frm, to = net.getEdge(el.get("from")), net.getEdge(el.get("to"))
             a = frm.getLane(int(el.get("fromLane", "0")))
             b = to.getLane(int(el.get("toLane", "0")))
         except (KeyError, IndexError, ValueError):
+            continue
+        con = next((c for c in a.getOutgoing() if c.getToLane() is b), None)
+        if con is None or not _car_may_take(con):
             continue
         sa, sb = np.array(a.getShape())[:, :2], np.array(b.getShape())[:, :2]
         u1, u2 = sa[-1] - sa[-2], sb[1] - sb[0]
@@ -318,20 +337,24 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
             if k <= limit:
                 el.set("shape", " ".join(f"{x:.6f},{y:.6f}" for x, y in pts))
                 continue
-        deleted.append((el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")), k))
-        root.remove(el)
-    delete_connections(tree, deleted)
+        excluded.append((el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")), k))
+    exclude_connections(tree, excluded)
     tree.write(con_file, encoding="UTF-8", xml_declaration=True)
-    return sorted(deleted)
+    return sorted(excluded)
 
 
-def delete_connections(tree: ET.ElementTree, connections) -> None:
-    """Remove ``connections`` (from, to, fromLane, toLane, ...) from a plain connection file's tree
-    and add ``<delete>`` entries, so that netconvert does not guess them again."""
+def exclude_connections(tree: ET.ElementTree, connections) -> None:
+    """Close ``connections`` (from, to, fromLane, toLane, ...) of a plain connection file's tree
+    to every vehicle class (``disallow="all"``), adding the elements netconvert guessed and the
+    file lacks; the connections and their traffic-light links stay."""
     root = tree.getroot()
-    drop = {(f, t, int(i), int(j)) for f, t, i, j, *_ in connections}
-    for el in list(root.iter("connection")):
-        if (el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0"))) in drop:
-            root.remove(el)
-    for f, t, i, j in sorted(drop):
-        ET.SubElement(root, "delete", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j)})
+    shut = {(f, t, int(i), int(j)) for f, t, i, j, *_ in connections}
+    seen = set()
+    for el in root.iter("connection"):
+        key = (el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")))
+        if key in shut:
+            el.set("disallow", "all")
+            el.attrib.pop("allow", None)
+            seen.add(key)
+    for f, t, i, j in sorted(shut - seen):
+        ET.SubElement(root, "connection", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j), "disallow": "all"})

@@ -37,7 +37,7 @@ from cpm_traffic.traffic.intersections import IntersectionManager
 from cpm_traffic.vehicle.command_stack import MODE_NAMES, Deactivation, Mode, StackConfig
 from cpm_traffic.vehicle.dynamics import DT_NS
 from cpm_traffic.trajectory.checks import segment_maxima
-from cpm_traffic.network import NetworkSpec, resolve_network
+from cpm_traffic.network import NetworkSpec, check_capacity, resolve_network
 from cpm_traffic.trajectory.shaping import JOINT_KNOTS, PlanBuffer
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
@@ -114,6 +114,7 @@ class FleetRunner:
                                      lateral_accel=sc.lateral_accel)
         self.step_ns = _ns(sc.step_length)
         self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
+        check_capacity(self.net, sc.vehicles + sc.background)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
                           emergency_stops=0, resumed=0, resume_failed=0, sumo_events={},
                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
