@@ -232,7 +232,9 @@ class SumoWorld:
         self.controlled: list[str] = []
         self.background: list[str] = []
         self._taken_out: list[str] = []
-        self.edges = self._drivable_edges()
+        # the network side's strongly connected part respects connection permissions (turns closed
+        # at lab scale); SUMO's links list them too
+        self.edges = sorted(net.drivable_edges) if net.drivable_edges and net.closed else self._drivable_edges()
         if not self.edges:
             self.close()
             raise RoutingError(f"network {net.net_file} has no edge a car may drive on")

@@ -357,10 +357,10 @@ def test_netgenerate_net_at_1_18_is_drivable_by_the_fleet(tmp_path, kind, caplog
     with caplog.at_level(logging.WARNING, logger="cpm_traffic.network"):
         spec = resolve_network(str(src), scale=1 / 18, workdir=tmp_path / "wd")
     warned = " ".join(r.getMessage() for r in caplog.records)
-    assert "deleted" in warned and f"{src.name}" in warned  # the turnarounds, by name
+    assert "closed to the cars" in warned and f"{src.stem.removesuffix('.net')}" in warned  # the turnarounds, by name
     net = sumolib.net.readNet(str(spec.net_file), withInternal=True)
     cons = [c for e in net.getEdges(withInternal=False) for ln in e.getLanes() for c in ln.getOutgoing()]
-    assert cons and not [c for c in cons if c.getDirection() == "t"]
+    assert cons and not [c for c in cons if c.getDirection() == "t" and c.allows("passenger")]
     assert labscale.tight_connections(spec.net_file, limit=3.0) == []
     lanes = [ln for e in net.getEdges() for ln in e.getLanes()]
     worst = max(lanes, key=lambda ln: geo.max_curvature(ln.getShape()))
@@ -384,8 +384,12 @@ def test_sumocfg_gives_net_and_routes(tmp_path):
     (tmp_path / "r.rou.xml").write_text(f'<routes><vehicle id="a" depart="0"><route edges="{edge}"/></vehicle></routes>')
     (tmp_path / "s.sumocfg").write_text(
         '<configuration><input><net-file value="g.net.xml"/><route-files value="r.rou.xml"/></input></configuration>')
-    spec = resolve_network(str(tmp_path / "s.sumocfg"))
-    assert spec.net_file == net.resolve() and spec.route_files == ((tmp_path / "r.rou.xml").resolve(),)
+    spec = resolve_network(str(tmp_path / "s.sumocfg"), workdir=tmp_path / "wd")
+    assert spec.source == (tmp_path / "s.sumocfg").resolve() and spec.name == "g"
+    assert spec.route_files == ((tmp_path / "r.rou.xml").resolve(),)
+    # a user's net is rebuilt for the cars' corners at scale 1 too: same edges
+    assert {e.getID() for e in sumolib.net.readNet(str(spec.net_file)).getEdges()} == \
+        {e.getID() for e in sumolib.net.readNet(str(net)).getEdges()}
 
 
 def test_bad_inputs_raise_network_error_naming_the_file(tmp_path):
