@@ -90,7 +90,7 @@ class Agent:
         self.lane_changes = any(libsumo.edge.getLaneNumber(e) > 1 for e in libsumo.edge.getIDList() if not e.startswith(":"))
         if self.lane_changes:  # SUMO keeps lateral gaps for a box that does not turn: a car changing
             # lanes is yawed by up to atan(LAT_SPEED_FACTOR), its corners that much further out
-            from cpm_traffic.planning.routing import CONTROLLED_TYPE
+            from cpm_traffic.traffic.world import CONTROLLED_TYPE
 
             t = world.controlled_type
             libsumo.vehicletype.setWidth(CONTROLLED_TYPE, t.width + t.length * LAT_SPEED_FACTOR)
