@@ -72,6 +72,8 @@ class NetworkSpec:
     begin: float | None = None
     end: float | None = None
     step_length: float | None = None
+    #: share of the route files' vehicles SUMO inserts (its --scale)
+    demand_scale: float = 1.0
     #: the file the user named (the .sumocfg or the net), None for the built-in nets
     source: Path | None = None
 
@@ -81,11 +83,12 @@ def default_workdir() -> Path:
 
 
 def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = None,
-                    connectivity: bool = True) -> NetworkSpec:
+                    connectivity: bool = True, demand: str | float = "all") -> NetworkSpec:
     """Turn a network spec (see module doc) into files SUMO can load; raise NetworkError if unusable.
 
     With ``connectivity`` (the default) the car-drivable part is computed (sumolib reads the
-    net): edges outside its largest strongly connected set are named in a warning.
+    net): edges outside its largest strongly connected set are named in a warning. ``demand``:
+    how much of a .sumocfg's route-file demand SUMO inserts ("all", "none" or a share 0..1).
     """
     if not (scale > 0):
         raise NetworkError(f"scale must be > 0, got {scale}")
@@ -149,7 +152,13 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
                          "(routes keep to the rest): %s", name, len(part.unreachable), len(part.edges),
                          100 * (1 - part.connected_share), named(part.unreachable))
         drivable = dict(drivable_edges=part.connected, closed=part.closed, unreachable_edges=part.unreachable, capacity=part.capacity)
+    share = {"all": 1.0, "none": 0.0}.get(demand, demand)
+    if not (isinstance(share, (int, float)) and 0.0 <= share <= 1.0):
+        raise NetworkError(f"demand must be \"all\", \"none\" or a share 0..1, got {demand!r}")
+    if share == 0.0:
+        routes = ()
     return NetworkSpec(net_file=net.resolve(), route_files=tuple(r.resolve() for r in routes), scale=scale, name=name,
+                       demand_scale=float(share),
                        additional_files=tuple(a.resolve() for a in additional), excluded_turns=excluded,
                        source=source, **drivable, **times)
 

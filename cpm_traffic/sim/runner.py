@@ -113,7 +113,8 @@ class FleetRunner:
         self.planner = PlannerConfig(period_ns=_ns(sc.trajectory_period), lead_ns=_ns(sc.lead),
                                      lateral_accel=sc.lateral_accel)
         self.step_ns = _ns(sc.step_length)
-        self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
+        self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir,
+                                                demand=sc.demand)
         check_capacity(self.net, sc.vehicles + sc.background)
         self.stats = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
                           emergency_stops=0, resumed=0, resume_failed=0, sumo_events={},

@@ -6,6 +6,8 @@ A scenario is one flat TOML table; every key is optional::
     scale = 1.0                  # full-size network -> lab size (1/18 for a 1:18 lab)
     vehicles = 20                # controlled CPM cars
     background = 0               # SUMO-only vehicles sharing the roads
+    demand = "all"               # a .sumocfg's own demand (its route files) as background traffic:
+                                 # "all", "none", or a share 0..1 (SUMO's --scale)
     duration = 600.0             # simulated seconds
     seed = 0
     transport = "sim"            # "sim" (simulated cars) or "dds" (real cars over DDS)
@@ -57,6 +59,7 @@ class Scenario:
     scale: float = 1.0
     vehicles: int = 20
     background: int = 0
+    demand: Any = "all"
     duration: float = 600.0
     seed: int = 0
     transport: str = "sim"
@@ -98,6 +101,10 @@ class Scenario:
         number("time_to_teleport", -1.0, 1e7)
         if self.trip_edges is not None:
             number("trip_edges", 2, 100_000, integer=True)
+        if self.demand not in ("all", "none"):
+            if isinstance(self.demand, bool) or not isinstance(self.demand, (int, float)):
+                raise ScenarioError(f"scenario key 'demand' = {self.demand!r}; use \"all\", \"none\" or a share 0..1")
+            number("demand", 0.0, 1.0)
         if self.transport not in ("sim", "dds"):
             raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
         if self.transport == "dds" and self.vehicles > 256:

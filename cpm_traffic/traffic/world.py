@@ -218,6 +218,8 @@ class SumoWorld:
             args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
         if net.route_files:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
+            if net.demand_scale != 1.0:  # a share of the scenario's own demand
+                args += ["--scale", f"{net.demand_scale:g}"]
         if net.additional_files:  # a .sumocfg's traffic-light programs, detectors, vehicle types
             args += ["-a", ",".join(str(p) for p in net.additional_files)]
         args += list(extra_args) or ["--no-warnings", "true"]

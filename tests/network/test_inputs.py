@@ -204,3 +204,22 @@ def test_resco_nets_scale_to_1_18_keeping_their_links(tmp_path, name):
     src = sumolib.net.readNet(str(RESCO / name / f"{name}.net.xml"))
     assert _links(spec.net_file)[1] == {(t.getID(), i) for t in src.getTrafficLights() for _, _, i in t.getConnections()}
     assert spec.drivable_edges and spec.route_files
+
+
+def test_demand_share_of_the_sumocfg_routes(tmp_path):
+    """The scenario key ``demand``: all, none (route files dropped) or a share (SUMO's --scale)."""
+    from cpm_traffic.sim import scenario as scn
+
+    net = generate_grid(tmp_path / "g.net.xml", 2, 2)
+    edge = sumolib.net.readNet(str(net)).getEdges()[0].getID()
+    (tmp_path / "r.rou.xml").write_text(f'<routes><vehicle id="a" depart="0"><route edges="{edge}"/></vehicle></routes>')
+    (tmp_path / "s.sumocfg").write_text(
+        '<configuration><input><net-file value="g.net.xml"/><route-files value="r.rou.xml"/></input></configuration>')
+    cfg = str(tmp_path / "s.sumocfg")
+    assert resolve_network(cfg, workdir=tmp_path / "wd").route_files
+    assert resolve_network(cfg, workdir=tmp_path / "wd", demand="none").route_files == ()
+    half = resolve_network(cfg, workdir=tmp_path / "wd", demand=0.5)
+    assert half.route_files and half.demand_scale == 0.5
+    for bad in (1.5, "half", True):
+        with pytest.raises(scn.ScenarioError, match="demand"):
+            scn.Scenario(demand=bad)
