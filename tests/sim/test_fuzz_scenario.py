@@ -53,6 +53,7 @@ PLAUSIBLE = {
     "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
     "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
     "trip_edges": st.sampled_from([1, 2, 40, 2.5, True, -3, 10**6]),
+    "demand": st.sampled_from(["all", "none", 0.0, 0.5, 1, 1.5, -0.1, "half", True, float("nan")]),
 }
 assert set(PLAUSIBLE) == set(KEYS)
 near_valid = st.fixed_dictionaries({}, optional={k: st.one_of(v, v, v, toml_values) for k, v in PLAUSIBLE.items()})
