@@ -138,7 +138,7 @@ def test_additional_positions_scale_and_times_stay(tmp_path):
     assert tl.get("offset") == "10" and tl.find("phase").get("duration") == "36"
 
 
-def _plain_net(tmp_path, name, edges, nodes, allow=None):
+def _plain_net(tmp_path, name, edges, nodes, allow=None, turnarounds=False):
     """A net from plain nodes (id -> x, y) and edges (id, from, to)."""
     nod, edg = tmp_path / f"{name}.nod.xml", tmp_path / f"{name}.edg.xml"
     nod.write_text("<nodes>" + "".join(f'<node id="{k}" x="{x}" y="{y}"/>' for k, (x, y) in nodes.items()) + "</nodes>")
@@ -146,19 +146,23 @@ def _plain_net(tmp_path, name, edges, nodes, allow=None):
     edg.write_text("<edges>" + "".join(f'<edge id="{i}" from="{a}" to="{b}" numLanes="1" speed="13.9"{extra}/>'
                                        for i, a, b in edges) + "</edges>")
     out = tmp_path / f"{name}.net.xml"
-    subprocess.run([tool("netconvert"), "-n", str(nod), "-e", str(edg), "--no-turnarounds", "-o", str(out)],
-                   check=True, capture_output=True)
+    subprocess.run([tool("netconvert"), "-n", str(nod), "-e", str(edg), "--no-turnarounds", str(not turnarounds).lower(),
+                    "-o", str(out)], check=True, capture_output=True)
     return out
 
 
 def test_unreachable_edges_are_named_and_left_out(tmp_path, caplog):
     nodes = {"a": (0, 0), "b": (100, 0), "c": (50, 90), "d": (200, 0)}
     loop = [("ab", "a", "b"), ("bc", "b", "c"), ("ca", "c", "a")]
-    net = _plain_net(tmp_path, "spur", loop + [("bd", "b", "d")], nodes)  # bd: a dead end, no way back
+    # a two-way spur to d: its way back is the turnaround at d, which the 0.36 m road makes too tight
+    # at 1/18: closed to the cars, so the spur is outside the part they can drive for ever
+    net = _plain_net(tmp_path, "spur", loop + [("bd", "b", "d"), ("db", "d", "b")], nodes, turnarounds=True)
+    src = sumolib.net.readNet(str(net))
+    assert [c for c in src.getEdge("bd").getOutgoing()]  # the turnaround, in the source
     with caplog.at_level(logging.WARNING, logger="cpm_traffic.network"):
         spec = resolve_network(str(net), scale=1 / 18, workdir=tmp_path / "wd")
-    assert spec.drivable_edges == {"ab", "bc", "ca"} and spec.unreachable_edges == ("bd",)
-    assert any("bd" in r.getMessage() and "strongly connected" in r.getMessage() for r in caplog.records)
+    assert spec.drivable_edges == {"ab", "bc", "ca"} and spec.unreachable_edges == ("bd", "db")
+    assert any("bd, db" in r.getMessage() and "strongly connected" in r.getMessage() for r in caplog.records)
     check_capacity(spec, spec.capacity)
     with pytest.raises(TooManyCarsError, match=f"{spec.capacity + 1} cars do not fit on spur"):
         check_capacity(spec, spec.capacity + 1)
