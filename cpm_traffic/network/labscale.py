@@ -22,10 +22,13 @@ then checks each connection's path (the end of the lane before, the junction
 lanes, the start of the lane after) as the cars would drive it, so that
 :mod:`.scaling` can exclude what is left and SUMO routes around it.
 
-A turn is excluded by its permissions (``disallow="all"`` on the connection), not
-deleted: the connection, its internal lane and its traffic-light link stay, so the
-net keeps every link index its traffic-light programs (also those in additional
-files) refer to. Only the turns a car may take are looked at; sidewalks, bike lanes
+A turn a traffic light controls is excluded by its permissions (``disallow="all"``
+on the connection), not deleted: the connection, its internal lane and its
+traffic-light link stay, so the net keeps every link index its traffic-light programs
+(also those in additional files) refer to (deleting one made netconvert stop with
+``Connection from=... not found`` on OSM imports). Other excluded turns are deleted:
+a closed connection still stands in SUMO's link lists, which the intersection
+manager's detours and the planner's lane successors read. Only the turns a car may take are looked at; sidewalks, bike lanes
 and rail keep what netconvert made.
 """
 
@@ -288,7 +291,8 @@ def _spaced(pts: np.ndarray, least: float = 0.11) -> np.ndarray:
 
 
 def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CURVATURE,
-                      min_deflection: float = math.radians(10.0), min_gap: float = 0.1) -> list[tuple]:
+                      min_deflection: float = math.radians(10.0), min_gap: float = 0.1,
+                      signalled_links: set | None = None) -> list[tuple]:
     """Give the turns of ``net_file`` circular arcs, in its plain connection file ``con_file``.
 
     netconvert's turns are Bezier curves, tighter in the middle than the circle that
@@ -338,23 +342,38 @@ def shape_connections(net_file: Path, con_file: Path, limit: float = DRIVABLE_CU
                 el.set("shape", " ".join(f"{x:.6f},{y:.6f}" for x, y in pts))
                 continue
         excluded.append((el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")), k))
-    exclude_connections(tree, excluded)
+    exclude_connections(tree, excluded, signalled_links)
     tree.write(con_file, encoding="UTF-8", xml_declaration=True)
     return sorted(excluded)
 
 
-def exclude_connections(tree: ET.ElementTree, connections) -> None:
-    """Close ``connections`` (from, to, fromLane, toLane, ...) of a plain connection file's tree
-    to every vehicle class (``disallow="all"``), adding the elements netconvert guessed and the
-    file lacks; the connections and their traffic-light links stay."""
+def signalled(tll_file: Path | None) -> set[tuple]:
+    """(from, to, fromLane, toLane) of the connections a plain traffic-light file controls."""
+    if tll_file is None or not Path(tll_file).exists():
+        return set()
+    return {(el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")))
+            for el in ET.parse(tll_file).getroot().iter("connection")}
+
+
+def exclude_connections(tree: ET.ElementTree, connections, signalled_links: set | None = None) -> None:
+    """Take ``connections`` (from, to, fromLane, toLane, ...) from the cars in a plain connection
+    file's tree: one a traffic light controls (in ``signalled_links``) is closed to every vehicle
+    class (``disallow="all"``) and stays, with its link index; any other is deleted (and a
+    ``<delete>`` keeps netconvert from guessing it again)."""
     root = tree.getroot()
     shut = {(f, t, int(i), int(j)) for f, t, i, j, *_ in connections}
+    keep = shut & (signalled_links or set())
+    drop = shut - keep
     seen = set()
-    for el in root.iter("connection"):
+    for el in list(root.iter("connection")):
         key = (el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")))
-        if key in shut:
+        if key in keep:
             el.set("disallow", "all")
             el.attrib.pop("allow", None)
             seen.add(key)
-    for f, t, i, j in sorted(shut - seen):
+        elif key in drop:
+            root.remove(el)
+    for f, t, i, j in sorted(keep - seen):
         ET.SubElement(root, "connection", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j), "disallow": "all"})
+    for f, t, i, j in sorted(drop):
+        ET.SubElement(root, "delete", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j)})

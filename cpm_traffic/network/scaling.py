@@ -9,9 +9,9 @@ the source and the recipe, so it is built once.
 
 The corners netconvert leaves sharp are then made drivable (:mod:`.labscale`): bends
 at two-road nodes and inside edges become arcs, every turn a circular arc, and turns
-that stay tighter than the cars can drive (turnarounds, sharp turns) are excluded for
-every vehicle class by their permissions, named in a warning; they and their
-traffic-light links stay in the net. The same rebuilding applies at ``scale = 1`` to a
+that stay tighter than the cars can drive (turnarounds, sharp turns) are taken from
+the cars, named in a warning: a signalled one is closed to every vehicle class by its
+permissions and stays with its traffic-light link, any other is deleted. The same rebuilding applies at ``scale = 1`` to a
 user's net (a lab-size net with tight corners); the package's own nets (the lab map,
 ``grid:RxC``) are built drivable and used as they are.
 
@@ -60,7 +60,7 @@ LAB_TURN_RADIUS_MAX = 0.75
 _RADIUS_SHARE = 0.25  #: the most of its shortest road a junction's radius may take
 #: part of the cache key of scaled nets
 _SCALE_RECIPE = "v4: lab turn radius by road length, no internal junctions, bends rounded, arc turns, " \
-                "tight turns excluded by permissions, tlLogic offsets kept"
+                "tight turns deleted or (signalled) closed by permissions, tlLogic offsets kept"
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,8 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
             labscale.round_corners(files[".nod.xml"], files[".edg.xml"], LAB_TURN_RADIUS)
             args += ["--no-turnarounds", "true"]
             _netconvert(args, tmp_out, what)
-            excluded = labscale.shape_connections(tmp_out, files[".con.xml"])
+            signals = labscale.signalled(files[".tll.xml"])
+            excluded = labscale.shape_connections(tmp_out, files[".con.xml"], signalled_links=signals)
             for attempt in range(4):  # an exclusion can change its junction's other turns
                 _netconvert(args, tmp_out, what)
                 tight = labscale.tight_connections(tmp_out)
@@ -193,7 +194,7 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
                     break
                 excluded += tight
                 tree = ET.parse(files[".con.xml"])
-                labscale.exclude_connections(tree, tight)
+                labscale.exclude_connections(tree, tight, signals)
                 tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
             if tight:
                 _log.warning("%s at scale %.6g: %d turn(s) still tighter than %.3g/m: %s", net.name, scale,
@@ -209,7 +210,7 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
 
 def warn_excluded(name: str, scale: float, excluded) -> None:
     if excluded:
-        _log.warning("%s at scale %.6g: %d turn(s) tighter than %.3g/m closed to the cars (SUMO routes around "
+        _log.warning("%s at scale %.6g: %d turn(s) tighter than %.3g/m taken from the cars (SUMO routes around "
                      "them): %s", name, scale, len(excluded), labscale.DRIVABLE_CURVATURE,
                      named(f"{f}_{i}->{t}_{j} ({k:.1f}/m)" for f, t, i, j, k in excluded))
 

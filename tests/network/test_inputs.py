@@ -101,15 +101,22 @@ def test_sumocfg_naming_missing_files_is_one_error_naming_all(tmp_path):
 
 
 def test_scaling_keeps_every_connection_and_traffic_light_link(tmp_path, tls_grid):
-    """netconvert rebuilt OSM-like nets without the connections the corner rebuilding took away and
-    failed ('Connection ... not found'); now a tight turn is closed by its permissions and stays."""
+    """netconvert rebuilt OSM-like nets without the signalled connections the corner rebuilding took
+    away and failed ('Connection ... not found'); now a tight signalled turn is closed by its
+    permissions and stays, with its link index; an unsignalled one is deleted."""
     spec = resolve_network(str(tls_grid), scale=1 / 18, workdir=tmp_path)
     src_cons, src_tls = _links(tls_grid)
     cons, tls = _links(spec.net_file)
-    assert src_tls and cons == src_cons and tls == src_tls
-    assert spec.excluded_turns  # the turnarounds, too tight at 1/18
+    assert src_tls and tls == src_tls
     net = sumolib.net.readNet(str(spec.net_file))
-    for f, t, i, j, _ in spec.excluded_turns:
+    src = sumolib.net.readNet(str(tls_grid))
+    signalled = {(c.getFrom().getID(), c.getTo().getID(), c.getFromLane().getIndex(), c.getToLane().getIndex())
+                 for t in src.getTrafficLights() for c in (x[0].getOutgoing() for x in t.getConnections()) for c in c}
+    assert signalled and signalled <= cons
+    excluded = {tuple(t[:4]) for t in spec.excluded_turns}
+    assert excluded & signalled  # the turnarounds at the lights
+    assert cons == src_cons - (excluded - signalled)
+    for f, t, i, j in excluded & signalled:
         con = next(c for c in net.getEdge(f).getLane(i).getOutgoing() if c.getTo().getID() == t
                    and c.getToLane().getIndex() == j)
         assert not con.allows("passenger")
@@ -138,10 +145,11 @@ def test_additional_positions_scale_and_times_stay(tmp_path):
     assert tl.get("offset") == "10" and tl.find("phase").get("duration") == "36"
 
 
-def _plain_net(tmp_path, name, edges, nodes, allow=None, turnarounds=False):
-    """A net from plain nodes (id -> x, y) and edges (id, from, to)."""
+def _plain_net(tmp_path, name, edges, nodes, allow=None, turnarounds=False, lights=()):
+    """A net from plain nodes (id -> x, y) and edges (id, from, to); ``lights``: nodes with a traffic light."""
     nod, edg = tmp_path / f"{name}.nod.xml", tmp_path / f"{name}.edg.xml"
-    nod.write_text("<nodes>" + "".join(f'<node id="{k}" x="{x}" y="{y}"/>' for k, (x, y) in nodes.items()) + "</nodes>")
+    nod.write_text("<nodes>" + "".join(f'<node id="{k}" x="{x}" y="{y}"' + (' type="traffic_light"' if k in lights else "")
+                                       + "/>" for k, (x, y) in nodes.items()) + "</nodes>")
     extra = f' allow="{allow}"' if allow else ""
     edg.write_text("<edges>" + "".join(f'<edge id="{i}" from="{a}" to="{b}" numLanes="1" speed="13.9"{extra}/>'
                                        for i, a, b in edges) + "</edges>")
@@ -154,9 +162,11 @@ def _plain_net(tmp_path, name, edges, nodes, allow=None, turnarounds=False):
 def test_unreachable_edges_are_named_and_left_out(tmp_path, caplog):
     nodes = {"a": (0, 0), "b": (100, 0), "c": (50, 90), "d": (200, 0)}
     loop = [("ab", "a", "b"), ("bc", "b", "c"), ("ca", "c", "a")]
-    # a two-way spur to d: its way back is the turnaround at d, which the 0.36 m road makes too tight
-    # at 1/18: closed to the cars, so the spur is outside the part they can drive for ever
-    net = _plain_net(tmp_path, "spur", loop + [("bd", "b", "d"), ("db", "d", "b")], nodes, turnarounds=True)
+    # a two-way spur to d: its way back is the signalled turnaround at d, which the 0.36 m road makes
+    # too tight at 1/18: closed to the cars by its permissions, so the spur is outside the part they
+    # can drive for ever
+    net = _plain_net(tmp_path, "spur", loop + [("bd", "b", "d"), ("db", "d", "b")], nodes, turnarounds=True,
+                     lights=("d",))
     src = sumolib.net.readNet(str(net))
     assert [c for c in src.getEdge("bd").getOutgoing()]  # the turnaround, in the source
     with caplog.at_level(logging.WARNING, logger="cpm_traffic.network"):

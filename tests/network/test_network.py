@@ -357,17 +357,19 @@ def test_netgenerate_net_at_1_18_is_drivable_by_the_fleet(tmp_path, kind, caplog
     with caplog.at_level(logging.WARNING, logger="cpm_traffic.network"):
         spec = resolve_network(str(src), scale=1 / 18, workdir=tmp_path / "wd")
     warned = " ".join(r.getMessage() for r in caplog.records)
-    assert "closed to the cars" in warned and f"{src.stem.removesuffix('.net')}" in warned  # the turnarounds, by name
+    assert "taken from the cars" in warned and f"{src.stem.removesuffix('.net')}" in warned  # the turnarounds, by name
     net = sumolib.net.readNet(str(spec.net_file), withInternal=True)
     cons = [c for e in net.getEdges(withInternal=False) for ln in e.getLanes() for c in ln.getOutgoing()]
     assert cons and not [c for c in cons if c.getDirection() == "t" and c.allows("passenger")]
     assert labscale.tight_connections(spec.net_file, limit=3.0) == []
-    lanes = [ln for e in net.getEdges() for ln in e.getLanes()]
+    lanes = [ln for e in net.getEdges() for ln in e.getLanes() if ln.allows("passenger")]  # closed turns aside
     worst = max(lanes, key=lambda ln: geo.max_curvature(ln.getShape()))
     assert geo.max_curvature(worst.getShape()) < 3.0, worst.getID()
     for ln in lanes:  # SUMO's length is the shape's: a car's speed along its points is SUMO's
         assert LineString(ln.getShape()).length == pytest.approx(ln.getLength(), rel=0.01, abs=0.005), ln.getID()
         for c in ln.getOutgoing():
+            if not c.allows("passenger"):
+                continue
             nxt = net.getLane(c.getViaLaneID()) if c.getViaLaneID() else c.getToLane()
             assert np.hypot(*np.subtract(nxt.getShape()[0], ln.getShape()[-1])) < 0.01, (ln.getID(), nxt.getID())
     sc = scn.Scenario(network=str(src), scale=1 / 18, vehicles=6, duration=40.0, seed=2)
