@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cpm_traffic.network import NetworkSpec, resolve_network
+from cpm_traffic.network import NetworkSpec, check_capacity, resolve_network
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
@@ -135,7 +135,9 @@ class FleetRunner:
         self.planner = PlannerConfig(period_ns=_ns(sc.trajectory_period), lead_ns=_ns(sc.lead),
                                      lateral_accel=sc.lateral_accel)
         self.step_ns = _ns(sc.step_length)
-        self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir)
+        self.net: NetworkSpec = resolve_network(sc.network_path, scale=sc.scale, workdir=workdir,
+                                                demand=sc.demand)
+        check_capacity(self.net, sc.vehicles + sc.background)
         self.statistics = RunStatistics()
         self.stats = self.statistics.counts  #: the run's counters by name (see RunStatistics)
         self._interrupted = False

@@ -119,6 +119,10 @@ class SumoWorld:
             args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
         if net.route_files:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
+            if net.demand_scale != 1.0:  # a share of the scenario's own demand
+                args += ["--scale", f"{net.demand_scale:g}"]
+        if net.additional_files:  # a .sumocfg's traffic-light programs, detectors, vehicle types
+            args += ["-a", ",".join(str(p) for p in net.additional_files)]
         args += list(extra_args) or ["--no-warnings", "true"]
         try:
             sumo.start(args)
@@ -133,7 +137,9 @@ class SumoWorld:
         self.background: list[str] = []
         self._taken_out: list[str] = []
         self.traffic_lights: tuple[str, ...] = tuple(sumo.trafficlight.getIDList())
-        self.edges = self._drivable_edges()
+        # the network side's strongly connected part respects connection permissions (turns closed
+        # at lab scale); SUMO's links list them too
+        self.edges = sorted(net.drivable_edges) if net.drivable_edges and net.closed else self._drivable_edges()
         if not self.edges:
             self.close()
             raise RoutingError(f"network {net.net_file} has no edge a car may drive on")
