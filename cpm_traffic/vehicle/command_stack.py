@@ -21,9 +21,35 @@ and logged) when:
 - tracking has failed: the car is more than 0.5 m from its reference.
 
 A deactivation holds until a new trajectory is accepted; the take-over
-check then applies again. A command that fails validation is not applied;
-the car's state for that command type is cleared, so it never drives on in
-that mode, and the rejection is logged and raised to the sender. Validation
+check then applies again. A command that fails validation is not applied
+and changes nothing else: the car drives on with what it had, and the
+rejection is logged (once per car and reason per episode, with a repeat
+count, see :meth:`CommandStack.event_repeats`) and raised to the sender.
+Which sample of a type is in force: among the released samples
+(``valid_after_stamp <= now``) that are not expired, the one with the
+highest ``create_stamp`` (a tie: the later received); a released sample
+created before the one in force is discarded with a "stale" event.
+A car whose own state (pose, speed, battery voltage) is not finite stops
+(steering 0, throttle 0) with a "state_not_finite" event: outputs are always
+finite and in [-1, 1].
+
+Two firmware models (``StackConfig.firmware``, the scenario key
+``vehicle_firmware``); each rule cites ``cpm_lab_reference.md``:
+
+- ``"spec"``: ``vehicle_commands.md``'s semantics: trajectory points are
+  merged by timestamp (reference section 3, "Trajectory merge semantics").
+- ``"cpm_lab"``: as the lab's firmware and MPC decide: only the newest
+  trajectory message counts, its points must be strictly time-ordered
+  (section 3, "The lab's current firmware only uses the newest message and
+  needs its points time-ordered"); it drives only while that message holds
+  a point at or before now and reaches now + 360 ms (section 5, "reference
+  sampled from t_now + 110 ms to t_now + 360 ms"); the reference is refused
+  above 20 m/s^2 or curvature 50/m (section 5, "plausibility limits of the
+  firmware"); a throttle with |throttle| <= 0.05 brakes (section 3, "Throttle
+  inside +-0.05 is the motor's brake deadband"); Direct values outside
+  [-1, 1] are clamped (section 3, "All outputs are clamped to [-1, 1]").
+
+Validation
 happens on reception, also for a command valid only later; message objects
 are checked again (their fields may have been assigned after construction),
 and limits or samples that overflow count as beyond the limits (a path's
@@ -118,6 +144,50 @@ def _per_car(pv, k: int) -> np.ndarray:
         return rows
 
 
+_SLOT = {"direct": 0, "speed_curvature": 1, "path_tracking": 2, "trajectory": 3}  #: rows of ``CommandStack.create``
+_WHY = (("empty", "empty"), ("repeated", "repeated_time"), ("finite", "not_finite"), ("time-ordered", "not_time_ordered"),
+        ("outside", "out_of_range"), ("not in [", "out_of_range"), ("beyond", "out_of_range"))
+
+
+def _why(error: Exception) -> str:
+    """The short reason of a rejection (an event's reason), from its error text."""
+    text = str(error)
+    return next((why for word, why in _WHY if word in text), "invalid")
+
+
+def _create(value) -> int:
+    """A create stamp as int (uint64 nanoseconds; ValueError naming it if not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= m.UINT64_MAX:
+        raise ValueError(f"create_stamp = {value!r} is not uint64 nanoseconds")
+    return min(int(value), INT64_MAX)
+
+
+def _time_ordered(t_ns: np.ndarray) -> None:
+    """cpm_lab: the firmware needs a message's points strictly time-ordered (reference section 3)."""
+    bad = np.flatnonzero(np.diff(t_ns) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise ValueError(f"t_ns[{i}] = {int(t_ns[i])} is not after t_ns[{i - 1}] = {int(t_ns[i - 1])}: points not "
+                         "time-ordered (the cpm_lab firmware needs them so)")
+
+
+def _clamped_direct(msg):
+    """cpm_lab: a Direct command's finite values clamped to [-1, 1] as the firmware does (reference section 3)."""
+    f, s = msg.motor_throttle, msg.steering_servo
+    try:
+        if all(isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+               and math.isfinite(float(x)) for x in (f, s)):
+            if not (-1.0 <= f <= 1.0 and -1.0 <= s <= 1.0):
+                out = object.__new__(type(msg))
+                out.__dict__.update(msg.__dict__)
+                out.motor_throttle = min(1.0, max(-1.0, float(f)))
+                out.steering_servo = min(1.0, max(-1.0, float(s)))
+                return out
+    except (OverflowError, TypeError):
+        pass
+    return msg
+
+
 def _valid_after(value) -> int:
     """A valid_after stamp as int: integer nanoseconds in [0, int64 max) (ValueError naming it if not)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -140,6 +210,35 @@ class StackConfig:
     max_curvature: float = 4.3  #: about the servo's reach
     path_sample_spacing: float = 0.01
     trajectory_capacity: int = 128
+    firmware: str = "spec"  #: "spec" or "cpm_lab" (module docstring)
+    max_pending: int = 2000  #: future samples held per car (the lab's reader buffers up to 2000)
+
+    def __post_init__(self) -> None:
+        if self.firmware not in FIRMWARES:
+            raise ValueError(f"firmware = {self.firmware!r}: expected one of {', '.join(map(repr, FIRMWARES))}")
+
+
+FIRMWARES = ("spec", "cpm_lab")
+#: cpm_lab: the MPC samples its reference up to now + 360 ms (reference section 5)
+CPM_LAB_COVERAGE_NS = 360_000_000
+#: cpm_lab: the MPC's plausibility limits (reference section 5)
+CPM_LAB_CURVATURE_LIMIT = 50.0
+CPM_LAB_ACCELERATION_LIMIT = 20.0
+#: cpm_lab: the motor's brake deadband (reference section 3)
+CPM_LAB_DEADBAND = 0.05
+INT64_MAX = 2**63 - 1
+
+
+def firmware_config(firmware: str, config: "StackConfig | None" = None) -> "StackConfig":
+    """``config`` (default: the defaults) for a firmware model: ``cpm_lab`` uses the firmware's
+    plausibility limits in place of the specification's 1.5 x margin."""
+    from dataclasses import replace
+
+    config = StackConfig() if config is None else config
+    if firmware == "cpm_lab":
+        return replace(config, firmware=firmware, curvature_deactivate=CPM_LAB_CURVATURE_LIMIT,
+                       acceleration_deactivate=CPM_LAB_ACCELERATION_LIMIT)
+    return replace(config, firmware=firmware)
 
 
 @dataclass(frozen=True)
@@ -148,7 +247,7 @@ class StackEvent:
 
     t_ns: int
     vehicle_id: int
-    kind: str  #: "deactivation" or "rejected"
+    kind: str  #: "deactivation", "rejected", "stopped" (non-finite state, cpm_lab coverage) or "dropped"
     reason: str
     value: float
     limit: float
@@ -192,6 +291,9 @@ class CommandStack:
         self.path_yaw = np.zeros((n, 2))
         self.path_len = np.zeros(n, dtype=np.int64)
         self.traj_va = np.full(n, NONE_NS, dtype=np.int64)
+        # create_stamp of the sample in force per type (direct, speed-curvature, path, trajectory)
+        self.create = np.full((4, n), -1, dtype=np.int64)
+        self.cpm_lab = config.firmware == "cpm_lab"
         self.store = TrajectoryStore(n, capacity=config.trajectory_capacity)
         # Trajectory controller state.
         self.deactivated = np.zeros(n, dtype=np.int64)  # Deactivation per car
@@ -203,6 +305,8 @@ class CommandStack:
         self._gains_of, self._gains = None, None  # the tracker's gains, as the kernel takes them
         self._query_offsets = None  # (n, 3) times after now of step's three trajectory queries
         self.events: list[StackEvent] = []
+        self._seen: dict[tuple, int] = {}  # (vehicle, kind, reason) -> repeats since its one event
+        self._pending_of = np.zeros(n, dtype=np.int64)  # future samples held per car
         self._pending: list[tuple[int, int, str, int, object]] = []  # heap of future samples
         self._seq = itertools.count()
         self._t_last = 0
@@ -220,20 +324,32 @@ class CommandStack:
             raise CommandRejected(f"vehicle_id {vehicle_id} is not in this fleet ({len(self.row_of)} cars)")
         return row
 
-    def _reject(self, row: int, kind: str, t_now_ns: int, error: Exception) -> CommandRejected:
+    def _event(self, t_ns: int, row: int, kind: str, reason: str, value: float, limit: float, text: str) -> bool:
+        """Record an event once per car, kind and reason per episode; later ones are counted
+        (:meth:`event_repeats`). Returns whether it was recorded."""
         vid = int(self.vehicle_ids[row])
-        if kind == "direct":
-            self.direct_va[row] = NONE_NS
-        elif kind == "speed_curvature":
-            self.sc_va[row] = NONE_NS
-        elif kind == "path_tracking":
-            self.path_va[row] = NONE_NS
-        else:
-            self.traj_va[row] = NONE_NS
-            self.store.clear(row)
-        text = f"vehicle {vid} t={t_now_ns}ns: rejected {kind} command: {error}"
+        key = (vid, kind, reason)
+        if key in self._seen:
+            self._seen[key] += 1
+            return False
+        self._seen[key] = 0
         log.warning(text)
-        self.events.append(StackEvent(t_now_ns, vid, "rejected", kind, math.nan, math.nan, text))
+        self.events.append(StackEvent(int(t_ns), vid, kind, reason, float(value), float(limit), text))
+        return True
+
+    def event_repeats(self) -> dict[tuple[int, str, str], int]:
+        """(vehicle id, kind, reason) -> how often an event was raised again after its one record."""
+        return {k: n for k, n in self._seen.items() if n}
+
+    def new_episode(self) -> None:
+        """Forget which events were recorded: each is recorded once more (the RL env's reset)."""
+        self._seen.clear()
+
+    def _reject(self, row: int, kind: str, t_now_ns: int, error: Exception, why: str = "invalid") -> CommandRejected:
+        """Refuse a command: nothing changes but one event (per car, type and ``why``) and the error."""
+        vid = int(self.vehicle_ids[row])
+        text = f"vehicle {vid} t={t_now_ns}ns: rejected {kind} command ({why}): {error}"
+        self._event(t_now_ns, row, "rejected", f"{kind}:{why}", math.nan, math.nan, text)
         return CommandRejected(text)
 
     def receive(self, msg, t_now_ns: int) -> None:
@@ -246,6 +362,8 @@ class CommandStack:
             raise CommandRejected(f"not a vehicle command: {type(msg).__name__}")
         row = self._row(getattr(msg, "vehicle_id", None))
         try:
+            if self.cpm_lab and kind == "direct":
+                msg = _clamped_direct(msg)
             m.check(msg)
             if kind == "direct":
                 payload = (msg.motor_throttle, msg.steering_servo)
@@ -256,14 +374,24 @@ class CommandStack:
             else:
                 payload = m.trajectory_arrays(msg)
         except m.MessageError as error:
-            raise self._reject(row, kind, t_now_ns, error) from None
-        self._dispatch(row, kind, payload, msg.header.valid_after_stamp.nanoseconds, t_now_ns)
+            raise self._reject(row, kind, t_now_ns, error, _why(error)) from None
+        self._dispatch(row, kind, payload, msg.header.valid_after_stamp.nanoseconds, t_now_ns,
+                       msg.header.create_stamp.nanoseconds)
 
-    def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> None:
-        """Array fast path of :meth:`receive` for trajectories (same checks, no message objects)."""
-        self._dispatch(self._row(vehicle_id), "trajectory", (t_ns, pv), valid_after_ns, t_now_ns)
+    def receive_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int, t_now_ns: int,
+                           create_ns: int | None = None) -> None:
+        """Array fast path of :meth:`receive` for trajectories (same checks, no message objects);
+        ``create_ns``: the create stamp (default: now)."""
+        self._dispatch(self._row(vehicle_id), "trajectory", (t_ns, pv), valid_after_ns, t_now_ns,
+                       t_now_ns if create_ns is None else create_ns)
 
-    def receive_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int, t_now_ns: int) -> list[CommandRejected]:
+    def receive_speed_curvature(self, vehicle_id: int, speed: float, curvature: float, t_now_ns: int) -> None:
+        """A SpeedCurvature command created and valid now, without a message object (so for any id of an
+        in-process fleet, also beyond the message type's uint8)."""
+        self._dispatch(self._row(vehicle_id), "speed_curvature", (speed, curvature), t_now_ns, t_now_ns, t_now_ns)
+
+    def receive_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int, t_now_ns: int,
+                             create_ns: int | None = None) -> list[CommandRejected]:
         """Fleet fast path: the same-timed trajectory window for many cars (``pv`` (k, m, 4)).
 
         Same semantics and checks as :meth:`receive_trajectory` per car, but
@@ -280,6 +408,7 @@ class CommandStack:
         except (ValueError, TypeError) as error:  # nothing to give any car
             return errors + [self._reject(int(row), "trajectory", t_now_ns, error) for row in rows]
         pv = pv[keep]
+        create_ns = int(t_now_ns) if create_ns is None else int(create_ns)
         done = np.zeros(rows.size, dtype=bool)
         try:
             t = np.asarray(t_ns)
@@ -289,16 +418,25 @@ class CommandStack:
         except (ValueError, TypeError):
             fast = False
         if fast and valid_after_ns <= t_now_ns:
-            done, changed = self.store.receive_window(rows, t_ns, pv, t_now_ns)
+            # cars holding a sample created later go the slow way (which discards this one)
+            newer = self._newer_in_force(3, rows, create_ns, t_now_ns)
+            if not newer.any():
+                done, changed = self.store.receive_window(rows, t_ns, pv, t_now_ns)
+            else:
+                fast_rows = np.flatnonzero(~newer)
+                done_f, changed_f = self.store.receive_window(rows[fast_rows], t_ns, pv[fast_rows], t_now_ns)
+                changed = np.zeros((rows.size, changed_f.shape[1]), dtype=bool)
+                done[fast_rows], changed[fast_rows] = done_f, changed_f
         for i in np.flatnonzero(~done):
             try:
-                self._dispatch(int(rows[i]), "trajectory", (t_ns, pv[i]), valid_after_ns, t_now_ns)
+                self._dispatch(int(rows[i]), "trajectory", (t_ns, pv[i]), valid_after_ns, t_now_ns, create_ns)
             except CommandRejected as exc:
                 errors.append(exc)
         if not done.any():
             return errors
         d = rows[done]
         self.traj_va[d] = valid_after_ns
+        self.create[3, d] = min(create_ns, INT64_MAX)
         was_deactivated = d[self.deactivated[d] != Deactivation.NONE]
         changed = changed[done]
         r_i, s_i = np.nonzero(changed)
@@ -350,18 +488,35 @@ class CommandStack:
         return (np.zeros(0, dtype=np.int64), np.zeros(np.size(ids) if ids is not None else 0, dtype=bool),
                 [CommandRejected(f"vehicle_ids must be a sequence of integer ids, got {vehicle_ids!r}")])
 
-    def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+    def _newer_in_force(self, slot: int, rows, create_ns: int, t_now_ns: int) -> np.ndarray:
+        """Which of ``rows`` hold a released, unexpired sample of type ``slot`` created after ``create_ns``."""
+        va = (self.direct_va, self.sc_va, self.path_va, self.traj_va)[slot][rows]
+        live = (va != NONE_NS) & (int(t_now_ns) - va < self.config.timeout_ns)
+        return live & (self.create[slot, rows] > min(int(create_ns), INT64_MAX))
+
+    def _dispatch(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int, create_ns: int) -> None:
         try:
             valid_after_ns = _valid_after(valid_after_ns)
+            create_ns = _create(create_ns)
             payload = self._validate(kind, payload)
-            if kind == "trajectory" and valid_after_ns > t_now_ns:
+            if kind == "trajectory" and (valid_after_ns > t_now_ns or self.cpm_lab):
                 payload = validate_points(*payload)  # now, so that the sender hears of it
+                if self.cpm_lab:
+                    _time_ordered(payload[0])
         except (ValueError, TypeError) as error:
-            raise self._reject(row, kind, t_now_ns, error) from None
+            raise self._reject(row, kind, t_now_ns, error, _why(error)) from None
         if valid_after_ns > t_now_ns:
-            heapq.heappush(self._pending, (int(valid_after_ns), next(self._seq), kind, row, payload))
+            if self._pending_of[row] >= self.config.max_pending:
+                vid = int(self.vehicle_ids[row])
+                self._event(t_now_ns, row, "dropped", f"{kind}:pending_full", self.config.max_pending,
+                            self.config.max_pending,
+                            f"vehicle {vid} t={t_now_ns}ns: {kind} sample valid from {valid_after_ns}ns dropped: "
+                            f"{self.config.max_pending} future samples held already")
+                return
+            self._pending_of[row] += 1
+            heapq.heappush(self._pending, (int(valid_after_ns), next(self._seq), kind, row, (create_ns, payload)))
         else:
-            self._apply(row, kind, payload, int(valid_after_ns), t_now_ns)
+            self._apply(row, kind, payload, int(valid_after_ns), t_now_ns, create_ns)
 
     def _validate(self, kind: str, payload):
         if kind == "direct":
@@ -409,8 +564,13 @@ class CommandStack:
                 raise ValueError(f"{name}: not an array ({error})") from None
         return tuple(arrays)  # the store validates the values (it must leave the row unchanged on error)
 
-    def _apply(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int) -> None:
+    def _apply(self, row: int, kind: str, payload, valid_after_ns: int, t_now_ns: int, create_ns: int) -> None:
         c = self.config
+        slot = _SLOT[kind]
+        if self._newer_in_force(slot, np.array([row]), create_ns, t_now_ns)[0]:
+            raise self._reject(row, kind, t_now_ns, ValueError(
+                f"create_stamp {create_ns}ns is older than the sample in force ({int(self.create[slot, row])}ns)"),
+                "stale")
         if kind == "direct":
             self.direct_va[row] = valid_after_ns
             self.direct[row] = payload
@@ -426,11 +586,22 @@ class CommandStack:
         else:
             t_ns, pv = payload
             try:
-                self.store.receive(row, t_ns, pv, t_now_ns)
+                if self.cpm_lab:  # the newest message only: what it holds replaces what was stored
+                    t_ns, pv = validate_points(t_ns, pv)
+                    self.store.clear(row)
+                got = self.store.receive(row, t_ns, pv, t_now_ns)
             except (TrajectoryError, ValueError, TypeError) as error:
-                raise self._reject(row, kind, t_now_ns, error) from None
+                raise self._reject(row, kind, t_now_ns, error, _why(error)) from None
             self.traj_va[row] = valid_after_ns
+            self.create[slot, row] = create_ns
+            if got.dropped_capacity:
+                vid = int(self.vehicle_ids[row])
+                self._event(t_now_ns, row, "dropped", "trajectory:capacity", got.dropped_capacity, self.store.capacity,
+                            f"vehicle {vid} t={t_now_ns}ns: {got.dropped_capacity} latest trajectory point(s) dropped: "
+                            f"the store holds {self.store.capacity}")
             self._check_limits(row, t_now_ns)
+            return
+        self.create[slot, row] = create_ns
 
     def _sample_path(self, s, pose):
         """The path's Hermite spline (arc length as parameter) sampled densely for the tracker: (xy, yaw)."""
@@ -485,14 +656,14 @@ class CommandStack:
         self.engaged[row] = False
         vid = int(self.vehicle_ids[row])
         text = f"vehicle {vid} t={t_ns}ns: trajectory controller deactivated ({reason.name.lower()}): {detail}; value {value:.4g}, limit {limit:.4g}"
-        log.warning(text)
-        self.events.append(StackEvent(t_ns, vid, "deactivation", reason.name.lower(), float(value), float(limit), text))
+        self._event(t_ns, row, "deactivation", reason.name.lower(), value, limit, text)
 
     def _release_pending(self, t_now_ns: int) -> None:
         while self._pending and self._pending[0][0] <= t_now_ns:
-            va, _, kind, row, payload = heapq.heappop(self._pending)
+            va, _, kind, row, (create_ns, payload) = heapq.heappop(self._pending)
+            self._pending_of[row] -= 1
             try:
-                self._apply(row, kind, payload, va, t_now_ns)
+                self._apply(row, kind, payload, va, t_now_ns, create_ns)
             except CommandRejected:
                 pass  # logged and recorded as an event; the tick goes on
 
@@ -510,12 +681,19 @@ class CommandStack:
             offsets = self._query_offsets = np.tile(np.array([0, delay_ns, delay_ns + CRAWL_LOOKAHEAD_NS], dtype=np.int64), (n, 1))
         q = offsets + np.int64(t_now_ns)  # (n, 3): now, when new inputs act, and the crawl's look ahead
         valid, sample = self.store.segment_at(q)
+        if self.cpm_lab:
+            self._coverage(t_now_ns, valid)
         x, y, yaw, v = np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float), \
             np.asarray(v, dtype=float)
         fix_age_ns = np.asarray(fix_age_ns, dtype=np.int64)
         voltage = np.asarray(voltage, dtype=float)
         if voltage.ndim == 0:
             voltage = np.full(n, float(voltage))
+        finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & np.isfinite(v) & np.isfinite(voltage)
+        broken = None if finite.all() else np.flatnonzero(~finite)
+        if broken is not None:  # the controllers see a harmless state; these cars stop below
+            x, y, yaw, v, voltage = (np.where(finite, a, 0.0) for a in (x, y, yaw, v, voltage))
+            voltage[broken] = 7.8
         # ok: usable direct, speed-curvature, path, trajectory; trajectory candidate (none of the others)
         ok = np.empty((5, n), dtype=bool)
         if _usable_kernel(int(t_now_ns), c.timeout_ns, self.direct_va, self.sc_va, self.path_va, self.traj_va, valid,
@@ -548,8 +726,52 @@ class CommandStack:
             if r.size:
                 throttle[r], servo[r] = self._path_control(r, x[r], y[r], yaw[r], v[r])
             _finish_kernel(throttle, servo, self.outputs)
+        if broken is not None:
+            self._stop_broken(t_now_ns, broken, throttle, servo, mode)
+        if self.cpm_lab:  # the motor's brake deadband (reference section 3)
+            dead = np.abs(throttle) <= CPM_LAB_DEADBAND
+            throttle[dead] = 0.0
+            if self.outputs.shape[0]:
+                self.outputs[-1, dead, 0] = 0.0
+        if not (np.isfinite(throttle).all() and np.isfinite(servo).all()):  # a tracker's NaN: brake, centre
+            bad = ~(np.isfinite(throttle) & np.isfinite(servo))
+            throttle[bad], servo[bad] = 0.0, 0.0
+            if self.outputs.shape[0]:
+                self.outputs[-1, bad] = 0.0
         self.mode = mode
         return throttle, servo, mode
+
+    def _stop_broken(self, t_now_ns: int, rows, throttle, servo, mode) -> None:
+        """Cars whose own state is not finite: brake (throttle 0), steering centred, mode STOP, one event."""
+        throttle[rows], servo[rows], mode[rows] = 0.0, 0.0, _STOP
+        self.engaged[rows] = False
+        self.integral[rows] = 0.0
+        self.tracking_error[rows] = np.nan
+        if self.outputs.shape[0]:
+            self.outputs[-1, rows] = 0.0
+        for row in rows:
+            vid = int(self.vehicle_ids[row])
+            self._event(t_now_ns, int(row), "stopped", "state_not_finite", math.nan, math.nan,
+                        f"vehicle {vid} t={t_now_ns}ns: stopped: its state (pose, speed or voltage) is not finite")
+
+    def _coverage(self, t_now_ns: int, valid) -> None:
+        """cpm_lab: the trajectory drives only while its newest message holds a point at or before now and
+        reaches now + 360 ms (reference section 5); else the car stops, with one event."""
+        count = self.store.count
+        has = count > 0
+        last = self.store.t_ns[np.arange(self.n), np.maximum(count - 1, 0)]
+        ok = has & (self.store.t_ns[:, 0] <= t_now_ns) & (last >= t_now_ns + CPM_LAB_COVERAGE_NS)
+        short = has & ~ok & (self.traj_va != NONE_NS) & (t_now_ns - self.traj_va < self.config.timeout_ns) \
+            & (self.traj_va <= t_now_ns)
+        valid[~ok, 0] = False
+        valid[~ok, 1] = False
+        for row in np.flatnonzero(short):
+            vid = int(self.vehicle_ids[row])
+            first, end = int(self.store.t_ns[row, 0]), int(last[row])
+            self._event(t_now_ns, int(row), "stopped", "trajectory_coverage", (end - t_now_ns) * 1e-9,
+                        CPM_LAB_COVERAGE_NS * 1e-9,
+                        f"vehicle {vid} t={t_now_ns}ns: stopped (cpm_lab): its trajectory runs from {first}ns to "
+                        f"{end}ns, it needs a point at or before now and one at or after now + 360 ms")
 
     def _track(self, r, x, y, yaw, v, voltage, valid, sample):
         """Inputs of the trajectory cars ``r`` from a tracker other than the compiled default: its

@@ -231,17 +231,18 @@ def _bad_trajectories(now):
 
 
 @pytest.mark.parametrize("case", ["nan", "inf", "empty", "duplicate", "wrong_shape", "negative_time"])
-def test_bad_trajectory_is_rejected_and_the_car_stops(case):
+def test_bad_trajectory_is_rejected_and_the_car_drives_on(case):
+    """A refused message changes nothing: the car keeps tracking the trajectory it had (issue 17, item 2)."""
     fleet, t, pv = driving_fleet()
     tb, pb, pattern = _bad_trajectories(fleet.t_ns)[case]
     with pytest.raises(CommandRejected, match="vehicle 5") as info:
         fleet.send_trajectory(5, tb, pb)
     assert any(p in str(info.value).lower() for p in pattern.split("|")), str(info.value)
-    fleet.tick()
-    assert fleet.mode[0] == Mode.STOP
-    for _ in range(150):
-        fleet.tick()  # the fleet loop keeps running
-    assert abs(fleet.dynamics.v[0]) < 0.01
+    v_before = fleet.dynamics.v[0]
+    for _ in range(10):
+        fleet.tick()
+    assert fleet.mode[0] == Mode.TRAJECTORY
+    assert fleet.dynamics.v[0] > 0.5 * v_before
     assert [e.kind for e in fleet.drain_events()] == ["rejected"]
 
 

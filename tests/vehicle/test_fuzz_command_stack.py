@@ -7,7 +7,9 @@ arrays, ``receive_trajectories`` with arbitrary fleet windows). Then:
 
 * the outcome is a ``CommandRejected`` (raised, or returned by ``receive_trajectories``)
   naming the vehicle and the field, or an accepted command; never another exception;
-* a rejected command stops car 5: 1.5 s later it stands (|v| < 0.01 m/s);
+* a rejected command changes nothing (issue #17): car 5 drives on with its previous command
+  the tick after, and stops when that one times out (1 s); an accepted command the trajectory
+  controller refuses stops car 5: 1.5 s later it stands (|v| < 0.01 m/s);
 * every tick (``step``) runs, every output is finite, car 6 keeps driving its trajectory;
 * a later valid command moves car 5 again.
 """
@@ -117,14 +119,18 @@ def check_outcome(fleet, kind, rejections, vid_ok=True):
         fleet.tick()
         if k == 0:  # an accepted command the trajectory controller refuses at once (limits, take-over)
             deactivated = any(e.kind == "deactivation" and e.vehicle_id == CAR for e in fleet.stack.events)
+            if rejected and vid_ok and not deactivated:
+                assert fleet.mode[0] == MODE[kind], "a rejected command changed the car's mode"
         assert np.isfinite(fleet.throttle).all() and np.isfinite(fleet.servo).all()
         assert (np.abs(fleet.throttle) <= 1).all() and (np.abs(fleet.servo) <= 1).all()
         assert np.isfinite(d.x).all() and np.isfinite(d.y).all() and np.isfinite(d.v).all()
     assert fleet.mode[1] == Mode.TRAJECTORY and d.v[1] > 0.5, "the other car was disturbed"
     if deactivated:
         event(f"{kind}: accepted and deactivated")
-    if (rejected and vid_ok) or deactivated:
-        assert fleet.mode[0] == Mode.STOP and abs(d.v[0]) < 0.01, "car drives on after a rejected command"
+    if deactivated:
+        assert fleet.mode[0] == Mode.STOP and abs(d.v[0]) < 0.01, "car drives on after a deactivation"
+    elif rejected and vid_ok:
+        assert fleet.mode[0] == Mode.STOP and abs(d.v[0]) < 0.1, "car drives on after its command timed out"
     for _ in range(5):  # back on the 200 ms grid of the senders
         feed_other(fleet)
         fleet.tick()
