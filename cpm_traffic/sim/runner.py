@@ -164,7 +164,7 @@ class FleetRunner:
             self.world.step()
         self.t0_ns = _ns(self.world.time_s)
         self.world.align_actions(self.world.controlled + self.world.background, sc.trajectory_period)
-        self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
+        self.vehicle_ids = np.array(sc.controlled_ids(), dtype=np.int64)
         # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
         self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
         self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)

@@ -22,6 +22,11 @@ A scenario is one flat TOML table; every key is optional::
     agent = "default"            # or "module:Class" of a cpm_traffic.planner.Agent subclass
     tracker = "cpm_lab"          # the cars' trajectory controller: a name of vehicle.controllers.TRACKERS
                                  # ("cpm_lab", "pure_pursuit") or "module:Class" of a Tracker; sim only
+    vehicle_firmware = "spec"    # how the simulated cars decide: "spec" (vehicle_commands.md: trajectory points
+                                 # merged by time) or "cpm_lab" (as the lab's firmware: newest message only,
+                                 # 360 ms coverage, plausibility limits, deadband; vehicle/command_stack.py)
+    # vehicle_ids = [1, 4, 7]    # ids of the controlled cars (unset: 0..N-1 simulated, 1..N for real DDS cars);
+                                 # DDS ids are uint8 (1..255 usable by the lab's cars)
     record_states = true         # write states.csv (one row per car per 20 ms)
     intersection_manager = "auto" # first-come-first-served junction reservations, as the lab's
                                  # central routing does; "auto": on for nets of single-lane edges
@@ -74,6 +79,8 @@ class Scenario:
     positioning_noise: bool = True
     agent: str = "default"
     tracker: str = "cpm_lab"
+    vehicle_firmware: str = "spec"
+    vehicle_ids: Any = None
     record_states: bool = True
     intersection_manager: Any = "auto"
     time_to_teleport: float = -1.0
@@ -128,6 +135,25 @@ class Scenario:
                 raise ScenarioError(f"scenario key {exc}") from None
             if self.transport != "sim":
                 raise ScenarioError(f"scenario key 'tracker' = {self.tracker!r} is for simulated cars (transport = \"sim\")")
+        from cpm_traffic.vehicle.command_stack import FIRMWARES
+
+        if self.vehicle_firmware not in FIRMWARES:
+            raise ScenarioError(f"scenario key 'vehicle_firmware' = {self.vehicle_firmware!r}; use "
+                                + " or ".join(map(repr, FIRMWARES)))
+        if self.vehicle_ids is not None:
+            ids = self.vehicle_ids
+            if not isinstance(ids, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool) for v in ids):
+                raise ScenarioError(f"scenario key 'vehicle_ids' must be a list of integer ids, got {ids!r}")
+            if len(ids) != self.vehicles:
+                raise ScenarioError(f"scenario key 'vehicle_ids' gives {len(ids)} ids for {self.vehicles} vehicles")
+            if len(set(ids)) != len(ids):
+                raise ScenarioError(f"scenario key 'vehicle_ids' repeats an id: {list(ids)}")
+            hi = 255 if self.transport == "dds" else 2**31 - 1
+            bad = [v for v in ids if not 0 <= v <= hi]
+            if bad:
+                raise ScenarioError(f"scenario key 'vehicle_ids': {bad[0]} is outside [0, {hi}]"
+                                    + (" (DDS vehicle ids are uint8)" if self.transport == "dds" else ""))
+            object.__setattr__(self, "vehicle_ids", tuple(ids))
         for name in ("positioning_noise", "record_states"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")
@@ -146,6 +172,14 @@ class Scenario:
                 raise ScenarioError("scenario key 'routes' must be \"random\" or a list of edge-id lists")
             if len(self.routes) != self.vehicles:
                 raise ScenarioError(f"scenario gives {len(self.routes)} routes for {self.vehicles} vehicles")
+
+    def controlled_ids(self) -> tuple[int, ...]:
+        """The controlled cars' ids: ``vehicle_ids``, else 1..N for real DDS cars (the lab's firmware takes
+        ids from 1) and 0..N-1 for simulated ones."""
+        if self.vehicle_ids is not None:
+            return tuple(self.vehicle_ids)
+        first = 1 if self.transport == "dds" and not self.dds_spawn else 0
+        return tuple(range(first, first + self.vehicles))
 
     @property
     def network_path(self) -> str:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from cpm_traffic.sim.scenario import Scenario
+from cpm_traffic.vehicle.command_stack import firmware_config
 from cpm_traffic.vehicle.fleet import SimulatedFleet
 from cpm_traffic.vehicle.fleet_interface import Fleet, require_fleet
 from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
@@ -25,4 +26,5 @@ def make_fleet(scenario: Scenario, vehicle_ids: np.ndarray, poses, t0_ns: int, t
 
         return require_fleet(make_fleet_link(scenario, vehicle_ids, poses, t0_ns))
     pos = PositioningConfig() if scenario.positioning_noise else NOISELESS
-    return SimulatedFleet(vehicle_ids, seed=scenario.seed, positioning=pos, t0_ns=t0_ns, tracker=tracker)
+    return SimulatedFleet(vehicle_ids, seed=scenario.seed, positioning=pos, t0_ns=t0_ns, tracker=tracker,
+                          stack_config=firmware_config(scenario.vehicle_firmware))

@@ -23,7 +23,6 @@ from cpm_traffic.planning.agent import Agent
 from cpm_traffic.sim.collisions import find_overlaps
 from cpm_traffic.trajectory.shaping import PlanBuffer
 from cpm_traffic.traffic.provider import TrafficError, TrafficProvider
-from cpm_traffic.vehicle import messages as m_
 from cpm_traffic.vehicle.command_stack import Deactivation, Mode
 from cpm_traffic.vehicle.fleet_interface import Fleet
 
@@ -87,7 +86,7 @@ class TwinSupervisor:
         if self.held[row]:
             return
         vid = int(self.vehicle_ids[row])
-        self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(self.fleet.t_ns), 0.0, 0.0))
+        self.fleet.send_stop(vid)
         newly = np.zeros_like(self.held)
         newly[row] = True
         self.hold(newly, rec)
@@ -140,7 +139,7 @@ class TwinSupervisor:
                 continue
             out[car] = True
             vid = int(self.vehicle_ids[car])
-            self.fleet.send(m_.VehicleCommandSpeedCurvature(vid, m_.header(t), 0.0, 0.0))
+            self.fleet.send_stop(vid)
             self.stats["emergency_stops"] += 1
             if rec is not None:
                 rec.record_event(t, vid, "emergency_stop", 0.0, "its trajectory leads into a stopped car")

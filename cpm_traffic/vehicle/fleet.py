@@ -74,6 +74,10 @@ class SimulatedFleet(Fleet):
         """Deliver a command message now (raises CommandRejected for a bad one)."""
         self.stack.receive(msg, self.t_ns)
 
+    def send_stop(self, vehicle_id: int) -> None:
+        """A speed-0 command now, in process (so for any id, also beyond the message type's uint8)."""
+        self.stack.receive_speed_curvature(int(vehicle_id), 0.0, 0.0, self.t_ns)
+
     def send_trajectory(self, vehicle_id: int, t_ns, pv, valid_after_ns: int | None = None) -> None:
         """Deliver trajectory points as arrays (the fast path; same checks as a message)."""
         va = self.t_ns if valid_after_ns is None else int(valid_after_ns)

@@ -54,6 +54,13 @@ class Fleet(ABC):
     def send(self, msg) -> None:
         """Deliver one command message now (raises ``CommandRejected`` where the fleet can tell it is bad)."""
 
+    def send_stop(self, vehicle_id: int) -> None:
+        """Stop one car where it is: a SpeedCurvature command (speed 0, curvature 0) created and valid now.
+        A fleet whose ids do not fit the message type (uint8) overrides this."""
+        from cpm_traffic.vehicle import messages as m
+
+        self.send(m.VehicleCommandSpeedCurvature(int(vehicle_id), m.header(self.t_ns), 0.0, 0.0))
+
     @abstractmethod
     def send_trajectories(self, vehicle_ids, t_ns, pv, valid_after_ns: int | None = None) -> list:
         """One same-timed trajectory window to many cars (``pv`` (k, m, 4)); returns the rejections."""
