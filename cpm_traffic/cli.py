@@ -36,7 +36,8 @@ def cmd_run(args) -> int:
     try:
         sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
         sc = sc.override(network=args.net, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
-                         background=args.background, transport=args.transport)
+                         background=args.background, transport=args.transport,
+                         vehicle_firmware=args.firmware)
         if args.net:
             sc = sc.override(base_dir=Path.cwd())
         result = run(sc, args.out, progress=None if not args.quiet else False)
@@ -197,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--seed", type=int, help="random seed (routes, positioning noise)")
     r.add_argument("--transport", choices=["sim", "dds"], help="simulated cars, or DDS cars (real; or spawned simulated ones with dds_spawn = true)")
+    r.add_argument("--firmware", choices=["spec", "cpm_lab"],
+                   help="the simulated cars' firmware model (scenario key vehicle_firmware; default spec)")
     r.add_argument("--out", default="out", help="output directory (default: ./out)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

@@ -30,6 +30,11 @@ def add_vehicle_parser(subparsers) -> argparse.ArgumentParser:
     v.add_argument("--no-positioning-noise", action="store_true",
                    help="noiseless simulated positioning (no noise, no dropouts; the 60 ms delay stays)")
     v.add_argument("--drop-commands", type=float, default=0.0, help="fault injection: drop this share of command samples")
+    v.add_argument("--firmware", choices=["spec", "cpm_lab"], default="spec",
+                   help="how the car decides: the specification's semantics, or as the lab's firmware "
+                        "(newest message only, 360 ms coverage, plausibility limits, deadband)")
+    v.add_argument("--no-start-trigger", action="store_true",
+                   help="real time: drive from power-up as the lab's firmware does, without waiting for the start trigger")
     v.add_argument("--log-level", default=os.environ.get("CPM_LOG", "INFO"))
     v.set_defaults(func=cmd_vehicle)
     return v
@@ -56,7 +61,8 @@ def cmd_vehicle(args) -> int:
     run_vehicle(args.id, domain=args.domain, config=config_from_args(args), x=args.x, y=args.y, yaw=args.yaw,
                 simulated_time=args.simulated_time, duration_s=args.duration, seed=args.seed,
                 offset_ns=int(args.offset_ms * 1e6), drop_commands=args.drop_commands,
-                positioning_noise=not args.no_positioning_noise)
+                positioning_noise=not args.no_positioning_noise, firmware=args.firmware,
+                start_trigger=not args.no_start_trigger)
     return 0
 
 

@@ -21,6 +21,7 @@ on the coordinator's triggers and ends on uint64 max.
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import numpy as np
 from cyclonedds._clayer import ddspy_take
@@ -29,7 +30,7 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from cpm_traffic.vehicle import messages as m
-from cpm_traffic.vehicle.command_stack import NONE_NS, CommandRejected
+from cpm_traffic.vehicle.command_stack import NONE_NS, CommandRejected, StackEvent, firmware_config
 from cpm_traffic.vehicle.dynamics import DT_NS
 from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
 from cpm_traffic.vehicle.fleet import STATE_VALID_AFTER_NS, SimulatedFleet
@@ -57,6 +58,10 @@ STOPPED_SPEED = 0.01
 STOP_MAX_TICKS = 100
 
 
+#: Events a DDS car keeps for inspection (the newest; all are logged).
+EVENTS_KEPT = 256
+
+
 def source_id(vehicle_id: int) -> str:
     """The ReadyStatus source id of a vehicle."""
     return f"vehicle_{int(vehicle_id)}"
@@ -68,6 +73,8 @@ def _drop_commands(stack) -> None:
         getattr(stack, name)[:] = NONE_NS
     stack.store.clear_all()
     stack._pending.clear()
+    stack._pending_of[:] = 0
+    stack.create[:] = -1
 
 
 class DdsVehicle:
@@ -86,14 +93,24 @@ class DdsVehicle:
         offset_ns: int = 0,
         drop_commands: float = 0.0,
         positioning: PositioningConfig = PositioningConfig(),
+        firmware: str = "spec",
+        start_trigger: bool = True,
     ):
+        """``firmware``: the command stack's model (``StackConfig.firmware``: "spec" or "cpm_lab").
+        ``start_trigger``: real time, wait for the control center's start trigger (the start protocol);
+        False: drive from power-up as the lab's firmware does (state published, commands taken at once)."""
         if not 0 <= int(vehicle_id) <= 255:
             raise ValueError(f"vehicle id {vehicle_id} is not a uint8")
         self.vehicle_id = vid = int(vehicle_id)
         self.simulated_time = simulated_time
         self.timer = None if simulated_time else PeriodicTimer(DT_NS, offset_ns)
         t0 = int(t0_ns) if simulated_time else self.timer.next_deadline()
-        self.fleet = SimulatedFleet([vid], seed=vid if seed is None else seed, t0_ns=t0, positioning=positioning)
+        self.start_trigger = bool(start_trigger)
+        self.fleet = SimulatedFleet([vid], seed=vid if seed is None else seed, t0_ns=t0, positioning=positioning,
+                                    stack_config=firmware_config(firmware))
+        #: the stack's latest events (each also logged once by the stack), drained every tick
+        self.events: deque[StackEvent] = deque(maxlen=EVENTS_KEPT)
+        self.events_seen = 0
         self.fleet.place([vid], *pose)
         self._estimate_ns = t0  #: time of the estimate the next state carries
         self._fix = None
@@ -153,8 +170,8 @@ class DdsVehicle:
                     msg = cls.deserialize(data)
                 except Exception as error:  # MessageError, or bytes that are not a sample at all
                     self.rejected += 1
-                    # Same effect as a stack rejection: that command type is cleared, so the car cannot drive on it.
-                    self.fleet.stack._reject(0, kind, t, ValueError(f"malformed {name} sample: {error}"))
+                    # refused like a stack rejection: nothing changes but the (once per reason) event
+                    self.fleet.stack._reject(0, kind, t, ValueError(f"malformed {name} sample: {error}"), "malformed")
                     continue
                 try:
                     self.fleet.send(msg)
@@ -188,6 +205,9 @@ class DdsVehicle:
             self.poll_commands()
         self._estimate_ns = self.fleet.t_ns
         self.fleet.tick()
+        got = self.fleet.drain_events()
+        self.events_seen += len(got)
+        self.events.extend(got)
         self.publish()  # in simulated time before we answer the coordinator, so it has the state
 
     def brake_to_stop(self) -> int:
@@ -225,11 +245,15 @@ class DdsVehicle:
                     ticks += 1
                     self.clock.announce(self.fleet.t_ns)
             else:
-                start = self.start.wait_for_start(start_timeout_s)
-                self.timer.start_ns = start
-                first = self.timer.next_deadline()
-                log.info("vehicle %d: start trigger for t=%d; first tick at %d (%+.0f ms from now)", self.vehicle_id,
-                         start, first, (first - self.timer.clock()) / 1e6)
+                if self.start_trigger:
+                    start = self.start.wait_for_start(start_timeout_s)
+                    self.timer.start_ns = start
+                    first = self.timer.next_deadline()
+                    log.info("vehicle %d: start trigger for t=%d; first tick at %d (%+.0f ms from now)",
+                             self.vehicle_id, start, first, (first - self.timer.clock()) / 1e6)
+                else:  # from power-up, as the lab's firmware: no start trigger
+                    first = self.timer.next_deadline()
+                    log.info("vehicle %d: running from power-up; first tick at %d", self.vehicle_id, first)
                 t_end = None if duration_s is None else first + int(duration_s * 1e9)
                 while (max_ticks is None or ticks < max_ticks) and (t_end is None or self.fleet.t_ns < t_end):
                     t = self.timer.wait()
@@ -277,11 +301,14 @@ def run_vehicle(
     offset_ns: int = 0,
     drop_commands: float = 0.0,
     positioning_noise: bool = True,
+    firmware: str = "spec",
+    start_trigger: bool = True,
 ) -> int:
     """Run one simulated car until stopped; the ``cpm-traffic vehicle`` entry point. Returns ticks run."""
     car = DdsVehicle(vehicle_id, domain=domain, config=config, pose=(x, y, yaw), simulated_time=simulated_time,
                      seed=seed, offset_ns=offset_ns, drop_commands=drop_commands,
-                     positioning=PositioningConfig() if positioning_noise else NOISELESS)
+                     positioning=PositioningConfig() if positioning_noise else NOISELESS, firmware=firmware,
+                     start_trigger=start_trigger)
     log.info("vehicle %d on domain %d (%s time) at (%.3f, %.3f, %.3f)", vehicle_id, domain,
              "simulated" if simulated_time else "real", x, y, yaw)
     try:

@@ -175,7 +175,9 @@ class FleetRunner:
         self.fleet.place(self.vehicle_ids, first[:, 0], first[:, 1], yaw)
         # SUMO runs `lead` ahead: plan standing points over the lead, then release.
         self.safety = SafetyMonitor(self.world, self.vehicle_ids, self.statistics,
-                                    history=int(self.sumo_lead_ns // self.step_ns) + 1)
+                                    history=int(self.sumo_lead_ns // self.step_ns) + 1,
+                                    hold_ns=self.planner.period_ns)
+        self.statistics.cpm_lab = sc.vehicle_firmware == "cpm_lab"
         self.safety.record_background()
         for k in range(int(self.sumo_lead_ns // self.step_ns)):
             self.world.step()

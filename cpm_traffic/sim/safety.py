@@ -24,7 +24,9 @@ import numpy as np
 
 from cpm_traffic.sim.collisions import find_overlaps
 from cpm_traffic.sim.statistics import RunStatistics
-from cpm_traffic.trajectory.checks import segment_maxima
+from cpm_traffic.trajectory.checks import (
+    CPM_LAB_COVERAGE_NS, CPM_LAB_MAX_ACCELERATION, CPM_LAB_MAX_CURVATURE, segment_maxima,
+)
 from cpm_traffic.trajectory.shaping import JOINT_KNOTS
 from cpm_traffic.traffic.provider import TrafficProvider
 from cpm_traffic.vehicle.fleet_interface import FleetPoses
@@ -37,7 +39,10 @@ ACCELERATION_LIMIT = 5.0  #: m/s^2, and at this acceleration
 class SafetyMonitor:
     """Counts collisions, limit violations and the fleet's events of one run (see the module docstring)."""
 
-    def __init__(self, world: TrafficProvider, vehicle_ids: np.ndarray, stats: RunStatistics, history: int):
+    def __init__(self, world: TrafficProvider, vehicle_ids: np.ndarray, stats: RunStatistics, history: int,
+                 hold_ns: int = 0):
+        """``hold_ns``: how long a message is in use (the sender's period), for the cpm_lab coverage check."""
+        self.hold_ns = int(hold_ns)
         self.world = world
         self.vehicle_ids = vehicle_ids
         self.stats = stats.counts
@@ -99,6 +104,10 @@ class SafetyMonitor:
         n = cars.size
         if not n:
             return
+        # What the cpm_lab firmware would refuse (trajectory.checks.check_cpm_lab): order, a point at or
+        # before now, coverage to the next message + 360 ms (shared by every car of the window).
+        refused = not ((np.diff(t_w) > 0).all() and int(t_w[0]) <= t
+                       and int(t_w[-1]) >= t + self.hold_ns + CPM_LAB_COVERAGE_NS)
         t_w = t_w[-(JOINT_KNOTS + 1):]
         sent = pts[-(JOINT_KNOTS + 1):, cars]
         p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
@@ -106,6 +115,8 @@ class SafetyMonitor:
         k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
         st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
         st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
+        beyond = ~((k < CPM_LAB_MAX_CURVATURE) & (a < CPM_LAB_MAX_ACCELERATION)).reshape(-1, n).any(axis=0)
+        st["cpm_lab_refusals"] += n if refused else int(beyond.sum())
         bad = (k >= CURVATURE_LIMIT) | (a >= ACCELERATION_LIMIT)
         for row in np.flatnonzero(bad):
             j, c = divmod(int(row), n)

@@ -23,9 +23,11 @@ class RunStatistics:
     def __init__(self):
         self.counts = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
                            emergency_stops=0, resumed=0, resume_failed=0, sumo_events={},
-                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
+                           deactivations=0, rejected=0, cpm_lab_refusals=0, max_curvature=0.0, max_acceleration=0.0,
                            min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                            tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
+        #: the cars run the cpm_lab firmware model: a message it would refuse fails the run
+        self.cpm_lab = False
 
     def add_tracking_error(self, err: np.ndarray) -> None:
         """This tick's tracking errors (NaN for cars not following a trajectory)."""
@@ -50,6 +52,7 @@ class RunStatistics:
         st["distance_per_car_min"] = float(odometer.min()) if odometer.size else 0.0
         st["distance_per_car_mean"] = float(odometer.mean()) if odometer.size else 0.0
         st["cars"] = int(odometer.size)
+        st["drives_cpm_lab"] = st["cpm_lab_refusals"] == 0  #: would the commands have driven real cars
         for k in ("min_lead_ms", "min_spacing_ms"):
             if st[k] == float("inf"):
                 st[k] = None
@@ -63,6 +66,8 @@ class RunStatistics:
             out.append(f"{st['collisions']} collisions between cars, {st['background_collisions']} with background vehicles")
         if st["limit_violations"]:
             out.append(f"{st['limit_violations']} trajectory segments beyond the curvature/acceleration limits")
+        if self.cpm_lab and st["cpm_lab_refusals"]:
+            out.append(f"{st['cpm_lab_refusals']} trajectory messages the cpm_lab firmware would refuse")
         if st["deactivations"]:
             out.append(f"{st['deactivations']} trajectory controller deactivations")
         if st["min_spacing_ms"] != float("inf") and (st["min_spacing_ms"] < MIN_SPACING_MS

@@ -29,6 +29,7 @@ __all__ = [
     "check_limits",
     "check_takeover",
     "check_trajectory",
+    "check_cpm_lab",
     "max_curvature",
     "max_acceleration",
 ]
@@ -459,6 +460,46 @@ def check_takeover(
     return out
 
 
+#: What the lab's firmware and MPC refuse (cpm_lab_reference.md, sections 3 and 5); the car's side
+#: of these rules is ``vehicle.command_stack`` with ``firmware = "cpm_lab"``.
+CPM_LAB_COVERAGE_NS = 360_000_000
+CPM_LAB_MAX_CURVATURE = 50.0
+CPM_LAB_MAX_ACCELERATION = 20.0
+
+
+def check_cpm_lab(t_ns, pv, valid_after_ns: int, hold_ns: int = 0) -> list[Violation]:
+    """What the lab's firmware would refuse in this message, used from ``valid_after_ns`` until
+    ``hold_ns`` later (a sender's period: its next message takes over then):
+
+    - points not strictly time-ordered (section 3: the firmware needs them so);
+    - no point at or before ``valid_after_ns`` (section 5: the MPC samples from now);
+    - the last point before ``valid_after_ns + hold_ns + 360 ms`` (section 5: the MPC's reference
+      reaches now + 360 ms);
+    - a segment above 50/m curvature or 20 m/s^2 (section 5: the firmware's plausibility limits).
+    """
+    t, p = validate_points(t_ns, pv)
+    out = []
+    back = np.flatnonzero(np.diff(t) <= 0)
+    for i in back:
+        out.append(Violation("cpm_lab_order", int(i) + 1, float(t[i + 1]), float(t[i]),
+                             f"point {int(i) + 1} (t={int(t[i + 1])}ns) is not after point {int(i)} (t={int(t[i])}ns): "
+                             "the cpm_lab firmware needs time-ordered points"))
+    va = int(valid_after_ns)
+    if not (t <= va).any():
+        out.append(Violation("cpm_lab_start", 0, (int(t.min()) - va) / _NS, 0.0,
+                             f"no point at or before valid_after {va}ns (first t={int(t.min())}ns): the cpm_lab MPC "
+                             "needs one"))
+    need = va + int(hold_ns) + CPM_LAB_COVERAGE_NS
+    if int(t.max()) < need:
+        out.append(Violation("cpm_lab_coverage", int(np.argmax(t)), (int(t.max()) - va) / _NS, (need - va) / _NS,
+                             f"the last point (t={int(t.max())}ns) is before {need}ns: the cpm_lab MPC needs the "
+                             f"reference to reach now + 360 ms"))
+    if not back.size and t.size >= 2:
+        out += [Violation("cpm_lab_" + v.check, v.index, v.value, v.limit, v.message) for v in
+                check_limits(t, p, max_curvature=CPM_LAB_MAX_CURVATURE, max_acceleration=CPM_LAB_MAX_ACCELERATION)]
+    return _by_index(out)
+
+
 _LIMIT_KEYS = {
     "min_s": "spacing",
     "max_s": "spacing",
@@ -469,12 +510,17 @@ _LIMIT_KEYS = {
 }
 
 
-def check_trajectory(t_ns, pv, send_time_ns: int | None = None, **limits) -> list[Violation]:
+def check_trajectory(t_ns, pv, send_time_ns: int | None = None, firmware: str = "spec", valid_after_ns=None,
+                     hold_ns: int = 0, **limits) -> list[Violation]:
     """Run every check that applies: spacing, limits, and lead if a send time
     is given. ``limits`` are passed to the individual checks (min_s, max_s,
     min_lead_s, max_curvature, max_acceleration, samples_per_segment).
+    ``firmware = "cpm_lab"`` adds :func:`check_cpm_lab` (what the lab's firmware refuses) for
+    ``valid_after_ns`` (default: the send time) and ``hold_ns``.
     Take-over needs a vehicle pose: call ``check_takeover`` for that.
     """
+    if firmware not in ("spec", "cpm_lab"):
+        raise ValueError(f"firmware = {firmware!r}: expected 'spec' or 'cpm_lab'")
     unknown = set(limits) - set(_LIMIT_KEYS)
     if unknown:
         raise TypeError(f"unknown limits {sorted(unknown)}; known: {sorted(_LIMIT_KEYS)}")
@@ -487,4 +533,9 @@ def check_trajectory(t_ns, pv, send_time_ns: int | None = None, **limits) -> lis
     out += check_limits(t, p, **pick("limits"))
     if send_time_ns is not None:
         out += check_lead(t, send_time_ns, **pick("lead"))
+    if firmware == "cpm_lab":
+        va = send_time_ns if valid_after_ns is None else valid_after_ns
+        if va is None:
+            raise TypeError("check_trajectory(firmware='cpm_lab') needs send_time_ns or valid_after_ns")
+        out += check_cpm_lab(t, p, va, hold_ns)
     return _by_index(out)
