@@ -30,7 +30,7 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from cpm_traffic.vehicle import messages as m
-from cpm_traffic.vehicle.command_stack import NONE_NS, CommandRejected, StackEvent, firmware_config
+from cpm_traffic.vehicle.command_stack import NONE_NS, CommandRejected, StackEvent, _why, firmware_config
 from cpm_traffic.vehicle.dynamics import DT_NS
 from cpm_traffic.vehicle.positioning import NOISELESS, PositioningConfig
 from cpm_traffic.vehicle.fleet import STATE_VALID_AFTER_NS, SimulatedFleet
@@ -171,7 +171,8 @@ class DdsVehicle:
                 except Exception as error:  # MessageError, or bytes that are not a sample at all
                     self.rejected += 1
                     # refused like a stack rejection: nothing changes but the (once per reason) event
-                    self.fleet.stack._reject(0, kind, t, ValueError(f"malformed {name} sample: {error}"), "malformed")
+                    why = _why(error) if isinstance(error, m.MessageError) else "malformed"
+                    self.fleet.stack._reject(0, kind, t, ValueError(f"bad {name} sample: {error}"), why)
                     continue
                 try:
                     self.fleet.send(msg)

@@ -110,8 +110,9 @@ class Scenario:
             number("trip_edges", 2, 100_000, integer=True)
         if self.transport not in ("sim", "dds"):
             raise ScenarioError(f"scenario key 'transport' = {self.transport!r}; use 'sim' or 'dds'")
-        if self.transport == "dds" and self.vehicles > 256:
-            raise ScenarioError(f"scenario key 'vehicles' = {self.vehicles}: DDS vehicle ids are uint8, at most 256 cars")
+        if self.transport == "dds" and self.vehicles > (256 if self.dds_spawn else 255):
+            raise ScenarioError(f"scenario key 'vehicles' = {self.vehicles}: DDS vehicle ids are uint8, at most "
+                                f"{256 if self.dds_spawn else 255} cars (real cars are 1..N)")
         number("dds_domain", 0, 232, integer=True)
         if not isinstance(self.dds_spawn, bool):
             raise ScenarioError(f"scenario key 'dds_spawn' must be true or false, got {self.dds_spawn!r}")
