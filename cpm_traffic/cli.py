@@ -15,7 +15,8 @@ EXIT_INTERRUPTED = 130  #: Ctrl-C stopped a sweep (the shell's code for SIGINT)
 
 def _summary_line(summary: dict) -> str:
     live = summary.get("live", summary)
-    keys = ("cars", "collisions", "background_collisions", "limit_violations", "deactivations", "tracking_error_mean",
+    keys = ("cars", "collisions", "background_collisions", "limit_violations", "deactivations", "rejected",
+            "cpm_lab_refusals", "tracking_error_mean",
             "tracking_error_max", "min_lead_ms", "min_spacing_ms", "max_spacing_ms", "distance_per_car_min",
             "real_time_factor")
     parts = []

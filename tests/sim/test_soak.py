@@ -17,18 +17,22 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def soak(duration_s: float, out) -> dict:
-    """Run the default scenario for ``duration_s``, sampling resident memory every simulated 10 s."""
-    r = FleetRunner(scn.Scenario(duration=duration_s), out, progress=False)
+def soak(duration_s: float, out, firmware: str = "spec") -> dict:
+    """Run the default scenario for ``duration_s``, sampling resident memory and the cars' kept
+    events every simulated 10 s."""
+    r = FleetRunner(scn.Scenario(duration=duration_s, vehicle_firmware=firmware), out, progress=False)
     r.start()
-    rss, odo = [], []
+    rss, odo, kept = [], [], []
     chunk = 10 * TICKS_PER_S
     for _ in range(int(duration_s * TICKS_PER_S) // chunk):
         r.step(chunk)
         rss.append(_rss_mb())
         odo.append(r.fleet.dynamics.odometer.copy())
+        stack = r.fleet.stack
+        kept.append(len(stack.events) + len(stack._seen) + len(stack._pending))
+    live = dict(r.stats)
     res = r.finish()
-    return dict(result=res, rss=np.array(rss), odometer=np.array(odo))
+    return dict(result=res, rss=np.array(rss), odometer=np.array(odo), kept=np.array(kept), live=live)
 
 
 def _check_safety(run, duration_s):
@@ -58,6 +62,17 @@ def test_reduced_soak_keeps_the_safety_invariants(reduced):
 
 def test_reduced_soak_sends_no_segment_beyond_the_limits(reduced):
     assert not reduced["result"].summary["limit_violations"]
+
+
+@pytest.mark.soak
+def test_two_hour_soak_under_the_cpm_lab_firmware(tmp_path):
+    """Two hours as the lab's firmware decides: no message it would refuse, no deactivation, memory
+    flat, and what the cars keep of events bounded (issue #17)."""
+    run = soak(7200.0, tmp_path, firmware="cpm_lab")
+    _check_safety(run, 7200.0)
+    assert run["live"]["cpm_lab_refusals"] == 0 and run["live"]["rejected"] == 0
+    assert run["live"]["deactivations"] == 0
+    assert run["kept"].max() <= 100, run["kept"]
 
 
 @pytest.mark.soak
