@@ -148,6 +148,11 @@ class DdsVehicle:
     def t_ns(self) -> int:
         return self.fleet.t_ns
 
+    @property
+    def events_dropped(self) -> int:
+        """Events no longer in ``events`` (the oldest beyond ``EVENTS_KEPT``; each was logged)."""
+        return self.events_seen - len(self.events)
+
     # --- commands in -----------------------------------------------------------------
 
     def poll_commands(self) -> None:

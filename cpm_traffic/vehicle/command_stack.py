@@ -1,8 +1,8 @@
 """The per-vehicle command stack, for the whole fleet at once (reference section 3).
 
-Every car keeps, per command type, the newest received sample whose
-``valid_after_stamp`` has passed; a command is usable while its age is
-below 1 s. Each 20 ms tick picks, per car, the first usable command in the
+Every car keeps, per command type, one sample in force (the rule below:
+highest ``create_stamp`` among the released ones); its age is now minus its
+``valid_after_stamp`` and it is usable while that is below 1 s. Each 20 ms tick picks, per car, the first usable command in the
 order Direct > SpeedCurvature > PathTracking > Trajectory (the order of
 ``vehicle_commands.md``) and runs its controller; with none usable the car
 brakes actively to a stop.

@@ -54,6 +54,8 @@ PLAUSIBLE = {
     "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
     "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
     "trip_edges": st.sampled_from([1, 2, 40, 2.5, True, -3, 10**6]),
+    "vehicle_firmware": st.sampled_from(["spec", "cpm_lab", "lab", 1]),
+    "vehicle_ids": st.sampled_from([[1, 2], [0], [1, 1], [300], [-1], ["a"], 3, [True]]),
 }
 assert set(PLAUSIBLE) == set(KEYS)
 near_valid = st.fixed_dictionaries({}, optional={k: st.one_of(v, v, v, toml_values) for k, v in PLAUSIBLE.items()})
@@ -111,6 +113,9 @@ def check_result(data, build):
     assert sc.trip_edges is None or (type(sc.trip_edges) is int and 2 <= sc.trip_edges <= 100_000)
     assert isinstance(sc.agent, str) and (sc.agent == "default" or ":" in sc.agent)
     assert isinstance(sc.tracker, str)
+    assert sc.vehicle_firmware in ("spec", "cpm_lab")
+    ids = sc.controlled_ids()
+    assert len(ids) == sc.vehicles == len(set(ids)) and all(type(v) is int and v >= 0 for v in ids)
     assert isinstance(sc.network_path, str) and sc.transport in ("sim", "dds")
     assert sc.routes == "random" or (isinstance(sc.routes, list) and len(sc.routes) == sc.vehicles)
     return sc
