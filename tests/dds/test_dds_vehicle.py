@@ -93,7 +93,9 @@ def _nan_trajectory(t):
 
 @pytest.mark.parametrize("drive, bad", [(_drive_direct, _nan_direct), (_drive_direct, _range_direct),
                                         (_drive_line, _nan_trajectory)])
-def test_malformed_sample_is_rejected_with_a_reason_and_the_car_stops(car_and_link, caplog, drive, bad):
+def test_malformed_sample_is_rejected_with_a_reason_and_the_car_drives_on(car_and_link, caplog, drive, bad):
+    """A bad sample from the wire is refused, logged once naming the field, and changes nothing
+    (issue #17): the car drives on its last valid command, and the car drains the event."""
     car, link = car_and_link()
     for _ in range(60):
         drive(link)
@@ -107,16 +109,13 @@ def test_malformed_sample_is_rejected_with_a_reason_and_the_car_stops(car_and_li
         link.tick()
     assert car.car.rejected == 1
     text = " ".join(r.getMessage() for r in caplog.records)
-    assert "malformed" in text and field in text, text
-    # The last valid command would be usable for another second; the car brakes now instead.
-    for _ in range(6):  # input delay (80 ms) + the braking itself
+    assert "rejected" in text and field in text, text
+    for _ in range(20):
+        drive(link)
         link.tick()
-    assert link.servo[0] == 0.0 and link.throttle[0] < 0
-    for _ in range(25):
-        link.tick()
-    assert link.speed[0] < 0.02
-    events = car.car.fleet.drain_events()
-    assert [e.kind for e in events] == ["rejected"]
+    assert link.speed[0] > 0.3
+    assert [e.kind for e in car.car.events] == ["rejected"]
+    assert car.car.fleet.drain_events() == []  # the car drained them
 
 
 def test_car_keeps_tracking_a_circle_with_20_percent_of_commands_dropped(car_and_link):
