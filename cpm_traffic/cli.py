@@ -15,7 +15,8 @@ EXIT_INTERRUPTED = 130  #: Ctrl-C stopped a sweep (the shell's code for SIGINT)
 
 def _summary_line(summary: dict) -> str:
     live = summary.get("live", summary)
-    keys = ("cars", "collisions", "background_collisions", "limit_violations", "deactivations", "tracking_error_mean",
+    keys = ("cars", "collisions", "background_collisions", "limit_violations", "deactivations", "rejected",
+            "cpm_lab_refusals", "tracking_error_mean",
             "tracking_error_max", "min_lead_ms", "min_spacing_ms", "max_spacing_ms", "distance_per_car_min",
             "real_time_factor")
     parts = []
@@ -36,7 +37,7 @@ def cmd_run(args) -> int:
     try:
         sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
         sc = sc.override(network=args.net, scale=args.scale, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
-                         background=args.background, transport=args.transport)
+                         background=args.background, transport=args.transport, vehicle_firmware=args.firmware)
         if args.net:
             sc = sc.override(base_dir=Path.cwd())
         result = run(sc, args.out, progress=None if not args.quiet else False)
@@ -213,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--seed", type=int, help="random seed (routes, positioning noise)")
     r.add_argument("--transport", choices=["sim", "dds"], help="simulated cars, or DDS cars (real; or spawned simulated ones with dds_spawn = true)")
+    r.add_argument("--firmware", choices=["spec", "cpm_lab"],
+                   help="the simulated cars' firmware model (scenario key vehicle_firmware; default spec)")
     r.add_argument("--out", default="out", help="output directory (default: ./out)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

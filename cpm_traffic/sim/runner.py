@@ -166,7 +166,7 @@ class FleetRunner:
             self.world.step()
         self.t0_ns = _ns(self.world.time_s)
         self.world.align_actions(self.world.controlled + self.world.background, sc.trajectory_period)
-        self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
+        self.vehicle_ids = np.array(sc.controlled_ids(), dtype=np.int64)
         # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
         self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
         self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
@@ -177,7 +177,9 @@ class FleetRunner:
         self.fleet.place(self.vehicle_ids, first[:, 0], first[:, 1], yaw)
         # SUMO runs `lead` ahead: plan standing points over the lead, then release.
         self.safety = SafetyMonitor(self.world, self.vehicle_ids, self.statistics,
-                                    history=int(self.sumo_lead_ns // self.step_ns) + 1)
+                                    history=int(self.sumo_lead_ns // self.step_ns) + 1,
+                                    hold_ns=self.planner.period_ns)
+        self.statistics.cpm_lab = sc.vehicle_firmware == "cpm_lab"
         self.safety.record_background()
         for k in range(int(self.sumo_lead_ns // self.step_ns)):
             self.world.step()
