@@ -125,8 +125,8 @@ def test_the_loop_uses_only_the_interface(monkeypatch):
     plain = _run_with_a_stop(sc)
     made = []
 
-    def factory(scenario, vehicle_ids, poses, t0_ns):
-        made.append(InterfaceOnly(make_fleet(scenario, vehicle_ids, poses, t0_ns)))
+    def factory(scenario, vehicle_ids, poses, t0_ns, **kw):
+        made.append(InterfaceOnly(make_fleet(scenario, vehicle_ids, poses, t0_ns, **kw)))
         return made[-1]
 
     monkeypatch.setattr(runner_mod, "make_fleet", factory)
