@@ -39,7 +39,7 @@ class LaneFollowingAgent(Agent):
         lengths = {l: world.lane_length(l) for l in shapes}
         self._links = {l: world.lane_links(l) for l in shapes}
         successors = {l: [via or to for to, via in links] for l, links in self._links.items()}
-        self.geometry = LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
+        self.geometry = self.make_geometry(shapes, lengths, successors, config)
         self.half_length = world.controlled_type.length / 2
         n = len(world.controlled)
         self.paths: list[list[str]] = [[] for _ in range(n)]
@@ -67,6 +67,10 @@ class LaneFollowingAgent(Agent):
                 # (the runner steps SUMO over the planning lead before the first before_step; at the
                 # type's lateral speed a held twin slid a whole lane away from its car)
                 world.set_max_lateral_speed(v, LAT_SPEED_STANDING)
+
+    def make_geometry(self, shapes: dict, lengths: dict, successors: dict, config: PlannerConfig) -> LaneGeometry:
+        """The lane geometry of the network (a subclass may reuse one across runs on the same network)."""
+        return LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
 
     def _limit_lane_speeds(self, world: TrafficProvider, config: PlannerConfig) -> None:
         """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound (its

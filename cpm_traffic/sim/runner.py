@@ -39,6 +39,7 @@ from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
 from cpm_traffic.sim import report as report_mod
+from cpm_traffic.sim.hooks import LoopHooks
 from cpm_traffic.sim.recorder import EVENT_TELEPORT, Recorder
 from cpm_traffic.sim.safety import SafetyMonitor
 from cpm_traffic.sim.scenario import Scenario, ScenarioError
@@ -120,12 +121,18 @@ class FleetRunner:
     picks it, the loop uses only the :class:`~cpm_traffic.vehicle.fleet_interface.Fleet`
     interface), the safety monitor (``safety``, :mod:`~cpm_traffic.sim.safety`), the twin
     supervisor (``twins``, :mod:`~cpm_traffic.sim.twins`) and the run statistics
-    (``statistics``, :mod:`~cpm_traffic.sim.statistics`). ``_sumo_step``, ``_send``,
-    ``_check_collisions`` and ``_check_message`` are the hooks a subclass extends (the RL env).
+    (``statistics``, :mod:`~cpm_traffic.sim.statistics`).
+
+    Code that drives the loop from outside (the RL env) uses :meth:`start`, :meth:`step`,
+    the parts' state (``fleet``, ``world``, ``plan``, ``held``, ``last_pairs``, ...) and the
+    :class:`~cpm_traffic.sim.hooks.LoopHooks` passed as ``hooks``. ``shape_plans=False``
+    appends the agent's points to the plan buffer unshaped: for a caller that holds every car
+    and sends no trajectory (the env's low action mode), the shaping's search is wasted work.
     """
 
     def __init__(self, scenario: Scenario, out_dir: str | Path | None = None, *, agent: Agent | None = None,
-                 progress: bool | None = None, workdir: Path | None = None):
+                 progress: bool | None = None, workdir: Path | None = None, hooks: LoopHooks | None = None,
+                 shape_plans: bool = True):
         self.scenario = sc = scenario
         self.out_dir = Path(out_dir) if out_dir is not None else None
         base = Path(sc.base_dir).resolve()
@@ -139,6 +146,8 @@ class FleetRunner:
         self.statistics = RunStatistics()
         self.stats = self.statistics.counts  #: the run's counters by name (see RunStatistics)
         self._interrupted = False
+        self.hooks = hooks or LoopHooks()
+        self.shape_plans = shape_plans
 
     # --- set-up --------------------------------------------------------------------
 
@@ -167,7 +176,8 @@ class FleetRunner:
         self.vehicle_ids = np.arange(sc.vehicles, dtype=np.int64)
         # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
         self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
-        self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
+        self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4,
+                               shape_slow=self.shape_plans)
         first = self.agent.plan(self.world.controlled_state)
         self.plan.append(self.t0_ns, first)
         yaw = self.agent.heading(self.world.controlled_state)  # standing cars: the path's heading
@@ -335,10 +345,12 @@ class FleetRunner:
         self.statistics.add_tracking_error(fleet.tracking_error)
         self._check_collisions(rec, fleet.t_ns)
         self.twins.modes_changed(mode, rec)
+        self.hooks.after_tick(self)
 
     def _sumo_step(self):
         world, twins = self.world, self.twins
         self.agent.before_step(world)
+        self.hooks.before_sumo_step(self)
         world.step()
         moved = twins.moving
         if moved:
@@ -361,7 +373,7 @@ class FleetRunner:
         if rel_sumo % self.planner.period_ns == 0:
             self.plan.append(_ns(world.time_s), self.agent.plan(world.controlled_state))
         if rel_sumo % S_NS == 0:
-            world.extend_routes(self.sumo_ids)
+            self.hooks.extend_routes(self, self.sumo_ids)
             live = [v for k, v in enumerate(self.sumo_ids) if not twins.held[k]]
             rerouted, unreachable = world.repair_routes(live)
             if rerouted:
@@ -399,6 +411,7 @@ class FleetRunner:
         pts = self.plan.points[first:last]
         live = ~self.twins.held & np.isfinite(pts).all(axis=(0, 2))
         self._check_message(t, t_w, pts, rec, live)
+        self.hooks.message_checked(self, t_w, pts, live)
         for exc in self.fleet.send_trajectories(self.vehicle_ids[live], t_w, pts[:, live].transpose(1, 0, 2),
                                                valid_after_ns=t):
             log.warning("%s", exc)  # recorded as a "rejected" event by the stack

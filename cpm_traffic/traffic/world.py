@@ -85,6 +85,7 @@ class SumoWorld:
     :class:`~cpm_traffic.traffic.provider.TrafficProvider`)."""
 
     _running = False
+    _loaded = False  #: a closed world left SUMO loaded: the next one reloads it (libsumo ``load``) instead of starting it
 
     def __init__(self, net: NetworkSpec, *, step_s: float = 0.1, action_step_s: float | None = None, seed: int = 0,
                  controlled_type: VehicleType = VehicleType(), background_type: VehicleType | None = None,
@@ -121,8 +122,12 @@ class SumoWorld:
             args += ["-r", ",".join(str(p) for p in net.route_files)]
         args += list(extra_args) or ["--no-warnings", "true"]
         try:
-            sumo.start(args)
+            if SumoWorld._loaded:
+                sumo.load(args[1:])
+            else:
+                sumo.start(args)
         except Exception as exc:  # libsumo raises its own error type
+            SumoWorld._loaded = False
             raise RoutingError(f"SUMO could not load network {net.net_file}: {exc}") from None
         SumoWorld._running = True
         self.delta_t = sumo.simulation.getDeltaT()  #: s per step as SUMO keeps it (a millisecond clock)
@@ -739,12 +744,17 @@ class SumoWorld:
         """Each traffic light's signal state string (one of rRyYgGuos per controlled link)."""
         return {tls: sumo.trafficlight.getRedYellowGreenState(tls) for tls in self.traffic_lights}
 
-    def close(self) -> None:
+    def close(self, keep_loaded: bool = False) -> None:
+        """End the simulation; ``keep_loaded`` leaves SUMO loaded so that the next world in this
+        process reloads it (``load``: faster than a new start, e.g. for an env's reset)."""
         if SumoWorld._running:
+            if keep_loaded:
+                SumoWorld._running, SumoWorld._loaded = False, True
+                return
             try:
                 sumo.close()
             finally:
-                SumoWorld._running = False
+                SumoWorld._running = SumoWorld._loaded = False
 
     @staticmethod
     def close_any() -> None:
@@ -753,7 +763,7 @@ class SumoWorld:
             sumo.close()
         except Exception:  # noqa: BLE001 - nothing open
             pass
-        SumoWorld._running = False
+        SumoWorld._running = SumoWorld._loaded = False
 
     def __enter__(self):
         return self
