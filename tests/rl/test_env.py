@@ -13,10 +13,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pettingzoo.test import max_cycles_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, seed_test
 
 from cpm_traffic.rl import env as cenv
-from cpm_traffic.rl.env import REWARD, parallel_env
+from cpm_traffic.rl.env import parallel_env
+from cpm_traffic.rl.reward import REWARD
 
 
 @pytest.fixture
@@ -42,6 +43,22 @@ def test_parallel_api(closing, mode):
 
 def test_parallel_seed():
     parallel_seed_test(partial(parallel_env, vehicles=6, background=2, action_mode="low"), num_cycles=20)
+
+
+def test_aec_api_and_seed():
+    """The AEC names as PettingZoo has them: raw_env unwrapped, env wrapped; both pass its AEC tests."""
+    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    raw = cenv.raw_env(vehicles=3)
+    wrapped = cenv.env(vehicles=3)
+    try:
+        assert isinstance(raw, parallel_to_aec_wrapper) and isinstance(wrapped, OrderEnforcingWrapper)
+        api_test(wrapped, num_cycles=15)
+    finally:
+        raw.close()
+        wrapped.close()
+    seed_test(partial(cenv.env, vehicles=3, action_mode="low"), num_cycles=10)
 
 
 def test_max_cycles():
@@ -105,10 +122,12 @@ def test_random_rollout_20_agents(closing):
             i = info[a]
             assert np.isfinite(r)
             expect = (REWARD["progress"] * i["progress"] - REWARD["collision"] * i["collided"]
+                      - REWARD["off_road"] * i["off_road"] - REWARD["wrong_way"] * i["wrong_way"]
                       - REWARD["violation"] * (i["deactivated"] + i["violations"]) - i["comfort"])
             assert r == pytest.approx(expect, abs=1e-9)
-            assert i["progress"] >= 0 and i["comfort"] >= 0
-            assert term[a] == (i["collided"] or i["deactivated"])
+            assert r == pytest.approx(sum(i["reward_terms"].values()), abs=1e-9)
+            assert i["comfort"] >= 0
+            assert term[a] == (i["collided"] or i["deactivated"] or i["off_road"] or i["wrong_way"])
             collisions += i["collided"]
             if i["collided"]:
                 assert r <= REWARD["progress"] * i["progress"] - REWARD["collision"]
@@ -189,17 +208,17 @@ def test_bad_config_fails_in_the_caller():
 
 def test_low_mode_sumo_vehicles_follow_the_cars():
     """Low mode: each car's SUMO vehicle is where the car was at the last SUMO step (in-process runner)."""
-    from cpm_traffic.rl.env import _make_runner_classes
+    from cpm_traffic.rl.simulation import EnvRunner
     from cpm_traffic.sim.scenario import Scenario
 
-    r = _make_runner_classes()(Scenario(vehicles=4, background=3, seed=1, record_states=False), "low", 4)
+    r = EnvRunner(Scenario(vehicles=4, background=3, seed=1, record_states=False), "low")
     r.start()
     try:
         for _ in range(20):
-            r.env_step(np.tile([0.3, 0.1], (4, 1)), REWARD)
+            r.env_step(np.tile([0.3, 0.1], (4, 1)))
         d, st = r.fleet.dynamics, r.world.controlled_state
         front_x, front_y = d.x + 0.11 * np.cos(d.yaw), d.y + 0.11 * np.sin(d.yaw)
         assert (d.odometer > 1.0).all()
         assert (np.hypot(st.x - front_x, st.y - front_y) <= d.v * 0.1 + 0.01).all()
     finally:
-        r.world.close()
+        r.close()

@@ -98,12 +98,12 @@ def test_sumo_runs_a_lane_change_model_only_where_there_are_lanes_to_change_to(t
 def test_the_env_agent_bounds_lateral_speed_as_the_runner_does(two_lane_net):
     # The PettingZoo env's agent steers SUMO itself; its lateral bound must still follow the speed
     # (else a car gets the standing bound set at insertion, 1 mm/s, for good)
-    from cpm_traffic.rl.env import _make_runner_classes
+    from cpm_traffic.rl.simulation import EnvRunner
 
     src, wd = two_lane_net
-    runner = _make_runner_classes()(scn.Scenario(network=str(src), scale=1 / 18, vehicles=8, duration=20.0, seed=2),
-                                    "high", 1)
-    runner.start()
+    env_runner = EnvRunner(scn.Scenario(network=str(src), scale=1 / 18, vehicles=8, duration=20.0, seed=2), "high")
+    env_runner.start()
+    runner = env_runner.loop
     try:
         bounds = []
         for _ in range(10 * 10):

@@ -60,18 +60,18 @@ def test_kept_routes_equal_sumo_getters_in_the_runner(checked, net, cars, second
 
 def test_kept_routes_equal_sumo_getters_with_cars_moved_by_move_to_xy(checked):
     """Low mode: each SUMO twin is put on its car by moveToXY (keepRoute 2) before every SUMO step."""
-    from cpm_traffic.rl.env import REWARD, _make_runner_classes
+    from cpm_traffic.rl.simulation import EnvRunner
 
-    r = _make_runner_classes()(Scenario(vehicles=4, background=3, seed=1, record_states=False), "low", 4)
+    r = EnvRunner(Scenario(vehicles=4, background=3, seed=1, record_states=False), "low")
     r.start()
     try:
         for _ in range(40):
-            r.env_step(np.tile([0.4, 0.6], (4, 1)), REWARD)
-        for v in r.sumo_ids:  # and what is kept at the end, read once more
+            r.env_step(np.tile([0.4, 0.6], (4, 1)))
+        for v in r.loop.sumo_ids:  # and what is kept at the end, read once more
             if v in r.world.present:
                 r.world.route_at(v)
     finally:
-        r.world.close()
+        r.close()
     assert checked["calls"] > 0, checked
 
 

@@ -1,0 +1,75 @@
+"""Where a car is on the road: signed progress along the lane centre, off-road and wrong way.
+
+The lane centres (SUMO's lane shapes, internal junction lanes included) are sampled every
+``SPACING`` metres with their unit tangents. For a car, the lane it drives on is the sampled
+lane point within ``OFF_ROAD_DISTANCE`` of its centre whose tangent is best aligned with the
+car's heading; its progress over a step is the step's displacement projected on that tangent
+(so reversing, or standing still while turning on the spot, earns nothing or less than
+nothing, where an odometer counts every metre). A car with no lane centre within
+``OFF_ROAD_DISTANCE`` is off the road; a car whose heading is more than
+``WRONG_WAY_ANGLE`` off every lane within that distance drives the wrong way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SPACING = 0.02  #: m between sampled lane-centre points
+OFF_ROAD_DISTANCE = 0.15  #: m from the nearest lane centre (one lab lane width): beyond it, off the road
+WRONG_WAY_ANGLE = np.deg2rad(120.0)  #: heading this far off every lane near the car: wrong way
+_NEAREST = 48  #: sampled points looked at per car (the lanes within OFF_ROAD_DISTANCE of it)
+
+
+class RoadFrame:
+    """Lane-centre samples of one network; :meth:`locate` tells a car's lane tangent, off-road and wrong way."""
+
+    def __init__(self, lane_shapes: dict[str, np.ndarray], off_road_distance: float = OFF_ROAD_DISTANCE,
+                 wrong_way_angle: float = WRONG_WAY_ANGLE):
+        from scipy.spatial import cKDTree
+
+        pts, tangents = [], []
+        for lane in sorted(lane_shapes):
+            shape = np.asarray(lane_shapes[lane], dtype=float)
+            if len(shape) < 2:
+                continue
+            seg = np.diff(shape, axis=0)
+            length = np.hypot(seg[:, 0], seg[:, 1])
+            for p, d, ln in zip(shape[:-1], seg, length):
+                if ln <= 1e-9:
+                    continue
+                k = max(int(np.ceil(ln / SPACING)), 1)
+                u = np.arange(k)[:, None] / k
+                pts.append(p + u * d)
+                tangents.append(np.tile(d / ln, (k, 1)))
+        self.points = np.concatenate(pts) if pts else np.zeros((0, 2))
+        self.tangents = np.concatenate(tangents) if tangents else np.zeros((0, 2))
+        self.off_road_distance = off_road_distance
+        self.cos_wrong_way = float(np.cos(wrong_way_angle))
+        self._tree = cKDTree(self.points) if len(self.points) else None
+
+    def locate(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray):
+        """Per car: the unit tangent of its lane (n, 2; zero off the road), off-road and wrong-way flags."""
+        n = np.size(x)
+        tangent = np.zeros((n, 2))
+        if self._tree is None or n == 0:
+            return tangent, np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+        k = min(_NEAREST, len(self.points))
+        dist, idx = self._tree.query(np.column_stack([x, y]), k=k, distance_upper_bound=self.off_road_distance)
+        dist, idx = dist.reshape(n, k), idx.reshape(n, k)
+        near = np.isfinite(dist)
+        j = np.where(near, idx, 0)
+        heading = np.stack([np.cos(yaw), np.sin(yaw)], -1)
+        t = self.tangents[j]  # (n, k, 2)
+        align = np.where(near, np.einsum("nkc,nc->nk", t, heading), -np.inf)
+        best = np.argmax(align, axis=1)
+        off_road = ~near.any(axis=1)
+        best_align = align[np.arange(n), best]
+        wrong_way = ~off_road & (best_align < self.cos_wrong_way)
+        tangent = np.where(off_road[:, None], 0.0, t[np.arange(n), best])
+        return tangent, off_road, wrong_way
+
+    def progress(self, x0, y0, x1, y1, yaw1):
+        """Signed progress (m) from (x0, y0) to (x1, y1) along the lane at the end, and its flags."""
+        tangent, off_road, wrong_way = self.locate(x1, y1, yaw1)
+        step = np.column_stack([np.asarray(x1) - x0, np.asarray(y1) - y0])
+        return np.einsum("nc,nc->n", step, tangent), off_road, wrong_way
