@@ -8,6 +8,11 @@ so sampling scales with ``--env-runners`` on one machine or, with
     pip install -e ".[train]"
     python agents/train_rllib.py --iterations 20                      # local Ray, 2 env runners
     python agents/train_rllib.py --address auto --env-runners 16      # an existing cluster
+
+Seeding: ``--seed`` is the experiment seed. RLlib's own seed (``config.debugging(seed=...)``)
+is set to it, and every env (env runner ``w``, sub-env ``v``) plays its own episode seeds,
+starting from ``cpm_traffic.rl.env.seed_stream(seed, w, v)``, so runners add data instead
+of copies and a run is reproducible from its seed.
 """
 
 from __future__ import annotations
@@ -31,15 +36,20 @@ def make_config(env_config: dict, *, env_runners: int = 2, batch: int = 4000, mi
     from ray.tune.registry import register_env
 
     def env_creator(cfg):
-        from cpm_traffic.rl.env import parallel_env
+        from cpm_traffic.rl.env import parallel_env, seed_stream
 
-        return ParallelPettingZooEnv(parallel_env(**cfg))
+        # cfg is an EnvContext: the env config plus this env's runner and sub-env index
+        index = (getattr(cfg, "worker_index", 0), getattr(cfg, "vector_index", 0))
+        env_cfg = dict(cfg)
+        env_cfg["seed"] = seed_stream(env_cfg.get("seed", 0), *index)
+        return ParallelPettingZooEnv(parallel_env(**env_cfg))
 
     register_env("cpm_traffic", env_creator)
     return (
         PPOConfig()
         .environment("cpm_traffic", env_config=env_config)
         .framework("torch")
+        .debugging(seed=env_config.get("seed", 0))
         .env_runners(num_env_runners=env_runners, num_envs_per_env_runner=1,
                      num_cpus_per_env_runner=cpus_per_runner, sample_timeout_s=600)
         .learners(num_learners=0, num_gpus_per_learner=0)

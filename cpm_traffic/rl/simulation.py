@@ -41,6 +41,8 @@ STATE_BOUND = 1000.0
 class EnvRunner(LoopHooks):
     """One episode of the fleet loop, stepped by actions (see the module docstring)."""
 
+    _roads: dict = {}  #: lane shapes -> RoadFrame, kept across episodes on one network (this process)
+
     def __init__(self, scenario: Scenario, action_mode: str = "high"):
         self.low = action_mode == "low"
         self.loop = FleetRunner(scenario, None, agent=PolicyAgent(), progress=False, hooks=self,
@@ -82,7 +84,12 @@ class EnvRunner(LoopHooks):
         else:
             loop.agent.steer[:] = True
         self.agent_half = loop.world.controlled_type.length / 2
-        self.road = RoadFrame(loop.world.lane_shapes())
+        shapes = loop.world.lane_shapes()
+        key = tuple(sorted((lane, np.asarray(xy).tobytes()) for lane, xy in shapes.items()))
+        if key not in self._roads:
+            self._roads.clear()
+            self._roads[key] = RoadFrame(shapes)
+        self.road = self._roads[key]
 
     def close(self, keep_sumo: bool = False) -> None:
         """Close the simulation; ``keep_sumo`` leaves SUMO loaded for the next episode's ``load``."""
