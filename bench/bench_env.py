@@ -4,15 +4,17 @@ Three runs of the same scenario and seed, interleaved in this run (best of ``--r
 (one env step = one 200 ms trajectory period = 10 car ticks):
 
 - ``runner``: ``FleetRunner(Scenario(...), None).start(); step(10)``, the baseline;
-- ``env in-process``: the env's runner subclass called directly (actions,
-  rewards, observations, state), no worker: the cost of the RL interface;
+- ``env in-process``: the env's :class:`~cpm_traffic.rl.simulation.EnvRunner` called
+  directly (actions, rewards, observations, state), no worker: the cost of the RL interface;
 - ``env (worker)``: ``cpm_traffic.rl.env.parallel_env`` through its worker
   process: adds the Pipe round trip and pickling (the cost of process isolation,
   also measured directly as the round trip minus the worker's own step time).
 
 High mode with the neutral action (speed factor 1, keep lane) drives the same
-traffic as the plain runner, so the rows are comparable. Runs in well under
-2 minutes::
+traffic as the plain runner, so the rows are comparable. Low mode (``--mode low``) holds
+every car and sends no trajectory, so it skips the plan buffer's shaping. The reset times are
+the worker's start with the first reset, and a later reset (SUMO reloaded with libsumo
+``load``, the lane geometry kept). Runs in well under 2 minutes::
 
     python bench/bench_env.py [--steps 200] [--vehicles 20] [--net cpm_lab] [--mode high] [--rounds 2]
 """
@@ -43,19 +45,24 @@ def bench_runner(sc, steps):
 
 
 def bench_in_process(sc, steps, mode):
-    from cpm_traffic.rl.env import REWARD, _make_runner_classes
+    from cpm_traffic.rl.observation import KinematicsObservation
+    from cpm_traffic.rl.reward import LaneProgressReward
+    from cpm_traffic.rl.simulation import EnvRunner
 
-    r = _make_runner_classes()(sc, mode, 4)
+    r = EnvRunner(sc, mode)
     r.start()
+    observation, reward = KinematicsObservation(4), LaneProgressReward()
     act = np.tile([1.0, 0.0] if mode == "high" else [0.0, 0.0], (sc.vehicles, 1))
-    r.observe()
+    observation.observe(r)
     t = time.perf_counter()
     for _ in range(steps):
-        r.env_step(act, REWARD)
-        r.observe()
+        outcome = r.env_step(act)
+        reward.reward(r, outcome)
+        r.terminate(outcome)
+        observation.observe(r)
         r.state()
     dt = time.perf_counter() - t
-    r.world.close()
+    r.close()
     return dt
 
 
@@ -77,8 +84,11 @@ def bench_env(cfg, steps, mode):
             break
     dt = time.perf_counter() - t
     busy = e._call("busy") - busy0
+    t0 = time.perf_counter()
+    e.reset(seed=cfg["seed"] + 1)  # the worker keeps SUMO loaded and the lane geometry: a reload
+    t_reload = time.perf_counter() - t0
     e.close()
-    return dt, agent_steps, t_reset, dt - busy
+    return dt, agent_steps, (t_reset, t_reload), dt - busy
 
 
 def main(argv=None):
@@ -97,12 +107,14 @@ def main(argv=None):
     rows = []
     # Interleaved rounds, best of each: a shared 2-core machine is noisy.
     t_run = t_in = t_env = float("inf")
+    best_reset = None
     for _ in range(a.rounds):
         t_run = min(t_run, bench_runner(sc, steps))
         t_in = min(t_in, bench_in_process(sc, steps, a.mode))
         te, agent_steps, t_reset, boundary = bench_env(cfg, steps, a.mode)
         if te < t_env:
             t_env, t_boundary = te, boundary
+        best_reset = t_reset if best_reset is None else min(best_reset, t_reset, key=lambda r: r[1])
     rows.append(("runner (plain)", steps / t_run, steps * n / t_run, 1e3 * t_run / steps))
     rows.append((f"env in-process ({a.mode})", steps / t_in, steps * n / t_in, 1e3 * t_in / steps))
     rows.append((f"env (worker, {a.mode})", steps / t_env, agent_steps / t_env, 1e3 * t_env / steps))
@@ -114,7 +126,8 @@ def main(argv=None):
     print(f"RL interface (actions, rewards, observations, state): {1e3 * (t_in - t_run) / steps:.2f} ms/step")
     print(f"worker process boundary (Pipe + pickling, round trip minus the worker's own step time): "
           f"{1e3 * t_boundary / steps:.2f} ms/step = {100 * t_boundary / t_env:.1f} % of an env step")
-    print(f"worker start + first reset: {t_reset:.2f} s")
+    t_reset = best_reset
+    print(f"worker start + first reset: {t_reset[0]:.2f} s; a later reset (SUMO reloaded): {t_reset[1]:.2f} s")
 
 
 if __name__ == "__main__":
