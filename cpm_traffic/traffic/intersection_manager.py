@@ -121,6 +121,24 @@ class _Car:
     _plan: tuple | None = field(default=None, repr=False, compare=False)  #: (key, plan) of the last _detour
 
 
+_MAPS: dict = {}  #: the last ConflictMap built in this process, by its inputs
+
+
+def _conflict_map(shapes, lengths, successors, conflict_distance, follow_distance, slack) -> ConflictMap:
+    """The conflict map of these lanes: built once per process for the same inputs (a ConflictMap
+    is not changed after it is built), so a new run on the same network, e.g. an env's reset,
+    does not rebuild it."""
+    key = (tuple(sorted((l, np.asarray(xy).tobytes()) for l, xy in shapes.items())),
+           tuple(sorted(lengths.items())), tuple(sorted((l, tuple(v)) for l, v in successors.items())),
+           conflict_distance, follow_distance, tuple(sorted((slack or {}).items())))
+    cm = _MAPS.get(key)
+    if cm is None:
+        _MAPS.clear()
+        cm = _MAPS[key] = ConflictMap(shapes, lengths, successors, conflict_distance=conflict_distance,
+                                      follow_distance=follow_distance, slack=slack)
+    return cm
+
+
 class IntersectionManager:
     """Grants space to the vehicles of ``world`` first come, first served; call :meth:`step` after
     every step of the world."""
@@ -169,8 +187,7 @@ class IntersectionManager:
         for l, ss in succ.items():
             for s in ss:
                 self.pred.setdefault(s, []).append(l)
-        self.map = ConflictMap(world.lane_shapes(), self.length, succ,
-                               conflict_distance=conflict_distance, follow_distance=follow_distance, slack=slack)
+        self.map = _conflict_map(world.lane_shapes(), self.length, succ, conflict_distance, follow_distance, slack)
         self.cars: dict[str, _Car] = {}
         self._types: set[str] = set()
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)

@@ -1,4 +1,5 @@
-"""Low mode skips the plan shaping it never sends; a reset reloads SUMO (libsumo load) and keeps the lane geometry."""
+"""Low mode skips the plan shaping it never sends; a reset reloads SUMO (libsumo load) and keeps the
+lane geometry, the road frame and the intersection manager's conflict map."""
 
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ def test_reset_reloads_sumo_and_reuses_the_geometry():
     second.start()  # libsumo load, not start
     try:
         assert second.agent.geometry is first.agent.geometry and second.road is first.road
+        assert second.loop.intersections.map is first.loop.intersections.map  # the conflict map too
         assert np.array_equal(first.state(), second.state())  # same seed, same start
     finally:
         second.close()
