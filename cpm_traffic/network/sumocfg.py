@@ -8,8 +8,9 @@ options are comma separated. What the fleet takes from it:
 * ``net-file``: the network;
 * ``route-files``: the scenario's own demand, loaded by SUMO as background traffic;
 * ``additional-files``: traffic-light programs, detectors, vehicle types, passed to SUMO;
-* ``begin``, ``end``, ``step-length``: kept on the result for the loop; the scenario's
-  own start (0 s), duration and step length govern the run.
+* ``begin``: SUMO starts there (the demand of RESCO's scenarios departs from 25200 s on);
+* ``end``, ``step-length``: kept on the result; the scenario's own duration and step length
+  govern the run.
 
 Every other option (outputs, logs, processing options) is ignored; the ignored and the
 overridden ones are named together in one warning. Files named but missing raise
@@ -42,7 +43,7 @@ _SYNONYMS = {
 _NAME = {alias: name for name, aliases in _SYNONYMS.items() for alias in aliases}
 _FILE_OPTIONS = ("net-file", "route-files", "additional-files")
 #: read, but the scenario's own values govern the run
-_OVERRIDDEN = {"begin": "the run starts at 0 s", "end": "the scenario's duration governs",
+_OVERRIDDEN = {"end": "the scenario's duration governs",
                "step-length": "the scenario's step_length governs"}
 
 
@@ -106,8 +107,7 @@ def read_sumocfg(cfg: Path) -> SumoConfig:
         raise SumoConfigError(f"SUMO config {cfg} names missing file(s): {'; '.join(missing)}")
     times = {k: _time(cfg, k, values[k]) if values.get(k) else None for k in ("begin", "end", "step-length")}
     notes = [f"ignored: {', '.join(sorted(set(ignored)))}"] if ignored else []
-    over = [f"{k} = {values[k]} ({why})" for k, why in _OVERRIDDEN.items()
-            if values.get(k) and not (k == "begin" and times["begin"] == 0.0)]
+    over = [f"{k} = {values[k]} ({why})" for k, why in _OVERRIDDEN.items() if values.get(k)]
     if over:
         notes.append(f"overridden: {', '.join(over)}")
     if notes:

@@ -19,6 +19,11 @@ from cpm_traffic.traffic.provider import CONTROLLED_TYPE, TrafficProvider, Vehic
 LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this times its speed (8.5 deg off)
 LAT_SPEED_STANDING = 1e-3  #: m/s; (0 leaves a car that must change lanes standing where it stands forever)
 LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
+#: nets with at most this many lanes (internal ones included) get every lane's curve speed limit at
+#: set-up, and SUMO's fastest routes know them all; larger nets get them for the edges of the cars'
+#: routes as the routes reach them (the smoothed geometry of a lane costs ~30 ms: a 10,000-lane net
+#: spent minutes on lanes no car drives), and routes are found on the net's own speeds
+EAGER_LANES = 1500
 
 
 class LaneFollowingAgent(Agent):
@@ -70,16 +75,47 @@ class LaneFollowingAgent(Agent):
 
     def _limit_lane_speeds(self, world: TrafficProvider, config: PlannerConfig) -> None:
         """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound (its
-        fastest routes are found with these speeds from then on)."""
+        fastest routes are found with these speeds from then on); on nets of more than
+        ``EAGER_LANES`` lanes only for the lanes of the controlled cars' routes, and for the others
+        as their routes reach them (:meth:`_limit_route`)."""
         self.lane_speed = {}
+        self.lazy_limits = len(self.geometry.lanes) > EAGER_LANES
+        self._limited_edges: set[str] = set()
+        if not self.lazy_limits:
+            for lane in self.geometry.lanes:
+                self._limit_lane(lane, True)
+            return
+        self._edge_lanes: dict[str, list[str]] = {}
         for lane in self.geometry.lanes:
-            k = self.geometry.max_curvature(lane)
-            limit = world.lane_max_speed(lane)
-            if k > 1e-6:
-                limit = min(limit, float(np.sqrt(config.lateral_accel / k)))
-            limit = max(limit, 0.1)
-            world.set_lane_max_speed(lane, limit)
-            self.lane_speed[lane] = limit
+            if not lane.startswith(":"):
+                self._edge_lanes.setdefault(lane.rsplit("_", 1)[0], []).append(lane)
+        for v in world.controlled:
+            self._limit_route(world.route_at(v)[0])
+
+    def _limit_lane(self, lane: str, routes_follow: bool) -> None:
+        k = self.geometry.max_curvature(lane)
+        limit = self.world.lane_max_speed(lane)
+        if k > 1e-6:
+            limit = min(limit, float(np.sqrt(self.config.lateral_accel / k)))
+        limit = max(limit, 0.1)
+        self.world.set_lane_max_speed(lane, limit, routes_follow=routes_follow)
+        self.lane_speed[lane] = limit
+
+    def _limit_route(self, route) -> None:
+        """The curve speed limits of the lanes of ``route``'s edges and of the junction lanes they
+        lead into (lazy nets; each lane once)."""
+        if not self.lazy_limits:
+            return
+        for edge in route:
+            if edge in self._limited_edges:
+                continue
+            self._limited_edges.add(edge)
+            todo = list(self._edge_lanes.get(edge, ()))
+            while todo:
+                lane = todo.pop()
+                if lane not in self.lane_speed and lane in self.geometry.shapes:
+                    self._limit_lane(lane, False)
+                todo += [via for _, via in self._links.get(lane, ()) if via and via not in self.lane_speed]
 
     def _lanes_ahead(self, lane: str, route: tuple, route_index: int, count: int = 8) -> list[str]:
         """The lanes a car on ``lane`` drives next along its route (internal lanes included)."""
@@ -140,6 +176,7 @@ class LaneFollowingAgent(Agent):
             if j < 0 or j + 3 >= len(path):
                 vid = self.world.controlled[i]
                 route, r = self.world.route_at(vid)
+                self._limit_route(route)
                 if j >= 0:
                     behind = path[max(0, j - 2): j]
                 else:  # not on the path: it skipped past its end (short lanes) or changed lanes

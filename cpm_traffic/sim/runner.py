@@ -191,11 +191,12 @@ class FleetRunner:
         self._row_of = {v: k for k, v in enumerate(self.sumo_ids)}
         # Lab-scale junctions tiled end to end gridlock under SUMO's own right of way; the
         # intersection manager reserves space first come, first served (as the lab's central
-        # routing does). It handles single-lane edges, which the lab map and grids have.
+        # routing does). It handles single-lane edges, which the lab map and grids have; where
+        # traffic lights govern, SUMO's signals and right of way do ("auto" leaves it off there).
         self.intersections = None
         use = sc.intersection_manager
         if use == "auto":
-            use = all(self.world.lane_count(e) == 1 for e in self.world.edges)
+            use = not self.world.traffic_lights and all(self.world.lane_count(e) == 1 for e in self.world.edges)
         if use:
             geometry = self.agent.geometry
             slack = {l: geometry.lane_deviation(l) for l in geometry.lanes}

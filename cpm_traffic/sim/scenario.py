@@ -27,8 +27,9 @@ A scenario is one flat TOML table; every key is optional::
     record_states = true         # write states.csv (one row per car per 20 ms)
     intersection_manager = "auto" # first-come-first-served junction reservations, as the lab's
                                  # central routing does; "auto": on for nets of single-lane edges
-                                 # (the lab map, the grids), where SUMO's own right of way gridlocks
-                                 # or starves minor roads
+                                 # without traffic lights (the lab map, the grids), where SUMO's own
+                                 # right of way gridlocks or starves minor roads; off where traffic
+                                 # lights or multi-lane roads are: SUMO's signals govern there
     time_to_teleport = -1        # SUMO's --time-to-teleport, s; -1: off. With it on, SUMO jumps a car
                                  # stuck that long; a controlled car it jumps is stopped (event "teleport")
     # trip_edges = 40            # random destinations at most this many edges away (unset: anywhere),

@@ -185,8 +185,9 @@ class TrafficProvider(Protocol):
     def lane_max_speed(self, lane: str) -> float:
         """``lane``'s speed limit, m/s."""
 
-    def set_lane_max_speed(self, lane: str, speed: float) -> None:
-        """Change ``lane``'s speed limit (fastest routes are found anew from then on)."""
+    def set_lane_max_speed(self, lane: str, speed: float, routes_follow: bool = True) -> None:
+        """Change ``lane``'s speed limit (fastest routes are found anew from then on, unless
+        ``routes_follow`` is false)."""
 
     def lane_vehicles(self, lane: str) -> list[str]:
         """The vehicles on ``lane`` in the last step."""

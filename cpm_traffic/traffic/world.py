@@ -117,8 +117,12 @@ class SumoWorld:
         # cars alike, and changed nothing: the default run's CSVs are the same bytes without it).
         if self.sublanes:
             args += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
+        if net.begin:  # a .sumocfg's begin: its own demand departs from then on (RESCO: 25200 s)
+            args += ["--begin", f"{net.begin:g}"]
         if net.route_files:
-            args += ["-r", ",".join(str(p) for p in net.route_files)]
+            # (a trip whose edges the lab-scale net closed to cars is dropped with a warning, as
+            # duarouter --ignore-errors does, rather than ending the run)
+            args += ["-r", ",".join(str(p) for p in net.route_files), "--ignore-route-errors", "true"]
             if net.demand_scale != 1.0:  # a share of the scenario's own demand
                 args += ["--scale", f"{net.demand_scale:g}"]
         if net.additional_files:  # a .sumocfg's traffic-light programs, detectors, vehicle types
@@ -133,16 +137,38 @@ class SumoWorld:
         _define_type(CONTROLLED_TYPE, controlled_type)
         _define_type(BACKGROUND_TYPE, background_type or controlled_type)
         self.controlled_type = controlled_type
+        self.background_type = background_type or controlled_type
+        #: the vehicle types of the route files' vehicles, set to the background type's size and dynamics
+        self._scaled_types: set[str] = set()
+        #: the scenario's own demand (route files; additional files may hold flows too)
+        self.demand = bool(net.route_files or net.additional_files)
+        if self.demand:
+            self._scale_demand_types()
         self.controlled: list[str] = []
+        #: SUMO-only vehicles: those inserted by :meth:`add_background` and the route files' vehicles
+        #: from their departure on (append only: a row index names one vehicle for the whole run)
         self.background: list[str] = []
+        self._ours: set[str] = set()  # ids inserted by add_vehicles
         self._taken_out: list[str] = []
         self.traffic_lights: tuple[str, ...] = tuple(sumo.trafficlight.getIDList())
         # the network side's strongly connected part respects connection permissions (turns closed
         # at lab scale); SUMO's links list them too
-        self.edges = sorted(net.drivable_edges) if net.drivable_edges and net.closed else self._drivable_edges()
+        self._allowed: dict[str, bool] = {}  # lane -> may the cars' class drive on it (_allows)
+        #: an open net (one junction, a corridor: no closed loop): routes run from where a car stands
+        #: to a border edge, where it parks at the end (a stop of unbounded duration) and the cars
+        #: behind it queue; closed nets extend routes forever
+        self.open = bool(net.drivable_edges) and not net.closed
+        self.edges = sorted(net.drivable_edges) if net.drivable_edges else self._drivable_edges()
         if not self.edges:
             self.close()
             raise RoutingError(f"network {net.net_file} has no edge a car may drive on")
+        #: drivable edges without a drivable successor (an open net's exits)
+        self.exits: frozenset[str] = frozenset()
+        self._starts = self.edges  # edges cars start on
+        if self.open:
+            drivable = set(self.edges)
+            self.exits = frozenset(e for e in self.edges if not (self.successor_edges(e) & drivable))
+            self._starts = [e for e in self.edges if e not in self.exits]
         self.time_s = 0.0
         self.controlled_state = empty_arrays(0)
         self.background_state = empty_arrays(0)
@@ -179,8 +205,8 @@ class SumoWorld:
         src, dst = [], []
         for e in edges:
             for i in range(sumo.edge.getLaneNumber(e)):
-                for link in sumo.lane.getLinks(f"{e}_{i}"):
-                    to = sumo.lane.getEdgeID(link[0])
+                for to_lane, via in self.lane_links(f"{e}_{i}"):
+                    to = sumo.lane.getEdgeID(to_lane)
                     if to in index:
                         src.append(index[e])
                         dst.append(index[to])
@@ -206,11 +232,13 @@ class SumoWorld:
         return got
 
     def random_route(self, origin: str | None = None, tries: int = 50, min_edges: int = 6) -> list[str]:
-        """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``."""
+        """A seeded random route of at least ``min_edges`` edges (fewer if none is found) from ``origin``
+        (on an open net: to one of its exits)."""
         best: list[str] = []
+        exits = sorted(self.exits)
         for _ in range(tries):
-            a = origin or self.edges[self.rng.integers(len(self.edges))]
-            near = self._destinations(a)
+            a = origin or self._starts[self.rng.integers(len(self._starts))]
+            near = exits or self._destinations(a)
             b = near[self.rng.integers(len(near))]
             if a == b:
                 continue
@@ -261,8 +289,8 @@ class SumoWorld:
 
     def successor_edges(self, edge: str) -> set[str]:
         """The edges the lanes of ``edge`` lead to."""
-        return {sumo.lane.getEdgeID(link[0]) for i in range(self.lane_count(edge))
-                for link in sumo.lane.getLinks(f"{edge}_{i}")}
+        return {sumo.lane.getEdgeID(to) for i in range(self.lane_count(edge))
+                for to, _ in self.lane_links(f"{edge}_{i}")}
 
     def lane_ids(self) -> list[str]:
         return list(sumo.lane.getIDList())
@@ -284,11 +312,22 @@ class SumoWorld:
             raise TrafficError(str(exc)) from None
 
     def lane_links(self, lane: str) -> list[tuple[str, str]]:
-        """(next lane, internal lane on the way or "") per connection (``lane.getLinks``' first and fifth)."""
+        """(next lane, internal lane on the way or "") per connection (``lane.getLinks``' first and fifth)
+        that the cars' class may use: SUMO lists a connection whose lanes its permissions close (the
+        lab-scale rebuilding closes tight signalled turns so) among the links, but no car may drive it."""
         try:
-            return [(link[0], link[4]) for link in sumo.lane.getLinks(lane)]
+            links = sumo.lane.getLinks(lane)
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
+        return [(link[0], link[4]) for link in links if self._allows(link[0]) and (not link[4] or self._allows(link[4]))]
+
+    def _allows(self, lane: str) -> bool:
+        """May the cars' vehicle class (passenger) drive on ``lane``?"""
+        got = self._allowed.get(lane)
+        if got is None:
+            allowed = sumo.lane.getAllowed(lane)
+            got = self._allowed[lane] = not allowed or "passenger" in allowed
+        return got
 
     def lane_max_speed(self, lane: str) -> float:
         try:
@@ -296,13 +335,15 @@ class SumoWorld:
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
 
-    def set_lane_max_speed(self, lane: str, speed: float) -> None:
-        """``lane.setMaxSpeed``; travel times change with it, so the route tables are dropped."""
+    def set_lane_max_speed(self, lane: str, speed: float, routes_follow: bool = True) -> None:
+        """``lane.setMaxSpeed``; travel times change with it, so the route tables are dropped
+        (unless ``routes_follow`` is false: routes keep the speeds they were built with)."""
         try:
             sumo.lane.setMaxSpeed(lane, speed)
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
-        self.network_changed()
+        if routes_follow:
+            self.network_changed()
 
     def lane_vehicles(self, lane: str) -> list[str]:
         try:
@@ -332,7 +373,7 @@ class SumoWorld:
         """
         vt = self.controlled_type
         spacing = vt.length + vt.min_gap + 0.05
-        order = [self.edges[i] for i in self.rng.permutation(len(self.edges))]
+        order = [self._starts[i] for i in self.rng.permutation(len(self._starts))]
         slots, per_edge = [], []
         for e in order:
             length = sumo.lane.getLength(f"{e}_0")
@@ -384,6 +425,7 @@ class SumoWorld:
             plan = [(self.random_route(e), f"{pos:.4f}", e) for e, pos in slots[:count]]
             spare = list(slots[count:])
         ids = [f"{prefix}{i}" for i in range(count)]
+        self._ours.update(ids)
         attempt = {}
 
         def insert(vid, edges, depart_pos, origin=None):
@@ -435,6 +477,8 @@ class SumoWorld:
         for v in ids:
             sumo.vehicle.subscribe(v, SUBSCRIBED)
         self.changed(ids)  # (an id may have been used before)
+        if self.open:
+            self.park_at_border(ids)
         return ids
 
     def add_controlled(self, count: int, routes=None) -> list[str]:
@@ -622,7 +666,7 @@ class SumoWorld:
             if v not in self.present:
                 continue
             route, idx = self.route_at(v)
-            if idx >= len(route) - 4:
+            if idx >= len(route) - 4 and route[-1] not in self.exits:
                 last = route[-1]
                 near = self._destinations(last)
                 for _ in range(20):
@@ -690,6 +734,8 @@ class SumoWorld:
     def refresh(self) -> None:
         """Read the states again without stepping (after vehicles were added)."""
         self.time_s = sumo.simulation.getTime()
+        if self.demand:
+            self._adopt_departed()
         for v in self._changed:  # (moveToXY takes effect in the step: their routes are read anew)
             self._route_edges.pop(v, None)
         self._changed.clear()
@@ -699,6 +745,56 @@ class SumoWorld:
         self.present = set(sumo.vehicle.getIDList())
         self.controlled_state = self._arrays(self.controlled, results)
         self.background_state = self._arrays(self.background, results)
+
+    def _scale_demand_types(self) -> None:
+        """Give the vehicle types of the route files' vehicles (SUMO's default type among them) the
+        background type's size and dynamics, keeping their vehicle class (bus lanes stay theirs):
+        their full-size values (4.3 m cars) would not fit a lab-scale net."""
+        t = self.background_type
+        vt = sumo.vehicletype
+        for type_id in vt.getIDList():
+            if type_id in (CONTROLLED_TYPE, BACKGROUND_TYPE) or type_id in self._scaled_types:
+                continue
+            self._scaled_types.add(type_id)
+            vt.setLength(type_id, t.length)
+            vt.setWidth(type_id, t.width)
+            vt.setMinGap(type_id, t.min_gap)
+            vt.setAccel(type_id, t.accel)
+            vt.setDecel(type_id, t.decel)
+            vt.setEmergencyDecel(type_id, t.emergency_decel)
+            vt.setApparentDecel(type_id, t.decel)
+            vt.setMaxSpeed(type_id, t.max_speed)
+            vt.setTau(type_id, t.tau)
+            vt.setImperfection(type_id, 0.0)
+            vt.setMaxSpeedLat(type_id, t.lat_speed)
+            vt.setMinGapLat(type_id, 0.03)
+
+    def _adopt_departed(self) -> None:
+        """The route files' vehicles that departed in the last step join :attr:`background` (so they
+        are in the collision check) and the subscription."""
+        new = [v for v in sumo.simulation.getDepartedIDList() if v not in self._ours]
+        if not new:
+            return
+        self._scale_demand_types()  # (types a route file defines further down)
+        for v in new:
+            sumo.vehicle.subscribe(v, SUBSCRIBED)
+            self._ours.add(v)
+        self.background += new
+
+    def park_at_border(self, ids) -> None:
+        """Vehicles whose route ends on an exit of an open net stop at its end (for good) rather than
+        leave the net: a controlled car has nowhere to go beyond it."""
+        for v in ids:
+            route, _ = self.route_at(v)
+            last = route[-1]
+            if last not in self.exits:
+                continue
+            lanes = [i for i in range(sumo.edge.getLaneNumber(last)) if self._allows(f"{last}_{i}")]
+            length = sumo.lane.getLength(f"{last}_{lanes[0]}")
+            try:
+                sumo.vehicle.setStop(v, last, max(length - 0.01, 0.0), lanes[0], 1e9)
+            except sumo.TraCIException as exc:
+                raise RoutingError(f"vehicle {v} cannot park at the end of border edge {last}: {exc}") from None
 
     @staticmethod
     def _arrays(ids: list[str], results: dict) -> VehicleArrays:

@@ -76,7 +76,7 @@ def test_sumocfg_read_as_sumo_reads_it(tmp_path, caplog):
         spec = resolve_network(str(cfg), scale=1 / 18, workdir=tmp_path / "wd")
     warnings = [r.getMessage() for r in caplog.records if "SUMO config" in r.getMessage()]
     assert len(warnings) == 1
-    assert all(w in warnings[0] for w in ("log", "tripinfo-output", "begin = 3600", "step-length = 0.5"))
+    assert all(w in warnings[0] for w in ("log", "tripinfo-output", "step-length = 0.5")) and "begin" not in warnings[0]
     assert spec.begin == 3600.0 and spec.step_length == 0.5 and spec.name == "rilsa1"
     assert len(spec.additional_files) == 2 and all(p.is_file() for p in spec.additional_files)
     vtype = sumolib.xml.parse_fast(str(spec.additional_files[0]), "vType", ["id", "length", "maxSpeed"])
