@@ -146,7 +146,7 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         part: Drivable = drivable_part(net)
         if not part.closed:
             _log.warning("%s: its car-drivable roads hold no closed loop (an open junction or corridor): cars "
-                         "leave the net at its borders", name)
+                         "drive to its border edges and park at their ends", name)
         elif part.unreachable:
             _log.warning("%s: %d of %d car-drivable edges (%.0f %%) are outside its largest strongly connected part "
                          "(routes keep to the rest): %s", name, len(part.unreachable), len(part.edges),

@@ -24,6 +24,7 @@ LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's la
 #: routes as the routes reach them (the smoothed geometry of a lane costs ~30 ms: a 10,000-lane net
 #: spent minutes on lanes no car drives), and routes are found on the net's own speeds
 EAGER_LANES = 1500
+LIMIT_AHEAD_EDGES = 6  #: lazy nets: the edges of a route ahead of a car that have their limits (a car's path is re-read every 2-3 edges)
 
 
 class LaneFollowingAgent(Agent):
@@ -90,7 +91,7 @@ class LaneFollowingAgent(Agent):
             if not lane.startswith(":"):
                 self._edge_lanes.setdefault(lane.rsplit("_", 1)[0], []).append(lane)
         for v in world.controlled:
-            self._limit_route(world.route_at(v)[0])
+            self._limit_route(*world.route_at(v))
 
     def _limit_lane(self, lane: str, routes_follow: bool) -> None:
         k = self.geometry.max_curvature(lane)
@@ -101,12 +102,12 @@ class LaneFollowingAgent(Agent):
         self.world.set_lane_max_speed(lane, limit, routes_follow=routes_follow)
         self.lane_speed[lane] = limit
 
-    def _limit_route(self, route) -> None:
-        """The curve speed limits of the lanes of ``route``'s edges and of the junction lanes they
-        lead into (lazy nets; each lane once)."""
+    def _limit_route(self, route, index: int = 0) -> None:
+        """The curve speed limits of the lanes of ``route``'s next ``LIMIT_AHEAD_EDGES`` edges from
+        ``index`` and of the junction lanes they lead into (lazy nets; each lane once)."""
         if not self.lazy_limits:
             return
-        for edge in route:
+        for edge in route[max(index, 0): max(index, 0) + LIMIT_AHEAD_EDGES]:
             if edge in self._limited_edges:
                 continue
             self._limited_edges.add(edge)
@@ -176,7 +177,7 @@ class LaneFollowingAgent(Agent):
             if j < 0 or j + 3 >= len(path):
                 vid = self.world.controlled[i]
                 route, r = self.world.route_at(vid)
-                self._limit_route(route)
+                self._limit_route(route, r)
                 if j >= 0:
                     behind = path[max(0, j - 2): j]
                 else:  # not on the path: it skipped past its end (short lanes) or changed lanes

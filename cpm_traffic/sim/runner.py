@@ -126,6 +126,7 @@ class FleetRunner:
 
     def __init__(self, scenario: Scenario, out_dir: str | Path | None = None, *, agent: Agent | None = None,
                  progress: bool | None = None, workdir: Path | None = None):
+        self._created = time.perf_counter()
         self.scenario = sc = scenario
         self.out_dir = Path(out_dir) if out_dir is not None else None
         base = Path(sc.base_dir).resolve()
@@ -252,6 +253,8 @@ class FleetRunner:
         self._wall0 = time.perf_counter()
         try:
             self._start()
+            #: s from this runner's creation (the net resolved, scaled or read from its cache) to the loop
+            self.startup_s = time.perf_counter() - self._created
         except BaseException:
             if getattr(self, "world", None) is not None:
                 self.world.close()  # bad input must not leave the process's one SUMO running
@@ -281,12 +284,13 @@ class FleetRunner:
         rec = self.recorder
         live = self.statistics.live_summary(self.fleet.poses())
         if rec is not None:
-            rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
+            rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s, "startup_s": self.startup_s,
                                 "real_time_factor": sim_s / wall if wall > 0 else None,
                                 "interrupted": self._interrupted, "live": live})
             rec.close()
         summary = self.statistics.live_summary(self.fleet.poses())
-        summary.update(wall_time_s=wall, simulated_s=sim_s, real_time_factor=sim_s / wall if wall else None,
+        summary.update(wall_time_s=wall, simulated_s=sim_s, startup_s=self.startup_s,
+                       real_time_factor=sim_s / wall if wall else None,
                        interrupted=self._interrupted)
         if self.out_dir is not None:
             summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}

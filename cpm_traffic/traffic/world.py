@@ -169,7 +169,7 @@ class SumoWorld:
             drivable = set(self.edges)
             self.exits = frozenset(e for e in self.edges if not (self.successor_edges(e) & drivable))
             self._starts = [e for e in self.edges if e not in self.exits]
-        self.time_s = 0.0
+        self.time_s = sumo.simulation.getTime()  # (the .sumocfg's begin, else 0)
         self.controlled_state = empty_arrays(0)
         self.background_state = empty_arrays(0)
         self.present: set[str] = set()  #: vehicle ids SUMO had after the last step

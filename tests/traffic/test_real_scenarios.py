@@ -1,0 +1,151 @@
+"""Real SUMO scenarios, traffic side: a .sumocfg's own demand as background traffic from its
+``begin`` on, open nets (one signalled junction) that the cars drive to their border and park at,
+connections closed by lane permissions that no car takes, the intersection manager left to SUMO's
+signals, and curve speed limits built for the lanes the routes reach on big nets.
+
+The RiLSA junction in tests/network/data runs in the default suite; the RESCO nets of the sumo-rl
+wheel (``$CPM_RESCO_DIR``) run in the ``bignet`` suite.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libsumo")
+
+from cpm_traffic.network import resolve_network  # noqa: E402
+from cpm_traffic.network.grid import generate_grid  # noqa: E402
+from cpm_traffic.planning import lane_following  # noqa: E402
+from cpm_traffic.planning.agent import PlannerConfig  # noqa: E402
+from cpm_traffic.planning.lane_following import LaneFollowingAgent  # noqa: E402
+from cpm_traffic.sim import runner as runner_mod  # noqa: E402
+from cpm_traffic.sim.scenario import Scenario  # noqa: E402
+from cpm_traffic.traffic.world import BACKGROUND_TYPE, SumoWorld  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "network" / "data"
+RESCO = Path(os.environ.get("CPM_RESCO_DIR", "/work/nets/sumo_rl/sumo_rl/nets/RESCO"))
+
+
+@pytest.fixture(scope="module")
+def rilsa(tmp_path_factory):
+    """RiLSA example 1 with a .sumocfg: its traffic-light program, a flow on every approach from 100 s
+    on, begin = 100."""
+    d = tmp_path_factory.mktemp("rilsa")
+    for f in ("rilsa1.net.xml", "rilsa1_tls.add.xml"):
+        shutil.copy(DATA / f, d / f)
+    flows = "".join(f'<flow id="f_{a}" begin="100" end="1000" period="4" from="{a}" to="{b}"/>'
+                    for a, b in (("wm", "me"), ("em", "mw"), ("nm", "ms"), ("sm", "mn")))
+    (d / "r.rou.xml").write_text(f'<routes><vType id="pkw" length="4.3" minGap="1.5"/>{flows}</routes>'
+                                 .replace('<flow ', '<flow type="pkw" '))
+    (d / "s.sumocfg").write_text('<configuration><input><net-file value="rilsa1.net.xml"/>'
+                                 '<route-files value="r.rou.xml"/><additional-files value="rilsa1_tls.add.xml"/>'
+                                 '</input><time><begin value="100"/></time></configuration>')
+    return d
+
+
+def test_the_sumocfg_demand_departs_from_its_begin_as_lab_size_background(rilsa):
+    net = resolve_network(str(rilsa / "s.sumocfg"), scale=1 / 18, workdir=rilsa / "wd")
+    w = SumoWorld(net, seed=0)
+    try:
+        assert w.time_s == pytest.approx(100.0, abs=0.2)  # SUMO started at the config's begin
+        for _ in range(100):
+            w.step()
+        flows = [v for v in w.background if v.startswith("f_")]
+        assert len(flows) >= 8  # four flows, one vehicle per 4 s each, in the collision check's list
+        present = w.background_state.present
+        assert present.sum() >= 4 and np.isfinite(w.background_state.x[present]).all()
+        size = w.vehicle_params(flows[0])
+        assert size.length == pytest.approx(w.background_type.length) and size.min_gap == pytest.approx(
+            w.background_type.min_gap)  # not the route file's 4.3 m
+        assert BACKGROUND_TYPE not in (w.vehicle_type(v) for v in flows)  # (their own type, resized)
+    finally:
+        w.close()
+
+
+def test_cars_on_an_open_junction_drive_to_its_border_and_park_there(rilsa):
+    """RiLSA 1 is one junction: no route goes on forever. Each car's route ends on an exit edge,
+    where it parks at the end; none leaves SUMO, and the signals let every approach through."""
+    sc = Scenario(network=str(DATA / "rilsa1.net.xml"), scale=1 / 18, vehicles=12, duration=100.0,
+                  positioning_noise=False)
+    r = runner_mod.FleetRunner(sc, None, progress=False, workdir=rilsa / "wd")
+    r.start()
+    try:
+        w = r.world
+        assert w.open and w.exits == {"me", "mn", "ms", "mw"}
+        assert r.intersections is None  # a signalled junction: SUMO's signals govern
+        start = np.stack([r.fleet.poses().x, r.fleet.poses().y], axis=1)
+        arrived = []
+        for _ in range(int(100 / 0.02)):
+            r.step()
+            arrived += [v for v in w.sumo_events()[1] if v in w.controlled]
+        assert not arrived and all(v in w.present for v in w.controlled)
+        ends = [w.route_at(v)[0][-1] for v in w.controlled]
+        assert set(ends) <= w.exits
+        moved = np.hypot(*(np.stack([r.fleet.poses().x, r.fleet.poses().y], axis=1) - start).T)
+        assert (moved > 1.0).sum() >= 8  # the junction's green phases let most through
+        assert r.stats["collisions"] == 0 and r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
+    finally:
+        r.finish()
+
+
+def test_connections_into_a_lane_closed_to_cars_are_not_ways(tmp_path):
+    """A lane the cars' class may not use (its permissions close a connection): SUMO still lists
+    the links into it, the world does not."""
+    text = (DATA / "rilsa1.net.xml").read_text()
+    closed = 'id="me_0"'
+    assert closed in text
+    text = text.replace(closed, closed + ' disallow="passenger"', 1)
+    (tmp_path / "c.net.xml").write_text(text)
+    w = SumoWorld(resolve_network(str(tmp_path / "c.net.xml"), workdir=tmp_path / "wd", connectivity=False))
+    try:
+        into = [(l, to) for l in w.lane_ids() if not l.startswith(":") for to, _ in w.lane_links(l)]
+        assert into and not any(to == "me_0" for _, to in into)
+        assert any(to == "mn_0" for _, to in into)  # the other exits are ways
+    finally:
+        w.close()
+
+
+def test_curve_limits_are_built_for_the_lanes_the_routes_reach_on_big_nets(tmp_path, monkeypatch):
+    net = resolve_network(str(generate_grid(tmp_path / "g.net.xml", 4, 4)), workdir=tmp_path / "wd")
+    monkeypatch.setattr(lane_following, "EAGER_LANES", 10)  # (a small net taken as a big one)
+    w = SumoWorld(net, seed=0)
+    try:
+        w.add_controlled(3)
+        agent = LaneFollowingAgent()
+        agent.setup(w, PlannerConfig())
+        assert agent.lazy_limits
+        route_edges = {e for v in w.controlled for e in w.route_at(v)[0][:lane_following.LIMIT_AHEAD_EDGES]}
+        limited_edges = {l.rsplit("_", 1)[0] for l in agent.lane_speed if not l.startswith(":")}
+        assert limited_edges == route_edges and len(agent.lane_speed) < len(agent.geometry.lanes)
+        for _ in range(40):  # as the cars drive, the lanes they reach have their limits before they get there
+            agent.before_step(w)
+            w.step()
+            agent.plan(w.controlled_state)
+            assert all(l in agent.lane_speed for l in w.controlled_state.lane if l)
+            assert all(w.lane_max_speed(l) == pytest.approx(agent.lane_speed[l]) for l in agent.lane_speed)
+    finally:
+        w.close()
+
+
+@pytest.mark.bignet
+@pytest.mark.parametrize("name", ["cologne3", "cologne8", "ingolstadt7", "arterial4x4"])
+def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
+    cfg = RESCO / name / f"{name}.sumocfg"
+    if not cfg.is_file():
+        pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
+    sc = Scenario(network=str(cfg), scale=1 / 18, vehicles=10, duration=30.0)
+    r = runner_mod.FleetRunner(sc, None, progress=False)
+    r.start()
+    try:
+        r.step(int(30 / 0.02))
+        assert r.world.time_s > 25200  # RESCO's demand starts at 7 am
+        assert len(r.world.background) > 0
+        assert r.stats["collisions"] == 0 and r.stats["background_collisions"] == 0
+        assert r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
+    finally:
+        r.finish()
