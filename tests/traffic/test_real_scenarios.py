@@ -149,3 +149,24 @@ def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
         assert r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
     finally:
         r.finish()
+
+
+@pytest.mark.parametrize("lights", [True, False])
+def test_the_intersection_manager_stays_off_where_traffic_lights_govern(tmp_path, lights):
+    """``intersection_manager = "auto"``: a single-lane grid gets it, unless its junctions are signalled."""
+    import subprocess
+
+    from cpm_traffic.network._tools import tool
+
+    net = tmp_path / "g.net.xml"
+    subprocess.run([tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "60", "-L", "1",
+                    "--default-junction-type", "traffic_light" if lights else "priority", "--no-turnarounds",
+                    "-o", str(net)], check=True, capture_output=True)
+    sc = Scenario(network=str(net), scale=1 / 18, vehicles=4, duration=1.0, positioning_noise=False)
+    r = runner_mod.FleetRunner(sc, None, progress=False, workdir=tmp_path / "wd")
+    r.start()
+    try:
+        assert bool(r.world.traffic_lights) == lights
+        assert (r.intersections is None) == lights
+    finally:
+        r.finish()
