@@ -324,9 +324,10 @@ class SumoWorld:
     def _allows(self, lane: str) -> bool:
         """May the cars' vehicle class (passenger) drive on ``lane``?"""
         got = self._allowed.get(lane)
-        if got is None:
+        if got is None:  # (an empty allowed list is a lane closed to all, disallow="all", or open to all)
             allowed = sumo.lane.getAllowed(lane)
-            got = self._allowed[lane] = not allowed or "passenger" in allowed
+            got = "passenger" in allowed if allowed else "passenger" not in sumo.lane.getDisallowed(lane)
+            self._allowed[lane] = got
         return got
 
     def lane_max_speed(self, lane: str) -> float:

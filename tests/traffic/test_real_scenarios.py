@@ -97,14 +97,14 @@ def test_connections_into_a_lane_closed_to_cars_are_not_ways(tmp_path):
     """A lane the cars' class may not use (its permissions close a connection): SUMO still lists
     the links into it, the world does not."""
     text = (DATA / "rilsa1.net.xml").read_text()
-    closed = 'id="me_0"'
-    assert closed in text
-    text = text.replace(closed, closed + ' disallow="passenger"', 1)
+    for lane, closed in (("me_0", "passenger"), ("mw_0", "all")):  # (closed to all: SUMO lists no class allowed)
+        assert f'id="{lane}"' in text
+        text = text.replace(f'id="{lane}"', f'id="{lane}" disallow="{closed}"', 1)
     (tmp_path / "c.net.xml").write_text(text)
     w = SumoWorld(resolve_network(str(tmp_path / "c.net.xml"), workdir=tmp_path / "wd", connectivity=False))
     try:
         into = [(l, to) for l in w.lane_ids() if not l.startswith(":") for to, _ in w.lane_links(l)]
-        assert into and not any(to == "me_0" for _, to in into)
+        assert into and not any(to in ("me_0", "mw_0") for _, to in into)
         assert any(to == "mn_0" for _, to in into)  # the other exits are ways
     finally:
         w.close()
