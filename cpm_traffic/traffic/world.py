@@ -9,7 +9,9 @@ This module is the package's one gateway to SUMO: the only one that imports libs
 the lab-scale vehicle type, inserts the controlled cars and the background
 traffic on seeded random (or explicit) routes, extends routes so cars keep
 driving, and after every step exposes the vehicles' state as arrays (one
-row per vehicle) read through a single subscription call.
+row per vehicle) read through a single subscription call. A .sumocfg's own
+demand departs from its ``begin`` on and joins the background as it departs;
+on an open net (no closed loop) routes end at a border edge, where the car parks.
 
 SUMO runs *ahead* of the cars by the planning lead: its vehicles are where
 the cars will be, so what SUMO decides (car following, junction right of

@@ -133,7 +133,7 @@ def test_curve_limits_are_built_for_the_lanes_the_routes_reach_on_big_nets(tmp_p
 
 
 @pytest.mark.bignet
-@pytest.mark.parametrize("name", ["cologne3", "cologne8", "ingolstadt7", "arterial4x4"])
+@pytest.mark.parametrize("name", ["cologne1", "cologne8", "arterial4x4", "grid4x4"])
 def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
     cfg = RESCO / name / f"{name}.sumocfg"
     if not cfg.is_file():
@@ -143,7 +143,7 @@ def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
     r.start()
     try:
         r.step(int(30 / 0.02))
-        assert r.world.time_s > 25200  # RESCO's demand starts at 7 am
+        assert r.world.time_s >= r.net.begin + 30  # (cologne's demand departs from 25200 s on, the grids' from 0)
         assert len(r.world.background) > 0
         assert r.stats["collisions"] == 0 and r.stats["background_collisions"] == 0
         assert r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
