@@ -1,55 +1,73 @@
-"""``cpm-traffic``: run fleet scenarios, rebuild reports, view runs, drive the built-in tracking demo."""
+"""``cpm-traffic``: run fleet scenarios, rebuild reports, view runs, drive the built-in tracking demo.
+
+Every command ends in one of these exit statuses, with one line on stderr naming the problem
+(a traceback only with ``-v``): 0 fine, 2 bad input, 3 a safety break, 1 an internal error
+(its traceback goes to a log file the line names), 130 / 143 stopped by SIGINT / SIGTERM.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import signal
 import sys
+import tempfile
+import traceback
 from pathlib import Path
 
-EXIT_SAFETY = 3  #: a safety invariant (collision, limit violation, deactivation) was broken
-EXIT_INPUT = 2  #: bad input: scenario, network, routes, options
-EXIT_INTERRUPTED = 130  #: Ctrl-C stopped a sweep (the shell's code for SIGINT)
+EXIT_INTERNAL = 1  #: a bug or an unexpected failure; the traceback is in the log file the message names
+EXIT_SAFETY = 3  #: a safety invariant (collision, limit violation, deactivation, refused agent output) was broken
+EXIT_INPUT = 2  #: bad input: scenario, network, routes, options, output folder, damaged run
+EXIT_INTERRUPTED = 130  #: Ctrl-C stopped the command (the shell's code for SIGINT)
+EXIT_TERMINATED = 143  #: SIGTERM stopped the command
+EXIT_BY_SIGNAL = {"SIGINT": EXIT_INTERRUPTED, "SIGTERM": EXIT_TERMINATED}
 
 
-def _summary_line(summary: dict) -> str:
-    live = summary.get("live", summary)
-    keys = ("cars", "collisions", "background_collisions", "limit_violations", "deactivations", "tracking_error_mean",
-            "tracking_error_max", "min_lead_ms", "min_spacing_ms", "max_spacing_ms", "distance_per_car_min",
-            "real_time_factor")
-    parts = []
-    for k in keys:
-        v = live.get(k)
-        if isinstance(v, float):
-            v = f"{v:.4g}"
-        parts.append(f"{k}={v}")
-    return " ".join(parts)
+class InputError(ValueError):
+    """A command-line option that cannot be used; the message names it."""
+
+
+class Terminated(BaseException):
+    """SIGTERM outside a run's loop (which notes it and stops cleanly)."""
+
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    """The exception types that mean bad input (exit 2)."""
+    from cpm_traffic.network import NetworkError
+    from cpm_traffic.sim.outputs import OutputError
+    from cpm_traffic.sim.report import ReportError
+    from cpm_traffic.sim.scenario import ScenarioError
+    from cpm_traffic.traffic.world import RoutingError
+
+    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError
 
 
 def cmd_run(args) -> int:
+    from cpm_traffic.sim import report
     from cpm_traffic.sim import scenario as scn
-    from cpm_traffic.network import NetworkError
-    from cpm_traffic.traffic.world import RoutingError
     from cpm_traffic.sim.runner import run
 
+    sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
+    sc = sc.override(network=args.net, scale=args.scale, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
+                     background=args.background, transport=args.transport)
+    if args.net:
+        sc = sc.override(base_dir=Path.cwd())
     try:
-        sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
-        sc = sc.override(network=args.net, scale=args.scale, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
-                         background=args.background, transport=args.transport)
-        if args.net:
-            sc = sc.override(base_dir=Path.cwd())
         result = run(sc, args.out, progress=None if not args.quiet else False)
-    except (scn.ScenarioError, NetworkError, RoutingError, TimeoutError) as exc:  # TimeoutError: DDS cars not ready
-        print(f"cpm-traffic: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    print(_summary_line(result.summary))
+    except TimeoutError as exc:  # DDS cars not ready
+        raise InputError(str(exc)) from None
+    print(report.summary_line(result.summary))
     print(f"outputs in {args.out}")
-    if result.violations:
-        for v in result.violations:
-            print(f"SAFETY: {v}", file=sys.stderr)
-        return EXIT_SAFETY
-    return 0
+    live = result.summary.get("live", {})
+    for v in result.violations:
+        print(f"SAFETY: {v}", file=sys.stderr)
+    if live.get("interrupted"):
+        name = live.get("signal") or "SIGINT"
+        print(f"cpm-traffic: stopped by {name} after {live.get('simulated_s', 0):.2f} of {sc.duration:g} simulated s; "
+              f"the summary covers that part", file=sys.stderr)
+        return EXIT_BY_SIGNAL.get(name, EXIT_INTERRUPTED)
+    return EXIT_SAFETY if result.violations else 0
 
 
 def cmd_net_info(args) -> int:
@@ -71,17 +89,26 @@ def cmd_report(args) -> int:
     from cpm_traffic.sim import report
 
     out = Path(args.out)
+    if not out.is_dir():
+        raise InputError(f"{out} is not a folder")
     if not (out / "states.csv").is_file() and not (out / "commands.csv").is_file():
-        print(f"cpm-traffic: {out} holds no run (no states.csv or commands.csv)", file=sys.stderr)
-        return EXIT_INPUT
+        raise InputError(f"{out} holds no run (no states.csv or commands.csv)")
     net = args.net
     meta = out / "run.json"
     if net is None and meta.is_file():
-        net = json.loads(meta.read_text()).get("network_file")
-        if net and not Path(net).is_file():
+        try:
+            net = json.loads(meta.read_text()).get("network_file")
+        except (OSError, ValueError, AttributeError, RecursionError):
+            net = None  # the summary says run.json is unreadable
+        if not (isinstance(net, str) and net and Path(net).is_file()):
             net = None
     summary = report.report(out, net_file=net)
-    print(_summary_line(summary))
+    print(report.summary_line(summary))
+    for name, what in summary["damaged_files"].items():
+        print(f"cpm-traffic: warning: {out / name}: {what}", file=sys.stderr)
+    broken = report.violations(summary)
+    for v in broken:
+        print(f"SAFETY: {v}", file=sys.stderr)
     if args.format == "parquet":
         from cpm_traffic.view.tables import RunError, write_parquet
 
@@ -91,7 +118,7 @@ def cmd_report(args) -> int:
             print(f"cpm-traffic: {exc}", file=sys.stderr)
             return EXIT_INPUT
         print("tables in " + ", ".join(str(p) for p in written))
-    return 0
+    return EXIT_SAFETY if broken else 0
 
 
 def cmd_view(args) -> int:
@@ -208,9 +235,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: the CPM Lab map, 20 cars, 10 min)")
     r.add_argument("--net", help="network: cpm_lab, grid:RxC, or a .net.xml/.sumocfg path")
     r.add_argument("--scale", type=float, help="full-size network -> lab size, e.g. 0.0556 for 1:18 (default 1)")
-    r.add_argument("--vehicles", type=int, help="number of controlled cars")
+    r.add_argument("--vehicles", type=_positive_int, help="number of controlled cars")
     r.add_argument("--background", type=int, help="number of SUMO-only background vehicles")
-    r.add_argument("--duration", type=float, help="simulated seconds")
+    r.add_argument("--duration", type=_positive_float, help="simulated seconds")
     r.add_argument("--seed", type=int, help="random seed (routes, positioning noise)")
     r.add_argument("--transport", choices=["sim", "dds"], help="simulated cars, or DDS cars (real; or spawned simulated ones with dds_spawn = true)")
     r.add_argument("--out", default="out", help="output directory (default: ./out)")
@@ -265,7 +292,72 @@ def main(argv: list[str] | None = None) -> int:
 
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.verbose else logging.ERROR, format="%(levelname)s %(message)s")
-    return args.func(args)
+    return guarded(args.func, args)
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def guarded(func, args) -> int:
+    """Run one command inside the error boundary: every failure is one line and an exit status."""
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    try:
+        return func(args)
+    except KeyboardInterrupt:
+        print("cpm-traffic: interrupted (SIGINT)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Terminated:
+        print("cpm-traffic: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
+    except SystemExit:
+        raise
+    except Exception as exc:
+        if isinstance(exc, _input_errors()):
+            if getattr(args, "verbose", False):
+                traceback.print_exc()
+            print(f"cpm-traffic: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        return _internal_error(exc, args)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _internal_error(exc: BaseException, args) -> int:
+    """One line naming the error and the log file its traceback went to (printed too with -v)."""
+    text = "".join(traceback.format_exception(exc))
+    notes = "; ".join(getattr(exc, "__notes__", []))
+    log = _error_log(args, text)
+    if getattr(args, "verbose", False):
+        print(text, file=sys.stderr, end="")
+    first = str(exc).splitlines()[0] if str(exc) else ""
+    line = f"cpm-traffic: internal error: {type(exc).__name__}: {first}"
+    if notes:
+        line += f" ({notes})"
+    print(f"{line}; traceback in {log}" if log else line, file=sys.stderr)
+    return EXIT_INTERNAL
+
+
+def _error_log(args, text: str) -> str | None:
+    """Where the traceback was written: OUT/error.log for a run's folder, else a temporary file."""
+    out = getattr(args, "out", None) if getattr(args, "command", None) in ("run", "report") else None
+    try:
+        if out is not None and Path(out).is_dir():
+            path = Path(out) / "error.log"
+            path.write_text(text)
+            return str(path)
+        with tempfile.NamedTemporaryFile("w", prefix="cpm-traffic-error-", suffix=".log", delete=False) as f:
+            f.write(text)
+            return f.name
+    except OSError:
+        return None
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -36,6 +36,7 @@ __all__ = [
     "EVENT_DEACTIVATION",
     "EVENT_LIMIT_VIOLATION",
     "EVENT_TELEPORT",
+    "EVENT_AGENT_OUTPUT",
 ]
 
 DEFAULT_MODE_NAMES = ("stop", "direct", "speed_curvature", "path_tracking", "trajectory")
@@ -50,6 +51,7 @@ EVENT_COLLISION = "collision"  # one row per pair at the first tick of overlap; 
 EVENT_DEACTIVATION = "deactivation"  # detail = reason
 EVENT_LIMIT_VIOLATION = "limit_violation"  # detail = which limit, value = the offending value
 EVENT_TELEPORT = "teleport"
+EVENT_AGENT_OUTPUT = "agent_output"  # the agent's point for a car was refused (not finite, wrong shape)
 
 FLOAT_DECIMALS = 6
 _INT_COLUMNS = {"t_ns", "send_time_ns", "vehicle_id"}
@@ -413,6 +415,39 @@ def read_csv(path) -> dict[str, np.ndarray]:
             grid = np.where(np.arange(w) < length[:, None], buf[np.minimum(idx, buf.size - 1)], 0).astype(np.uint8)
             out[names[k]] = grid.view(f"S{w}").ravel().astype(str)
     return {n: out[n] for n in names}
+
+
+def read_csv_lenient(data: bytes, header) -> tuple[dict[str, np.ndarray], int]:
+    """Columns ``header`` of damaged CSV text, row by row: a row that does not parse (wrong field
+    count, not a number, not UTF-8, an absurd integer) is skipped. Returns the columns and the
+    number of rows skipped; the header line and a trailing partial line are not counted."""
+    import csv
+
+    names = list(header)
+    kinds = [int if n in _INT_COLUMNS else str if n in _STR_COLUMNS else float for n in names]
+    lines = data.split(b"\n")
+    if lines and lines[-1] == b"":
+        lines.pop()
+    elif lines:
+        lines.pop()  # the trailing line without its newline (a killed run)
+    if lines and lines[0].strip() == ",".join(names).encode():
+        lines = lines[1:]
+    rows, skipped = [], 0
+    for raw in lines:
+        try:
+            fields = next(csv.reader([raw.decode("utf-8")]))
+            if len(fields) != len(names):
+                raise ValueError("wrong number of fields")
+            row = [kind(f) for kind, f in zip(kinds, fields)]
+            if any(kind is int and not -(2**63) <= v < 2**63 for kind, v in zip(kinds, row)):
+                raise ValueError("integer out of range")
+            rows.append(row)
+        except (ValueError, UnicodeDecodeError, StopIteration, csv.Error):
+            skipped += 1
+    dtypes = [np.int64 if k is int else str if k is str else np.float64 for k in kinds]
+    cols = {n: np.array([r[k] for r in rows], dtype=d) if rows else np.empty(0, dtype=d)
+            for k, (n, d) in enumerate(zip(names, dtypes))}
+    return cols, skipped
 
 
 def _read_quoted(body: bytes, names, dtypes) -> dict[str, np.ndarray]:

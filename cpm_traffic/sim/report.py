@@ -16,13 +16,20 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from cpm_traffic.sim.collisions import find_overlaps
+from cpm_traffic.sim.outputs import write_json_atomically
 from cpm_traffic.sim.recorder import (
+    COMMANDS_HEADER,
+    EVENT_AGENT_OUTPUT,
     EVENT_COLLISION,
     EVENT_DEACTIVATION,
     EVENT_LIMIT_VIOLATION,
     EVENT_TELEPORT,
+    EVENTS_HEADER,
+    STATES_HEADER,
     read_csv,
+    read_csv_lenient,
 )
+from cpm_traffic.sim.statistics import MAX_SPACING_MS, MIN_LEAD_MS, MIN_SPACING_MS
 
 from cpm_traffic.trajectory.hermite import _hermite
 
@@ -32,7 +39,13 @@ def _hermite_position(p0, v0, p1, v1, dt_s, tau):
     return _hermite(p0, v0, p1, v1, dt_s, tau, (True, False, False, False))[0]
 
 
-__all__ = ["summarize", "plot", "report", "reference_positions", "lanes_from_net"]
+__all__ = ["summarize", "plot", "report", "reference_positions", "lanes_from_net", "summary_line", "violations",
+           "ReportError"]
+
+
+class ReportError(ValueError):
+    """A run folder or network file a report cannot be made from; the message names it and why."""
+
 
 TRAJECTORY_MODE = "trajectory"
 _CHUNK_ROWS = 200_000  # state rows checked for overlaps per k-d tree
@@ -107,14 +120,42 @@ def reference_positions(commands: dict, vehicle_id: np.ndarray, t_ns: np.ndarray
 # ------------------------------------------------------------------ analysis
 
 
+def _load_table(path: Path, header, damage: dict):
+    """A run CSV; a missing, empty or damaged one is read as far as it goes and ``damage`` says how."""
+    if not path.is_file():
+        damage[path.name] = "missing"
+        return read_csv_lenient(b"", header)[0]
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ReportError(f"{path} cannot be read: {exc.strerror}") from None
+    if data.startswith((",".join(header) + "\n").encode()):
+        try:
+            return read_csv(path)
+        except (ValueError, OverflowError, UnicodeDecodeError, IndexError):
+            pass  # damaged rows: the slow reader below skips and counts them
+    table, skipped = read_csv_lenient(data, header)
+    damage[path.name] = "empty" if not data else f"{skipped} bad rows skipped"
+    return table
+
+
 def _load(out_dir: Path):
     out_dir = Path(out_dir)
-    states = read_csv(out_dir / "states.csv")
-    commands = read_csv(out_dir / "commands.csv")
-    events = read_csv(out_dir / "events.csv")
+    damage: dict[str, str] = {}
+    states = _load_table(out_dir / "states.csv", STATES_HEADER, damage)
+    commands = _load_table(out_dir / "commands.csv", COMMANDS_HEADER, damage)
+    events = _load_table(out_dir / "events.csv", EVENTS_HEADER, damage)
     meta_path = out_dir / "run.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    return states, commands, events, meta
+    meta = {}
+    if meta_path.exists():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError, RecursionError):
+            meta = None
+        if not isinstance(meta, dict):
+            damage["run.json"] = "unreadable, ignored"
+            meta = {}
+    return states, commands, events, meta, damage
 
 
 def _by_vehicle_time(states):
@@ -206,7 +247,7 @@ def _counts(values) -> dict:
 
 def _analyse(out_dir):
     """Summary dict plus the per-row series the plots need."""
-    states, commands, events, meta = _load(out_dir)
+    states, commands, events, meta, damage = _load(out_dir)
     s = _by_vehicle_time(states)
     vid, t = s["vehicle_id"], s["t_ns"]
     vehicles = np.unique(vid)
@@ -232,10 +273,10 @@ def _analyse(out_dir):
     detail = events["detail"]
 
     duration_s = float(ticks[-1] - ticks[0]) / 1e9 if ticks.size else 0.0
-    wall = meta.get("wall_time_s")
-    rtf = meta.get("real_time_factor")
+    wall = _meta_number(meta, "wall_time_s")
+    rtf = _meta_number(meta, "real_time_factor")
     if rtf is None and wall:
-        rtf = duration_s / float(wall)
+        rtf = duration_s / wall
 
     def per_vehicle(a):
         return {str(int(v)): _num(x) for v, x in zip(vehicles, a)}
@@ -267,9 +308,21 @@ def _analyse(out_dir):
         "min_distance_m": per_vehicle(min_dist),
         "speed_max_mps": _num(speed_max.max()) if vehicles.size else None,
         "speed_max_per_vehicle_mps": per_vehicle(speed_max),
+        "agent_faults": int(np.count_nonzero(kind == EVENT_AGENT_OUTPUT)),
+        # how the run ended, from run.json (a run killed outright never wrote its end)
+        "simulated_s": _meta_number(meta, "simulated_s"),
+        "interrupted": meta.get("interrupted") if isinstance(meta.get("interrupted"), bool) else None,
+        "signal": meta.get("signal") if isinstance(meta.get("signal"), str) else None,
+        "crashed": meta.get("crashed") if isinstance(meta.get("crashed"), str) else None,
+        "damaged_files": damage,
     }
     series = {"states": s, "error_rows": err_rows, "error": err, "vehicles": vehicles, "veh_idx": veh_idx}
     return summary, series
+
+
+def _meta_number(meta: dict, key: str):
+    v = meta.get(key)
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
 def _num(x):
@@ -286,17 +339,74 @@ def summarize(out_dir) -> dict:
 
 
 def _write_summary(out_dir, summary):
-    (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    try:
+        write_json_atomically(Path(out_dir) / "summary.json", summary)
+    except OSError as exc:
+        raise ReportError(f"{out_dir}: cannot write summary.json: {exc.strerror}") from None
+
+
+def summary_line(summary: dict) -> str:
+    """The one-line summary ``run`` and ``report`` both print, from a (CSV-rebuilt) summary."""
+    traj, err = summary.get("trajectory", {}), summary.get("tracking_error", {})
+    distances = [d for d in summary.get("distance_m", {}).values() if d is not None]
+    values = {
+        "cars": summary.get("vehicles"),
+        "collisions": summary.get("collisions", {}).get("events"),
+        "background_collisions": summary.get("events_by_kind", {}).get("background_collision", 0),
+        "limit_violations": sum(summary.get("limit_violations", {}).values()),
+        "deactivations": sum(summary.get("deactivations", {}).values()),
+        "agent_faults": summary.get("agent_faults", 0),
+        "tracking_error_mean": err.get("mean_m"),
+        "tracking_error_max": err.get("max_m"),
+        "min_lead_ms": traj.get("lead_min_ms"),
+        "min_spacing_ms": traj.get("spacing_min_ms"),
+        "max_spacing_ms": traj.get("spacing_max_ms"),
+        "distance_per_car_min": min(distances) if distances else None,
+        "real_time_factor": summary.get("real_time_factor"),
+    }
+    return " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
+
+
+def violations(summary: dict) -> list[str]:
+    """The safety breaks a (CSV-rebuilt) summary shows, one line per kind; the same gate as a run's."""
+    out = []
+    col = summary.get("collisions", {})
+    cars = max(col.get("events", 0), col.get("recomputed", 0))
+    background = summary.get("events_by_kind", {}).get("background_collision", 0)
+    if cars or background:
+        out.append(f"{cars} collisions between cars, {background} with background vehicles")
+    limits = sum(summary.get("limit_violations", {}).values())
+    if limits:
+        out.append(f"{limits} trajectory segments beyond the curvature/acceleration limits")
+    deactivations = sum(summary.get("deactivations", {}).values())
+    if deactivations:
+        out.append(f"{deactivations} trajectory controller deactivations")
+    if summary.get("agent_faults"):
+        out.append(f"{summary['agent_faults']} agent outputs refused (not finite, or not one point per car)")
+    traj = summary.get("trajectory", {})
+    lo, hi, lead = traj.get("spacing_min_ms"), traj.get("spacing_max_ms"), traj.get("lead_min_ms")
+    if lo is not None and (lo < MIN_SPACING_MS or hi > MAX_SPACING_MS):
+        out.append(f"point spacing {lo}..{hi} ms outside 100..400 ms")
+    if lead is not None and lead < MIN_LEAD_MS:
+        out.append(f"lead {lead} ms below 1000 ms")
+    return out
 
 
 # ------------------------------------------------------------------ plots
 
 
 def lanes_from_net(net_file) -> list[np.ndarray]:
-    """Lane centre lines (n, 2) of a SUMO net, internal (junction) lanes included."""
+    """Lane centre lines (n, 2) of a SUMO net, internal (junction) lanes included (ReportError if unreadable)."""
+    import xml.sax
+
     import sumolib
 
-    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    if not Path(net_file).is_file():
+        raise ReportError(f"network file {net_file} does not exist")
+    try:
+        net = sumolib.net.readNet(str(net_file), withInternal=True)
+    except (xml.sax.SAXException, OSError, ValueError, KeyError, AttributeError, TypeError) as exc:
+        raise ReportError(f"network file {net_file} cannot be read as a SUMO net: {exc}") from None
     return [np.asarray(lane.getShape(), float) for edge in net.getEdges(withInternal=True) for lane in edge.getLanes()]
 
 

@@ -39,7 +39,8 @@ from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
 from cpm_traffic.sim import report as report_mod
-from cpm_traffic.sim.recorder import EVENT_TELEPORT, Recorder
+from cpm_traffic.sim.outputs import OutputFolder, estimated_bytes
+from cpm_traffic.sim.recorder import EVENT_AGENT_OUTPUT, EVENT_TELEPORT, Recorder
 from cpm_traffic.sim.safety import SafetyMonitor
 from cpm_traffic.sim.scenario import Scenario, ScenarioError
 from cpm_traffic.vehicle.controllers.registry import DEFAULT_TRACKER, make_tracker
@@ -79,15 +80,21 @@ def load_agent(spec: str, search: tuple[Path, ...] = ()) -> Agent:
         cls = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
         raise ScenarioError(f"agent {spec!r} cannot be loaded: {exc}") from None
+    except Exception as exc:  # the module itself raised while being imported
+        raise ScenarioError(f"agent {spec!r} cannot be loaded: importing {module} raised "
+                            f"{type(exc).__name__}: {exc}") from None
     finally:
         for p in extra:
             sys.path.remove(p)
+    # Checked before it is called: "sys:exit" or "os:abort" must not run.
+    if not (isinstance(cls, type) and issubclass(cls, Agent)):
+        raise ScenarioError(f"agent {spec!r} is not a subclass of cpm_traffic.planning.agent.Agent")
     try:
         agent = cls()
     except TypeError as exc:  # (an Agent subclass that leaves an abstract method unwritten says which)
         raise ScenarioError(f"agent {spec!r} cannot be made: {exc}") from None
-    if not isinstance(agent, Agent):
-        raise ScenarioError(f"agent {spec!r} is not a cpm_traffic.planning.agent.Agent")
+    except Exception as exc:
+        raise ScenarioError(f"agent {spec!r} cannot be made: {type(exc).__name__}: {exc}") from None
     return agent
 
 
@@ -141,6 +148,11 @@ class FleetRunner:
         self.statistics = RunStatistics()
         self.stats = self.statistics.counts  #: the run's counters by name (see RunStatistics)
         self._interrupted = False
+        self._signal: str | None = None  #: the signal that stopped the run (SIGINT, SIGTERM)
+        self._bad_agent_cars: set[int] = set()  # cars whose non-finite agent points were reported
+        self._agent_name = sc.agent if agent is None else type(self.agent).__name__
+        self.outputs: OutputFolder | None = None
+        self._started = False  #: start() is done: agent faults are events from here on
 
     # --- set-up --------------------------------------------------------------------
 
@@ -170,7 +182,7 @@ class FleetRunner:
         # SUMO runs one period beyond the lead: the newest point may still be revised (PlanBuffer).
         self.sumo_lead_ns = self.planner.lead_ns + self.planner.period_ns
         self.plan = PlanBuffer(sc.vehicles, capacity=int(self.sumo_lead_ns // self.planner.period_ns) + 4)
-        first = self.agent.plan(self.world.controlled_state)
+        first = self._agent_plan(self.world.controlled_state, None)
         self.plan.append(self.t0_ns, first)
         yaw = self.agent.heading(self.world.controlled_state)  # standing cars: the path's heading
         self.fleet = make_fleet(sc, self.vehicle_ids, (first[:, 0], first[:, 1], yaw), self.t0_ns, tracker=self.tracker)
@@ -183,7 +195,7 @@ class FleetRunner:
             self.world.step()
             self.safety.record_background()
             if (k + 1) % period_steps == 0:
-                self.plan.append(_ns(self.world.time_s), self.agent.plan(self.world.controlled_state))
+                self.plan.append(_ns(self.world.time_s), self._agent_plan(self.world.controlled_state, None))
         self.world.hold(self.sumo_ids, False)
         self.world.hold(self.world.background, False)  # insertion held them too
         self.twins = TwinSupervisor(self.world, self.fleet, self.agent, self.plan, self.sumo_ids, self.stats,
@@ -247,15 +259,20 @@ class FleetRunner:
     # --- the loop ------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start SUMO, insert the cars and open the outputs (``run`` calls it)."""
+        """Check and lock the outputs, start SUMO, insert the cars and open the outputs (``run`` calls it)."""
         self._wall0 = time.perf_counter()
+        self.recorder = None
+        if self.out_dir is not None:  # before SUMO starts: a bad --out is one line at once
+            sc = self.scenario
+            self.outputs = OutputFolder.open(self.out_dir, estimated_bytes(sc.vehicles, sc.duration,
+                                                                           sc.trajectory_period, sc.record_states))
         try:
             self._start()
         except BaseException:
             if getattr(self, "world", None) is not None:
                 self.world.close()  # bad input must not leave the process's one SUMO running
+            self._release_outputs()
             raise
-        self.recorder = None
         if self.out_dir is not None:
             self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
             self.recorder.write_metadata(self._metadata())
@@ -265,60 +282,143 @@ class FleetRunner:
                 self.recorder.record_background(self.t0_ns + k * self.step_ns, *pose)
             if self.world.traffic_lights:
                 self.recorder.record_traffic_lights(_ns(self.world.time_s), self.world.traffic_light_states())
+        self._started = True
 
     def step(self, ticks: int = 1) -> None:
         """Advance the closed loop by ``ticks`` car ticks (20 ms each)."""
         for _ in range(ticks):
             self._tick(self.recorder)
 
-    def finish(self) -> RunResult:
-        """Close SUMO and the outputs; summarize (from the CSVs when there are outputs)."""
+    def finish(self, crashed: BaseException | None = None) -> RunResult:
+        """Close SUMO and the outputs; summarize (from the CSVs when there are outputs).
+
+        With ``crashed`` (the exception that stopped the loop) every step is attempted anyway, so
+        the rows simulated so far reach the CSVs and the summary says where the run stopped.
+        """
         wall = time.perf_counter() - self._wall0
         sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
-        self.world.close()
-        self.fleet.close()  # DDS: stop the cars' time, leave the domain, stop spawned cars
-        rec = self.recorder
-        live = self.statistics.live_summary(self.fleet.poses())
-        if rec is not None:
-            rec.write_metadata({**self._metadata(), "wall_time_s": wall, "simulated_s": sim_s,
-                                "real_time_factor": sim_s / wall if wall > 0 else None,
-                                "interrupted": self._interrupted, "live": live})
-            rec.close()
-        summary = self.statistics.live_summary(self.fleet.poses())
-        summary.update(wall_time_s=wall, simulated_s=sim_s, real_time_factor=sim_s / wall if wall else None,
-                       interrupted=self._interrupted)
-        if self.out_dir is not None:
-            summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
+        crash = None if crashed is None else f"{type(crashed).__name__}: {crashed}"
+        try:
+            for close in (self.world.close, self.fleet.close):  # DDS: stop the cars' time, leave the domain
+                try:
+                    close()
+                except Exception:
+                    if crashed is None:
+                        raise
+                    log.exception("closing after the crash")
+            rec = self.recorder
+            live = self.statistics.live_summary(self.fleet.poses())
+            ending = {"wall_time_s": wall, "simulated_s": sim_s, "real_time_factor": sim_s / wall if wall > 0 else None,
+                      "interrupted": self._interrupted, "signal": self._signal, "crashed": crash}
+            if rec is not None:
+                rec.write_metadata({**self._metadata(), **ending, "live": live})
+                rec.close()
+            summary = self.statistics.live_summary(self.fleet.poses())
+            summary.update(ending)
+            if self.out_dir is not None:
+                summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
+        finally:
+            self._release_outputs()
         return RunResult(summary, self.out_dir, self.statistics.violations())
 
+    def _release_outputs(self) -> None:
+        if self.outputs is not None:
+            self.outputs.release()
+            self.outputs = None
+
     def run(self) -> RunResult:
-        """Run the whole scenario (SIGINT stops it early and still writes the summary)."""
+        """Run the whole scenario. SIGINT or SIGTERM stops it early, an exception in the loop
+        ends it; either way the rows so far are written and the summary says why it stopped
+        (``interrupted`` and ``signal``, or ``crashed``), then the exception goes on."""
         self.start()
-        previous = signal.getsignal(signal.SIGINT)
+        handlers = {}
         if threading_main():
-            signal.signal(signal.SIGINT, self._on_sigint)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, self._on_signal)
         n_ticks = int(round(self.scenario.duration * S_NS / DT_NS))
         bar = None
-        if self.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=n_ticks, unit="tick", desc="simulating", smoothing=0.05)
         try:
-            for tick in range(n_ticks):
-                if self._interrupted:
-                    break
-                self._tick(self.recorder)
-                if bar is not None and tick % 50 == 0:
-                    bar.update(min(50, n_ticks - tick))
-        finally:
+            if self.progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=n_ticks, unit="tick", desc="simulating", smoothing=0.05)
+            try:
+                for tick in range(n_ticks):
+                    if self._interrupted:
+                        break
+                    self._tick(self.recorder)
+                    if bar is not None and tick % 50 == 0:
+                        bar.update(min(50, n_ticks - tick))
+            except BaseException as exc:
+                if bar is not None:
+                    bar.close()
+                    bar = None
+                self._finish_after_crash(exc)
+                raise
             if bar is not None:
                 bar.close()
-            if threading_main():
-                signal.signal(signal.SIGINT, previous)
-        return self.finish()
+            return self.finish()  # (a signal while the summary is written is held until it is done)
+        finally:
+            for sig, previous in handlers.items():
+                signal.signal(sig, previous)
 
-    def _on_sigint(self, signum, frame):
+    def _finish_after_crash(self, exc: BaseException) -> None:
+        """Write what the crashed run has, and note on ``exc`` where its outputs are."""
+        try:
+            self.finish(crashed=exc)
+        except Exception as second:  # the exception that stopped the loop is the one to report
+            log.exception("writing the outputs of the crashed run")
+            exc.add_note(f"the outputs could not be completed either ({type(second).__name__}: {second})")
+            return
+        sim_s = (self.fleet.t_ns - self.t0_ns) / S_NS
+        where = f"; the rows up to then and the summary are in {self.out_dir}" if self.out_dir is not None else ""
+        exc.add_note(f"the run stopped after {sim_s:.2f} simulated s{where}")
+
+    def _on_signal(self, signum, frame):
         self._interrupted = True
+        self._signal = signal.Signals(signum).name
+
+    def _agent_plan(self, state, rec) -> np.ndarray:
+        """The agent's points for ``state``, checked: one finite (px, py, vx, vy) per car SUMO has.
+
+        A wrong shape, or a non-finite point for a car SUMO has, is refused: the point becomes NaN
+        (the car is sent no new trajectory and brakes), an ``agent_output`` event names the car and
+        the agent, and it counts as a safety break. Before the outputs are open (start-up) it is
+        a ScenarioError.
+        """
+        n = self.scenario.vehicles
+        out = self.agent.plan(state)
+        try:
+            pts = np.asarray(out, dtype=np.float64)
+        except (TypeError, ValueError):
+            pts = None
+        if pts is None or pts.shape != (n, 4):
+            if -1 not in self._bad_agent_cars:  # reported once: every car stops
+                self._bad_agent_cars.add(-1)
+                shape = "an object" if pts is None else f"shape {pts.shape}"
+                self._agent_fault(-1, f"returned {shape}, not one point (px, py, vx, vy) per car ({n}, 4); "
+                                  "every car is stopped", rec)
+            return np.full((n, 4), np.nan)
+        present = state.present if state.present is not None else np.isfinite(state.x)
+        bad = np.flatnonzero(present & ~np.isfinite(pts).all(axis=1))
+        if bad.size:
+            pts = pts.copy()
+            for row in bad:
+                vid = int(row)  # vehicle ids are the rows (see _start)
+                if vid not in self._bad_agent_cars:
+                    self._bad_agent_cars.add(vid)
+                    self._agent_fault(vid, f"returned a non-finite point {pts[row].tolist()} for car {vid}", rec)
+            pts[bad] = np.nan
+        return pts
+
+    def _agent_fault(self, vid: int, what: str, rec) -> None:
+        text = f"agent {self._agent_name} {what}"
+        if not self._started:
+            raise ScenarioError(f"{text} at the start")
+        self.stats["agent_faults"] += 1
+        log.warning("%s", text)
+        if rec is not None:
+            rec.record_event(self.fleet.t_ns, vid, EVENT_AGENT_OUTPUT, float("nan"), text)
 
     def _tick(self, rec):
         fleet = self.fleet
@@ -361,7 +461,7 @@ class FleetRunner:
         self.stats["sumo_collisions"] += len(world.collisions())
         rel_sumo = _ns(world.time_s) - self.t0_ns
         if rel_sumo % self.planner.period_ns == 0:
-            self.plan.append(_ns(world.time_s), self.agent.plan(world.controlled_state))
+            self.plan.append(_ns(world.time_s), self._agent_plan(world.controlled_state, self.recorder))
         if rel_sumo % S_NS == 0:
             world.extend_routes(self.sumo_ids)
             live = [v for k, v in enumerate(self.sumo_ids) if not twins.held[k]]

@@ -92,7 +92,7 @@ class Scenario:
                 raise ScenarioError(f"scenario key {name!r} = {value!r} is outside [{lo}, {hi}]")
 
         number("scale", 1e-4, 1e4)
-        number("vehicles", 0, 100_000, integer=True)
+        number("vehicles", 1, 100_000, integer=True)
         number("background", 0, 100_000, integer=True)
         number("duration", 0.0, 1e7)
         number("seed", 0, 2**31 - 1, integer=True)

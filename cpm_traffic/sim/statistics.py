@@ -23,7 +23,7 @@ class RunStatistics:
     def __init__(self):
         self.counts = dict(collisions=0, background_collisions=0, sumo_collisions=0, limit_violations=0,
                            emergency_stops=0, resumed=0, resume_failed=0, sumo_events={},
-                           deactivations=0, rejected=0, max_curvature=0.0, max_acceleration=0.0,
+                           deactivations=0, rejected=0, agent_faults=0, max_curvature=0.0, max_acceleration=0.0,
                            min_lead_ms=float("inf"), min_spacing_ms=float("inf"), max_spacing_ms=0.0,
                            tracking_error_sum=0.0, tracking_error_n=0, tracking_error_max=0.0)
 
@@ -65,6 +65,8 @@ class RunStatistics:
             out.append(f"{st['limit_violations']} trajectory segments beyond the curvature/acceleration limits")
         if st["deactivations"]:
             out.append(f"{st['deactivations']} trajectory controller deactivations")
+        if st["agent_faults"]:
+            out.append(f"{st['agent_faults']} agent outputs refused (not finite, or not one point per car)")
         if st["min_spacing_ms"] != float("inf") and (st["min_spacing_ms"] < MIN_SPACING_MS
                                                      or st["max_spacing_ms"] > MAX_SPACING_MS):
             out.append(f"point spacing {st['min_spacing_ms']}..{st['max_spacing_ms']} ms outside 100..400 ms")
