@@ -42,6 +42,7 @@ __all__ = ["NetworkSpec", "NetworkError", "NetworkFileError", "SumoConfigError",
 NETWORKS_DIR = Path(str(resources.files("cpm_traffic.network") / "data"))
 CPM_LAB_NET = NETWORKS_DIR / "cpm_lab" / "cpm_lab.net.xml"
 _GRID = re.compile(r"grid:(\d+)x(\d+)$")
+MAX_GRID_BLOCKS = 64  #: blocks a side of a generated grid: bigger ones take minutes to build and route
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,8 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         from cpm_traffic.network.grid import generate_grid
 
         rows, cols = int(m.group(1)), int(m.group(2))
+        if max(rows, cols) > MAX_GRID_BLOCKS:
+            raise NetworkError(f"{spec}: a generated grid has at most {MAX_GRID_BLOCKS} blocks a side")
         name = f"grid_{rows}x{cols}"
         net = workdir / f"{name}.net.xml"
         if not net.exists():

@@ -62,8 +62,12 @@ class OutputFolder:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"output folder {path} cannot be made: {exc.strerror}") from None
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise OutputError(f"output folder {path} is not writable")
+        probe = path / ".write-test"
+        try:  # (os.access says yes to root on a read-only file system)
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise OutputError(f"output folder {path} is not writable: {exc.strerror}") from None
         names = {p.name for p in path.iterdir()}
         if names and not names & OWNER_FILES:
             shown = ", ".join(sorted(names)[:3]) + (", ..." if len(names) > 3 else "")

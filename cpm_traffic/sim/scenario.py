@@ -174,6 +174,8 @@ KEYS = tuple(f.name for f in fields(Scenario) if f.name != "base_dir")
 def load(path: str | Path) -> Scenario:
     """Read and check a scenario file."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"scenario file {path} is a folder, not a TOML file")
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
     try:
