@@ -60,8 +60,8 @@ def cmd_run(args) -> int:
     print(report.summary_line(result.summary))
     print(f"outputs in {args.out}")
     live = result.summary.get("live", {})
-    for v in result.violations:
-        print(f"SAFETY: {v}", file=sys.stderr)
+    if result.violations:
+        print("SAFETY: " + "; ".join(result.violations), file=sys.stderr)
     if live.get("interrupted"):
         name = live.get("signal") or "SIGINT"
         print(f"cpm-traffic: stopped by {name} after {live.get('simulated_s', 0):.2f} of {sc.duration:g} simulated s; "
@@ -93,6 +93,9 @@ def cmd_report(args) -> int:
         raise InputError(f"{out} is not a folder")
     if not (out / "states.csv").is_file() and not (out / "commands.csv").is_file():
         raise InputError(f"{out} holds no run (no states.csv or commands.csv)")
+    from cpm_traffic.sim.outputs import check_not_in_use
+
+    check_not_in_use(out)
     net = args.net
     meta = out / "run.json"
     if net is None and meta.is_file():
@@ -104,11 +107,13 @@ def cmd_report(args) -> int:
             net = None
     summary = report.report(out, net_file=net)
     print(report.summary_line(summary))
-    for name, what in summary["damaged_files"].items():
-        print(f"cpm-traffic: warning: {out / name}: {what}", file=sys.stderr)
+    damage = "; ".join(f"{name}: {what}" for name, what in summary["damaged_files"].items())
     broken = report.violations(summary)
-    for v in broken:
-        print(f"SAFETY: {v}", file=sys.stderr)
+    if broken:  # one line: the safety breaks, and what was wrong with the files they were read from
+        print("SAFETY: " + "; ".join(broken) + (f" (damaged run files in {out}: {damage})" if damage else ""),
+              file=sys.stderr)
+    elif damage:
+        print(f"cpm-traffic: warning: damaged run files in {out}: {damage}", file=sys.stderr)
     if args.format == "parquet":
         from cpm_traffic.view.tables import RunError, write_parquet
 
@@ -227,6 +232,15 @@ def _positive_float(text: str) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; a Ctrl-C before a command's own boundary is reached is one line too."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("cpm-traffic: interrupted (SIGINT)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: list[str] | None) -> int:
     p = argparse.ArgumentParser(prog="cpm-traffic", description="CPM Lab model cars driving in SUMO traffic.")
     p.add_argument("-v", "--verbose", action="store_true", help="log deactivations and rejections")
     sub = p.add_subparsers(dest="command", required=True)

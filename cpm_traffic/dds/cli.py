@@ -125,9 +125,9 @@ def check_args(args) -> None:
 
 
 def cmd_vehicle(args) -> int:
+    check_args(args)  # before Cyclone is imported: a bad option is one line, at once
     from cpm_traffic.dds.vehicle import run_vehicle
 
-    check_args(args)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         force=True)  # the main CLI configured logging already
     run_vehicle(args.id, domain=args.domain, config=config_from_args(args), x=args.x, y=args.y, yaw=args.yaw,

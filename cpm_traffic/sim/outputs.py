@@ -107,6 +107,25 @@ class OutputFolder:
             self._fd = -1
 
 
+def check_not_in_use(path) -> None:
+    """OutputError if a run holds the folder's lock now (its CSVs are still being written)."""
+    lock = Path(path) / LOCK_NAME
+    if not lock.is_file():
+        return
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno in (errno.EWOULDBLOCK, errno.EACCES):
+            raise OutputError(f"{path} is being written by a running run (pid {_holder(Path(path))}); "
+                              "report it when the run has ended") from None
+    finally:
+        os.close(fd)
+
+
 def _holder(path: Path) -> str:
     try:
         return (path / LOCK_NAME).read_text().strip() or "unknown"

@@ -470,8 +470,12 @@ def _save(fig, path):
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise ReportError(f"cannot write {path}: {exc.strerror}") from None
+    finally:
+        plt.close(fig)
     return path
 
 
