@@ -54,35 +54,36 @@ def finished_run(tmp_path_factory):
 
 # --- 1: the agent loader checks before it calls -----------------------------------------------------
 
-@pytest.mark.parametrize("agent", ["sys:exit", "os:abort", "os:system", "builtins:object"])
-def test_an_agent_that_is_not_an_agent_class_is_refused_before_it_is_called(tmp_path, agent):
-    p = cli("run", scenario(tmp_path, agent=agent), "--out", str(tmp_path / "o"), "-q")
+@pytest.mark.parametrize("agent", ["sys:exit", "os:system", "builtins:object"])
+def test_an_agent_that_is_not_an_agent_class_is_refused_before_it_is_called(tmp_path, capsys, agent):
+    assert main(["run", scenario(tmp_path, agent=agent), "--out", str(tmp_path / "o"), "-q"]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "not a subclass" in line and agent in line
+
+
+def test_an_agent_that_would_abort_the_process_is_refused(tmp_path):
+    p = cli("run", scenario(tmp_path, agent="os:abort"), "--out", str(tmp_path / "o"), "-q")
     assert p.returncode == 2, (p.returncode, p.stderr)
-    assert "not a subclass" in one_line(p.stderr) and agent in p.stderr
+    assert "not a subclass" in one_line(p.stderr)
 
 
 # --- 2: an exception in the loop keeps the rows and says where ---------------------------------------
 
-def test_an_agent_that_raises_keeps_the_rows_and_writes_a_crashed_summary(tmp_path):
+def test_an_agent_that_raises_keeps_the_rows_and_writes_a_crashed_summary(tmp_path, capsys):
     out = tmp_path / "o"
-    p = cli("run", scenario(tmp_path, agent="tests.support.bad_agents:RaisingAgent", duration=60.0),
-            "--out", str(out), "-q")
-    assert p.returncode == 1, (p.returncode, p.stderr)
-    line = one_line(p.stderr)
+    toml = scenario(tmp_path, agent="tests.support.bad_agents:RaisingAgent", duration=60.0)
+    assert main(["run", toml, "--out", str(out), "-q"]) == 1
+    line = one_line(capsys.readouterr().err)
     assert "planner exploded on purpose" in line and str(out / "error.log") in line
     assert "Traceback" in (out / "error.log").read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["crashed"] == "RuntimeError: planner exploded on purpose"
     states = read_csv(out / "states.csv")
     ticks = len(set(states["t_ns"].tolist()))
-    assert ticks > 100 and abs(ticks - summary["simulated_s"] / TICK_S) <= 1  # every simulated tick is there
+    assert ticks > 50 and abs(ticks - summary["simulated_s"] / TICK_S) <= 1  # every simulated tick is there
     assert read_csv(out / "commands.csv")["t_ns"].size > 0
-
-
-def test_verbose_shows_the_traceback(tmp_path):
-    p = cli("-v", "run", scenario(tmp_path, agent="tests.support.bad_agents:RaisingAgent", duration=60.0),
-            "--out", str(tmp_path / "o"), "-q")
-    assert p.returncode == 1 and "Traceback" in p.stderr
+    assert main(["-v", "run", toml, "--out", str(out), "-q"]) == 1  # -v: the traceback as well
+    assert "Traceback" in capsys.readouterr().err
 
 
 # --- 3 and 4: one run per folder; signals stop a run with its data and a non-zero status -----------
@@ -129,14 +130,18 @@ def test_a_second_run_on_a_busy_folder_is_refused_and_sigterm_keeps_the_first_ru
 
 
 def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "run", "--net", "grid:6x6", "--vehicles", "30",
-                          "--duration", "60", "--out", str(tmp_path / "o"), "-q"], cwd=ROOT,
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "run", "--net", "grid:16x16", "--vehicles", "200",
+                          "--duration", "60", "--out", str(out), "-q"], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
+    deadline = time.monotonic() + 120
+    while not (out / ".lock").exists() and time.monotonic() < deadline:  # taken just before SUMO starts
+        time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     _, stderr = p.communicate(timeout=120)
     assert p.returncode == 130, stderr
-    assert "SIGINT" in one_line(stderr)
+    assert one_line(stderr) == "cpm-traffic: interrupted (SIGINT)"
+    assert not (out / "run.json").exists()  # (still in start-up: no outputs opened)
 
 
 def test_stale_summary_and_plots_are_removed_when_a_folder_is_reused(tmp_path):

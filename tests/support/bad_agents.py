@@ -5,7 +5,7 @@ import numpy as np
 
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
 
-AFTER = 30  #: planning calls before the fault (start-up plans the lead's ~9 points, then one per 0.2 s)
+AFTER = 15  #: planning calls before the fault (start-up plans the lead's 9 points, then one per 0.2 s)
 
 
 class _Counting(LaneFollowingAgent):
@@ -15,7 +15,7 @@ class _Counting(LaneFollowingAgent):
 
 
 class RaisingAgent(_Counting):
-    """Raises once it has planned ``AFTER`` times (about 4 simulated seconds)."""
+    """Raises once it has planned ``AFTER`` times (about 1.2 simulated seconds)."""
 
     def plan(self, state):
         pts = super().plan(state)
