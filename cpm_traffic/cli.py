@@ -16,16 +16,14 @@ import tempfile
 import traceback
 from pathlib import Path
 
+from cpm_traffic.errors import InputError
+
 EXIT_INTERNAL = 1  #: a bug or an unexpected failure; the traceback is in the log file the message names
 EXIT_SAFETY = 3  #: a safety invariant (collision, limit violation, deactivation, refused agent output) was broken
 EXIT_INPUT = 2  #: bad input: scenario, network, routes, options, output folder, damaged run
 EXIT_INTERRUPTED = 130  #: Ctrl-C stopped the command (the shell's code for SIGINT)
 EXIT_TERMINATED = 143  #: SIGTERM stopped the command
 EXIT_BY_SIGNAL = {"SIGINT": EXIT_INTERRUPTED, "SIGTERM": EXIT_TERMINATED}
-
-
-class InputError(ValueError):
-    """A command-line option that cannot be used; the message names it."""
 
 
 class Terminated(BaseException):

@@ -12,6 +12,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from cpm_traffic.dds import topics
+from cpm_traffic.errors import InputError
 
 MAX_DOMAIN = 232  #: DDS domain ids Cyclone maps to UDP ports (0..232)
 LOG_LEVELS = ("CRITICAL", "ERROR", "WARNING", "INFO", "DEBUG")
@@ -94,8 +95,6 @@ def _check_config(config: str) -> None:
 
 
 def _input_error(text: str) -> Exception:
-    from cpm_traffic.cli import InputError
-
     return InputError(text)
 
 

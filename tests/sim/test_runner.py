@@ -222,11 +222,15 @@ def test_sigint_stops_the_run_and_writes_the_summary(tmp_path):
     p = _run_until_csv_grows(tmp_path, ["--net", "grid:3x3", "--vehicles", "6", "--duration", "3600"])
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=120)
-    assert p.returncode == 0, stderr
+    assert p.returncode == 130, stderr  # an interrupted run is not a success
+    assert "stopped by SIGINT" in stderr and "Traceback" not in stderr
     meta = json.loads((tmp_path / "run.json").read_text())
-    assert meta["interrupted"] is True and 0 < meta["simulated_s"] < 3600
+    assert meta["interrupted"] is True and meta["signal"] == "SIGINT" and 0 < meta["simulated_s"] < 3600
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["vehicles"] == 6 and summary["sim_duration_s"] > 0
+    assert summary["interrupted"] is True and summary["simulated_s"] == meta["simulated_s"]
+    ticks = np.unique(read_csv(tmp_path / "states.csv")["t_ns"]).size  # no row lost on the way out
+    assert abs(ticks - meta["simulated_s"] / 0.02) <= 1
 
 
 def test_sigkill_leaves_csvs_that_parse_and_a_report_can_be_rebuilt(tmp_path):
