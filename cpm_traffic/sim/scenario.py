@@ -100,7 +100,7 @@ class Scenario:
                 raise ScenarioError(f"scenario key {name!r} = {value!r} is outside [{lo}, {hi}]")
 
         number("scale", 1e-4, 1e4)
-        number("vehicles", 0, 100_000, integer=True)
+        number("vehicles", 1, 100_000, integer=True)
         number("background", 0, 100_000, integer=True)
         number("duration", 0.0, 1e7)
         number("seed", 0, 2**31 - 1, integer=True)
@@ -210,6 +210,8 @@ KEYS = tuple(f.name for f in fields(Scenario) if f.name != "base_dir")
 def load(path: str | Path) -> Scenario:
     """Read and check a scenario file."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"scenario file {path} is a folder, not a TOML file")
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
     try:
