@@ -365,9 +365,6 @@ def summary_line(summary: dict) -> str:
         "distance_per_car_min": min(distances) if distances else None,
         "real_time_factor": summary.get("real_time_factor"),
     }
-    live = summary.get("live", {})
-    if "cpm_lab_refusals" in live:  # (counted by the run as it sends; not in the CSVs)
-        values["cpm_lab_refusals"] = live["cpm_lab_refusals"]
     return " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
 
 

@@ -23,7 +23,6 @@ each live in their own module: the cars behind the
 
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 import signal
@@ -35,12 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from cpm_traffic.network import NetworkSpec, check_capacity, resolve_network
+from cpm_traffic.plugins import import_object
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
 from cpm_traffic.sim import report as report_mod
 from cpm_traffic.sim.hooks import LoopHooks
-from cpm_traffic.sim.recorder import EVENT_TELEPORT, Recorder
 from cpm_traffic.sim.outputs import OutputFolder, estimated_bytes
 from cpm_traffic.sim.recorder import EVENT_AGENT_OUTPUT, EVENT_TELEPORT, Recorder
 from cpm_traffic.sim.safety import SafetyMonitor
@@ -75,19 +74,13 @@ def load_agent(spec: str, search: tuple[Path, ...] = ()) -> Agent:
         return LaneFollowingAgent()
     if ":" not in spec:
         raise ScenarioError(f"agent {spec!r} must be 'default' or 'module:Class'")
-    module, _, name = spec.partition(":")
-    extra = [str(p) for p in (*search, Path.cwd()) if str(p) not in sys.path]
-    sys.path[len(sys.path):] = extra
     try:
-        cls = getattr(importlib.import_module(module), name)
+        cls = import_object(spec, search)
     except (ImportError, AttributeError) as exc:
         raise ScenarioError(f"agent {spec!r} cannot be loaded: {exc}") from None
     except Exception as exc:  # the module itself raised while being imported
-        raise ScenarioError(f"agent {spec!r} cannot be loaded: importing {module} raised "
+        raise ScenarioError(f"agent {spec!r} cannot be loaded: importing {spec.partition(':')[0]} raised "
                             f"{type(exc).__name__}: {exc}") from None
-    finally:
-        for p in extra:
-            sys.path.remove(p)
     # Checked before it is called: "sys:exit" or "os:abort" must not run.
     if not (isinstance(cls, type) and issubclass(cls, Agent)):
         raise ScenarioError(f"agent {spec!r} is not a subclass of cpm_traffic.planning.agent.Agent")

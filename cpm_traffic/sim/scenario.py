@@ -207,22 +207,27 @@ class Scenario:
 KEYS = tuple(f.name for f in fields(Scenario) if f.name != "base_dir")
 
 
-def load(path: str | Path) -> Scenario:
-    """Read and check a scenario file."""
+def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict:
+    """The table a TOML file holds; ``error`` (one line naming the ``what`` file and the problem) if
+    it is missing, a folder, unreadable or not TOML. Scenario and sweep files are read by it."""
     path = Path(path)
     if path.is_dir():
-        raise ScenarioError(f"scenario file {path} is a folder, not a TOML file")
+        raise error(f"{what} {path} is a folder, not a TOML file")
     if not path.is_file():
-        raise ScenarioError(f"scenario file {path} does not exist")
+        raise error(f"{what} {path} does not exist")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
+        raise error(f"{what} {path} is not valid TOML: {exc}") from None
     except RecursionError:
-        raise ScenarioError(f"scenario file {path} is not valid TOML: arrays or tables nested too deeply") from None
+        raise error(f"{what} {path} is not valid TOML: arrays or tables nested too deeply") from None
     except OSError as exc:
-        raise ScenarioError(f"scenario file {path} cannot be read: {exc}") from None
-    return from_dict(data, base_dir=path.parent)
+        raise error(f"{what} {path} cannot be read: {exc}") from None
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and check a scenario file."""
+    return from_dict(read_toml(path, "scenario file", ScenarioError), base_dir=Path(path).parent)
 
 
 def from_dict(data: dict, base_dir: Path = Path(".")) -> Scenario:

@@ -180,14 +180,5 @@ def from_dict(data: dict, *, name: str = "sweep", base_dir: Path = Path("."), pa
 def load(path: str | Path) -> Sweep:
     """Read, expand and check a sweep file."""
     path = Path(path)
-    if not path.is_file():
-        raise SweepError(f"sweep file {path} does not exist")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SweepError(f"sweep file {path} is not valid TOML: {exc}") from None
-    except RecursionError:
-        raise SweepError(f"sweep file {path} is not valid TOML: arrays or tables nested too deeply") from None
-    except OSError as exc:
-        raise SweepError(f"sweep file {path} cannot be read: {exc}") from None
+    data = scn.read_toml(path, "sweep file", SweepError)
     return from_dict(data, name=path.stem, base_dir=path.parent, path=path)

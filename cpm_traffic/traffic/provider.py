@@ -139,8 +139,8 @@ class TrafficProvider(Protocol):
     def step(self) -> None:
         """One simulation step, then the state of every vehicle read anew."""
 
-    def close(self) -> None:
-        """End the simulation (idempotent)."""
+    def close(self, keep_loaded: bool = False) -> None:
+        """End the simulation (idempotent); ``keep_loaded``: the next one in this process reloads it."""
 
     def collisions(self) -> list[tuple[str, str]]:
         """(collider, victim) pairs the simulation saw in the last step."""

@@ -20,6 +20,8 @@ way) becomes the trajectories the cars are sent.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 try:
@@ -80,6 +82,17 @@ def _define_type(type_id: str, t: VehicleType) -> None:
     vt.setSpeedDeviation(type_id, 0.0)
     vt.setMaxSpeedLat(type_id, t.lat_speed)
     vt.setMinGapLat(type_id, 0.03)
+
+
+def _traffic_errors(method):
+    """The gateway's getters raise the package's :class:`TrafficError` where SUMO raises its own."""
+    @functools.wraps(method)
+    def translated(*args, **kwargs):
+        try:
+            return method(*args, **kwargs)
+        except sumo.TraCIException as exc:
+            raise TrafficError(str(exc)) from None
+    return translated
 
 
 class SumoWorld:
@@ -288,11 +301,9 @@ class SumoWorld:
     def edge_ids(self) -> list[str]:
         return list(sumo.edge.getIDList())
 
+    @_traffic_errors
     def lane_count(self, edge: str) -> int:
-        try:
-            return sumo.edge.getLaneNumber(edge)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.edge.getLaneNumber(edge)
 
     def successor_edges(self, edge: str) -> set[str]:
         """The edges the lanes of ``edge`` lead to."""
@@ -306,17 +317,13 @@ class SumoWorld:
         """Every lane's shape (internal lanes included), for geometry and plots."""
         return {l: np.array(sumo.lane.getShape(l), dtype=float) for l in sumo.lane.getIDList()}
 
+    @_traffic_errors
     def lane_length(self, lane: str) -> float:
-        try:
-            return sumo.lane.getLength(lane)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.lane.getLength(lane)
 
+    @_traffic_errors
     def lane_edge(self, lane: str) -> str:
-        try:
-            return sumo.lane.getEdgeID(lane)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.lane.getEdgeID(lane)
 
     def lane_links(self, lane: str) -> list[tuple[str, str]]:
         """(next lane, internal lane on the way or "") per connection (``lane.getLinks``' first and fifth)
@@ -337,11 +344,9 @@ class SumoWorld:
             self._allowed[lane] = got
         return got
 
+    @_traffic_errors
     def lane_max_speed(self, lane: str) -> float:
-        try:
-            return sumo.lane.getMaxSpeed(lane)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.lane.getMaxSpeed(lane)
 
     def set_lane_max_speed(self, lane: str, speed: float, routes_follow: bool = True) -> None:
         """``lane.setMaxSpeed``; travel times change with it, so the route tables are dropped
@@ -353,11 +358,9 @@ class SumoWorld:
         if routes_follow:
             self.network_changed()
 
+    @_traffic_errors
     def lane_vehicles(self, lane: str) -> list[str]:
-        try:
-            return list(sumo.lane.getLastStepVehicleIDs(lane))
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return list(sumo.lane.getLastStepVehicleIDs(lane))
 
     def set_type_width(self, type_id: str, width: float) -> None:
         try:
@@ -549,53 +552,37 @@ class SumoWorld:
     # --- one vehicle: state and requests ------------------------------------------------
     # (SUMO's getters and setters, its TraCIException raised as TrafficError)
 
+    @_traffic_errors
     def vehicle_lane(self, vid: str) -> str:
-        try:
-            return sumo.vehicle.getLaneID(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getLaneID(vid)
 
+    @_traffic_errors
     def vehicle_lane_position(self, vid: str) -> float:
-        try:
-            return sumo.vehicle.getLanePosition(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getLanePosition(vid)
 
+    @_traffic_errors
     def vehicle_position(self, vid: str) -> tuple[float, float]:
-        try:
-            return sumo.vehicle.getPosition(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getPosition(vid)
 
+    @_traffic_errors
     def vehicle_speed(self, vid: str) -> float:
-        try:
-            return sumo.vehicle.getSpeed(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getSpeed(vid)
 
+    @_traffic_errors
     def vehicle_acceleration(self, vid: str) -> float:
-        try:
-            return sumo.vehicle.getAcceleration(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getAcceleration(vid)
 
+    @_traffic_errors
     def vehicle_edge(self, vid: str) -> str:
-        try:
-            return sumo.vehicle.getRoadID(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getRoadID(vid)
 
+    @_traffic_errors
     def vehicle_type(self, vid: str) -> str:
-        try:
-            return sumo.vehicle.getTypeID(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getTypeID(vid)
 
+    @_traffic_errors
     def vehicle_length(self, vid: str) -> float:
-        try:
-            return sumo.vehicle.getLength(vid)
-        except sumo.TraCIException as exc:
-            raise TrafficError(str(exc)) from None
+        return sumo.vehicle.getLength(vid)
 
     def vehicle_params(self, vid: str) -> VehicleParams:
         V = sumo.vehicle

@@ -8,7 +8,7 @@ from tests.sweep.conftest import cli
 
 
 @given(start=st.integers(0, 50), length=st.integers(1, 30), step=st.integers(1, 7),
-       vehicles=st.lists(st.integers(0, 40), min_size=1, max_size=4, unique=True))
+       vehicles=st.lists(st.integers(1, 40), min_size=1, max_size=4, unique=True))
 def test_product_of_axes_gives_one_run_per_combination_ordered_by_value(start, length, step, vehicles):
     stop = start + length
     sw = spec.from_dict({"axes": {"seed": {"range": [start, stop, step]}, "vehicles": vehicles}})

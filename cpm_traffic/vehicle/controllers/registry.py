@@ -7,10 +7,10 @@ folders given, e.g. the scenario file's).
 
 from __future__ import annotations
 
-import importlib
 import re
-import sys
 from pathlib import Path
+
+from cpm_traffic.plugins import import_object
 
 from cpm_traffic.vehicle.controllers.base import Tracker
 from cpm_traffic.vehicle.controllers.delay_compensating import TrajectoryTracker
@@ -34,16 +34,10 @@ def tracker_class(spec: str, search: tuple[Path, ...] = ()) -> type:
     check_tracker_spec(spec)
     if spec in TRACKERS:
         return TRACKERS[spec]
-    module, _, name = spec.partition(":")
-    extra = [str(p) for p in (*search, Path.cwd()) if str(p) not in sys.path]
-    sys.path[len(sys.path):] = extra
     try:
-        cls = getattr(importlib.import_module(module), name)
+        cls = import_object(spec, search)
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"tracker {spec!r} cannot be loaded: {exc}") from None
-    finally:
-        for p in extra:
-            sys.path.remove(p)
     if not isinstance(cls, type) or not callable(getattr(cls, "control", None)):
         raise ValueError(f"tracker {spec!r} is not a class with a control(x, y, yaw, v, inputs_in_flight, voltage, ref) method")
     return cls
