@@ -12,7 +12,7 @@ import operator
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from cpm_traffic.vehicle.command_stack import CommandStack
+from cpm_traffic.vehicle.command_stack import CommandRejected, CommandStack
 from cpm_traffic.vehicle.dynamics import DT_NS
 from tests.equivalence.oracles.command_stack import old_step
 from tests.support.commands import MS, S, direct, path, speed_curv, straight
@@ -49,7 +49,10 @@ def _feed(stack, vid, spec):
                 pass
         else:
             maker = {"direct": direct, "speed_curvature": speed_curv, "path_tracking": path}[kind]
-            stack.receive(maker(vid, created, va), created if off >= 0 else T0)
+            try:  # (a command older than the one in force is refused: the same for both stacks)
+                stack.receive(maker(vid, created, va), created if off >= 0 else T0)
+            except CommandRejected:
+                pass
 
 
 def _same(a, b):
