@@ -21,8 +21,9 @@ import shutil
 from pathlib import Path
 
 LOCK_NAME = ".lock"
-#: files only a run of this tool leaves: a folder holding one of them is a previous run's
-OWNER_FILES = frozenset({"run.json", "commands.csv", "states.csv", LOCK_NAME})
+#: files only a run of this tool leaves: a folder holding one of them is a previous run's (a sweep
+#: writes a run's scenario.toml, and failed.json for a run that failed, into the run's folder)
+OWNER_FILES = frozenset({"run.json", "commands.csv", "states.csv", LOCK_NAME, "scenario.toml", "failed.json"})
 #: outputs made from the CSVs at the end: stale once a new run starts writing
 DERIVED_FILES = ("summary.json", "paths.png", "tracking_error.png", "speed.png", "replay.html", "error.log")
 STATE_ROW_BYTES = 60  #: a states.csv row (t_ns, id, x, y, yaw, speed, mode)

@@ -140,7 +140,9 @@ def test_route_waypoints_are_joined_by_fastest_paths():
 
 
 def test_more_cars_than_fit_is_refused():
-    with pytest.raises(RoutingError, match="fit"):
+    from cpm_traffic.network.errors import TooManyCarsError
+
+    with pytest.raises(TooManyCarsError, match="do not fit"):
         FleetRunner(scn.Scenario(network="grid:2x2", vehicles=200, duration=1.0), None).run()
 
 

@@ -2,10 +2,10 @@
 
 import time
 
-from cpm_traffic.planning.agent import Agent
+from cpm_traffic.planning.lane_following import LaneFollowingAgent
 
 
-class RaisingAgent(Agent):
+class RaisingAgent(LaneFollowingAgent):
     """Plans as the default agent until 1 s of SUMO time, then raises."""
 
     def plan(self, state):
@@ -15,7 +15,7 @@ class RaisingAgent(Agent):
         return super().plan(state)
 
 
-class SleepingAgent(Agent):
+class SleepingAgent(LaneFollowingAgent):
     """Hangs in its first plan() call: the sweep's time limit must stop the run."""
 
     def plan(self, state):
@@ -23,7 +23,7 @@ class SleepingAgent(Agent):
         return super().plan(state)
 
 
-class BlockingAgent(Agent):
+class BlockingAgent(LaneFollowingAgent):
     """Hangs with SIGALRM blocked, as a run stuck in native code would: only a kill stops it."""
 
     def plan(self, state):
