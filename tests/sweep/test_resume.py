@@ -15,11 +15,21 @@ CSVS = ("commands.csv", "states.csv", "events.csv")
 
 
 def _finished(sdir):
-    return {p.parent.name for p in sdir.glob("*/summary.json")}
+    """Run folders whose run ended on its own (an interrupted run writes its summary too)."""
+    done = set()
+    for p in sdir.glob("*/run.json"):
+        try:
+            meta = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if "wall_time_s" in meta and not meta.get("interrupted") and not meta.get("crashed") \
+                and (p.parent / "summary.json").is_file():
+            done.add(p.parent.name)
+    return done
 
 
-def _start_and_stop(small_file, out, sdir, sig, wanted):
-    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "sweep", str(small_file), "--jobs", "2",
+def _start_and_stop(small_file, out, sdir, sig, wanted, jobs=2):
+    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "sweep", str(small_file), "--jobs", str(jobs),
                           "--out", str(out), "-q"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     end = time.monotonic() + 300
     while len(_finished(sdir)) < wanted and p.poll() is None and time.monotonic() < end:
@@ -37,7 +47,8 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(small_local, small_file
     assert rc == 130 and "interrupted" in err and "resume" in err, (rc, err)
     after_int = _finished(sdir)
     assert 1 <= len(after_int) < 4
-    rc, _ = _start_and_stop(small_file, tmp_path, sdir, signal.SIGKILL, len(after_int) + 1)
+    # one run at a time, so that the kill after the next finished run leaves the others unfinished
+    rc, _ = _start_and_stop(small_file, tmp_path, sdir, signal.SIGKILL, len(after_int) + 1, jobs=1)
     assert rc == -signal.SIGKILL
     time.sleep(3)  # a worker outliving its sweep would go on writing its run
     before = _finished(sdir)
