@@ -1,4 +1,4 @@
-"""The benchmark suite of issue 6: one command, CPU only, a table and bench/results.json.
+"""The benchmark suite: one command, CPU only, a table and bench/results.json.
 
     python bench/run_all.py            # everything (< 10 min on 2 idle cores)
     python bench/run_all.py --quick    # shorter simulated durations, for a smoke test
