@@ -39,7 +39,8 @@ SCALING = [("grid:3x3", 10), ("grid:6x6", 100), ("grid:16x16", 1000), ("grid:28x
 REPEATS_OVERHEAD, REPEATS_RTF = 2, 3
 TRIP_EDGES = 12  #: the scaling figure's second run of 1000 and 3000 cars: trips of at most this many edges
 
-FLOORS = dict(overhead_1000=2.0, rtf_default=50.0, scaling_3000_over_1000=3.3, memory_3000_mb=1500.0,
+FLOORS = dict(overhead_1000=1.5, overhead_any_size=2.0, rtf_default=100.0, our_part_per_3_33x_cars=3.3,
+              memory_10000_mb=4096.0, scaling_3000_over_1000=3.3, memory_3000_mb=1500.0,
               hermite_evals_per_s=10e6, hermite_speedup=50.0)
 
 
@@ -117,11 +118,13 @@ def fig_overhead(dur: float) -> dict:
 
 def fig_rtf(dur: float) -> dict:
     rows = []
-    for net, n, label in [("cpm_lab", 20, "default scenario (CPM Lab map, 20 cars)"), ("grid:4x4", 20, "20 cars, grid:4x4")]:
+    for net, n, label, extra in [("cpm_lab", 20, "default scenario (CPM Lab map, 20 cars)", ()),
+                                 ("cpm_lab", 20, "default scenario with its outputs", ("--outputs",)),
+                                 ("grid:4x4", 20, "20 cars, grid:4x4", ())]:
         sumo = worker("sumo", net, n, dur)
-        runs = [worker("closed", net, n, dur) for _ in range(REPEATS_RTF)]
+        runs = [worker("closed", net, n, dur, extra=extra) for _ in range(REPEATS_RTF)]
         closed = _fastest(runs)
-        row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed,
+        row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed, outputs=bool(extra),
                    closed_runs_s=[r.get("loop_s") for r in runs])
         if "error" not in closed:
             row.update(rtf=closed["sim_s"] / closed["loop_s"], rtf_cpu=closed["sim_s"] / closed["loop_cpu_s"],
@@ -221,6 +224,84 @@ def plot_scaling(rows) -> str:
     return str(path.relative_to(ROOT))
 
 
+#: figure 6: closed loop against SUMO alone at every fleet size, on grids of one density (cars at
+#: ~23 % of ``fleet_capacity``, the network growing with the fleet); 10,000 cars only with ``--sizes``
+SIZES = {100: "grid:6x6", 1000: "grid:16x16", 3000: "grid:28x28", 10000: "grid:51x51"}
+#: the same figure on the netgenerate grid of 3 m blocks (its cars: these sizes)
+NETGENERATE_GRID = ["--grid", "--grid.number", "20", "--grid.length", "3", "--default.lanewidth", "0.2",
+                    "--default.junctions.radius", "0.4", "--default.speed", "1.2"]
+NETGENERATE_SIZES = (100, 1000)
+#: figure 7: start-up of a 10,000-lane net (random net with two lanes a road and traffic lights)
+NETGENERATE_RAND = ["--rand", "--rand.iterations", "450", "-L", "2", "--tls.guess", "--seed", "1"]
+
+
+def _netgenerate(name: str, args: list) -> str:
+    """A netgenerate net in bench/.nets/ (built once, reused: its file is the cache)."""
+    from sumolib import checkBinary
+
+    path = HERE / ".nets" / f"{name}.net.xml"
+    if not path.exists():
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_suffix(".tmp.xml")
+        subprocess.run([checkBinary("netgenerate"), *args, "-o", str(tmp)], check=True, capture_output=True)
+        os.replace(tmp, path)
+    return str(path)
+
+
+def _our_part(r: dict) -> float:
+    """The closed loop's wall time less its SUMO share (SumoWorld.step and extend_routes), in us
+    per car per simulated second: the part of the loop this code writes."""
+    sumo_part = r["breakdown"].get("SumoWorld.step", 0.0) + r["breakdown"].get("SumoWorld.extend_routes", 0.0)
+    return 1e6 * (r["loop_s"] - sumo_part) / r["sim_s"] / r["vehicles"]
+
+
+def _size_row(net: str, n: int, dur: float, label: str, extra=()) -> dict:
+    sumo = worker("sumo", net, n, dur, timeout=3600, extra=extra)
+    closed = worker("closed", net, n, dur, timeout=3600, extra=extra)
+    row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+    if "error" not in sumo and "error" not in closed:
+        row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
+                   our_us_per_car_s=_our_part(closed), sumo_alone_per_sim_s=per_sim_s(sumo),
+                   closed_per_sim_s=per_sim_s(closed), maxrss_mb=closed["maxrss_mb"], start_s=closed["start_s"],
+                   collisions=closed.get("collisions"), limit_violations=closed.get("limit_violations"))
+    _say(f"sizes {label} {n} cars: overhead {row.get('overhead', float('nan')):.2f}, "
+         f"our part {row.get('our_us_per_car_s', float('nan')):.0f} us per car-s, {row.get('maxrss_mb', float('nan')):.0f} MB")
+    return row
+
+
+def fig_sizes(sizes, dur: dict, real_net: str | None) -> dict:
+    """Figure 6: overhead (closed loop / SUMO alone, same net, cars, routes, step) and our part
+    alone at each size, on the grids, the netgenerate 3 m grid and (``--real-net``) a real network
+    at 1/18. Ratios of our part: per 3.33x cars, at most 3.3x (linear) is the floor."""
+    rows = [_size_row(SIZES[n], n, dur[n], "grid") for n in sizes]
+    ng = _netgenerate("grid20x20_3m", NETGENERATE_GRID)
+    rows += [_size_row(ng, n, dur[n], "netgenerate 20x20, 3 m") for n in NETGENERATE_SIZES if n in sizes]
+    if real_net:
+        rows.append(_size_row(real_net, 20, dur[100], f"real net at 1/18 ({Path(real_net).name})",
+                              extra=("--scale", str(1 / 18))))
+    out = dict(rows=rows)
+    grid = {r["vehicles"]: r for r in rows if r["label"] == "grid" and "overhead" in r}
+    for a, b in ((1000, 3000), (3000, 10000)):
+        if a in grid and b in grid:
+            out[f"our_part_ratio_{b}_{a}"] = (grid[b]["our_us_per_car_s"] * b) / (grid[a]["our_us_per_car_s"] * a)
+    return out
+
+
+def fig_startup() -> dict:
+    """Figure 7: start-up (reading the net to the first tick) on the lab map, grid:28x28 with 3000
+    cars and a 10,000-lane netgenerate net with 20 cars, each the second of two runs (the first
+    builds and caches the scaled net)."""
+    rand = _netgenerate("rand10k", NETGENERATE_RAND)
+    rows = []
+    for net, n, label in (("cpm_lab", 20, "CPM Lab map, 20 cars"), ("grid:28x28", 3000, "grid:28x28, 3000 cars"),
+                          (rand, 20, "10,000-lane netgenerate net, 20 cars")):
+        worker("closed", net, n, 0.2, timeout=3600)
+        r = worker("closed", net, n, 0.2, timeout=3600)
+        rows.append(dict(label=label, net=net, vehicles=n, start_s=r.get("start_s"), error=r.get("error")))
+        _say(f"startup {label}: {r.get('start_s', float('nan')):.1f} s")
+    return dict(rows=rows)
+
+
 def fig_hermite() -> dict:
     import bench_hermite
 
@@ -298,8 +379,8 @@ def table(res: dict) -> str:
             row(1, f"overhead {n} cars ({r['net']})", "error")
             continue
         row(1, f"overhead over SUMO, {n} cars, {r['net']}, {r['duration']:.0f} s",
-            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}", "<= 2.0" if n == 1000 else "",
-            (r["overhead"] <= 2.0) if n == 1000 else None)
+            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}", "<= 1.5" if n == 1000 else "<= 2.0",
+            r["overhead"] <= (1.5 if n == 1000 else 2.0))
         row(1, f"  closed loop / SUMO alone wall (s), fastest of {len(r.get('closed_runs_s', [1]))} "
                f"[all runs]; mean speed closed / SUMO alone (m/s)",
             f"{r['closed']['loop_s']:.1f} / {r['sumo']['loop_s']:.1f} "
@@ -319,7 +400,7 @@ def table(res: dict) -> str:
         each = ", ".join("{:.1f}".format(r["duration"] / t) for t in r.get("closed_runs_s", []) if t)
         row(2, f"RTF {r['label']}, {r['duration']:.0f} s (fastest of {len(r.get('closed_runs_s', [1]))}; "
                f"all runs' RTF)", f"{r['rtf']:.1f}; {r['rtf_cpu']:.1f} ({each})",
-            ">= 50" if default else "", (r["rtf"] >= 50) if default else None)
+            ">= 100" if default else "", (r["rtf"] >= 100) if default else None)
         if "sumo_rtf" in r:
             row(2, f"  SUMO alone RTF (mean speed closed {_f(r.get('mean_speed'))}, SUMO {_f(r.get('sumo_mean_speed'))} m/s)",
                 f"{r['sumo_rtf']:.0f}; {r['sumo_rtf_cpu']:.0f}")
@@ -351,6 +432,23 @@ def table(res: dict) -> str:
     if "sumo_alone_ratio_3000_1000" in sc:
         row(3, f"  SUMO alone 3000 / 1000 cars, trips of at most {TRIP_EDGES} edges (simulationStep alone)",
             f"{sc['sumo_alone_ratio_3000_1000']:.2f} ({sc['sumo_alone_step_ratio_3000_1000']:.2f})")
+    sz = res.get("sizes", {})
+    for r in sz.get("rows", []):
+        n = r["vehicles"]
+        if "overhead" not in r:
+            row(6, f"{r['label']}, {n} cars", "error")
+            continue
+        floor = "<= 1.5" if n == 1000 and r["label"] == "grid" else "<= 2.0"
+        limit = 1.5 if floor == "<= 1.5" else 2.0
+        row(6, f"overhead over SUMO alone, {r['label']} ({r['net'].rsplit('/', 1)[-1]}), {n} cars, {r['duration']:.0f} s; "
+               f"our part (us per car per simulated s); peak RSS",
+            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}; {r['our_us_per_car_s']:.0f} us; {r['maxrss_mb']:.0f} MB",
+            floor + (", < 4 GB" if n == 10000 else ""), r["overhead"] <= limit and (n != 10000 or r["maxrss_mb"] < 4096))
+    for key in ("our_part_ratio_3000_1000", "our_part_ratio_10000_3000"):
+        if key in sz:
+            row(6, f"our part, {key.split('_')[3]} / {key.split('_')[4]} cars (grids)", f"{sz[key]:.2f}", "<= 3.3", sz[key] <= 3.3)
+    for r in res.get("startup", {}).get("rows", []):
+        row(7, f"start-up, {r['label']} (s)", _f(r.get("start_s"), "{:.1f}"))
     h = res.get("hermite")
     if h and "evals_per_s" in h:
         row(4, "Hermite p, v, a, curvature, 1e6 queries (M evals/s)",
@@ -385,11 +483,16 @@ def git_state() -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short simulated durations (smoke test)")
-    ap.add_argument("--only", nargs="+", choices=["overhead", "rtf", "scaling", "hermite", "dds", "env"])
+    ap.add_argument("--only", nargs="+", choices=["overhead", "rtf", "scaling", "hermite", "dds", "env", "sizes",
+                                                  "startup"])
+    ap.add_argument("--sizes", nargs="+", type=int, choices=sorted(SIZES), default=[100, 1000, 3000],
+                    help="fleet sizes of figure 6 (10000 takes about half an hour on 2 cores)")
+    ap.add_argument("--real-net", default=None,
+                    help="a real network (.net.xml or .sumocfg, e.g. RESCO's cologne8.sumocfg) for figure 6 at 1/18")
     ap.add_argument("--out", default=str(HERE / "results.json"))
     a = ap.parse_args(argv)
     q = 0.1 if a.quick else 1.0
-    todo = a.only or ["hermite", "overhead", "rtf", "scaling", "dds", "env"]
+    todo = a.only or ["hermite", "overhead", "rtf", "scaling", "dds", "env", "sizes", "startup"]
     t0 = time.perf_counter()
     res: dict = dict(started=time.strftime("%Y-%m-%d %H:%M:%S"), python=platform.python_version(),
                      machine=platform.machine(), cpus=os.cpu_count(), load_at_start=os.getloadavg(), git=git_state(),
@@ -411,6 +514,11 @@ def main(argv=None) -> dict:
                 res[name] = fig_dds(3.0 if a.quick else 10.0, timeout=180)
             elif name == "env":
                 res[name] = fig_env(timeout=240)
+            elif name == "sizes":
+                res[name] = fig_sizes(a.sizes, {100: 60.0 * q, 1000: 20.0 * q, 3000: 10.0 * q, 10000: 5.0 * q},
+                                      a.real_net)
+            elif name == "startup":
+                res[name] = fig_startup()
         except Exception as exc:  # one broken figure must not lose the others
             res[name] = dict(error=repr(exc))
         res[name]["bench_wall_s"] = time.perf_counter() - t

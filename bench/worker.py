@@ -33,7 +33,9 @@ import functools
 import inspect
 import json
 import resource
+import shutil
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -109,7 +111,7 @@ def scenario(a):
     from cpm_traffic.sim.scenario import Scenario
 
     return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=False,
-                    trip_edges=a.trip_edges)
+                    trip_edges=a.trip_edges, scale=a.scale)
 
 
 def run_closed(a) -> dict:
@@ -119,7 +121,8 @@ def run_closed(a) -> dict:
     sc = scenario(a)
     ticks = int(round(sc.duration * 1e9 / DT_NS))
     t0 = time.perf_counter()
-    r = FleetRunner(sc, None, progress=False)
+    out_dir = tempfile.mkdtemp(prefix="bench_run_") if a.outputs else None
+    r = FleetRunner(sc, out_dir, progress=False)
     r.start()
     t1 = time.perf_counter()
     c1 = time.process_time()
@@ -146,6 +149,8 @@ def run_closed(a) -> dict:
     loop_cpu = dict(CPU)
     calls = dict(CALLS)
     res = r.finish()
+    if out_dir is not None:
+        shutil.rmtree(out_dir, ignore_errors=True)
     s = res.summary
     out = dict(kind="closed", net=a.net, vehicles=sc.vehicles, duration=sc.duration, start_s=t1 - t0, loop_s=t2 - t1,
                loop_cpu_s=c2 - c1, sim_s=(r.fleet.t_ns - r.t0_ns) / 1e9, maxrss_mb=maxrss_mb(), breakdown=loop, breakdown_cpu=loop_cpu or None, calls=calls,
@@ -266,6 +271,8 @@ def main(argv=None) -> None:
     p.add_argument("--profile", default=None, help="pyinstrument HTML output (closed loop only)")
     p.add_argument("--trip-edges", type=int, default=None,
                    help="random destinations at most this many edges away (the scenario key trip_edges; default anywhere)")
+    p.add_argument("--outputs", action="store_true", help="closed loop with its outputs (CSVs in a temporary folder)")
+    p.add_argument("--scale", type=float, default=1.0, help="the scenario key scale (1/18: 0.0556)")
     p.add_argument("--no-instrument", action="store_true", help="no stage breakdown wrappers")
     p.add_argument("--cpu-breakdown", action="store_true", help="the breakdown in CPU time too (breakdown_cpu)")
     a = p.parse_args(argv)
