@@ -23,6 +23,8 @@ import math
 import os
 import sys
 
+from cpm_traffic.extras import require_or_exit
+
 SHARED = "shared"
 
 
@@ -110,6 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--checkpoint-dir", default=None)
     a = ap.parse_args(argv)
+    require_or_exit("train", "training", "train_rllib")
     if a.env_runners < 2:
         ap.error("--env-runners must be at least 2")
     env_config = dict(network=a.network, vehicles=a.vehicles, background=a.background,

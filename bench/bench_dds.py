@@ -25,6 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cpm_traffic.extras import require_or_exit  # noqa: E402
+
+require_or_exit("dds", "the DDS benchmark", "bench_dds")
+
 from cyclonedds._clayer import ddspy_take, ddspy_write  # noqa: E402
 from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet  # noqa: E402
 from cyclonedds.pub import DataWriter  # noqa: E402

@@ -31,14 +31,15 @@ class Terminated(BaseException):
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    """The exception types that mean bad input (exit 2)."""
+    """The exception types that mean bad input or a missing extra (exit 2)."""
+    from cpm_traffic.extras import MissingExtra
     from cpm_traffic.network import NetworkError
     from cpm_traffic.sim.outputs import OutputError
     from cpm_traffic.sim.report import ReportError
     from cpm_traffic.sim.scenario import ScenarioError
     from cpm_traffic.traffic.world import RoutingError
 
-    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError
+    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError, MissingExtra
 
 
 def cmd_run(args) -> int:

@@ -11,8 +11,9 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from cpm_traffic.dds import topics
+from cpm_traffic.dds import config as dds_config
 from cpm_traffic.errors import InputError
+from cpm_traffic.extras import require
 
 MAX_DOMAIN = 232  #: DDS domain ids Cyclone maps to UDP ports (0..232)
 LOG_LEVELS = ("CRITICAL", "ERROR", "WARNING", "INFO", "DEBUG")
@@ -23,7 +24,7 @@ def add_vehicle_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``vehicle`` on the main CLI's subparsers; it dispatches through ``args.func``."""
     v = subparsers.add_parser("vehicle", help="a simulated CPM car on DDS (stand-in for a real one)")
     v.add_argument("--id", type=int, required=True, help="vehicle id, 0..255")
-    v.add_argument("--domain", type=int, default=topics.DEFAULT_DOMAIN, help="DDS domain (the lab uses 21)")
+    v.add_argument("--domain", type=int, default=dds_config.DEFAULT_DOMAIN, help="DDS domain (the lab uses 21)")
     v.add_argument("--x", type=float, default=2.25, help="start pose x (m)")
     v.add_argument("--y", type=float, default=2.0, help="start pose y (m)")
     v.add_argument("--yaw", type=float, default=0.0, help="start heading (rad)")
@@ -55,9 +56,9 @@ def config_from_args(args) -> str | None:
     if args.config:
         return args.config
     if args.loopback:
-        return topics.loopback_config(args.domain)
+        return dds_config.loopback_config(args.domain)
     if args.peers:
-        return topics.lab_config(args.peers, args.domain)
+        return dds_config.lab_config(args.peers, args.domain)
     return None
 
 
@@ -130,6 +131,7 @@ def check_args(args) -> None:
 
 def cmd_vehicle(args) -> int:
     check_args(args)  # before Cyclone is imported: a bad option is one line, at once
+    require("dds", "the vehicle command (a simulated car on DDS)")
     from cpm_traffic.dds.vehicle import run_vehicle
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",

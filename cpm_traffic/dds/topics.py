@@ -1,29 +1,26 @@
-"""Topic names, QoS and Cyclone configuration of the CPM Lab (reference section 2).
+"""Topic names, QoS and participants of the CPM Lab (reference section 2).
 
 Everything a DDS endpoint of this project needs to match the lab's RTI
 Connext endpoints lives here: the lab's topic names with their types, the
 QoS per topic (keep-last 1, best effort / reliable / reliable +
 transient-local) with the data representation forced to XCDR1 (Cyclone
 would otherwise offer XCDR2 for some types, which RTI's plain structs do not
-match), and a generated Cyclone XML configuration (``CYCLONEDDS_URI``
-style) for domain, multicast and discovery peers.
+match), and the participants. The domains and the generated Cyclone XML
+configuration live in :mod:`cpm_traffic.dds.config` (no Cyclone import, so the
+command line can offer them without the ``dds`` extra); they are re-exported here.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from typing import Iterable, Sequence
-from xml.sax.saxutils import quoteattr
 
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.util import duration
 
+from cpm_traffic.dds.config import (  # noqa: F401  (the lab's settings, read through this module too)
+    DEFAULT_DOMAIN, LAB_DOMAIN, LOCAL_DOMAIN, config_xml, environment, lab_config, loopback_config,
+)
 from cpm_traffic.vehicle import messages as m
-
-LAB_DOMAIN = 21  #: the lab's vehicle domain
-DEFAULT_DOMAIN = 0  #: the lab code's default
-LOCAL_DOMAIN = 1  #: middleware <-> high-level controller
 
 
 @dataclass(frozen=True)
@@ -75,60 +72,6 @@ def qos(topic: str, *, depth: int | None = None, keep_all: bool = False) -> Qos:
         XCDR1,
     ]
     return Qos(*policies)
-
-
-def config_xml(
-    domain_id: int = DEFAULT_DOMAIN,
-    *,
-    multicast: bool = True,
-    peers: Iterable[str] = (),
-    interface: str | None = None,
-    max_participants: int = 30,
-    lease_s: float | None = None,
-) -> str:
-    """A Cyclone XML configuration (what ``CYCLONEDDS_URI`` may hold) for one domain.
-
-    Without multicast, discovery goes to ``peers`` only; Cyclone then probes
-    the unicast ports of participant indices 0..``max_participants`` on each
-    peer, so every participant needs an index ("auto").
-    """
-    peers = list(peers)
-    general = []
-    if interface:
-        general.append(f"<Interfaces><NetworkInterface address={quoteattr(interface)}/></Interfaces>")
-    general.append(f"<AllowMulticast>{'true' if multicast else 'false'}</AllowMulticast>")
-    disc = []
-    if not multicast or peers:
-        disc.append("<ParticipantIndex>auto</ParticipantIndex>")
-        disc.append(f"<MaxAutoParticipantIndex>{int(max_participants)}</MaxAutoParticipantIndex>")
-    if peers:
-        disc.append("<Peers>" + "".join(f"<Peer address={quoteattr(p)}/>" for p in peers) + "</Peers>")
-    if lease_s is not None:
-        disc.append(f"<LeaseDuration>{lease_s}s</LeaseDuration>")
-    return (
-        f'<CycloneDDS><Domain id="{int(domain_id)}"><General>{"".join(general)}</General>'
-        f"<Discovery>{''.join(disc)}</Discovery></Domain></CycloneDDS>"
-    )
-
-
-def lab_config(peers: Sequence[str], domain_id: int = LAB_DOMAIN, interface: str | None = None) -> str:
-    """The lab's setting: multicast off, discovery through explicit peers."""
-    if not peers:
-        raise ValueError("the lab runs with multicast off: give at least one discovery peer")
-    return config_xml(domain_id, multicast=False, peers=peers, interface=interface)
-
-
-def loopback_config(domain_id: int, max_participants: int = 30) -> str:
-    """Tests and benchmarks: everything on 127.0.0.1, no multicast, nothing on other interfaces."""
-    return config_xml(domain_id, multicast=False, peers=["127.0.0.1"], interface="127.0.0.1",
-                      max_participants=max_participants)
-
-
-def environment(config: str) -> dict[str, str]:
-    """A copy of ``os.environ`` with ``CYCLONEDDS_URI`` set (for child processes and Cyclone's CLI)."""
-    env = dict(os.environ)
-    env["CYCLONEDDS_URI"] = config
-    return env
 
 
 _domains: dict[int, tuple[object, str | None]] = {}

@@ -47,7 +47,7 @@ from cpm_traffic.sim.scenario import Scenario, ScenarioError
 from cpm_traffic.vehicle.controllers.registry import DEFAULT_TRACKER, make_tracker
 from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, ModelParameters
 from cpm_traffic.sim.statistics import RunStatistics
-from cpm_traffic.sim.transport import make_fleet
+from cpm_traffic.sim.transport import check_available, make_fleet
 from cpm_traffic.sim.twins import TwinSupervisor
 from cpm_traffic.traffic.intersection_manager import IntersectionManager
 from cpm_traffic.traffic.world import BACKGROUND_TYPE, CONTROLLED_TYPE, SumoWorld, VehicleType
@@ -136,6 +136,7 @@ class FleetRunner:
                  shape_plans: bool = True):
         self._created = time.perf_counter()
         self.scenario = sc = scenario
+        check_available(sc)  # a missing transport extra before SUMO starts or an output is written
         self.out_dir = Path(out_dir) if out_dir is not None else None
         base = Path(sc.base_dir).resolve()
         self.agent = agent or load_agent(sc.agent, (base, base.parent))

@@ -9,6 +9,10 @@ uint64, trajectories longer than the RTI default bound) and raises
 :class:`MessageError` naming the field and the value. ``deserialize`` of
 bytes that are not a sample of the type (truncated, corrupted, not bytes at
 all) raises :class:`MessageError` too, naming the field it could not read.
+
+Without Cyclone DDS (the ``dds`` extra) the base is the stand-in of
+:mod:`cpm_traffic.vehicle.idl`: construction and validation are the same,
+and ``serialize``/``deserialize`` raise :class:`~cpm_traffic.extras.MissingExtra`.
 """
 
 import math
@@ -16,9 +20,10 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from cyclonedds.idl import IdlStruct
-from cyclonedds.idl import annotations as annotate
-from cyclonedds.idl import types
+from cpm_traffic.extras import MissingExtra
+from cpm_traffic.vehicle.idl import IdlStruct
+from cpm_traffic.vehicle.idl import annotations as annotate
+from cpm_traffic.vehicle.idl import types
 
 UINT64_MAX = 2**64 - 1
 #: The lab's RTI build bounds unbounded sequences (believed 100 elements).
@@ -355,7 +360,7 @@ def _deserialize(cls, data, has_header: bool = True, use_version_2: bool | None 
         raise MessageError(f"{cls.__name__} encapsulation header: an empty sample is not a {cls.__name__}")
     try:
         return cls.__idl__.deserialize(bytes(data), has_header=has_header, use_version_2=use_version_2)
-    except MessageError:
+    except (MessageError, MissingExtra):  # MissingExtra: no Cyclone DDS (the dds extra) to decode with
         raise
     except Exception as error:  # struct.error, UnicodeDecodeError, ...: not a sample of this type
         where = _failed_field(error.__traceback__) or (
