@@ -11,6 +11,7 @@ an ``ImportError`` traceback from deep inside the code.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 
 #: extra name -> the modules of it that the code imports. The ``view`` and ``sweep`` extras are
@@ -31,12 +32,20 @@ def install_hint(extra: str) -> str:
 
 
 def missing(extra: str, modules: tuple[str, ...] | None = None) -> list[str]:
-    """The modules of ``extra`` (or just ``modules`` of it) that do not import here."""
+    """The modules of ``extra`` (or just ``modules`` of it) that do not import here.
+
+    Each is imported (the caller imports it next anyway, and an installed but broken package,
+    e.g. one missing its shared library, counts as missing); once one is missing, the rest
+    are only looked up, so naming the missing ones does not wait for a large import.
+    """
     absent = []
     for name in modules or EXTRAS[extra]:
         try:
-            importlib.import_module(name)
-        except ImportError:  # absent, or present but broken (e.g. a missing shared library)
+            if importlib.util.find_spec(name.partition(".")[0]) is None:
+                raise ModuleNotFoundError(name)
+            if not absent:
+                importlib.import_module(name)
+        except ImportError:
             absent.append(name)
     return absent
 
