@@ -3,13 +3,14 @@
 The same cases run in two interpreters (with and without Cyclone DDS) must give the same
 outcomes: the stand-in base of ``cpm_traffic.vehicle.idl`` must not change what construction
 accepts, rejects, or how it names the problem. ``python -m tests.support.message_cases``
-prints the outcomes as JSON.
+prints the outcomes as JSON; with ``--serve`` it answers cases sent as JSON lines.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 
 from cpm_traffic.vehicle import messages as m
 
@@ -82,5 +83,17 @@ def outcomes() -> list[str]:
     return [outcome(*case) for case in cases()]
 
 
+def numeric_fields() -> list[tuple[str, str]]:
+    """(type name, field) of every number field (int, float or bool) of every type."""
+    return [(name, field) for name, kwargs in _defaults().items() for field, good in kwargs.items()
+            if isinstance(good, (int, float))]
+
+
+def serve() -> None:
+    """Answer JSON lines ``[type name, field, value]`` on stdin with the outcome as a JSON line."""
+    for line in sys.stdin:
+        print(json.dumps(outcome(*json.loads(line))), flush=True)
+
+
 if __name__ == "__main__":
-    print(json.dumps(outcomes()))
+    serve() if sys.argv[1:] == ["--serve"] else print(json.dumps(outcomes()))

@@ -9,6 +9,12 @@ this process (Cyclone's ``IdlStruct``) and a fresh one where ``cyclonedds`` does
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tests.support import blocked, message_cases
 
@@ -23,6 +29,32 @@ def test_construction_checks_are_the_same_without_cyclonedds(tmp_path):
     assert sum(o.startswith("MessageError") for o in with_dds) > 800
     assert sum(o.startswith("ok") for o in with_dds) > 400
     assert without == with_dds
+
+
+@pytest.fixture(scope="module")
+def without_dds(tmp_path_factory):
+    """A process without Cyclone answering cases (``message_cases --serve``)."""
+    env = blocked.environment(tmp_path_factory.mktemp("blocked"), NO_DDS)
+    with subprocess.Popen([sys.executable, "-m", "tests.support.message_cases", "--serve"], cwd=blocked.ROOT,
+                          env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) as proc:
+
+        def ask(case):
+            proc.stdin.write(json.dumps(case) + "\n")
+            proc.stdin.flush()
+            return json.loads(proc.stdout.readline())
+
+        yield ask
+        proc.stdin.close()
+        proc.wait(timeout=30)
+
+
+NUMBERS = st.one_of(st.floats(), st.integers(min_value=-(2**70), max_value=2**70), st.booleans())
+
+
+@given(where=st.sampled_from(message_cases.numeric_fields()), value=NUMBERS)
+def test_number_fields_validate_the_same_without_cyclonedds(without_dds, where, value):
+    case = (*where, value)
+    assert without_dds(case) == message_cases.outcome(*case)
 
 
 WIRE = r"""
