@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from cpm_traffic.network import cache
 from cpm_traffic.network.connectivity import Drivable, drivable_part, named
 from cpm_traffic.network.errors import (DisconnectedNetworkError, NetworkError, NetworkFileError,  # noqa: F401
                                         NoDrivableLaneError, ScalingError, SumoConfigError, TooManyCarsError)
@@ -113,13 +114,11 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         name = f"grid_{rows}x{cols}"
         net = workdir / f"{name}.net.xml"
         if not net.exists():
-            workdir.mkdir(parents=True, exist_ok=True)
-            tmp = net.with_suffix(".tmp.xml")
             try:
-                generate_grid(tmp, rows, cols)
+                with cache.building(net) as tmp:  # parallel runs never see half a file, nor share one
+                    generate_grid(tmp, rows, cols)
             except ValueError as exc:
                 raise NetworkError(f"{spec}: {exc}") from exc
-            tmp.replace(net)  # atomic: parallel runs never see half a file
     elif spec.startswith("grid:"):
         raise NetworkError(f"bad grid spec {spec!r}: expected grid:ROWSxCOLS, e.g. grid:12x12")
     else:

@@ -32,7 +32,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from cpm_traffic.network import _tools, labscale
+from cpm_traffic.network import _tools, cache, labscale
 from cpm_traffic.network.connectivity import named
 from cpm_traffic.network.errors import ScalingError
 from cpm_traffic.network.netfile import net_stem, parse_xml, read_bytes
@@ -204,7 +204,7 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
             _netconvert(args, tmp_out, what)
         tmp_out.replace(out)
     excluded = sorted(excluded)
-    notes.write_text(json.dumps({"source": str(net), "scale": scale, "excluded_turns": excluded}))
+    cache.write_text(notes, json.dumps({"source": str(net), "scale": scale, "excluded_turns": excluded}))
     return ScaledNet(out, tuple(tuple(t) for t in excluded), time.perf_counter() - t0)
 
 
@@ -248,8 +248,6 @@ def scale_additional(path: Path, scale: float, workdir: Path) -> Path:
             except ValueError:
                 continue
             el.set(k, f"{x * scale:.6g}")
-    workdir.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tree.write(tmp, encoding="UTF-8", xml_declaration=True)
-    tmp.replace(out)
+    with cache.building(out) as tmp:
+        tree.write(tmp, encoding="UTF-8", xml_declaration=True)
     return out
