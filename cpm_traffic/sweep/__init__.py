@@ -13,7 +13,7 @@ import shutil
 import sys
 import time
 import types
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from cpm_traffic.sweep.spec import Sweep, SweepError, load, from_dict
@@ -33,17 +33,25 @@ class SweepInterrupted(KeyboardInterrupt):
         self.finished, self.total = finished, total
 
 
-def require(ray: bool = False) -> None:
-    """Raise :class:`MissingExtra` unless the sweep's packages import."""
-    names = ["pandas", "pyarrow"] + (["ray"] if ray else [])
+def _missing(names) -> list[str]:
     missing = []
     for name in names:
         try:
             __import__(name)
         except ImportError:
             missing.append(name)
+    return missing
+
+
+def require(ray: bool = False, client: bool = False) -> None:
+    """Raise :class:`MissingExtra` unless the sweep's packages import; ``client``: also Ray Client's,
+    which a ``ray://`` address needs (``ray[client]``: Ray connects through grpc)."""
+    missing = _missing(["pandas", "pyarrow"] + (["ray"] if ray or client else []))
     if missing:
         raise MissingExtra(f"sweeps need {', '.join(missing)} (the 'sweep' extra): {EXTRA_HINT}")
+    if client and _missing(["grpc"]):
+        raise MissingExtra(f"a ray:// address needs Ray Client (ray[client], its grpcio is not installed; "
+                           f"the 'sweep' extra has it): {EXTRA_HINT}")
 
 
 @dataclass
@@ -68,31 +76,36 @@ def _as_sweep(spec) -> Sweep:
 
 
 def run_sweep(spec, out="runs", *, jobs: int = 1, ray_address: str | None = None, ray_shared: bool = False,
-              timeout: float | None = None, progress: bool | None = None) -> SweepResult:
+              timeout: float | None = None, progress: bool | None = None, run_plots: bool = True) -> SweepResult:
     """Run a sweep (a file path, a parsed table or a :class:`Sweep`) and write its outputs.
 
     ``jobs``: local worker processes; ``ray_address``: run on that Ray cluster instead
     (``auto``, ``ray://HOST:PORT`` or ``HOST:PORT``), tasks writing into ``out`` directly
     when ``ray_shared`` (a path every node sees), else sending their files back.
     ``timeout``: seconds a run may take before it is stopped and recorded failed.
+    ``run_plots=False``: no run draws its own plots (scenario key ``plots = false`` for every
+    run; they take a good part of a short run's time); the sweep's plots are drawn as ever.
     """
-    from cpm_traffic.sweep import executors, runfolder, table
+    from cpm_traffic.sweep import executors, preflight, runfolder, table
 
     sweep = _as_sweep(spec)
+    if not run_plots:
+        sweep = replace(sweep, runs=tuple(replace(r, scenario=r.scenario.override(plots=False)) for r in sweep.runs))
     if jobs < 1:
         raise SweepError(f"jobs must be at least 1, got {jobs}")
     if timeout is not None and not timeout > 0:
         raise SweepError(f"timeout must be a positive number of seconds, got {timeout}")
-    require(ray=ray_address is not None)
+    require(ray=ray_address is not None, client=ray_address is not None and ray_address.startswith("ray://"))
     sweep_dir = Path(out) / sweep.name
+    todo = [run for run in sweep.runs if not runfolder.finished(sweep_dir / run.key, run.scenario)]
+    preflight.check(sweep, todo)
     sweep_dir.mkdir(parents=True, exist_ok=True)
     jobs_todo = []
-    for run in sweep.runs:
+    for run in todo:
         folder = sweep_dir / run.key
-        if not runfolder.finished(folder, run.scenario):
-            if folder.exists():  # a stale failed.json would read as this attempt's (see run_local)
-                shutil.rmtree(folder)
-            jobs_todo.append(executors.Job(run.key, run.scenario, folder.resolve()))
+        if folder.exists():  # a stale failed.json would read as this attempt's (see run_local)
+            shutil.rmtree(folder)
+        jobs_todo.append(executors.Job(run.key, run.scenario, folder.resolve()))
     executed: list[str] = []
     if progress is None:
         progress = sys.stderr.isatty()
