@@ -178,7 +178,7 @@ def cmd_sweep(args) -> int:
     try:
         result = sw.run_sweep(args.sweep, args.out, jobs=args.jobs, ray_address=args.ray_address,
                               ray_shared=args.ray_shared, timeout=args.timeout,
-                              progress=False if args.quiet else None)
+                              progress=False if args.quiet else None, run_plots=not args.no_run_plots)
     except (sw.SweepError, sw.MissingExtra) as exc:
         print(f"cpm-traffic: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -279,6 +279,9 @@ def _main(argv: list[str] | None) -> int:
                     help="Ray: --out is a path every node sees; tasks write there (default: files come back to this machine)")
     sw.add_argument("--out", default="runs", help="output root; runs go to OUT/<sweep name>/<key>/ (default: ./runs)")
     sw.add_argument("--timeout", type=_positive_float, help="seconds a run may take before it is stopped and recorded failed")
+    sw.add_argument("--no-run-plots", action="store_true",
+                    help="runs draw no plots of their own (scenario key plots = false; `cpm-traffic report RUN` "
+                         "draws them later); the sweep's plots stay")
     sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
 

@@ -327,7 +327,9 @@ class FleetRunner:
             summary = self.statistics.live_summary(self.fleet.poses())
             summary.update(ending)
             if self.out_dir is not None:
-                summary = {**report_mod.report(self.out_dir, net_file=self.net.net_file), "live": summary}
+                written = (report_mod.report(self.out_dir, net_file=self.net.net_file) if self.scenario.plots
+                           else report_mod.summarize(self.out_dir))
+                summary = {**written, "live": summary}
         finally:
             self._release_outputs()
         return RunResult(summary, self.out_dir, self.statistics.violations())

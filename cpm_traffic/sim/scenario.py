@@ -30,6 +30,8 @@ A scenario is one flat TOML table; every key is optional::
     # vehicle_ids = [1, 4, 7]    # ids of the controlled cars (unset: 0..N-1 simulated, 1..N for real DDS cars);
                                  # DDS ids are uint8 (1..255 usable by the lab's cars)
     record_states = true         # write states.csv (one row per car per 20 ms)
+    plots = true                 # draw paths.png, tracking_error.png, speed.png when the run ends (false: the
+                                 # summary only, a sweep's runs faster; `cpm-traffic report OUT` draws them later)
     intersection_manager = "auto" # first-come-first-served junction reservations, as the lab's
                                  # central routing does; "auto": on for nets of single-lane edges
                                  # without traffic lights (the lab map, the grids), where SUMO's own
@@ -86,6 +88,7 @@ class Scenario:
     vehicle_firmware: str = "spec"
     vehicle_ids: Any = None
     record_states: bool = True
+    plots: bool = True
     intersection_manager: Any = "auto"
     time_to_teleport: float = -1.0
     trip_edges: Any = None
@@ -163,7 +166,7 @@ class Scenario:
                 raise ScenarioError(f"scenario key 'vehicle_ids': {bad[0]} is outside [0, {hi}]"
                                     + (" (DDS vehicle ids are uint8)" if self.transport == "dds" else ""))
             object.__setattr__(self, "vehicle_ids", tuple(ids))
-        for name in ("positioning_noise", "record_states"):
+        for name in ("positioning_noise", "record_states", "plots"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"scenario key {name!r} must be true or false, got {getattr(self, name)!r}")
         period_steps = self.trajectory_period / self.step_length

@@ -51,7 +51,7 @@ PLAUSIBLE = {
     "lateral_accel": st.floats(0, 6), "positioning_noise": st.booleans(),
     "agent": st.sampled_from(["default", "agents.platoon:Platoon", "x", "a:", ":b", "1a:B"]),
     "tracker": st.sampled_from(["cpm_lab", "pure_pursuit", "nope", "a:", "os:system", 3]),
-    "record_states": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
+    "record_states": st.booleans(), "plots": st.booleans(), "intersection_manager": st.sampled_from(["auto", True, False, "on", 1, 0]),
     "time_to_teleport": st.sampled_from([-1, -1.5, 0, 300, 1e8, float("nan")]),
     "trip_edges": st.sampled_from([1, 2, 40, 2.5, True, -3, 10**6]),
     "demand": st.sampled_from(["all", "none", 0.0, 0.5, 1, 1.5, -0.1, "half", True, float("nan")]),
