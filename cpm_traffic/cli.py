@@ -16,6 +16,7 @@ import tempfile
 import traceback
 from pathlib import Path
 
+from cpm_traffic.argparsing import OneLineParser
 from cpm_traffic.errors import InputError
 
 EXIT_INTERNAL = 1  #: a bug or an unexpected failure; the traceback is in the log file the message names
@@ -239,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    p = argparse.ArgumentParser(prog="cpm-traffic", description="CPM Lab model cars driving in SUMO traffic.")
+    p = OneLineParser(prog="cpm-traffic", description="CPM Lab model cars driving in SUMO traffic.")
     p.add_argument("-v", "--verbose", action="store_true", help="log deactivations and rejections")
     sub = p.add_subparsers(dest="command", required=True)
 

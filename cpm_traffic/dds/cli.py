@@ -11,6 +11,7 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from cpm_traffic.argparsing import OneLineParser
 from cpm_traffic.dds import topics
 from cpm_traffic.errors import InputError
 
@@ -144,7 +145,7 @@ def cmd_vehicle(args) -> int:
 
 def main(argv=None) -> int:
     """Standalone ``python -m cpm_traffic.dds.cli vehicle ...`` (until the main CLI wires it)."""
-    p = argparse.ArgumentParser(prog="cpm-traffic")
+    p = OneLineParser(prog="cpm-traffic")
     sub = p.add_subparsers(dest="command", required=True)
     add_vehicle_parser(sub)
     args = p.parse_args(argv)

@@ -27,7 +27,6 @@ writes ``OUTDIR/cpm_lab.net.xml`` and ``OUTDIR/lanelet_map.json``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -40,6 +39,7 @@ import numpy as np
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
+from cpm_traffic.argparsing import OneLineParser
 from cpm_traffic.network import NetworkError, _tools, geometry as geo
 
 __all__ = ["Lanelet", "read_lanelets", "convert", "main"]
@@ -511,7 +511,7 @@ def _via_chain(n, lane_id: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cpm_traffic.network.commonroad", description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog="python -m cpm_traffic.network.commonroad", description=__doc__.splitlines()[0])
     ap.add_argument("src", type=Path, help="CommonRoad 2018b XML")
     ap.add_argument("outdir", type=Path)
     ap.add_argument("--speed", type=float, default=1.0, help="lane speed limit in m/s (default 1.0)")
