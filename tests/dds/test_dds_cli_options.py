@@ -1,8 +1,8 @@
 """``cpm-traffic vehicle`` checks every option before Cyclone sees it (issue #21, item 8).
 
-Each bad option is one line naming it, exit 2, no traceback, and at once: run as a process,
-since some of them (a bad peer address) abort the process inside Cyclone when unchecked, and
-others (``--x nan``) would start a car that never stops.
+Each bad option is one line naming it, exit 2, no traceback, and at once: checked before Cyclone
+sees it, since some (a bad peer address) abort the process inside Cyclone when unchecked (that one
+runs as a process of its own) and others (``--x nan``) would start a car that never stops.
 """
 
 import subprocess
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from cpm_traffic.cli import main
 from cpm_traffic.dds.cli import add_vehicle_parser, check_args
 from cpm_traffic.errors import InputError
 
@@ -22,15 +23,19 @@ def vehicle(*args):
                           text=True, cwd=ROOT, timeout=60)
 
 
-@pytest.mark.parametrize("args, says", [
-    (["--id", "1", "--peers", "not an address"], "--peers 'not an address'"),
-    (["--id", "1", "--domain", "300"], "--domain 300"),
-])
-def test_bad_dds_options_in_a_process_are_one_line_and_exit_2(args, says):
-    p = vehicle(*args, "--duration", "0.1")
+def test_a_bad_peer_address_in_a_process_is_one_line_and_exit_2():
+    """Unchecked, Cyclone aborts the process on it: so a process of its own."""
+    p = vehicle("--id", "1", "--peers", "not an address", "--duration", "0.1")
     assert p.returncode == 2, (p.returncode, p.stderr)
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in p.stderr and says in lines[0]
+    assert len(lines) == 1 and "Traceback" not in p.stderr and "--peers 'not an address'" in lines[0]
+
+
+def test_a_bad_domain_through_the_command_line_is_one_line_and_exit_2(capsys):
+    """Unchecked, Cyclone raises a "Non specific error": the command line's boundary would make it exit 1."""
+    assert main(["vehicle", "--id", "1", "--domain", "300", "--duration", "0.1"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--domain 300" in lines[0]
 
 
 def _args(*argv):

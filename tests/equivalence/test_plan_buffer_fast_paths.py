@@ -8,6 +8,7 @@ import math
 
 import numba
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from cpm_traffic.trajectory import shaping
@@ -52,21 +53,38 @@ def _run(cls, seq, n):
     return b
 
 
-@settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 24), radius=st.floats(0.3, 0.6),
-       noise=st.floats(0.0, 8.0), stop_p=st.floats(0.0, 0.4))
-def test_append_equals_reference(seed, n, radius, noise, stop_p):
+def _check_append(seed, n, steps, radius, noise, stop_p):
     """Whole fleets appended through the fast and the reference _search: the same buffer bit for bit."""
-    seq = _fleet(seed, n, 16, radius, noise, stop_p)
+    seq = _fleet(seed, n, steps, radius, noise, stop_p)
     a, b = _run(shaping.PlanBuffer, seq, n), _run(RefBuffer, seq, n)
     for name in ("t_ns", "points", "rest_offset", "_hot"):
         assert same(getattr(a, name), getattr(b, name)), name
 
 
-def test_fleets_reach_the_deep_paths():
-    """The random fleets above do run the search past its screen, its exact score and _joint."""
+_fleet_shape = dict(seed=st.integers(0, 2**32 - 1), radius=st.floats(0.3, 0.6), noise=st.floats(0.0, 8.0),
+                    stop_p=st.floats(0.0, 0.4))
+
+
+@settings(max_examples=8, deadline=None)
+@given(n=st.integers(1, 4), **_fleet_shape)
+def test_append_equals_reference(seed, n, radius, noise, stop_p):
+    """Small fleets (up to 4 cars, 8 plans): the default suite's examples."""
+    _check_append(seed, n, 8, radius, noise, stop_p)
+
+
+@pytest.mark.slow
+@settings(max_examples=15, deadline=None)
+@given(n=st.integers(1, 24), **_fleet_shape)
+def test_append_equals_reference_full_size(seed, n, radius, noise, stop_p):
+    """Fleets of up to 24 cars over 16 plans (minutes: the ``slow`` suite)."""
+    _check_append(seed, n, 16, radius, noise, stop_p)
+
+
+def _check_deep_paths(seeds, n, steps):
+    """The random fleets above do run the search past its screen, its exact score and _joint, and there
+    the fast and the reference buffer agree."""
     calls = {"bad": 0, "near": 0, "joint": 0}
-    orig_bad, orig_joint, orig_max = shaping.PlanBuffer._search_bad, shaping.PlanBuffer._joint, shaping._segment_maxima
+    orig_bad, orig_joint = shaping.PlanBuffer._search_bad, shaping.PlanBuffer._joint
 
     class Counting(shaping.PlanBuffer):
         def _search_bad(self, *a):
@@ -77,11 +95,22 @@ def test_fleets_reach_the_deep_paths():
             calls["joint"] += 1
             return orig_joint(self, *a)
 
-    for seed in range(8):
-        seq = _fleet(seed, 12, 16, 0.35, 6.0, 0.2)
-        a, b = _run(Counting, seq, 12), _run(RefBuffer, seq, 12)
+    for seed in seeds:
+        seq = _fleet(seed, n, steps, 0.35, 6.0, 0.2)
+        a, b = _run(Counting, seq, n), _run(RefBuffer, seq, n)
         assert same(a.points, b.points) and same(a.rest_offset, b.rest_offset)
     assert calls["bad"] > 2 and calls["joint"] > 2
+
+
+def test_fleets_reach_the_deep_paths():
+    """Two fleets of 4 cars over 10 plans (each reaches _joint six times)."""
+    _check_deep_paths(seeds=(0, 2), n=4, steps=10)
+
+
+@pytest.mark.slow
+def test_fleets_reach_the_deep_paths_full_size():
+    """Eight fleets of 12 cars over 16 plans."""
+    _check_deep_paths(seeds=range(8), n=12, steps=16)
 
 
 @settings(max_examples=100, deadline=None)

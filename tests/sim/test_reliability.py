@@ -250,7 +250,8 @@ def test_report_names_a_bad_net_or_folder(finished_run, tmp_path, capsys):
 @pytest.mark.parametrize("agent, detail", [("NanAgent", "non-finite point"), ("ShortAgent", "shape (3, 4)")])
 def test_agent_output_that_is_not_finite_or_not_one_point_per_car_is_a_safety_break(tmp_path, capsys, agent, detail):
     out = tmp_path / "o"
-    rc = main(["run", scenario(tmp_path, agent=f"tests.support.bad_agents:{agent}", duration=8.0), "--out", str(out),
+    # the fault comes after about 1.2 simulated seconds (tests.support.bad_agents.AFTER)
+    rc = main(["run", scenario(tmp_path, agent=f"tests.support.bad_agents:{agent}", duration=3.0), "--out", str(out),
                "-q"])
     captured = capsys.readouterr()
     assert rc == 3, captured.err

@@ -179,13 +179,16 @@ def cli(*args, cwd=None):
                           cwd=cwd, timeout=300)
 
 
-def test_cli_reports_bad_input_and_exits_2(tmp_path):
-    p = cli("run", "--net", str(tmp_path / "missing.net.xml"), "--out", str(tmp_path / "o"), "-q")
-    assert p.returncode == 2 and "missing.net.xml" in p.stderr
-    p = cli("run", str(tmp_path / "none.toml"), "-q")
-    assert p.returncode == 2 and "none.toml" in p.stderr
-    p = cli("report", str(tmp_path))
-    assert p.returncode == 2 and "no run" in p.stderr
+def test_cli_reports_bad_input_and_exits_2(tmp_path, capsys):
+    """Checked before SUMO starts: in this process (the exit status of a real process: test_cli_usage)."""
+    from cpm_traffic.cli import main
+
+    assert main(["run", "--net", str(tmp_path / "missing.net.xml"), "--out", str(tmp_path / "o"), "-q"]) == 2
+    assert "missing.net.xml" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
+    assert "none.toml" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no run" in capsys.readouterr().err
 
 
 def test_cli_runs_a_scenario_and_rebuilds_its_report(tmp_path):
@@ -211,7 +214,7 @@ def _run_until_csv_grows(out, args):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         f = out / "states.csv"
-        if f.is_file() and f.stat().st_size > 200_000:
+        if f.is_file() and f.stat().st_size > 60_000:  # a few simulated seconds, more than one flush
             return p
         time.sleep(0.2)
     p.kill()

@@ -1,18 +1,21 @@
-"""Videos: the default scenario's first minute by one command; a followed gif window."""
+"""Videos: the start of the default scenario by one command; a followed gif window."""
 
 import imageio.v2 as imageio
 import imageio_ffmpeg
+import pytest
 
 from tests.view.conftest import cli
 
 
-def test_the_first_minute_as_mp4_by_one_command(default_run, tmp_path):
-    out = tmp_path / "first_minute.mp4"
-    proc = cli("view", default_run, "--video", out, "--to", 60, "--fps", 5, "-q")
+@pytest.mark.parametrize("seconds", [10, pytest.param(60, marks=pytest.mark.slow)])
+def test_the_start_of_a_run_as_mp4_by_one_command(default_run, tmp_path, seconds):
+    """The first seconds (in the default suite) or the whole first minute (``slow``) as an mp4."""
+    out = tmp_path / "start.mp4"
+    proc = cli("view", default_run, "--video", out, "--to", seconds, "--fps", 5, "-q")
     assert proc.stdout.strip() == str(out)
-    frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(out))
-    assert frames == 300  # 60 s of 20 ms ticks (0 .. 59.98 s), every 10th
-    assert abs(seconds - 60.0) < 0.05
+    frames, length = imageio_ffmpeg.count_frames_and_secs(str(out))
+    assert frames == 5 * seconds  # 20 ms ticks (0 .. seconds - 0.02 s), every 10th
+    assert abs(length - seconds) < 0.05
 
 
 def test_a_followed_gif_window(default_run, tmp_path):
