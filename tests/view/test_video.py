@@ -4,6 +4,7 @@ import imageio.v2 as imageio
 import imageio_ffmpeg
 import pytest
 
+from cpm_traffic.cli import main
 from tests.view.conftest import cli
 
 
@@ -27,10 +28,11 @@ def test_a_followed_gif_window(default_run, tmp_path):
     assert (gif[0] != gif[-1]).any()
 
 
-def test_bad_video_options_are_one_line_and_status_2(default_run, tmp_path):
-    for args, text in (((("--video", tmp_path / "x.avi")), ".mp4 or .gif"),
-                       (("--follow", 999), "no such car"),
-                       (("--from", 500), "no states between")):
-        proc = cli("view", default_run, *args, check=False)
-        assert proc.returncode == 2, proc.stderr
-        assert text in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+def test_bad_video_options_are_one_line_and_status_2(default_run, tmp_path, capsys):
+    """Checked before a frame is drawn: in this process, through the command line's entry point."""
+    for args, text in (((("--video", str(tmp_path / "x.avi"))), ".mp4 or .gif"),
+                       (("--follow", "999"), "no such car"),
+                       (("--from", "500"), "no states between")):
+        assert main(["view", str(default_run), *args]) == 2
+        err = capsys.readouterr().err
+        assert text in err and len(err.strip().splitlines()) == 1, err
