@@ -8,15 +8,16 @@ from cpm_traffic.cli import main
 from tests.view.conftest import cli
 
 
-@pytest.mark.parametrize("seconds", [10, pytest.param(60, marks=pytest.mark.slow)])
-def test_the_start_of_a_run_as_mp4_by_one_command(default_run, tmp_path, seconds):
+@pytest.mark.parametrize("to, frames", [(10, 51), pytest.param(60, 300, marks=pytest.mark.slow)])
+def test_the_start_of_a_run_as_mp4_by_one_command(default_run, tmp_path, to, frames):
     """The first seconds (in the default suite) or the whole first minute (``slow``) as an mp4."""
     out = tmp_path / "start.mp4"
-    proc = cli("view", default_run, "--video", out, "--to", seconds, "--fps", 5, "-q")
+    proc = cli("view", default_run, "--video", out, "--to", to, "--fps", 5, "-q")
     assert proc.stdout.strip() == str(out)
-    frames, length = imageio_ffmpeg.count_frames_and_secs(str(out))
-    assert frames == 5 * seconds  # 20 ms ticks (0 .. seconds - 0.02 s), every 10th
-    assert abs(length - seconds) < 0.05
+    # every 10th 20 ms tick from 0 to --to, both ends included; the 60 s run's last tick is 59.98 s
+    got, seconds = imageio_ffmpeg.count_frames_and_secs(str(out))
+    assert got == frames
+    assert abs(seconds - frames / 5) < 0.05
 
 
 def test_a_followed_gif_window(default_run, tmp_path):
