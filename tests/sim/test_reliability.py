@@ -275,6 +275,6 @@ def test_edge_inputs_are_one_line_and_exit_2(tmp_path, capsys):
     assert "is a folder" in one_line(capsys.readouterr().err)
     assert main(["run", scenario(tmp_path, vehicles=0), "--out", str(tmp_path / "o"), "-q"]) == 2
     assert "'vehicles' = 0" in one_line(capsys.readouterr().err)
-    with pytest.raises(SystemExit) as exc:  # argparse: usage and the option's error
+    with pytest.raises(SystemExit) as exc:  # the option parser's usage error
         main(["run", "--vehicles", "0", "--out", str(tmp_path / "o"), "-q"])
-    assert exc.value.code == 2 and "--vehicles: must be at least 1" in capsys.readouterr().err
+    assert exc.value.code == 2 and "--vehicles: must be at least 1" in one_line(capsys.readouterr().err)
