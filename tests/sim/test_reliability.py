@@ -250,7 +250,8 @@ def test_report_names_a_bad_net_or_folder(finished_run, tmp_path, capsys):
 @pytest.mark.parametrize("agent, detail", [("NanAgent", "non-finite point"), ("ShortAgent", "shape (3, 4)")])
 def test_agent_output_that_is_not_finite_or_not_one_point_per_car_is_a_safety_break(tmp_path, capsys, agent, detail):
     out = tmp_path / "o"
-    rc = main(["run", scenario(tmp_path, agent=f"tests.support.bad_agents:{agent}", duration=8.0), "--out", str(out),
+    # the fault comes after about 1.2 simulated seconds (tests.support.bad_agents.AFTER)
+    rc = main(["run", scenario(tmp_path, agent=f"tests.support.bad_agents:{agent}", duration=3.0), "--out", str(out),
                "-q"])
     captured = capsys.readouterr()
     assert rc == 3, captured.err
@@ -274,6 +275,6 @@ def test_edge_inputs_are_one_line_and_exit_2(tmp_path, capsys):
     assert "is a folder" in one_line(capsys.readouterr().err)
     assert main(["run", scenario(tmp_path, vehicles=0), "--out", str(tmp_path / "o"), "-q"]) == 2
     assert "'vehicles' = 0" in one_line(capsys.readouterr().err)
-    with pytest.raises(SystemExit) as exc:  # argparse: usage and the option's error
+    with pytest.raises(SystemExit) as exc:  # the option parser's usage error
         main(["run", "--vehicles", "0", "--out", str(tmp_path / "o"), "-q"])
-    assert exc.value.code == 2 and "--vehicles: must be at least 1" in capsys.readouterr().err
+    assert exc.value.code == 2 and "--vehicles: must be at least 1" in one_line(capsys.readouterr().err)
