@@ -377,3 +377,51 @@ def exclude_connections(tree: ET.ElementTree, connections, signalled_links: set 
         ET.SubElement(root, "connection", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j), "disallow": "all"})
     for f, t, i, j in sorted(drop):
         ET.SubElement(root, "delete", {"from": f, "to": t, "fromLane": str(i), "toLane": str(j)})
+
+
+#: m; SUMO gives a junction lane at least this length (POSITION_EPS), whatever its shape
+SUMO_LEAST_LENGTH = 0.1
+_LEAST_CUSTOM_LENGTH = 0.001  #: m; the shortest length a junction lane is given (a car passes it in one step)
+
+
+def short_junction_lanes(net_file: Path) -> list[tuple]:
+    """Car connections whose junction lane SUMO makes longer than its shape: (from edge, to edge,
+    from lane, to lane, shape length m).
+
+    netconvert gives a junction lane at least ``SUMO_LEAST_LENGTH`` (0.1 m, two metres at 1/18),
+    also where the lanes on both sides meet: SUMO's cars then drive 0.1 m where the road has
+    none, and a car's points, placed on the road, stand while its twin drives it and then jump
+    (accelerations beyond the limit). Given its shape's length as its own ``length``, the lane is
+    as long for SUMO as on the road."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    out = []
+    for e in net.getEdges(withInternal=False):
+        for ln in e.getLanes():
+            for con in ln.getOutgoing():
+                via = con.getViaLaneID()
+                if not via or not _car_may_take(con):
+                    continue
+                il = net.getLane(via)
+                if any(c.getViaLaneID() for c in il.getOutgoing()):
+                    continue  # (a way through two junction lanes: left as it is)
+                shape = np.array(il.getShape())[:, :2]
+                length = float(np.hypot(*np.diff(shape, axis=0).T).sum()) if len(shape) > 1 else 0.0
+                if il.getLength() <= SUMO_LEAST_LENGTH + 1e-6 and length < il.getLength() - 0.005:
+                    out.append((e.getID(), con.getTo().getID(), ln.getIndex(), con.getToLane().getIndex(),
+                                max(length, _LEAST_CUSTOM_LENGTH)))
+    return sorted(out)
+
+
+def set_connection_lengths(tree: ET.ElementTree, connections) -> int:
+    """Give ``connections`` (from, to, fromLane, toLane, length) their ``length`` in a plain
+    connection file's tree; returns how many were found there."""
+    want = {(f, t, int(i), int(j)): length for f, t, i, j, length in connections}
+    found = 0
+    for el in tree.getroot().iter("connection"):
+        key = (el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")))
+        if key in want and el.get("disallow") != "all":
+            el.set("length", f"{want[key]:.6f}")
+            found += 1
+    return found

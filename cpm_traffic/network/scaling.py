@@ -58,9 +58,13 @@ LAB_TURN_RADIUS = 0.45  #: m; with the lane offsets it keeps junction turns belo
 #: lose 35 and 37 right turns to the check, at 0.75 m 0 and 6), while short blocks keep room
 LAB_TURN_RADIUS_MAX = 0.75
 _RADIUS_SHARE = 0.25  #: the most of its shortest road a junction's radius may take
+#: a lane that comes out shorter than this share of its source length (scaled) is swallowed by its
+#: junctions (see _swallowed)
+_SWALLOWED = 0.5
 #: part of the cache key of scaled nets
 _SCALE_RECIPE = "v4: lab turn radius by road length, no internal junctions, bends rounded, arc turns, " \
-                "tight turns deleted or (signalled) closed by permissions, tlLogic offsets kept"
+                "tight turns deleted or (signalled) closed by permissions, tlLogic offsets kept, " \
+                "source shapes for junctions that swallow an edge, junction lanes as long as their shapes (at least 1 mm), swallowed: short or off the source lane"
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,71 @@ def _clamp_node_radius(path: Path, radius: float, edges: Path | None = None, mos
     tree.write(path, encoding="UTF-8", xml_declaration=True)
 
 
+def _car_lanes(net) -> dict[str, list]:
+    """The lanes a car may use of each edge of a sumolib net, by edge id."""
+    out = {}
+    for e in net.getEdges(withInternal=False):
+        lanes = [ln for ln in e.getLanes() if ln.allows(labscale.CAR_CLASS)]
+        if lanes:
+            out[e.getID()] = lanes
+    return out
+
+
+def _swallowed(lane, source_lane, scale: float) -> bool:
+    """Is a lab-scale lane what netconvert leaves of a lane its junctions cover: shorter than
+    ``_SWALLOWED`` of its source (scaled), or with an end off the source lane (scaled) by more
+    than a lane's width (netconvert puts the 0.2 m stub it leaves beyond the lane's start)?"""
+    from shapely.geometry import LineString, Point
+
+    if lane.getLength() < _SWALLOWED * source_lane.getLength() * scale:
+        return True
+    line = LineString([(x * scale, y * scale) for x, y, *_ in source_lane.getShape(True)])
+    reach = max(lane.getWidth(), 0.05)
+    return any(line.distance(Point(p[0], p[1])) > reach for p in (lane.getShape()[0], lane.getShape()[-1]))
+
+
+def _source_junctions(nod_file: Path, source_net: Path, scale: float, lab_net: Path, args: list, what: str,
+                      keep: set[str] = frozenset()) -> list[str]:
+    """Give the junctions that swallow an edge at lab scale the source net's shapes, scaled.
+
+    netconvert's junction shapes use fixed lengths (of the order of a metre) that do not scale
+    with the net, and the lab turn radius is wider than the source's: at 1/18 the two junctions
+    of a short OSM edge (a few metres between clustered junctions) can cover it whole, and its
+    lanes collapse to netconvert's 0.2 m stub, put off the road, so that the path through them
+    runs backwards (the cars' twins drove it, the cars could not follow). An edge with such a
+    lane (:func:`_swallowed`) gets the source's junction shapes at both its ends (custom node shapes in ``nod_file``), and ``lab_net`` is
+    built again. The junctions in ``keep`` (bends :func:`labscale.round_corners` moved) keep theirs.
+    Returns the ids of the junctions given shapes.
+    """
+    import sumolib
+
+    lab = sumolib.net.readNet(str(lab_net))
+    source = sumolib.net.readNet(str(source_net))
+    nodes: set[str] = set()
+    for eid, lanes in _car_lanes(lab).items():
+        if not source.hasEdge(eid):
+            continue
+        theirs = {ln.getIndex(): ln for ln in source.getEdge(eid).getLanes()}
+        if any(ln.getIndex() in theirs and _swallowed(ln, theirs[ln.getIndex()], scale) for ln in lanes):
+            e = lab.getEdge(eid)
+            nodes |= {e.getFromNode().getID(), e.getToNode().getID()}
+    tree = ET.parse(nod_file)
+    given = []
+    for node in tree.getroot().iter("node"):
+        nid = node.get("id")
+        if nid not in nodes or nid in keep or node.get("shape") or not source.hasNode(nid):
+            continue
+        shape = source.getNode(nid).getShape()
+        if len(shape) < 3:
+            continue
+        node.set("shape", " ".join(f"{p[0] * scale:.6f},{p[1] * scale:.6f}" for p in shape))
+        given.append(nid)
+    if given:
+        tree.write(nod_file, encoding="UTF-8", xml_declaration=True)
+        _netconvert(args, lab_net, what)
+    return sorted(given)
+
+
 def _netconvert(args: list, output: Path, what: str) -> None:
     try:
         _tools.run("netconvert", args, output, what)
@@ -182,9 +251,11 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
         tmp_out = Path(tmp) / out.name
         if rebuild:
             _clamp_node_radius(files[".nod.xml"], LAB_TURN_RADIUS, files[".edg.xml"], LAB_TURN_RADIUS_MAX)
-            labscale.round_corners(files[".nod.xml"], files[".edg.xml"], LAB_TURN_RADIUS)
+            rounded = labscale.round_corners(files[".nod.xml"], files[".edg.xml"], LAB_TURN_RADIUS)
             args += ["--no-turnarounds", "true"]
             _netconvert(args, tmp_out, what)
+            _source_junctions(files[".nod.xml"], Path(tmp) / "copy.net.xml", scale, tmp_out, args, what,
+                              keep=set(rounded))
             signals = labscale.signalled(files[".tll.xml"])
             excluded = labscale.shape_connections(tmp_out, files[".con.xml"], signalled_links=signals)
             for attempt in range(4):  # an exclusion can change its junction's other turns
@@ -196,6 +267,12 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
                 tree = ET.parse(files[".con.xml"])
                 labscale.exclude_connections(tree, tight, signals)
                 tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
+            short = labscale.short_junction_lanes(tmp_out)
+            if short:
+                tree = ET.parse(files[".con.xml"])
+                if labscale.set_connection_lengths(tree, short):
+                    tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
+                    _netconvert(args, tmp_out, what)
             if tight:
                 _log.warning("%s at scale %.6g: %d turn(s) still tighter than %.3g/m: %s", net.name, scale,
                              len(tight), labscale.DRIVABLE_CURVATURE,

@@ -16,6 +16,9 @@ from cpm_traffic.kernels.akima import makima
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
 FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
+#: a lane whose smoothed line is shorter than this share of its SUMO length is a stub (a junction lane
+#: SUMO gives more length than its shape): positions before it are not scaled by its ratio
+STUB_RATIO = 0.5
 
 
 def _length(shape: np.ndarray) -> float:
@@ -489,7 +492,13 @@ class LaneGeometry:
         idx = np.asarray(entries, dtype=np.int64)
         ok = idx >= 0
         idx = np.where(ok, idx, 0)
-        f = (np.nan_to_num(lane_pos) * self.ratio[idx] - behind + self.back_m[idx]) / self.spacing[idx]
+        pos = np.nan_to_num(lane_pos)
+        ratio = self.ratio[idx]
+        # a position before a junction lane SUMO makes far longer than its shape (a car's centre
+        # behind a stub shorter than half a car) lies on the lanes before it, whose samples are
+        # metres of road: scaled by the stub's ratio it jumped forward by up to half a car
+        pos = np.where((pos < 0.0) & (ratio < STUB_RATIO), pos, pos * ratio)
+        f = (pos - behind + self.back_m[idx]) / self.spacing[idx]
         f = np.clip(f, 0.0, self.counts[idx] - 1.0)
         i0 = np.clip(np.floor(f).astype(np.int64), 0, np.maximum(self.counts[idx] - 2, 0))
         w = np.clip(f - i0, 0.0, 1.0)
