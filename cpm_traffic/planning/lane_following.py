@@ -17,7 +17,8 @@ from cpm_traffic.traffic.provider import CONTROLLED_TYPE, TrafficProvider, Vehic
 
 
 LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this times its speed (8.5 deg off)
-LAT_SPEED_STANDING = 1e-3  #: m/s; (0 leaves a car that must change lanes standing where it stands forever)
+LAT_SPEED_STANDING = 0.0  #: m/s; a standing car cannot move sideways, so neither does its twin (a twin creeping
+#: sideways while its car stands leaves room in SUMO that the car does not: a car beside it drives into it)
 LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
 #: nets with at most this many lanes (internal ones included) get every lane's curve speed limit at
 #: set-up, and SUMO's fastest routes know them all; larger nets get them for the edges of the cars'

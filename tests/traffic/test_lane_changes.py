@@ -97,7 +97,7 @@ def test_sumo_runs_a_lane_change_model_only_where_there_are_lanes_to_change_to(t
 
 def test_the_env_agent_bounds_lateral_speed_as_the_runner_does(two_lane_net):
     # The PettingZoo env's agent steers SUMO itself; its lateral bound must still follow the speed
-    # (else a car gets the standing bound set at insertion, 1 mm/s, for good)
+    # (else a car keeps the standing bound set at insertion, 0 m/s, for good)
     from cpm_traffic.rl.simulation import EnvRunner
 
     src, wd = two_lane_net
