@@ -425,3 +425,76 @@ def set_connection_lengths(tree: ET.ElementTree, connections) -> int:
             el.set("length", f"{want[key]:.6f}")
             found += 1
     return found
+
+
+CROSSING_GAP = 0.12  #: m; junction lanes closer than this (a car's width and a margin) cross
+
+
+def _together(node, net, ia: int, ib: int, ca, cb) -> bool:
+    """May links ``ia`` and ``ib`` of ``node`` go at once without either yielding: not foes, or
+    both with a protected green (``G``) in one phase of a signal program of the net."""
+    if not node.areFoes(ia, ib):
+        return True
+    ta, tb = ca.getTLLinkIndex(), cb.getTLLinkIndex()
+    tls = ca.getTLSID()
+    if not tls or tls != cb.getTLSID() or ta < 0 or tb < 0:
+        return False
+    for program in net.getTLS(tls).getPrograms().values():
+        for phase in program.getPhases():
+            state = phase.state
+            if max(ta, tb) < len(state) and state[ta] == "G" and state[tb] == "G":
+                return True
+    return False
+
+
+def crossing_turns(net_file: Path, gap: float = CROSSING_GAP) -> list[tuple]:
+    """Car connections whose junction lanes cross (come closer than ``gap``) another's that SUMO
+    lets go at the same time (:func:`_together`): (from edge, to edge, from lane, to lane) of each.
+
+    netconvert decides which links may go together by their directions, and its curves keep
+    such turns apart (opposite left turns pass each other); the circular arcs of
+    :func:`shape_connections` can make them cross (cologne3's opposite left turns, green
+    together, drove through each other). Such connections go back to netconvert's curves."""
+    import sumolib
+    from shapely.geometry import LineString
+    from shapely.ops import substring
+
+    net = sumolib.net.readNet(str(net_file), withInternal=True, withPrograms=True)
+    out = set()
+    for node in net.getNodes():
+        cons = []
+        for con in node.getConnections():
+            if not con.getViaLaneID() or not _car_may_take(con):
+                continue
+            index = node.getLinkIndex(con)
+            if index < 0:
+                continue
+            shape = LineString([p[:2] for p in net.getLane(con.getViaLaneID()).getShape()])
+            if shape.length > 0.05:
+                shape = substring(shape, 0.02, shape.length - 0.02)  # not the ends the lanes around share
+            cons.append((index, con, shape))
+        for a in range(len(cons)):
+            ia, ca, sa = cons[a]
+            for b in range(a + 1, len(cons)):
+                ib, cb, sb = cons[b]
+                if ca.getFromLane() is cb.getFromLane() or ca.getToLane() is cb.getToLane():
+                    continue  # a split or a merge: SUMO's own order
+                if sa.distance(sb) >= gap or not _together(node, net, ia, ib, ca, cb):
+                    continue
+                for c in (ca, cb):
+                    out.add((c.getFrom().getID(), c.getTo().getID(), c.getFromLane().getIndex(),
+                             c.getToLane().getIndex()))
+    return sorted(out)
+
+
+def drop_shapes(tree: ET.ElementTree, connections) -> int:
+    """Take the custom shapes off ``connections`` (from, to, fromLane, toLane) in a plain connection
+    file's tree (netconvert's curves again); returns how many had one."""
+    want = {(f, t, int(i), int(j)) for f, t, i, j in connections}
+    dropped = 0
+    for el in tree.getroot().iter("connection"):
+        key = (el.get("from"), el.get("to"), int(el.get("fromLane", "0")), int(el.get("toLane", "0")))
+        if key in want and el.get("shape"):
+            del el.attrib["shape"]
+            dropped += 1
+    return dropped

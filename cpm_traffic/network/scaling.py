@@ -64,7 +64,7 @@ _SWALLOWED = 0.5
 #: part of the cache key of scaled nets
 _SCALE_RECIPE = "v4: lab turn radius by road length, no internal junctions, bends rounded, arc turns, " \
                 "tight turns deleted or (signalled) closed by permissions, tlLogic offsets kept, " \
-                "source shapes for junctions that swallow an edge, junction lanes as long as their shapes (at least 1 mm), swallowed: short or off the source lane"
+                "source shapes for junctions that swallow an edge, junction lanes as long as their shapes (at least 1 mm), swallowed: short or off the source lane, arcs that cross turns going together dropped"
 
 
 @dataclass(frozen=True)
@@ -258,6 +258,12 @@ def scale_net(net: Path, scale: float, workdir: Path, *, rebuild: bool = True) -
                               keep=set(rounded))
             signals = labscale.signalled(files[".tll.xml"])
             excluded = labscale.shape_connections(tmp_out, files[".con.xml"], signalled_links=signals)
+            _netconvert(args, tmp_out, what)
+            crossing = labscale.crossing_turns(tmp_out)
+            if crossing:
+                tree = ET.parse(files[".con.xml"])
+                if labscale.drop_shapes(tree, crossing):
+                    tree.write(files[".con.xml"], encoding="UTF-8", xml_declaration=True)
             for attempt in range(4):  # an exclusion can change its junction's other turns
                 _netconvert(args, tmp_out, what)
                 tight = labscale.tight_connections(tmp_out)
