@@ -185,10 +185,15 @@ class SumoWorld:
         #: drivable edges without a drivable successor (an open net's exits)
         self.exits: frozenset[str] = frozenset()
         self._starts = self.edges  # edges cars start on
+        #: open nets: the edges no drivable edge leads into (its entries), where cars start first
+        self.entries: frozenset[str] = frozenset()
         if self.open:
             drivable = set(self.edges)
-            self.exits = frozenset(e for e in self.edges if not (self.successor_edges(e) & drivable))
+            following = {e: self.successor_edges(e) & drivable for e in self.edges}
+            self.exits = frozenset(e for e in self.edges if not following[e])
             self._starts = [e for e in self.edges if e not in self.exits]
+            reached = set().union(*following.values())
+            self.entries = frozenset(e for e in self._starts if e not in reached)
         self.time_s = sumo.simulation.getTime()  # (the .sumocfg's begin, else 0)
         self.controlled_state = empty_arrays(0)
         self.background_state = empty_arrays(0)
@@ -256,6 +261,8 @@ class SumoWorld:
         (on an open net: to one of its exits)."""
         best: list[str] = []
         exits = sorted(self.exits)
+        if exits and origin is not None:
+            return self._longest_trip(origin, exits, tries)
         for _ in range(tries):
             a = origin or self._starts[self.rng.integers(len(self._starts))]
             near = exits or self._destinations(a)
@@ -270,6 +277,23 @@ class SumoWorld:
         if len(best) >= 2:
             return best
         raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
+
+    def _longest_trip(self, origin: str, exits: list[str], tries: int) -> list[str]:
+        """On an open net: the fastest route from ``origin`` to the exit it leads farthest to (a car
+        drives one trip there and parks: the nearest exit left cars that started by it a metre or two
+        to drive); exits at the same distance are drawn by the seed."""
+        trips = []
+        for b in exits:
+            if b == origin:
+                continue
+            r = sumo.simulation.findRoute(origin, b, vType=CONTROLLED_TYPE)
+            if len(r.edges) >= 2:
+                trips.append((round(float(r.length), 6), list(r.edges)))
+        if not trips:
+            raise RoutingError(f"no random route found from {origin} to any exit after {tries} tries")
+        longest = max(length for length, _ in trips)
+        far = [edges for length, edges in trips if length >= longest - 1e-6]
+        return far[self.rng.integers(len(far))]
 
     def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
         """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
@@ -380,29 +404,35 @@ class SumoWorld:
         """(edge, front position) start places at rest, spread over the network without overlap.
 
         Edges are taken in a seeded random order, each once before any gets a
-        second car. ``count=None`` lists every place there is.
+        second car; on an open net its entries (the edges farthest from an exit) are
+        filled so first, then the other edges. ``count=None`` lists every place there is.
         """
         vt = self.controlled_type
         spacing = vt.length + vt.min_gap + 0.05
         order = [self._starts[i] for i in self.rng.permutation(len(self._starts))]
-        slots, per_edge = [], []
-        for e in order:
-            length = sumo.lane.getLength(f"{e}_0")
-            per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
-        rounds = 0
-        taken: dict[str, int] = {}
+        groups = [order]
+        if self.entries:
+            groups = [[e for e in order if e in self.entries], [e for e in order if e not in self.entries]]
+        slots = []
         want = count if count is not None else 10**9
-        while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
-            added = False
-            for e, length, cap in per_edge:
-                j = taken.get(e, 0)
-                if j < cap and len(slots) < want:
-                    slots.append((e, max(length - j * spacing, min(length, vt.length))))
-                    taken[e] = j + 1
-                    added = True
-            rounds += 1
-            if not added:
-                break
+        for group in groups:
+            per_edge = []
+            for e in group:
+                length = sumo.lane.getLength(f"{e}_0")
+                per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
+            rounds = 0
+            taken: dict[str, int] = {}
+            while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
+                added = False
+                for e, length, cap in per_edge:
+                    j = taken.get(e, 0)
+                    if j < cap and len(slots) < want:
+                        slots.append((e, max(length - j * spacing, min(length, vt.length))))
+                        taken[e] = j + 1
+                        added = True
+                rounds += 1
+                if not added:
+                    break
         return slots
 
     def add_vehicles(self, count: int, *, prefix: str, type_id: str, routes: list[list[str]] | None = None,
