@@ -187,6 +187,8 @@ class SumoWorld:
         self._starts = self.edges  # edges cars start on
         #: open nets: the edges no drivable edge leads into (its entries), where cars start first
         self.entries: frozenset[str] = frozenset()
+        self._exit_load: dict[str, int] = {}  # open nets: cars sent to each exit
+        self._parked: dict[str, int] = {}  # open nets: cars told to park on each exit
         if self.open:
             drivable = set(self.edges)
             following = {e: self.successor_edges(e) & drivable for e in self.edges}
@@ -279,21 +281,33 @@ class SumoWorld:
         raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
 
     def _longest_trip(self, origin: str, exits: list[str], tries: int) -> list[str]:
-        """On an open net: the fastest route from ``origin`` to the exit it leads farthest to (a car
-        drives one trip there and parks: the nearest exit left cars that started by it a metre or two
-        to drive); exits at the same distance are drawn by the seed."""
+        """On an open net: the fastest route from ``origin`` to the exit it leads farthest to that
+        still has room to park (a car drives one trip there and parks; the nearest exit left cars
+        that started by it a metre or two to drive, and a full exit queues the cars behind it on
+        the junction); exits at the same distance are drawn by the seed."""
         trips = []
         for b in exits:
             if b == origin:
                 continue
             r = sumo.simulation.findRoute(origin, b, vType=CONTROLLED_TYPE)
             if len(r.edges) >= 2:
-                trips.append((round(float(r.length), 6), list(r.edges)))
+                trips.append((round(float(r.length), 6), b, list(r.edges)))
         if not trips:
             raise RoutingError(f"no random route found from {origin} to any exit after {tries} tries")
-        longest = max(length for length, _ in trips)
-        far = [edges for length, edges in trips if length >= longest - 1e-6]
-        return far[self.rng.integers(len(far))]
+        free = [t for t in trips if self._exit_load.get(t[1], 0) < self._exit_room(t[1])] or trips
+        longest = max(length for length, _, _ in free)
+        far = [t for t in free if t[0] >= longest - 1e-6]
+        _, exit_edge, edges = far[self.rng.integers(len(far))]
+        self._exit_load[exit_edge] = self._exit_load.get(exit_edge, 0) + 1
+        return edges
+
+    def _exit_room(self, edge: str) -> int:
+        """How many cars park on exit ``edge`` (on its lanes the cars may use, in turn, one behind the other)."""
+        vt = self.controlled_type
+        spacing = vt.length + vt.min_gap + 0.05
+        lanes = [f"{edge}_{i}" for i in range(sumo.edge.getLaneNumber(edge))]
+        lanes = [ln for ln in lanes if self._allows(ln)] or lanes[:1]
+        return sum(max(1, int((sumo.lane.getLength(ln) + vt.min_gap) // spacing)) for ln in lanes)
 
     def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
         """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
@@ -815,9 +829,12 @@ class SumoWorld:
             if last not in self.exits:
                 continue
             lanes = [i for i in range(sumo.edge.getLaneNumber(last)) if self._allows(f"{last}_{i}")]
-            length = sumo.lane.getLength(f"{last}_{lanes[0]}")
+            k = self._parked.get(last, 0)  # the cars sent to an exit park on its lanes in turn
+            self._parked[last] = k + 1
+            lane = lanes[k % len(lanes)]
+            length = sumo.lane.getLength(f"{last}_{lane}")
             try:
-                sumo.vehicle.setStop(v, last, max(length - 0.01, 0.0), lanes[0], 1e9)
+                sumo.vehicle.setStop(v, last, max(length - 0.01, 0.0), lane, 1e9)
             except sumo.TraCIException as exc:
                 raise RoutingError(f"vehicle {v} cannot park at the end of border edge {last}: {exc}") from None
 

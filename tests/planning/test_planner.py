@@ -61,6 +61,26 @@ def test_points_refer_to_the_car_centre_behind_the_front():
     assert front[0] == pytest.approx([0.6, 0.0]) and centre[0] == pytest.approx([0.49, 0.0])
 
 
+@settings(max_examples=40, deadline=None)
+@given(back=st.floats(0.0, 0.2), stub=st.floats(0.0001, 0.02))
+def test_a_point_behind_a_junction_stub_lies_on_the_lane_before_it(back, stub):
+    """SUMO gives a junction lane at least 0.1 m (lab-scale nets give their stubs the shape's
+    length, at least 1 mm): a stub whose line is shorter than its SUMO length. A point ``back`` m
+    before it (a car's centre with its front just past the stub) is on the lane before, as far
+    from the stub's start as on that lane, whatever the stub's ratio."""
+    a = np.array([[0.0, 0.0], [1.0, 0.0]])
+    s_ = np.array([[1.0, 0.0], [1.0 + stub, 0.0]])
+    b = np.array([[1.0 + stub, 0.0], [2.0, 0.0]])
+    shapes = {"a": a, "s": s_, "b": b}
+    lengths = {"a": 1.0, "s": max(0.001, 5 * stub), "b": 1.0 - stub}  # SUMO's stub longer than its line
+    g = LaneGeometry(shapes, lengths, {"a": ["s"], "s": ["b"]}, sigma=0.0)
+    on_stub = g.entry((None, "a", "s", "b", None))
+    on_a = g.entry((None, None, "a", "s", "b"))
+    p_stub, _, _ = g.locate(np.array([on_stub]), np.array([-back]), np.zeros(1))
+    p_a, _, _ = g.locate(np.array([on_a]), np.array([1.0 - back]), np.zeros(1))
+    assert np.hypot(*(p_stub - p_a)[0]) < 1e-6
+
+
 def drive(radius, accel, decel, vmax, t_total=8.0, dt=0.2):
     """A car on a circle deciding its acceleration once per period, as SUMO does with its
     action step equal to the trajectory period: rest, accelerate, cruise, brake to rest.

@@ -93,6 +93,27 @@ def test_cars_on_an_open_junction_drive_to_its_border_and_park_there(rilsa):
         r.finish()
 
 
+def test_cars_on_an_open_junction_start_at_its_entries_and_drive_to_their_farthest_exit(rilsa):
+    """On an open net a car drives one trip and parks: it starts on an entry (an edge no edge leads
+    into) while they have room, and its trip ends at the exit its fastest route reaches farthest
+    (while that exit has room to park)."""
+    import libsumo
+
+    net = resolve_network(str(DATA / "rilsa1.net.xml"), scale=1 / 18, workdir=rilsa / "wd")
+    w = SumoWorld(net, seed=3)
+    try:
+        assert w.entries == {"wm", "em", "nm", "sm"}
+        w.add_controlled(8)
+        for v in w.controlled:
+            route = w.route_at(v)[0]
+            assert route[0] in w.entries and route[-1] in w.exits
+            lengths = {b: libsumo.simulation.findRoute(route[0], b, vType=w.vehicle_type(v)).length
+                       for b in w.exits}
+            assert lengths[route[-1]] == pytest.approx(max(lengths.values()))
+    finally:
+        w.close()
+
+
 def test_connections_into_a_lane_closed_to_cars_are_not_ways(tmp_path):
     """A lane the cars' class may not use (its permissions close a connection): SUMO still lists
     the links into it, the world does not."""
