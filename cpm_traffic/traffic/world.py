@@ -301,6 +301,12 @@ class SumoWorld:
         self._exit_load[exit_edge] = self._exit_load.get(exit_edge, 0) + 1
         return edges
 
+    def _longest_from(self, origin: str) -> float:
+        """m of the longest of the fastest routes from ``origin`` to an exit (0 if none leads to one)."""
+        lengths = [float(sumo.simulation.findRoute(origin, b, vType=CONTROLLED_TYPE).length)
+                   for b in sorted(self.exits) if b != origin]
+        return max(lengths, default=0.0)
+
     def _exit_room(self, edge: str) -> int:
         """How many cars park on exit ``edge`` (on its lanes the cars may use, in turn, one behind the other)."""
         vt = self.controlled_type
@@ -418,15 +424,20 @@ class SumoWorld:
         """(edge, front position) start places at rest, spread over the network without overlap.
 
         Edges are taken in a seeded random order, each once before any gets a
-        second car; on an open net its entries (the edges farthest from an exit) are
-        filled so first, then the other edges. ``count=None`` lists every place there is.
+        second car; on an open net its entries are filled so first (those whose longest
+        trip is at least half the longest entry's before the others, each from its start),
+        then the other edges. ``count=None`` lists every place there is.
         """
         vt = self.controlled_type
         spacing = vt.length + vt.min_gap + 0.05
         order = [self._starts[i] for i in self.rng.permutation(len(self._starts))]
         groups = [order]
-        if self.entries:
-            groups = [[e for e in order if e in self.entries], [e for e in order if e not in self.entries]]
+        if self.entries:  # open nets: the entries with the longest trips first, then the other entries
+            trip = {e: self._longest_from(e) for e in self.entries}
+            far = max(trip.values())
+            groups = [[e for e in order if e in self.entries and trip[e] >= far / 2],
+                      [e for e in order if e in self.entries and trip[e] < far / 2],
+                      [e for e in order if e not in self.entries]]
         slots = []
         want = count if count is not None else 10**9
         for group in groups:
@@ -441,7 +452,9 @@ class SumoWorld:
                 for e, length, cap in per_edge:
                     j = taken.get(e, 0)
                     if j < cap and len(slots) < want:
-                        slots.append((e, max(length - j * spacing, min(length, vt.length))))
+                        # (an entry fills from its start: a car there drives all of it)
+                        pos = vt.length + j * spacing if e in self.entries else length - j * spacing
+                        slots.append((e, min(max(pos, min(length, vt.length)), length)))
                         taken[e] = j + 1
                         added = True
                 rounds += 1

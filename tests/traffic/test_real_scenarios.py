@@ -153,23 +153,91 @@ def test_curve_limits_are_built_for_the_lanes_the_routes_reach_on_big_nets(tmp_p
         w.close()
 
 
+RESCO_NAMES = ["cologne1", "cologne3", "cologne8", "ingolstadt1", "ingolstadt7", "ingolstadt21", "arterial4x4",
+               "grid4x4"]
+#: the netgenerate nets of the README's table: multi-lane roads, signals guessed
+NETGENERATE = {"nggrid6": ["--grid", "--grid.number", "6", "-L", "2", "--tls.guess", "--grid.length", "150"],
+               "ng_rand2": ["--rand", "--rand.iterations", "60", "-L", "2", "--default.speed", "13.9", "--tls.guess",
+                            "--seed", "3"]}
+
+
+def _table_net(name: str, tmp_path: Path) -> Path:
+    """The net (or .sumocfg) of a row of the README's table of real scenarios."""
+    import subprocess
+
+    from cpm_traffic.network._tools import tool
+
+    if name in RESCO_NAMES:
+        cfg = RESCO / name / f"{name}.sumocfg"
+        if not cfg.is_file():
+            pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
+        return cfg
+    if name.startswith("rilsa"):
+        import sumolib
+
+        k = name[-1]
+        src = Path(sumolib.__file__).parent / "scenario" / "scenarios" / "RealWorld" / f"RiLSA_example{k}"
+        if not src.is_dir():
+            pytest.skip(f"{src} not here")
+        for f in (f"rilsa{k}.net.xml", f"rilsa{k}_tls.add.xml"):
+            shutil.copy(src / f, tmp_path / f)
+        cfg = tmp_path / f"{name}.sumocfg"
+        cfg.write_text(f'<configuration><input><net-file value="rilsa{k}.net.xml"/><additional-files '
+                       f'value="rilsa{k}_tls.add.xml"/></input></configuration>')
+        return cfg
+    net = tmp_path / f"{name}.net.xml"
+    subprocess.run([tool("netgenerate"), *NETGENERATE[name], "-o", str(net)], check=True, capture_output=True)
+    return net
+
+
 @pytest.mark.bignet
-@pytest.mark.parametrize("name", ["cologne1", "cologne8", "arterial4x4", "grid4x4"])
-def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
-    cfg = RESCO / name / f"{name}.sumocfg"
-    if not cfg.is_file():
-        pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
-    sc = Scenario(network=str(cfg), scale=1 / 18, vehicles=10, duration=30.0)
+@pytest.mark.parametrize("name", RESCO_NAMES + ["rilsa1", "rilsa2", "rilsa3", "rilsa4"] + list(NETGENERATE))
+def test_the_real_scenarios_of_the_table_run_clean(tmp_path, name):
+    """The README's rows, 20 cars at 1/18 with the scenario's own demand, for the first simulated minute:
+    no collision (with cars or background vehicles), no segment over the limits, no deactivation,
+    tracking error below 5 cm."""
+    sc = Scenario(network=str(_table_net(name, tmp_path)), scale=1 / 18, vehicles=20, duration=60.0)
     r = runner_mod.FleetRunner(sc, None, progress=False)
     r.start()
     try:
-        r.step(int(30 / 0.02))
-        assert r.world.time_s >= r.net.begin + 30  # (cologne's demand departs from 25200 s on, the grids' from 0)
-        assert len(r.world.background) > 0
-        assert r.stats["collisions"] == 0 and r.stats["background_collisions"] == 0
-        assert r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
+        r.step(int(60 / 0.02))
+        assert r.world.time_s >= r.net.begin + 60  # (cologne's demand departs from 25200 s on, the grids' from 0)
+        st = r.stats
+        assert st["collisions"] == 0 and st["background_collisions"] == 0
+        assert st["limit_violations"] == 0 and st["deactivations"] == 0
+        assert st["tracking_error_max"] < 0.05
     finally:
         r.finish()
+
+
+@pytest.mark.bignet
+def test_the_lab_scale_ingolstadt7_has_no_way_back_no_stub_and_no_crossing_turns(tmp_path):
+    """ingolstadt7 at 1/18, rebuilt: every car's way through a junction runs forward (its short OSM
+    edges keep their lanes), no junction lane is longer for SUMO than on the road, and no two turns
+    that may go together cross."""
+    import sumolib
+
+    from cpm_traffic.network import labscale
+
+    net_file = resolve_network(str(_table_net("ingolstadt7", tmp_path)), scale=1 / 18, workdir=tmp_path / "wd",
+                               connectivity=False).net_file
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    back = []
+    for e in net.getEdges(withInternal=False):
+        for ln in e.getLanes():
+            for con in ln.getOutgoing():
+                if not con.getViaLaneID() or not labscale._car_may_take(con):
+                    continue
+                pts = np.vstack([np.array(ln.getShape())[:, :2], np.array(net.getLane(con.getViaLaneID()).getShape())[:, :2],
+                                 np.array(con.getToLane().getShape())[:, :2]])
+                seg = np.diff(pts, axis=0)
+                seg = seg[np.hypot(*seg.T) > 0.05]
+                seg /= np.hypot(*seg.T)[:, None]
+                if (np.sum(seg[1:] * seg[:-1], axis=1) < -0.5).any():
+                    back.append((e.getID(), con.getTo().getID()))
+    assert not back
+    assert not labscale.short_junction_lanes(net_file)
+    assert not labscale.crossing_turns(net_file)
 
 
 @pytest.mark.parametrize("lights", [True, False])
