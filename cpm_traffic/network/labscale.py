@@ -433,7 +433,10 @@ CROSSING_GAP = 0.12  #: m; junction lanes closer than this (a car's width and a 
 def _together(node, net, ia: int, ib: int, ca, cb) -> bool:
     """May links ``ia`` and ``ib`` of ``node`` go at once without either yielding: not foes, or
     both with a protected green (``G``) in one phase of a signal program of the net."""
-    if not node.areFoes(ia, ib):
+    try:
+        if not node.areFoes(ia, ib):
+            return True
+    except KeyError:  # (a junction without right-of-way rows for its links: none yields)
         return True
     ta, tb = ca.getTLLinkIndex(), cb.getTLLinkIndex()
     tls = ca.getTLSID()

@@ -497,7 +497,8 @@ class LaneGeometry:
         # a position before a junction lane SUMO makes far longer than its shape (a car's centre
         # behind a stub shorter than half a car) lies on the lanes before it, whose samples are
         # metres of road: scaled by the stub's ratio it jumped forward by up to half a car
-        pos = np.where((pos < 0.0) & (ratio < STUB_RATIO), pos, pos * ratio)
+        before_stub = (pos < 0.0) & (ratio < STUB_RATIO) & (ratio > 0.0)
+        pos = np.where(before_stub, pos, pos * ratio)
         f = (pos - behind + self.back_m[idx]) / self.spacing[idx]
         f = np.clip(f, 0.0, self.counts[idx] - 1.0)
         i0 = np.clip(np.floor(f).astype(np.int64), 0, np.maximum(self.counts[idx] - 2, 0))
@@ -511,7 +512,9 @@ class LaneGeometry:
         xy = xy + normal * np.nan_to_num(lateral)[:, None]
         xy[~ok] = np.nan
         if with_rate:
-            return xy, tangent, normal, (1 - w) * self.stretch[g0] + w * self.stretch[g1]
+            rate = (1 - w) * self.stretch[g0] + w * self.stretch[g1]
+            # (an entry's stretch carries its lane's ratio, which does not apply before a stub)
+            return xy, tangent, normal, np.where(before_stub, rate / np.where(before_stub, ratio, 1.0), rate)
         return xy, tangent, normal
 
 

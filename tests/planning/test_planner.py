@@ -62,12 +62,12 @@ def test_points_refer_to_the_car_centre_behind_the_front():
 
 
 @settings(max_examples=40, deadline=None)
-@given(back=st.floats(0.0, 0.2), stub=st.floats(0.0001, 0.02))
+@given(back=st.floats(0.001, 0.2), stub=st.floats(0.0001, 0.02))
 def test_a_point_behind_a_junction_stub_lies_on_the_lane_before_it(back, stub):
     """SUMO gives a junction lane at least 0.1 m (lab-scale nets give their stubs the shape's
     length, at least 1 mm): a stub whose line is shorter than its SUMO length. A point ``back`` m
     before it (a car's centre with its front just past the stub) is on the lane before, as far
-    from the stub's start as on that lane, whatever the stub's ratio."""
+    from the stub's start as on that lane, at its speed, whatever the stub's ratio."""
     a = np.array([[0.0, 0.0], [1.0, 0.0]])
     s_ = np.array([[1.0, 0.0], [1.0 + stub, 0.0]])
     b = np.array([[1.0 + stub, 0.0], [2.0, 0.0]])
@@ -76,9 +76,10 @@ def test_a_point_behind_a_junction_stub_lies_on_the_lane_before_it(back, stub):
     g = LaneGeometry(shapes, lengths, {"a": ["s"], "s": ["b"]}, sigma=0.0)
     on_stub = g.entry((None, "a", "s", "b", None))
     on_a = g.entry((None, None, "a", "s", "b"))
-    p_stub, _, _ = g.locate(np.array([on_stub]), np.array([-back]), np.zeros(1))
-    p_a, _, _ = g.locate(np.array([on_a]), np.array([1.0 - back]), np.zeros(1))
+    p_stub, _, _, rate_stub = g.locate(np.array([on_stub]), np.array([-back]), np.zeros(1), with_rate=True)
+    p_a, _, _, rate_a = g.locate(np.array([on_a]), np.array([1.0 - back]), np.zeros(1), with_rate=True)
     assert np.hypot(*(p_stub - p_a)[0]) < 1e-6
+    assert rate_stub[0] == pytest.approx(rate_a[0], abs=1e-6)  # (a car's speed along its points there)
 
 
 def drive(radius, accel, decel, vmax, t_total=8.0, dt=0.2):
