@@ -1,5 +1,5 @@
 """Lane changes on a two-lane net (real netgenerate, netconvert and libsumo; SUMO's sublane model):
-SUMO moves a car sideways even standing; the cars follow it only as fast as their heading allows,
+SUMO would move a car sideways even standing; its twin moves sideways only as fast as its heading allows,
 and smoothly, and SUMO keeps them apart."""
 
 import subprocess
@@ -53,7 +53,8 @@ def lane_change_run(two_lane_net, tmp_path_factory):
 def test_cars_change_lanes_smoothly_and_never_sideways_standing(lane_change_run):
     changes, (s, lat), live = lane_change_run
     assert changes >= 2
-    assert (lat <= LAT_SPEED_FACTOR * s + 1.1e-3 + 1e-9).all()  # SUMO's twins: sideways only while driving
+    assert (lat <= LAT_SPEED_FACTOR * s + 1e-9).all()  # SUMO's twins: sideways only while driving
+    assert (lat[s == 0.0] == 0.0).all()  # (a standing car cannot move sideways, nor does its twin)
     # (before: SUMO's twins slid sideways standing and the points doubled back across a lane
     # change: 16 segments above the limits, 10 deactivations, curvature up to 21/m in 60 s)
     assert live["deactivations"] == 0 and live["max_curvature"] < 4.5
