@@ -185,10 +185,17 @@ class SumoWorld:
         #: drivable edges without a drivable successor (an open net's exits)
         self.exits: frozenset[str] = frozenset()
         self._starts = self.edges  # edges cars start on
+        #: open nets: the edges no drivable edge leads into (its entries), where cars start first
+        self.entries: frozenset[str] = frozenset()
+        self._exit_load: dict[str, int] = {}  # open nets: cars sent to each exit
+        self._parked: dict[str, int] = {}  # open nets: cars told to park on each exit
         if self.open:
             drivable = set(self.edges)
-            self.exits = frozenset(e for e in self.edges if not (self.successor_edges(e) & drivable))
+            following = {e: self.successor_edges(e) & drivable for e in self.edges}
+            self.exits = frozenset(e for e in self.edges if not following[e])
             self._starts = [e for e in self.edges if e not in self.exits]
+            reached = set().union(*following.values())
+            self.entries = frozenset(e for e in self._starts if e not in reached)
         self.time_s = sumo.simulation.getTime()  # (the .sumocfg's begin, else 0)
         self.controlled_state = empty_arrays(0)
         self.background_state = empty_arrays(0)
@@ -256,6 +263,8 @@ class SumoWorld:
         (on an open net: to one of its exits)."""
         best: list[str] = []
         exits = sorted(self.exits)
+        if exits and origin is not None:
+            return self._longest_trip(origin, exits, tries)
         for _ in range(tries):
             a = origin or self._starts[self.rng.integers(len(self._starts))]
             near = exits or self._destinations(a)
@@ -270,6 +279,41 @@ class SumoWorld:
         if len(best) >= 2:
             return best
         raise RoutingError(f"no random route found from {origin or 'any edge'} after {tries} tries")
+
+    def _longest_trip(self, origin: str, exits: list[str], tries: int) -> list[str]:
+        """On an open net: the fastest route from ``origin`` to the exit it leads farthest to that
+        still has room to park (a car drives one trip there and parks; the nearest exit left cars
+        that started by it a metre or two to drive, and a full exit queues the cars behind it on
+        the junction); exits at the same distance are drawn by the seed."""
+        trips = []
+        for b in exits:
+            if b == origin:
+                continue
+            r = sumo.simulation.findRoute(origin, b, vType=CONTROLLED_TYPE)
+            if len(r.edges) >= 2:
+                trips.append((round(float(r.length), 6), b, list(r.edges)))
+        if not trips:
+            raise RoutingError(f"no random route found from {origin} to any exit after {tries} tries")
+        free = [t for t in trips if self._exit_load.get(t[1], 0) < self._exit_room(t[1])] or trips
+        longest = max(length for length, _, _ in free)
+        far = [t for t in free if t[0] >= longest - 1e-6]
+        _, exit_edge, edges = far[self.rng.integers(len(far))]
+        self._exit_load[exit_edge] = self._exit_load.get(exit_edge, 0) + 1
+        return edges
+
+    def _longest_from(self, origin: str) -> float:
+        """m of the longest of the fastest routes from ``origin`` to an exit (0 if none leads to one)."""
+        lengths = [float(sumo.simulation.findRoute(origin, b, vType=CONTROLLED_TYPE).length)
+                   for b in sorted(self.exits) if b != origin]
+        return max(lengths, default=0.0)
+
+    def _exit_room(self, edge: str) -> int:
+        """How many cars park on exit ``edge`` (on its lanes the cars may use, in turn, one behind the other)."""
+        vt = self.controlled_type
+        spacing = vt.length + vt.min_gap + 0.05
+        lanes = [f"{edge}_{i}" for i in range(sumo.edge.getLaneNumber(edge))]
+        lanes = [ln for ln in lanes if self._allows(ln)] or lanes[:1]
+        return sum(max(1, int((sumo.lane.getLength(ln) + vt.min_gap) // spacing)) for ln in lanes)
 
     def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
         """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
@@ -380,29 +424,42 @@ class SumoWorld:
         """(edge, front position) start places at rest, spread over the network without overlap.
 
         Edges are taken in a seeded random order, each once before any gets a
-        second car. ``count=None`` lists every place there is.
+        second car; on an open net its entries are filled so first (those whose longest
+        trip is at least half the longest entry's before the others, each from its start),
+        then the other edges. ``count=None`` lists every place there is.
         """
         vt = self.controlled_type
         spacing = vt.length + vt.min_gap + 0.05
         order = [self._starts[i] for i in self.rng.permutation(len(self._starts))]
-        slots, per_edge = [], []
-        for e in order:
-            length = sumo.lane.getLength(f"{e}_0")
-            per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
-        rounds = 0
-        taken: dict[str, int] = {}
+        groups = [order]
+        if self.entries:  # open nets: the entries with the longest trips first, then the other entries
+            trip = {e: self._longest_from(e) for e in self.entries}
+            far = max(trip.values())
+            groups = [[e for e in order if e in self.entries and trip[e] >= far / 2],
+                      [e for e in order if e in self.entries and trip[e] < far / 2],
+                      [e for e in order if e not in self.entries]]
+        slots = []
         want = count if count is not None else 10**9
-        while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
-            added = False
-            for e, length, cap in per_edge:
-                j = taken.get(e, 0)
-                if j < cap and len(slots) < want:
-                    slots.append((e, max(length - j * spacing, min(length, vt.length))))
-                    taken[e] = j + 1
-                    added = True
-            rounds += 1
-            if not added:
-                break
+        for group in groups:
+            per_edge = []
+            for e in group:
+                length = sumo.lane.getLength(f"{e}_0")
+                per_edge.append((e, length, max(1, int((length + vt.min_gap) // spacing))))
+            rounds = 0
+            taken: dict[str, int] = {}
+            while len(slots) < want and rounds < 1000:  # fill every edge once, then again where there is room
+                added = False
+                for e, length, cap in per_edge:
+                    j = taken.get(e, 0)
+                    if j < cap and len(slots) < want:
+                        # (an entry fills from its start: a car there drives all of it)
+                        pos = vt.length + j * spacing if e in self.entries else length - j * spacing
+                        slots.append((e, min(max(pos, min(length, vt.length)), length)))
+                        taken[e] = j + 1
+                        added = True
+                rounds += 1
+                if not added:
+                    break
         return slots
 
     def add_vehicles(self, count: int, *, prefix: str, type_id: str, routes: list[list[str]] | None = None,
@@ -785,9 +842,12 @@ class SumoWorld:
             if last not in self.exits:
                 continue
             lanes = [i for i in range(sumo.edge.getLaneNumber(last)) if self._allows(f"{last}_{i}")]
-            length = sumo.lane.getLength(f"{last}_{lanes[0]}")
+            k = self._parked.get(last, 0)  # the cars sent to an exit park on its lanes in turn
+            self._parked[last] = k + 1
+            lane = lanes[k % len(lanes)]
+            length = sumo.lane.getLength(f"{last}_{lane}")
             try:
-                sumo.vehicle.setStop(v, last, max(length - 0.01, 0.0), lanes[0], 1e9)
+                sumo.vehicle.setStop(v, last, max(length - 0.01, 0.0), lane, 1e9)
             except sumo.TraCIException as exc:
                 raise RoutingError(f"vehicle {v} cannot park at the end of border edge {last}: {exc}") from None
 

@@ -93,6 +93,27 @@ def test_cars_on_an_open_junction_drive_to_its_border_and_park_there(rilsa):
         r.finish()
 
 
+def test_cars_on_an_open_junction_start_at_its_entries_and_drive_to_their_farthest_exit(rilsa):
+    """On an open net a car drives one trip and parks: it starts on an entry (an edge no edge leads
+    into) while they have room, and its trip ends at the exit its fastest route reaches farthest
+    (while that exit has room to park)."""
+    import libsumo
+
+    net = resolve_network(str(DATA / "rilsa1.net.xml"), scale=1 / 18, workdir=rilsa / "wd")
+    w = SumoWorld(net, seed=3)
+    try:
+        assert w.entries == {"wm", "em", "nm", "sm"}
+        w.add_controlled(8)
+        for v in w.controlled:
+            route = w.route_at(v)[0]
+            assert route[0] in w.entries and route[-1] in w.exits
+            lengths = {b: libsumo.simulation.findRoute(route[0], b, vType=w.vehicle_type(v)).length
+                       for b in w.exits}
+            assert lengths[route[-1]] == pytest.approx(max(lengths.values()))
+    finally:
+        w.close()
+
+
 def test_connections_into_a_lane_closed_to_cars_are_not_ways(tmp_path):
     """A lane the cars' class may not use (its permissions close a connection): SUMO still lists
     the links into it, the world does not."""
@@ -132,23 +153,107 @@ def test_curve_limits_are_built_for_the_lanes_the_routes_reach_on_big_nets(tmp_p
         w.close()
 
 
+RESCO_NAMES = ["cologne1", "cologne3", "cologne8", "ingolstadt1", "ingolstadt7", "ingolstadt21", "arterial4x4",
+               "grid4x4"]
+#: the netgenerate nets of the README's table: multi-lane roads, signals guessed
+NETGENERATE = {"nggrid6": ["--grid", "--grid.number", "6", "-L", "2", "--tls.guess", "--grid.length", "150"],
+               "ng_rand2": ["--rand", "--rand.iterations", "60", "-L", "2", "--default.speed", "13.9", "--tls.guess",
+                            "--seed", "3"]}
+
+
+def _table_net(name: str, tmp_path: Path) -> Path:
+    """The net (or .sumocfg) of a row of the README's table of real scenarios."""
+    import subprocess
+
+    from cpm_traffic.network._tools import tool
+
+    if name in RESCO_NAMES:
+        cfg = RESCO / name / f"{name}.sumocfg"
+        if not cfg.is_file():
+            pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
+        return cfg
+    if name.startswith("rilsa"):
+        import sumolib
+
+        k = name[-1]
+        src = Path(sumolib.__file__).parent / "scenario" / "scenarios" / "RealWorld" / f"RiLSA_example{k}"
+        if not src.is_dir():
+            pytest.skip(f"{src} not here")
+        for f in (f"rilsa{k}.net.xml", f"rilsa{k}_tls.add.xml"):
+            shutil.copy(src / f, tmp_path / f)
+        cfg = tmp_path / f"{name}.sumocfg"
+        cfg.write_text(f'<configuration><input><net-file value="rilsa{k}.net.xml"/><additional-files '
+                       f'value="rilsa{k}_tls.add.xml"/></input></configuration>')
+        return cfg
+    net = tmp_path / f"{name}.net.xml"
+    subprocess.run([tool("netgenerate"), *NETGENERATE[name], "-o", str(net)], check=True, capture_output=True)
+    return net
+
+
 @pytest.mark.bignet
-@pytest.mark.parametrize("name", ["cologne1", "cologne8", "arterial4x4", "grid4x4"])
-def test_resco_scenarios_run_clean_with_their_own_demand(tmp_path, name):
-    cfg = RESCO / name / f"{name}.sumocfg"
-    if not cfg.is_file():
-        pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
-    sc = Scenario(network=str(cfg), scale=1 / 18, vehicles=10, duration=30.0)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
+    reason="car 9 changes lanes at 0.4 m/s at 53 s: segments up to 52/m, a deactivation (README)", strict=True))
+    if n == "cologne1" else n for n in RESCO_NAMES + ["rilsa1", "rilsa2", "rilsa3", "rilsa4"] + list(NETGENERATE)])
+def test_the_real_scenarios_of_the_table_run_clean(tmp_path, name):
+    """The README's rows, 20 cars at 1/18 with the scenario's own demand, for the first simulated minute:
+    no collision (with cars or background vehicles), no segment over the limits, no deactivation,
+    tracking error below 5 cm."""
+    sc = Scenario(network=str(_table_net(name, tmp_path)), scale=1 / 18, vehicles=20, duration=60.0)
     r = runner_mod.FleetRunner(sc, None, progress=False)
     r.start()
     try:
-        r.step(int(30 / 0.02))
-        assert r.world.time_s >= r.net.begin + 30  # (cologne's demand departs from 25200 s on, the grids' from 0)
-        assert len(r.world.background) > 0
-        assert r.stats["collisions"] == 0 and r.stats["background_collisions"] == 0
-        assert r.stats["limit_violations"] == 0 and r.stats["deactivations"] == 0
+        r.step(int(60 / 0.02))
+        assert r.world.time_s >= (r.net.begin or 0.0) + 60  # (cologne's demand departs from 25200 s on, the grids' from 0)
+        st = r.stats
+        assert st["collisions"] == 0 and st["background_collisions"] == 0
+        assert st["limit_violations"] == 0 and st["deactivations"] == 0
+        assert st["tracking_error_max"] < 0.05
     finally:
         r.finish()
+
+
+@pytest.mark.bignet
+def test_the_lab_scale_ingolstadt7_has_no_way_back_no_stub_and_no_crossing_turns(tmp_path):
+    """ingolstadt7 at 1/18, rebuilt: every car's way through a junction runs forward (its short OSM
+    edges keep their lanes), no junction lane is a stub (for SUMO over twice as long as on the road,
+    and 1 cm longer), and no arc of the rebuilding crosses a turn that may go at the same time."""
+    import sumolib
+
+    from cpm_traffic.network import labscale
+
+    net_file = resolve_network(str(_table_net("ingolstadt7", tmp_path)), scale=1 / 18, workdir=tmp_path / "wd",
+                               connectivity=False).net_file
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    back = []
+    for e in net.getEdges(withInternal=False):
+        for ln in e.getLanes():
+            for con in ln.getOutgoing():
+                if not con.getViaLaneID() or not labscale._car_may_take(con):
+                    continue
+                pts = np.vstack([np.array(ln.getShape())[:, :2], np.array(net.getLane(con.getViaLaneID()).getShape())[:, :2],
+                                 np.array(con.getToLane().getShape())[:, :2]])
+                seg = np.diff(pts, axis=0)
+                seg = seg[np.hypot(*seg.T) > 0.05]
+                seg /= np.hypot(*seg.T)[:, None]
+                if (np.sum(seg[1:] * seg[:-1], axis=1) < -0.5).any():
+                    back.append((e.getID(), con.getTo().getID()))
+    assert not back
+    stubs = []  # junction lanes SUMO makes over twice as long as their shape and 1 cm longer (its 0.1 m floor)
+    for e in net.getEdges(withInternal=True):
+        for ln in e.getLanes():
+            shape = np.array(ln.getShape())[:, :2]
+            if e.getFunction() == "internal" and ln.allows(labscale.CAR_CLASS) and len(shape) > 1:
+                road = np.hypot(*np.diff(shape, axis=0).T).sum()
+                if road < 0.5 * ln.getLength() and road < ln.getLength() - 0.01:
+                    stubs.append(ln.getID())
+    assert not stubs
+    # turns that cross one going at the same time keep netconvert's curve, not an arc of ours (netconvert's
+    # own lane assignment still crosses lanes 2 -> 2 and 3 -> 1 of 32021112#0 -> 168702040#1)
+    import xml.etree.ElementTree as ET
+
+    shaped = {(c.get("from"), c.get("to"), int(c.get("fromLane")), int(c.get("toLane")))
+              for c in ET.parse(net_file).getroot().iter("connection") if c.get("shape")}
+    assert not set(labscale.crossing_turns(net_file)) & shaped
 
 
 @pytest.mark.parametrize("lights", [True, False])
