@@ -289,14 +289,15 @@ def fig_sizes(sizes, dur: dict, real_net: str | None) -> dict:
 
 def fig_startup() -> dict:
     """Figure 7: start-up (reading the net to the first tick) on the lab map, grid:28x28 with 3000
-    cars and a 10,000-lane netgenerate net with 20 cars, each the second of two runs (the first
-    builds and caches the scaled net)."""
+    cars and a 10,000-lane netgenerate net at lab scale with 20 cars, each the second of two runs
+    (the first builds and caches the scaled net)."""
     rand = _netgenerate("rand10k", NETGENERATE_RAND)
     rows = []
-    for net, n, label in (("cpm_lab", 20, "CPM Lab map, 20 cars"), ("grid:28x28", 3000, "grid:28x28, 3000 cars"),
-                          (rand, 20, "10,000-lane netgenerate net, 20 cars")):
-        worker("closed", net, n, 0.2, timeout=3600)
-        r = worker("closed", net, n, 0.2, timeout=3600)
+    for net, n, label, extra in (("cpm_lab", 20, "CPM Lab map, 20 cars", ()),
+                                 ("grid:28x28", 3000, "grid:28x28, 3000 cars", ()),
+                                 (rand, 20, "10,000-lane netgenerate net at 1/18, 20 cars", ("--scale", str(1 / 18)))):
+        worker("closed", net, n, 0.2, timeout=3600, extra=extra)
+        r = worker("closed", net, n, 0.2, timeout=3600, extra=extra)
         rows.append(dict(label=label, net=net, vehicles=n, start_s=r.get("start_s"), error=r.get("error")))
         _say(f"startup {label}: {r.get('start_s', float('nan')):.1f} s")
     return dict(rows=rows)
