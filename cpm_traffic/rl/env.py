@@ -49,22 +49,26 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from cpm_traffic.rl import actions as act
-from cpm_traffic.rl.observation import make_observation
+from cpm_traffic.rl.observation import TaskObservation, make_observation
 from cpm_traffic.rl.reward import make_reward
+from cpm_traffic.rl.tasks import EpisodeTally, fleet_metrics, make_task
 from cpm_traffic.rl.worker import WorkerClient, WorkerDied  # noqa: F401 - WorkerDied is part of the API
 from cpm_traffic.sim.scenario import ScenarioError, from_dict
 
 STATE_BOUND = 1000.0
 SEED_LIMIT = 2**31  #: scenario (SUMO) seeds are 0 <= seed < SEED_LIMIT
-ENV_KEYS = ("action_mode", "max_cycles", "seed", "render_mode", "neighbours", "reward", "observation")
-INFO_KEYS = ("progress", "collided", "off_road", "wrong_way", "deactivated", "violations", "mode")
+HELD_OUT_SEEDS = range(0, 10_000)  #: evaluation seeds: training's seed streams and seedless resets never draw them
+ENV_KEYS = ("action_mode", "max_cycles", "seed", "render_mode", "neighbours", "reward", "observation", "task",
+            "goal_distance")
+INFO_KEYS = ("progress", "collided", "off_road", "wrong_way", "deactivated", "violations", "mode", "reached",
+             "passages", "lateral")
 
 
 def seed_stream(experiment_seed: int, *indices: int) -> int:
     """A scenario seed of its own for each (runner, sub-env) index of one experiment seed
     (numpy's SeedSequence: distinct indices give independent streams)."""
     state = np.random.SeedSequence([_check_seed(experiment_seed), *(int(i) for i in indices)]).generate_state(1)
-    return int(state[0] % SEED_LIMIT)
+    return HELD_OUT_SEEDS.stop + int(state[0] % (SEED_LIMIT - HELD_OUT_SEEDS.stop))
 
 
 def _check_seed(seed) -> int:
@@ -82,20 +86,30 @@ class CpmParallelEnv(ParallelEnv):
 
     def __init__(self, **config):
         env_cfg = {k: config.pop(k) for k in ENV_KEYS if k in config}
-        self.action_mode = env_cfg.get("action_mode", "high")
-        if self.action_mode not in act.MODES:
-            raise ScenarioError(f"action_mode {self.action_mode!r}: use 'high' or 'low'")
         self.max_cycles = env_cfg.get("max_cycles", 500)
         if isinstance(self.max_cycles, bool) or not isinstance(self.max_cycles, numbers.Integral) or self.max_cycles < 1:
             raise ValueError(f"max_cycles = {self.max_cycles!r}: must be a whole number >= 1")
+        goal = env_cfg.get("goal_distance", 6.0)
+        if isinstance(goal, bool) or not isinstance(goal, numbers.Real) or not np.isfinite(goal) or goal <= 0:
+            raise ValueError(f"goal_distance = {goal!r}: must be a number of metres > 0")
+        self.task = make_task(env_cfg.get("task"), max_cycles=self.max_cycles, goal_distance=float(goal))
+        self.action_mode = env_cfg.get("action_mode", self.task.action_mode or "high")
+        if self.action_mode not in act.MODES:
+            raise ScenarioError(f"action_mode {self.action_mode!r}: use 'high' or 'low'")
+        if self.task.action_mode and self.action_mode != self.task.action_mode:
+            raise ScenarioError(f"action_mode {self.action_mode!r}: task {self.task.name!r} is played in "
+                                f"{self.task.action_mode!r} mode")
         self.render_mode = env_cfg.get("render_mode")
         if self.render_mode not in (None, "rgb_array"):
             raise ScenarioError(f"render_mode {self.render_mode!r}: use None or 'rgb_array'")
         neighbours = env_cfg.get("neighbours", 4)
         if isinstance(neighbours, bool) or not isinstance(neighbours, numbers.Integral) or neighbours < 0:
             raise ValueError(f"neighbours = {neighbours!r}: must be a whole number >= 0")
-        self.observation = make_observation(env_cfg.get("observation", "kinematics"), neighbours=int(neighbours))
-        self.reward = make_reward(env_cfg.get("reward"))
+        if "observation" not in env_cfg and self.task.feature_names:
+            self.observation = TaskObservation(int(neighbours), self.task.feature_bounds())
+        else:
+            self.observation = make_observation(env_cfg.get("observation", "kinematics"), neighbours=int(neighbours))
+        self.reward = make_reward(env_cfg["reward"]) if "reward" in env_cfg else self.task.reward()
         base = {"vehicles": 20, "record_states": False}
         if self.action_mode == "low":
             # low-level actions move the SUMO vehicles onto the cars (moveToXY), which the
@@ -109,7 +123,7 @@ class CpmParallelEnv(ParallelEnv):
         if n < 1:
             raise ValueError(f"vehicles = {n}: the env needs at least one car (one agent)")
         self._cfg = {"scenario": {**base, "seed": self.scenario.seed}, "action_mode": self.action_mode,
-                     "observation": self.observation, "reward": self.reward}
+                     "observation": self.observation, "reward": self.reward, "task": self.task}
         self.possible_agents = [f"cpm_{i}" for i in range(n)]
         self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -128,6 +142,7 @@ class CpmParallelEnv(ParallelEnv):
         self._state = np.zeros(sdim, dtype=np.float32)
         self._alive = np.zeros(n, dtype=bool)
         self.num_steps = 0
+        self._tally = EpisodeTally(n)
 
     # --- spaces ---------------------------------------------------------------------
 
@@ -172,7 +187,7 @@ class CpmParallelEnv(ParallelEnv):
             self._seeds = np.random.default_rng(episode_seed)
         else:
             episode_seed = self._next_seed
-        self._next_seed = int(self._seeds.integers(0, SEED_LIMIT))
+        self._next_seed = int(self._seeds.integers(HELD_OUT_SEEDS.stop, SEED_LIMIT))
         if self._worker is None or not self._worker.alive:
             self._worker = WorkerClient(self._cfg)
         self._started = True
@@ -181,6 +196,7 @@ class CpmParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._alive[:] = True
         self.num_steps = 0
+        self._tally = EpisodeTally(len(self.possible_agents))
         return self._obs_dict(obs, self.agents), {a: {} for a in self.agents}
 
     def step(self, actions):
@@ -200,12 +216,16 @@ class CpmParallelEnv(ParallelEnv):
         rew = {a: float(reward[self._index[a]]) for a in live}
         term = {a: bool(terminated[self._index[a]]) for a in live}
         truncs = {a: trunc and not term[a] for a in live}
+        self._tally.add(np.array([self._index[a] for a in live], dtype=np.int64), np.asarray(reward, dtype=float),
+                        terms, outcome)
         infos = {}
         for a in live:
             i = self._index[a]
             info = {k: getattr(outcome, k)[i].item() for k in INFO_KEYS}
             info["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
             info["comfort"] = -info["reward_terms"].get("comfort", 0.0)
+            if term[a] or truncs[a]:
+                info["episode"] = self._tally.agent(i)
             infos[a] = info
         self.agents = [a for a in live if not (term[a] or truncs[a])]
         for a in live:
@@ -215,6 +235,11 @@ class CpmParallelEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         return self._state.copy()
+
+    def episode_metrics(self) -> dict:
+        """The task's metrics of the episode so far, over every car (:func:`cpm_traffic.rl.tasks.fleet_metrics`)."""
+        return fleet_metrics(self.task.name, [self._tally.agent(i) for i in range(len(self.possible_agents))],
+                             self.num_steps)
 
     def render(self):
         if self.render_mode is None:

@@ -90,6 +90,10 @@ class KinematicsObservation(Observation):
         return spaces.Box(lo, hi, dtype=np.float32)
 
     def observe(self, state) -> dict[str, np.ndarray]:
+        return self.per_agent(state, self.rows(state))
+
+    def rows(self, state) -> np.ndarray:
+        """The observation as one row per car (unclipped)."""
         fleet, d = state.fleet, state.fleet.dynamics
         n = fleet.n
         c, s = np.cos(d.yaw), np.sin(d.yaw)
@@ -116,8 +120,7 @@ class KinematicsObservation(Observation):
         lx, ly = ego(lane[:, :, 0] - d.x[:, None], lane[:, :, 1] - d.y[:, None])
         lane_f = np.stack([lx, ly], -1)
         nb_f = self._neighbours(state, ego)
-        rows = np.concatenate([ego_f, plan_f.reshape(n, -1), lane_f.reshape(n, -1), nb_f.reshape(n, -1)], axis=1)
-        return self.per_agent(state, rows)
+        return np.concatenate([ego_f, plan_f.reshape(n, -1), lane_f.reshape(n, -1), nb_f.reshape(n, -1)], axis=1)
 
     def _neighbours(self, state, ego):
         from scipy.spatial import cKDTree
@@ -152,6 +155,24 @@ class KinematicsObservation(Observation):
         w = valid.shape[1]
         out[:, :w] = np.where(valid[..., None], feats, 0.0)
         return out
+
+
+class TaskObservation(KinematicsObservation):
+    """The kinematics observation followed by a task's features (:mod:`cpm_traffic.rl.tasks`),
+    read from ``state.task`` (the task the worker runs)."""
+
+    def __init__(self, neighbours: int = 4, bounds: tuple | None = None):
+        super().__init__(neighbours)
+        lo, hi = bounds if bounds is not None else (np.zeros(0), np.zeros(0))
+        self.extra_lo, self.extra_hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
+
+    def space(self) -> spaces.Box:
+        lo, hi = obs_bounds(self.k)
+        return spaces.Box(np.concatenate([lo, self.extra_lo]), np.concatenate([hi, self.extra_hi]), dtype=np.float32)
+
+    def observe(self, state) -> dict[str, np.ndarray]:
+        extra = np.asarray(state.task.features(state), dtype=float).reshape(len(state.agent_names), -1)
+        return self.per_agent(state, np.concatenate([self.rows(state), extra], axis=1))
 
 
 #: name -> factory(neighbours) of the built-in observations

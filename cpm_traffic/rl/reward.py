@@ -23,15 +23,21 @@ newest segments sent to the car beyond the specification's 3/m or 5 m/s^2; ``mea
 the speed change over the step / 0.2 s; ``servo change``: that of the applied servo.
 Collided, off-road, wrong-way and deactivated cars are terminated (by the env, whatever the
 reward).
+
+The tasks' rewards (:mod:`cpm_traffic.rl.tasks`) add terms to it: ``"reach_goal"``
+(:class:`ReachGoalReward`) ``+ 10 reached - 0.05`` per step before the goal, and
+``"throughput"`` (:class:`ThroughputReward`) ``+ 2`` per intersection the car leaves.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 REWARD = dict(progress=10.0, collision=10.0, off_road=10.0, wrong_way=10.0, violation=5.0, accel=0.05, servo=0.5)
+GOAL_REWARD = dict(REWARD, goal=10.0, time=0.05)
+THROUGHPUT_REWARD = dict(REWARD, passage=2.0)
 
 
 @dataclass
@@ -48,6 +54,21 @@ class StepOutcome:
     accel: np.ndarray  #: m/s^2, mean over the step
     servo_change: np.ndarray  #: applied servo change over the step
     mode: np.ndarray  #: the command stack's mode at the end of the step
+    lane: np.ndarray | None = None  #: index of the car's lane in the road frame's ``lanes`` (-1: off the road)
+    lateral: np.ndarray | None = None  #: m, signed offset from that lane's centre (left positive)
+    reached: np.ndarray | None = field(default=None)  #: bool, the car reached its task's goal this step
+    passages: np.ndarray | None = field(default=None)  #: int, intersections the car left this step
+
+    def __post_init__(self):
+        n = len(self.progress)
+        if self.lane is None:
+            self.lane = np.full(n, -1)
+        if self.lateral is None:
+            self.lateral = np.zeros(n)
+        if self.reached is None:
+            self.reached = np.zeros(n, dtype=bool)
+        if self.passages is None:
+            self.passages = np.zeros(n, dtype=np.int64)
 
 
 class Reward:
@@ -69,11 +90,13 @@ class Reward:
 class LaneProgressReward(Reward):
     """Signed lane progress minus penalties (see the module docstring); ``weights`` override :data:`REWARD`."""
 
+    DEFAULTS = REWARD
+
     def __init__(self, **weights):
-        unknown = sorted(set(weights) - set(REWARD))
+        unknown = sorted(set(weights) - set(self.DEFAULTS))
         if unknown:
-            raise ValueError(f"reward weights {unknown}: unknown, use {sorted(REWARD)}")
-        self.weights = {**REWARD, **{k: float(v) for k, v in weights.items()}}
+            raise ValueError(f"reward weights {unknown}: unknown, use {sorted(self.DEFAULTS)}")
+        self.weights = {**self.DEFAULTS, **{k: float(v) for k, v in weights.items()}}
 
     def terms(self, state, o: StepOutcome) -> dict[str, np.ndarray]:
         w = self.weights
@@ -87,8 +110,31 @@ class LaneProgressReward(Reward):
         }
 
 
+class ReachGoalReward(LaneProgressReward):
+    """Lane progress and penalties, plus ``goal`` when the car reaches its goal and minus ``time`` per step."""
+
+    DEFAULTS = GOAL_REWARD
+
+    def terms(self, state, o: StepOutcome) -> dict[str, np.ndarray]:
+        terms = super().terms(state, o)
+        terms["goal"] = self.weights["goal"] * o.reached
+        terms["time"] = np.full(len(o.progress), -self.weights["time"])
+        return terms
+
+
+class ThroughputReward(LaneProgressReward):
+    """Lane progress and penalties, plus ``passage`` per intersection the car leaves."""
+
+    DEFAULTS = THROUGHPUT_REWARD
+
+    def terms(self, state, o: StepOutcome) -> dict[str, np.ndarray]:
+        terms = super().terms(state, o)
+        terms["passage"] = self.weights["passage"] * o.passages
+        return terms
+
+
 #: name -> class of the built-in rewards
-REWARDS = {"lane_progress": LaneProgressReward}
+REWARDS = {"lane_progress": LaneProgressReward, "reach_goal": ReachGoalReward, "throughput": ThroughputReward}
 
 
 def make_reward(spec) -> Reward:

@@ -8,6 +8,10 @@ car's heading; its progress over a step is the step's displacement projected on 
 nothing, where an odometer counts every metre). A car with no lane centre within
 ``OFF_ROAD_DISTANCE`` is off the road; a car whose heading is more than
 ``WRONG_WAY_ANGLE`` off every lane within that distance drives the wrong way.
+
+:meth:`RoadFrame.place` also tells the lane (by name) the car drives on and its signed lateral
+offset from that lane's centre (m, left positive), which the tasks' observations and metrics
+read (:mod:`cpm_traffic.rl.tasks`).
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ class RoadFrame:
                  wrong_way_angle: float = WRONG_WAY_ANGLE):
         from scipy.spatial import cKDTree
 
-        pts, tangents = [], []
-        for lane in sorted(lane_shapes):
+        pts, tangents, owners = [], [], []
+        self.lanes = sorted(lane_shapes)
+        for li, lane in enumerate(self.lanes):
             shape = np.asarray(lane_shapes[lane], dtype=float)
             if len(shape) < 2:
                 continue
@@ -41,18 +46,28 @@ class RoadFrame:
                 u = np.arange(k)[:, None] / k
                 pts.append(p + u * d)
                 tangents.append(np.tile(d / ln, (k, 1)))
+                owners.append(np.full(k, li))
         self.points = np.concatenate(pts) if pts else np.zeros((0, 2))
         self.tangents = np.concatenate(tangents) if tangents else np.zeros((0, 2))
+        self.point_lane = np.concatenate(owners) if owners else np.zeros(0, dtype=np.int64)
         self.off_road_distance = off_road_distance
         self.cos_wrong_way = float(np.cos(wrong_way_angle))
         self._tree = cKDTree(self.points) if len(self.points) else None
 
     def locate(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray):
         """Per car: the unit tangent of its lane (n, 2; zero off the road), off-road and wrong-way flags."""
+        tangent, off_road, wrong_way, _, _ = self.place(x, y, yaw)
+        return tangent, off_road, wrong_way
+
+    def place(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray):
+        """Per car: lane tangent (n, 2), off-road and wrong-way flags, the lane's index in
+        :attr:`lanes` (-1 off the road) and the signed lateral offset from its centre (m, left
+        positive; 0 off the road)."""
+        x, y, yaw = np.atleast_1d(x), np.atleast_1d(y), np.atleast_1d(yaw)
         n = np.size(x)
         tangent = np.zeros((n, 2))
         if self._tree is None or n == 0:
-            return tangent, np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+            return tangent, np.ones(n, dtype=bool), np.zeros(n, dtype=bool), np.full(n, -1), np.zeros(n)
         k = min(_NEAREST, len(self.points))
         dist, idx = self._tree.query(np.column_stack([x, y]), k=k, distance_upper_bound=self.off_road_distance)
         dist, idx = dist.reshape(n, k), idx.reshape(n, k)
@@ -66,10 +81,19 @@ class RoadFrame:
         best_align = align[np.arange(n), best]
         wrong_way = ~off_road & (best_align < self.cos_wrong_way)
         tangent = np.where(off_road[:, None], 0.0, t[np.arange(n), best])
-        return tangent, off_road, wrong_way
+        point = j[np.arange(n), best]
+        lane = np.where(off_road, -1, self.point_lane[point])
+        off = np.column_stack([x, y]) - self.points[point]
+        lateral = np.where(off_road, 0.0, tangent[:, 0] * off[:, 1] - tangent[:, 1] * off[:, 0])
+        return tangent, off_road, wrong_way, lane, lateral
 
     def progress(self, x0, y0, x1, y1, yaw1):
         """Signed progress (m) from (x0, y0) to (x1, y1) along the lane at the end, and its flags."""
-        tangent, off_road, wrong_way = self.locate(x1, y1, yaw1)
+        progress, off_road, wrong_way, _, _ = self.step(x0, y0, x1, y1, yaw1)
+        return progress, off_road, wrong_way
+
+    def step(self, x0, y0, x1, y1, yaw1):
+        """:meth:`progress` and, at the end, the lane index and lateral offset of :meth:`place`."""
+        tangent, off_road, wrong_way, lane, lateral = self.place(x1, y1, yaw1)
         step = np.column_stack([np.asarray(x1) - x0, np.asarray(y1) - y0])
-        return np.einsum("nc,nc->n", step, tangent), off_road, wrong_way
+        return np.einsum("nc,nc->n", step, tangent), off_road, wrong_way, lane, lateral

@@ -161,18 +161,20 @@ class EnvRunner(LoopHooks):
         self.violations[:] = 0
         self.apply(actions)
         self.loop.step(STEP_TICKS)
-        progress, off_road, wrong_way = self.road.progress(x0, y0, d.x, d.y, d.yaw)
+        progress, off_road, wrong_way, lane, lateral = self.road.step(x0, y0, d.x, d.y, d.yaw)
         deactivated = (self.fleet.stack.deactivated != 0) | (self.held & (not self.low))
         return StepOutcome(progress=progress, odometer=d.odometer - odo0, collided=self.collided.copy(),
                            off_road=off_road, wrong_way=wrong_way, deactivated=deactivated,
                            violations=self.violations.copy(), accel=(d.v - v0) / (STEP_TICKS * 0.02),
-                           servo_change=d.applied[:, 1] - servo0, mode=self.fleet.mode.copy())
+                           servo_change=d.applied[:, 1] - servo0, mode=self.fleet.mode.copy(),
+                           lane=lane, lateral=lateral)
 
     def terminate(self, outcome: StepOutcome) -> np.ndarray:
-        """The cars this step ends (collided, off the road, wrong way, deactivated); they are braked
-        to a stop and stay where they are, as obstacles SUMO's traffic sees."""
+        """The cars this step ends (collided, off the road, wrong way, deactivated, or at their
+        task's goal); they are braked to a stop and stay where they are, as obstacles SUMO's
+        traffic sees."""
         o = outcome
-        terminated = (o.collided | o.off_road | o.wrong_way | o.deactivated) & self.alive
+        terminated = (o.collided | o.off_road | o.wrong_way | o.deactivated | o.reached) & self.alive
         self.alive &= ~terminated
         gone = np.flatnonzero(terminated)
         if gone.size:

@@ -30,12 +30,12 @@ class WorkerDied(RuntimeError):
 
 def serve(conn, cfg: dict) -> None:
     """The worker's loop (the spawn target): ``cfg`` has the scenario dict, the action mode,
-    the observation and the reward."""
+    the observation, the reward and the task."""
     from cpm_traffic.rl.render import Renderer
     from cpm_traffic.rl.simulation import EnvRunner
     from cpm_traffic.sim.scenario import from_dict
 
-    observation, reward = cfg["observation"], cfg["reward"]
+    observation, reward, task = cfg["observation"], cfg["reward"], cfg["task"]
     runner = renderer = None
     busy = 0.0
     conn.send((READY, None))
@@ -58,12 +58,14 @@ def serve(conn, cfg: dict) -> None:
                     sc = from_dict(cfg["scenario"]).override(seed=int(seed))
                     runner = EnvRunner(sc, cfg["action_mode"])
                     runner.start()
+                    task.reset(runner)
                     renderer = None
                     conn.send(("ok", (observation.observe(runner), runner.state())))
                 elif cmd == "step":
                     t0 = time.perf_counter()
                     (actions,) = args
                     outcome = runner.env_step(actions)
+                    task.update(runner, outcome)
                     rewards, terms = reward.reward(runner, outcome)
                     terminated = runner.terminate(outcome)
                     reply = ("ok", (observation.observe(runner), rewards, terms, terminated, outcome, runner.state()))
