@@ -14,6 +14,12 @@ their space, call order enforced). Config: the scenario keys of
 - ``neighbours``: K nearest vehicles in the default observation (default 4);
 - ``max_cycles``: steps per episode before every agent is truncated (default 500);
 - ``seed``: the seed of the first episode when ``reset()`` gets none;
+- ``task``: ``None`` (default) or a task of :mod:`cpm_traffic.rl.tasks` (``"reach_goal"``,
+  ``"intersection_throughput"``, ``"lane_keeping"``): it sets the action mode, the default
+  observation and reward, and what :meth:`CpmParallelEnv.episode_metrics` reports (the table
+  below); ``goal_distance``: metres to each car's goal in ``reach_goal`` (default 6);
+- ``record_dir``: a folder; each episode is recorded in ``record_dir/seed_<seed>/`` as a run
+  folder the viewer opens (states recorded; SUMO is restarted at each reset);
 - ``render_mode``: ``None`` or ``"rgb_array"``.
 
 One env step is one trajectory period (200 ms = 10 car ticks of 20 ms). Underneath it is
@@ -59,7 +65,7 @@ STATE_BOUND = 1000.0
 SEED_LIMIT = 2**31  #: scenario (SUMO) seeds are 0 <= seed < SEED_LIMIT
 HELD_OUT_SEEDS = range(0, 10_000)  #: evaluation seeds: training's seed streams and seedless resets never draw them
 ENV_KEYS = ("action_mode", "max_cycles", "seed", "render_mode", "neighbours", "reward", "observation", "task",
-            "goal_distance")
+            "goal_distance", "record_dir")
 INFO_KEYS = ("progress", "collided", "off_road", "wrong_way", "deactivated", "violations", "mode", "reached",
              "passages", "lateral")
 
@@ -123,7 +129,8 @@ class CpmParallelEnv(ParallelEnv):
         if n < 1:
             raise ValueError(f"vehicles = {n}: the env needs at least one car (one agent)")
         self._cfg = {"scenario": {**base, "seed": self.scenario.seed}, "action_mode": self.action_mode,
-                     "observation": self.observation, "reward": self.reward, "task": self.task}
+                     "observation": self.observation, "reward": self.reward, "task": self.task,
+                     "record_dir": str(Path(env_cfg["record_dir"]).resolve()) if env_cfg.get("record_dir") else None}
         self.possible_agents = [f"cpm_{i}" for i in range(n)]
         self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}

@@ -43,9 +43,10 @@ class EnvRunner(LoopHooks):
 
     _roads: dict = {}  #: lane shapes -> RoadFrame, kept across episodes on one network (this process)
 
-    def __init__(self, scenario: Scenario, action_mode: str = "high"):
+    def __init__(self, scenario: Scenario, action_mode: str = "high", out_dir=None):
         self.low = action_mode == "low"
-        self.loop = FleetRunner(scenario, None, agent=PolicyAgent(), progress=False, hooks=self,
+        self.out_dir = out_dir  #: a run folder to record the episode in (the viewer opens it), or None
+        self.loop = FleetRunner(scenario, out_dir, agent=PolicyAgent(), progress=False, hooks=self,
                                 shape_plans=not self.low)
         self.scenario = scenario
         self.agent_names = [f"cpm_{i}" for i in range(scenario.vehicles)]
@@ -92,8 +93,12 @@ class EnvRunner(LoopHooks):
         self.road = self._roads[key]
 
     def close(self, keep_sumo: bool = False) -> None:
-        """Close the simulation; ``keep_sumo`` leaves SUMO loaded for the next episode's ``load``."""
-        self.loop.world.close(keep_loaded=keep_sumo)
+        """Close the simulation; ``keep_sumo`` leaves SUMO loaded for the next episode's ``load``
+        (a recorded episode finishes its run folder and closes SUMO)."""
+        if self.out_dir is not None:
+            self.loop.finish()
+        else:
+            self.loop.world.close(keep_loaded=keep_sumo)
 
     # --- hooks ---------------------------------------------------------------------
     def before_sumo_step(self, runner) -> None:

@@ -20,6 +20,7 @@ import signal
 import time
 import traceback
 import weakref
+from pathlib import Path
 
 READY = "ready"
 
@@ -56,7 +57,11 @@ def serve(conn, cfg: dict) -> None:
                         runner.close(keep_sumo=True)
                         runner = None
                     sc = from_dict(cfg["scenario"]).override(seed=int(seed))
-                    runner = EnvRunner(sc, cfg["action_mode"])
+                    out = None
+                    if cfg.get("record_dir"):
+                        out = Path(cfg["record_dir"]) / f"seed_{int(seed)}"
+                        sc = sc.override(record_states=True)
+                    runner = EnvRunner(sc, cfg["action_mode"], out_dir=out)
                     runner.start()
                     task.reset(runner)
                     renderer = None

@@ -1,0 +1,75 @@
+"""The env as RLlib sees it (needs the ``train`` extra): an importable env class and the
+callback that logs the task metrics.
+
+:class:`RllibEnv` is given to ``config.environment(env=RllibEnv)`` as a class, not as a
+``register_env`` name, so a checkpoint names it by its import path and
+``Algorithm.from_checkpoint`` works in a fresh process without registering anything.
+
+**Seeds.** Each env plays the episode seeds of
+:func:`cpm_traffic.rl.env.seed_stream` ``(experiment_seed, runner_index, sub_env_index)``:
+the runner index is RLlib's ``worker_index``; the sub-env index is the env's place among the
+envs made in its runner process (RLlib's multi-agent vector env gives every sub-env the same
+``EnvContext``, ``vector_index`` 0). The seed RLlib passes to the first ``reset``
+(``config.seed + worker_index + sub-env``, which would repeat across neighbouring experiment
+seeds and fall into the held-out evaluation seeds) is ignored; RLlib's seed still seeds the
+policy's sampling (torch, numpy, random) on every runner. Training seeds are never in
+:data:`cpm_traffic.rl.env.HELD_OUT_SEEDS` (0-9999), which ``agents/evaluate.py`` uses.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+from cpm_traffic.rl.env import parallel_env, seed_stream
+from cpm_traffic.rl.tasks import fleet_metrics
+
+_made = itertools.count()  #: envs made in this process (the sub-env index)
+
+
+class RllibEnv(ParallelPettingZooEnv):
+    """``parallel_env(**config)`` for RLlib, with its own seed stream (module docstring)."""
+
+    def __init__(self, config=None):
+        cfg = dict(config or {})
+        self.runner_index = int(getattr(config, "worker_index", 0) or 0)
+        self.sub_env_index = next(_made)
+        self.experiment_seed = int(cfg.get("seed", 0))
+        cfg["seed"] = seed_stream(self.experiment_seed, self.runner_index, self.sub_env_index)
+        self.task = cfg.get("task")
+        super().__init__(parallel_env(**cfg))
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.par_env.reset(seed=None, options=options)  # RLlib's seed: see the module docstring
+        return obs, info or {}
+
+    @property
+    def episode_seed(self) -> int:
+        return self.par_env.episode_seed
+
+
+class TaskMetrics(RLlibCallback):
+    """Logs the task's episode metrics (``env_runners/task/<name>`` in a result: the mean over
+    the last 100 episodes, as RLlib's ``episode_return_mean``) from each car's last
+    ``infos[agent]["episode"]``."""
+
+    def on_episode_end(self, *, episode, metrics_logger=None, env=None, env_index=0, **kwargs):
+        agents, steps = [], 0
+        for aid, agent_episode in episode.agent_episodes.items():
+            try:
+                info = agent_episode.get_infos(-1)
+            except (IndexError, ValueError):
+                continue
+            if isinstance(info, dict) and "episode" in info:
+                agents.append(info["episode"])
+                steps = max(steps, info["episode"]["steps"])
+        if not agents or metrics_logger is None:
+            return
+        runner = kwargs.get("env_runner")
+        task = runner.config.env_config.get("task") if runner is not None else None
+        for key, value in fleet_metrics(task, agents, steps).items():
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                metrics_logger.log_value(("task", key), float(value), reduce="mean", window=100)
