@@ -1,10 +1,10 @@
 """Where a car is on the road: signed progress along the lane centre, off-road and wrong way.
 
 The lane centres (SUMO's lane shapes, internal junction lanes included) are sampled every
-``SPACING`` metres with their unit tangents. For a car, the lane it drives on is the sampled
-lane point within ``OFF_ROAD_DISTANCE`` of its centre whose tangent is best aligned with the
-car's heading; its progress over a step is the step's displacement projected on that tangent
-(so reversing, or standing still while turning on the spot, earns nothing or less than
+``SPACING`` metres with their unit tangents. For a car, the lane it drives on is the nearest
+sampled lane point within ``OFF_ROAD_DISTANCE`` of its centre whose tangent is within 45
+degrees of the car's heading (or, with none, the best aligned one); its progress over a step
+is the step's displacement projected on that tangent (so reversing, or standing still while turning on the spot, earns nothing or less than
 nothing, where an odometer counts every metre). A car with no lane centre within
 ``OFF_ROAD_DISTANCE`` is off the road; a car whose heading is more than
 ``WRONG_WAY_ANGLE`` off every lane within that distance drives the wrong way.
@@ -21,6 +21,7 @@ import numpy as np
 SPACING = 0.02  #: m between sampled lane-centre points
 OFF_ROAD_DISTANCE = 0.15  #: m from the nearest lane centre (one lab lane width): beyond it, off the road
 WRONG_WAY_ANGLE = np.deg2rad(120.0)  #: heading this far off every lane near the car: wrong way
+COS_SAME_LANE = float(np.cos(np.deg2rad(45.0)))  #: lanes this well aligned with the heading compete by distance
 _NEAREST = 48  #: sampled points looked at per car (the lanes within OFF_ROAD_DISTANCE of it)
 
 
@@ -76,10 +77,15 @@ class RoadFrame:
         heading = np.stack([np.cos(yaw), np.sin(yaw)], -1)
         t = self.tangents[j]  # (n, k, 2)
         align = np.where(near, np.einsum("nkc,nc->nk", t, heading), -np.inf)
-        best = np.argmax(align, axis=1)
+        best_align = align.max(axis=1)
         off_road = ~near.any(axis=1)
-        best_align = align[np.arange(n), best]
         wrong_way = ~off_road & (best_align < self.cos_wrong_way)
+        # the car's lane: the nearest point whose lane runs within SAME_LANE_ANGLE of the
+        # heading (a parallel or crossing lane close by may align a little better), else the
+        # best aligned one
+        aligned = near & (align >= COS_SAME_LANE)
+        best = np.where(aligned.any(axis=1), np.argmin(np.where(aligned, dist, np.inf), axis=1),
+                        np.argmax(align, axis=1))
         tangent = np.where(off_road[:, None], 0.0, t[np.arange(n), best])
         point = j[np.arange(n), best]
         lane = np.where(off_road, -1, self.point_lane[point])
