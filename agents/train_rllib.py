@@ -32,6 +32,7 @@ import argparse
 import csv
 import json
 import math
+import numbers
 import os
 import sys
 import time
@@ -82,10 +83,11 @@ def episode_return(result: dict) -> float:
     return float(value) if value is not None else float("nan")
 
 
-def _number(value):
-    if isinstance(value, dict):  # RLlib reports some counts per module
-        value = value.get("__all_modules__", sum(v for v in value.values() if isinstance(v, (int, float))))
-    return float(value) if isinstance(value, (int, float)) and math.isfinite(float(value)) else float("nan")
+def _number(value) -> float:
+    """A reported number as a float (NaN when missing); RLlib reports numpy scalars and some counts per module."""
+    if isinstance(value, dict):
+        value = value.get("__all_modules__", sum(v for v in value.values() if isinstance(v, numbers.Real)))
+    return float(value) if isinstance(value, numbers.Real) and math.isfinite(float(value)) else float("nan")
 
 
 def metrics_row(result: dict) -> dict:
@@ -131,8 +133,7 @@ class MetricsLog:
             with self.path.open("w", newline="") as f:
                 csv.writer(f).writerow(self.columns)
         with self.path.open("a", newline="") as f:
-            csv.writer(f).writerow(["" if not isinstance(row.get(c), (int, float)) or
-                                    (isinstance(row.get(c), float) and math.isnan(row[c])) else row[c]
+            csv.writer(f).writerow(["" if not isinstance(row.get(c), numbers.Real) or math.isnan(row[c]) else row[c]
                                     for c in self.columns])
         if self.tb is not None:
             for key, value in row.items():

@@ -17,7 +17,7 @@ their space, call order enforced). Config: the scenario keys of
 - ``task``: ``None`` (default) or a task of :mod:`cpm_traffic.rl.tasks` (``"reach_goal"``,
   ``"intersection_throughput"``, ``"lane_keeping"``): it sets the action mode, the default
   observation and reward, and what :meth:`CpmParallelEnv.episode_metrics` reports (the table
-  below); ``goal_distance``: metres to each car's goal in ``reach_goal`` (default 6);
+  in :mod:`cpm_traffic.rl`); ``goal_distance``: metres to each car's goal in ``reach_goal`` (default 6);
 - ``record_dir``: a folder; each episode is recorded in ``record_dir/seed_<seed>/`` as a run
   folder the viewer opens (states recorded; SUMO is restarted at each reset);
 - ``render_mode``: ``None`` or ``"rgb_array"``.

@@ -1,24 +1,8 @@
 """The env's tasks (``task=``): what a car is asked to do, how it is rewarded, when it is done,
 and the success metrics that say whether a policy does it.
 
-=========================  ===============================  ==========================  ==========================================  ===========================================  ===============================
-task                       observation                      action                      reward per car and step                     termination (per car)                        metrics (per episode)
-=========================  ===============================  ==========================  ==========================================  ===========================================  ===============================
-``reach_goal``             kinematics + remaining route     high: speed factor          lane progress terms (``reward.py``)         goal reached, collided, off road,            ``success_rate``,
-                           distance / goal distance,        [0, 1.2], lane              ``+ 10`` at the goal ``- 0.05`` per step    wrong way, deactivated; truncation at        ``time_to_goal_s`` (mean of
-                           time left (fraction)             [-1, 1]                                                                 ``max_cycles``                               the cars that reached it),
-                                                                                                                                                                                 ``collisions``
-``intersection_throughput``  kinematics + on-intersection     high: speed factor          lane progress terms ``+ 2`` per             collided, off road, wrong way,               ``throughput_per_min`` (cars
-                           flag, time left (fraction)       [0, 1.2], lane              intersection the car leaves                 deactivated; truncation at ``max_cycles``    through an intersection per
-                                                            [-1, 1]                                                                                                              minute, all cars),
-                                                                                                                                                                                 ``collisions``, ``success``
-                                                                                                                                                                                 (1 when 0 collisions)
-``lane_keeping``           kinematics + lateral offset      low: throttle, servo        lane progress terms: ``10`` x signed        off road, wrong way, collided;               ``progress_m`` (mean per car),
-                           from the lane centre, sin and    [-1, 1]^2 (Direct           progress along the lane centre,             truncation at ``max_cycles``                 ``off_road_rate``,
-                           cos of the heading error, on     commands)                   ``-10`` off road / wrong way / collided,                                                 ``wrong_way_rate``,
-                           road flag                                                    comfort                                                                                  ``survival_s``,
-                                                                                                                                                                                 ``mean_abs_lateral_m``
-=========================  ===============================  ==========================  ==========================================  ===========================================  ===============================
+The table of the tasks (observation, action, reward, termination, metrics) is in the
+:mod:`cpm_traffic.rl` package docstring (and the README).
 
 Without ``task=`` the env keeps its plain configuration (its ``action_mode``, the
 ``"kinematics"`` observation, the ``"lane_progress"`` reward) and reports the metrics every task
