@@ -1,0 +1,155 @@
+"""Training throughput: agent-steps/s of the env as training uses it, resets included.
+
+``--procs P`` processes each hold one ``cpm_traffic.rl.env.parallel_env`` (which runs SUMO in
+its own worker process, at the product's fidelity: 50 Hz command stack and dynamics, 10 car
+ticks per 200 ms env step) and play episodes of ``--max-cycles`` steps back to back for
+``--seconds`` of wall time, resets included (each reset reloads SUMO with libsumo ``load``).
+Agent-steps are the live agents summed over the env steps (env steps x cars while every car
+drives; terminated cars no longer count). Policies, chosen to keep cars driving as a trained
+policy would: high mode, the neutral action (speed factor 1, keep lane); low mode, pure
+pursuit onto the lane-ahead point 0.5 m ahead at throttle 0.3. One command, both modes::
+
+    python bench/bench_throughput.py                  # --mode both --procs 2 --vehicles 20 --seconds 60
+    python bench/bench_throughput.py --mode low --procs 2 --vehicles 20 --profile low.prof
+
+Prints one line per mode (agent-steps/s, env steps/s, episodes, mean reset time) and a JSON
+line. ``--profile FILE`` runs cProfile in the env's worker process of a single env (one
+process, ``--seconds`` of stepping) and prints the top functions by cumulative time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's package, installed or not
+
+
+def follow(obs: np.ndarray) -> np.ndarray:
+    """Pure pursuit onto the lane-ahead point 0.5 m ahead (kinematics observation), throttle 0.3."""
+    from cpm_traffic.rl.observation import EGO_DIM, LANE_AHEAD, PLAN_POINTS
+    from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS
+
+    k = EGO_DIM + 3 * PLAN_POINTS + 2 * LANE_AHEAD.index(0.5)
+    dx, dy = float(obs[k]), float(obs[k + 1])
+    curvature = 2.0 * dy / max(dx * dx + dy * dy, 1e-6)
+    servo = float(np.clip(DEFAULT_PARAMETERS.servo_for_curvature(np.array([curvature]))[0], -1, 1))
+    return np.array([0.3, servo], np.float32)
+
+
+def play(args) -> dict:
+    """One process: episodes back to back for ``seconds``; counts and reset times."""
+    mode, vehicles, max_cycles, seconds, seed, net = args
+    from cpm_traffic.rl.env import parallel_env
+
+    e = parallel_env(network=net, vehicles=vehicles, action_mode=mode, max_cycles=max_cycles, seed=seed)
+    neutral = np.array([1.0, 0.0], np.float32)
+    try:
+        obs, _ = e.reset()  # the worker's start: not counted
+        agent_steps = env_steps = episodes = 0
+        resets = []
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            if not e.agents:
+                t = time.perf_counter()
+                obs, _ = e.reset()
+                resets.append(time.perf_counter() - t)
+                episodes += 1
+            acts = {a: (neutral if mode == "high" else follow(obs[a])) for a in e.agents}
+            obs, *_ = e.step(acts)
+            env_steps += 1
+            agent_steps += len(acts)
+        wall = time.perf_counter() - t0
+    finally:
+        e.close()
+    return dict(agent_steps=agent_steps, env_steps=env_steps, episodes=episodes, resets=resets, wall=wall)
+
+
+def measure(mode, procs, vehicles, max_cycles, seconds, net) -> dict:
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(procs) as pool:
+        parts = pool.map(play, [(mode, vehicles, max_cycles, seconds, 1_000_000 + p, net) for p in range(procs)])
+    wall = max(p["wall"] for p in parts)
+    resets = [r for p in parts for r in p["resets"]]
+    agent_steps = sum(p["agent_steps"] for p in parts)
+    env_steps = sum(p["env_steps"] for p in parts)
+    return dict(mode=mode, procs=procs, vehicles=vehicles, max_cycles=max_cycles, seconds=round(wall, 1),
+                agent_steps_per_s=round(agent_steps / wall, 1), env_steps_per_s=round(env_steps / wall, 2),
+                episodes=sum(p["episodes"] for p in parts), reset_s_mean=round(float(np.mean(resets)), 3)
+                if resets else None, agents_per_step=round(agent_steps / max(env_steps, 1), 2))
+
+
+def profile(mode, vehicles, max_cycles, seconds, net, out) -> None:
+    """cProfile of the worker process's step loop (in process: the env's EnvRunner, as its worker runs it)."""
+    import cProfile
+    import pstats
+
+    from cpm_traffic.rl.env import parallel_env
+    from cpm_traffic.rl.simulation import EnvRunner
+    from cpm_traffic.rl.tasks import Task
+
+    e = parallel_env(network=net, vehicles=vehicles, action_mode=mode, max_cycles=max_cycles)
+    cfg = e._cfg
+    from cpm_traffic.sim.scenario import from_dict
+
+    observation, reward, task = cfg["observation"], cfg["reward"], Task(max_cycles)
+    runner = EnvRunner(from_dict(cfg["scenario"]), mode)
+    runner.start()
+    task.reset(runner)
+    obs = observation.observe(runner)
+    neutral = np.array([1.0, 0.0])
+
+    def loop():
+        nonlocal obs
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            acts = np.stack([neutral if mode == "high" else follow(obs[a]) for a in runner.agent_names])
+            outcome = runner.env_step(acts)
+            task.update(runner, outcome)
+            reward.reward(runner, outcome)
+            obs = observation.observe(runner)
+            runner.state()
+
+    prof = cProfile.Profile()
+    prof.runcall(loop)
+    runner.close()
+    prof.dump_stats(out)
+    stats = pstats.Stats(out)
+    stats.sort_stats("cumulative").print_stats(25)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", default="both", choices=["high", "low", "both"])
+    ap.add_argument("--procs", type=int, default=2, help="env processes in parallel (each with its SUMO worker)")
+    ap.add_argument("--vehicles", type=int, default=20)
+    ap.add_argument("--max-cycles", type=int, default=100)
+    ap.add_argument("--seconds", type=float, default=60.0, help="wall time per mode")
+    ap.add_argument("--net", default="cpm_lab")
+    ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile one env's step loop instead")
+    a = ap.parse_args(argv)
+    if a.procs < 1 or a.vehicles < 1 or a.max_cycles < 1 or a.seconds <= 0:
+        ap.error("--procs, --vehicles, --max-cycles must be at least 1 and --seconds > 0")
+    if a.profile:
+        profile("low" if a.mode == "both" else a.mode, a.vehicles, a.max_cycles, a.seconds, a.net, a.profile)
+        return 0
+    rows = []
+    for mode in (["high", "low"] if a.mode == "both" else [a.mode]):
+        r = measure(mode, a.procs, a.vehicles, a.max_cycles, a.seconds, a.net)
+        rows.append(r)
+        print(f"{mode:>4}: {r['agent_steps_per_s']:8.0f} agent-steps/s, {r['env_steps_per_s']:6.1f} env steps/s "
+              f"({r['procs']} procs x {r['vehicles']} cars, {r['agents_per_step']} live agents per step), "
+              f"{r['episodes']} resets, mean reset {r['reset_s_mean']} s", flush=True)
+    print(json.dumps(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
