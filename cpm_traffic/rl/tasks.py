@@ -109,18 +109,16 @@ class IntersectionThroughput(Task):
     reward = ThroughputReward
     headline = "throughput_per_min"
     feature_names = ("on_intersection", "time_left")
-    _junctions: dict = {}  #: road frame id -> (edge of each lane, intersection-end flag per edge, lane on one)
 
     def feature_bounds(self):
         return np.array([0.0, 0.0], np.float32), np.array([1.0, 1.0], np.float32)
 
     def reset(self, runner):
         super().reset(runner)
-        key = id(runner.road)
-        if key not in self._junctions:
-            self._junctions.clear()
-            self._junctions[key] = self._layout(runner)
-        self.lane_edge, self.ends_at_intersection, self.in_intersection = self._junctions[key]
+        layout = getattr(runner.road, "junction_layout", None)  # kept with the road frame (one per network)
+        if layout is None:
+            layout = runner.road.junction_layout = self._layout(runner)
+        self.lane_edge, self.ends_at_intersection, self.in_intersection = layout
         d = runner.fleet.dynamics
         _, _, _, lane, _ = runner.road.place(d.x, d.y, d.yaw)
         self.last_edge = np.where(lane >= 0, self.lane_edge[lane], -1)
@@ -241,7 +239,7 @@ class EpisodeTally:
             "mean_abs_lateral_m": float(self.abs_lateral[i] / steps) if steps else 0.0,
             "passages": int(self.passages[i]),
             "reached": reached,
-            "time_to_goal_s": float(self.reach_step[i] * STEP_S) if reached else float("nan"),
+            "time_to_goal_s": float(self.reach_step[i] * STEP_S) if reached else None,  # (no NaN in infos)
             **{k: bool(v[i]) for k, v in self.flags.items() if k != "reached"},
         }
 

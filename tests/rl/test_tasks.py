@@ -133,7 +133,7 @@ def test_lateral_offset_is_signed_distance_from_the_centre(frac, along, heading)
 
 def test_fleet_metrics_throughput_and_success():
     car = dict(steps=300, return_=0.0, progress_m=1.0, collided=False, reached=False, passages=3,
-               reward_terms={"passage": 6.0}, time_to_goal_s=float("nan"), mean_abs_lateral_m=0.0)
+               reward_terms={"passage": 6.0}, time_to_goal_s=None, mean_abs_lateral_m=0.0)
     car["return"] = car.pop("return_")
     m = fleet_metrics("intersection_throughput", [car, dict(car, passages=1)], 300)  # 60 s
     assert m["throughput_per_min"] == 4.0 and m["success"] == 1.0 and m["reward_terms/passage"] == 6.0
