@@ -72,10 +72,20 @@ def play(args) -> dict:
     return dict(agent_steps=agent_steps, env_steps=env_steps, episodes=episodes, resets=resets, wall=wall)
 
 
+def _play_into(queue, args) -> None:
+    queue.put(play(args))
+
+
 def measure(mode, procs, vehicles, max_cycles, seconds, net) -> dict:
     ctx = mp.get_context("spawn")
-    with ctx.Pool(procs) as pool:
-        parts = pool.map(play, [(mode, vehicles, max_cycles, seconds, 1_000_000 + p, net) for p in range(procs)])
+    results = ctx.Queue()
+    workers = [ctx.Process(target=_play_into, args=(results, (mode, vehicles, max_cycles, seconds, 1_000_000 + p, net)))
+               for p in range(procs)]  # not a Pool: its daemonic workers may not start the env's worker
+    for w in workers:
+        w.start()
+    parts = [results.get() for _ in workers]
+    for w in workers:
+        w.join()
     wall = max(p["wall"] for p in parts)
     resets = [r for p in parts for r in p["resets"]]
     agent_steps = sum(p["agent_steps"] for p in parts)

@@ -52,8 +52,11 @@ class Observation:
 
     def per_agent(self, state, rows: np.ndarray) -> dict[str, np.ndarray]:
         """Rows (one per car, in the order of ``state.agent_names``) as the dict ``observe`` returns,
-        clipped into :meth:`space` when it is a Box."""
-        sp = self.space()
+        clipped into :meth:`space` when it is a Box (the space is made once: a gymnasium Box
+        costs milliseconds to build)."""
+        sp = self.__dict__.get("_space")
+        if sp is None:
+            sp = self._space = self.space()
         rows = np.nan_to_num(np.asarray(rows, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         if isinstance(sp, spaces.Box):
             rows = np.clip(rows, sp.low, sp.high).astype(sp.dtype)
