@@ -160,6 +160,9 @@ def main(argv=None) -> int:
         ck = Path(a.checkpoint)
         if not ck.joinpath(*MODULE_PATH).is_dir():
             ap.error(f"{a.checkpoint}: not a checkpoint of agents/train_rllib.py (no {'/'.join(MODULE_PATH)})")
+        from cpm_traffic.extras import require_or_exit
+
+        require_or_exit("train", "evaluating a trained policy", "evaluate")
         saved = ck / "env_config.json"
         if saved.exists():
             env_config.update(json.loads(saved.read_text()))

@@ -40,6 +40,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, installed or not
 
+from cpm_traffic.extras import require_or_exit
+
 SHARED = "shared"
 ENV_CONFIG_FILE = "env_config.json"
 BASE_COLUMNS = ["iteration", "time_total_s", "env_steps_lifetime", "agent_steps_lifetime", "episodes",
@@ -266,6 +268,7 @@ def main(argv=None) -> int:
         parallel_env(**env_config).close()  # bad settings: one line here, not in a runner's traceback
     except (ValueError, KeyError) as exc:
         ap.error(str(exc))
+    require_or_exit("train", "training", "train_rllib")
     try:
         result = train(env_config, a.iterations, a.address, a.out, a.checkpoint_every, a.resume,
                        env_runners=a.env_runners, envs_per_runner=a.envs_per_runner, batch=a.batch,

@@ -31,14 +31,15 @@ class Terminated(BaseException):
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    """The exception types that mean bad input (exit 2)."""
+    """The exception types that mean bad input or a missing extra (exit 2)."""
+    from cpm_traffic.extras import MissingExtra
     from cpm_traffic.network import NetworkError
     from cpm_traffic.sim.outputs import OutputError
     from cpm_traffic.sim.report import ReportError
     from cpm_traffic.sim.scenario import ScenarioError
     from cpm_traffic.traffic.world import RoutingError
 
-    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError
+    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError, MissingExtra
 
 
 def cmd_run(args) -> int:
@@ -178,7 +179,7 @@ def cmd_sweep(args) -> int:
     try:
         result = sw.run_sweep(args.sweep, args.out, jobs=args.jobs, ray_address=args.ray_address,
                               ray_shared=args.ray_shared, timeout=args.timeout,
-                              progress=False if args.quiet else None)
+                              progress=False if args.quiet else None, run_plots=not args.no_run_plots)
     except (sw.SweepError, sw.MissingExtra) as exc:
         print(f"cpm-traffic: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -279,6 +280,9 @@ def _main(argv: list[str] | None) -> int:
                     help="Ray: --out is a path every node sees; tasks write there (default: files come back to this machine)")
     sw.add_argument("--out", default="runs", help="output root; runs go to OUT/<sweep name>/<key>/ (default: ./runs)")
     sw.add_argument("--timeout", type=_positive_float, help="seconds a run may take before it is stopped and recorded failed")
+    sw.add_argument("--no-run-plots", action="store_true",
+                    help="runs draw no plots of their own (scenario key plots = false; `cpm-traffic report RUN` "
+                         "draws them later); the sweep's plots stay")
     sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
 
