@@ -104,21 +104,26 @@ class ConstantPolicy:
         return {a: self.action for a in obs}
 
 
-def run_episode(env_config: dict, policy, seed: int, record: Path | None = None) -> dict:
+def run_episodes(env_config: dict, policy, seeds: list[int], record: Path | None = None, log=print) -> list[dict]:
+    """One env for the policy (its worker and SUMO kept across the seeds), one episode per seed."""
     from cpm_traffic.rl.env import parallel_env
 
     cfg = dict(env_config)
     if record is not None:
         cfg["record_dir"] = str(record / policy.name)
     e = parallel_env(**cfg)
+    rows = []
     try:
-        obs, _ = e.reset(seed=seed)
         space = e.action_space(e.possible_agents[0])
-        while e.agents:
-            obs, *_ = e.step(policy({a: obs[a] for a in e.agents}, space))
-        return e.episode_metrics()
+        for seed in seeds:
+            obs, _ = e.reset(seed=seed)
+            while e.agents:
+                obs, *_ = e.step(policy({a: obs[a] for a in e.agents}, space))
+            rows.append(e.episode_metrics())
+            log(policy, seed, rows[-1])
     finally:
         e.close()
+    return rows
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -184,14 +189,12 @@ def main(argv=None) -> int:
     summary = {"env_config": env_config, "seeds": [seeds[0], seeds[-1]] if seeds == list(range(seeds[0], seeds[-1] + 1))
                else seeds, "headline": headline, "policies": {}}
     record = Path(a.record) if a.record else None
+    def log(policy, seed, m):
+        print(f"{policy.name} seed {seed}: {headline} {m.get(headline, float('nan')):.3f}, "
+              f"return {m['return']:.2f}, collisions {m['collisions']}", flush=True)
+
     for policy in policies:
-        rows = []
-        for seed in seeds:
-            m = run_episode(env_config, policy, seed, record)
-            rows.append(m)
-            print(f"{policy.name} seed {seed}: {headline} {m.get(headline, float('nan')):.3f}, "
-                  f"return {m['return']:.2f}, collisions {m['collisions']}", flush=True)
-        summary["policies"][policy.name] = summarize(rows)
+        summary["policies"][policy.name] = summarize(run_episodes(env_config, policy, seeds, record, log))
     text = json.dumps(summary, indent=1)
     print(text)
     if a.json:
