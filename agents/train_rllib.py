@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 
 from cpm_traffic.extras import require_or_exit
 
-SHARED = "shared"
+SHARED = "shared"  #: the one policy every car plays (cpm_traffic.rl.rllib_env.policy_mapping)
 ENV_CONFIG_FILE = "env_config.json"
 BASE_COLUMNS = ["iteration", "time_total_s", "env_steps_lifetime", "agent_steps_lifetime", "episodes",
                 "episode_return_mean", "episode_len_mean", "policy_loss", "vf_loss", "entropy"]
@@ -56,7 +56,7 @@ def make_config(env_config: dict, *, env_runners: int = 2, envs_per_runner: int 
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from cpm_traffic.rl.rllib_env import RllibEnv, TaskMetrics
+    from cpm_traffic.rl.rllib_env import RllibEnv, TaskMetrics, policy_mapping
 
     return (
         PPOConfig()
@@ -72,11 +72,6 @@ def make_config(env_config: dict, *, env_runners: int = 2, envs_per_runner: int 
         .training(train_batch_size_per_learner=batch, minibatch_size=min(minibatch, batch),
                   num_epochs=epochs, lr=lr)
     )
-
-
-def policy_mapping(agent_id, *args, **kwargs):
-    """Every car plays the shared policy (a module-level function: checkpoints pickle it by name)."""
-    return SHARED
 
 
 def episode_return(result: dict) -> float:

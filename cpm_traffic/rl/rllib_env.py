@@ -1,5 +1,5 @@
-"""The env as RLlib sees it (needs the ``train`` extra): an importable env class and the
-callback that logs the task metrics.
+"""The env as RLlib sees it (needs the ``train`` extra): an importable env class, the policy
+mapping and the callback that logs the task metrics.
 
 :class:`RllibEnv` is given to ``config.environment(env=RllibEnv)`` as a class, not as a
 ``register_env`` name, so a checkpoint names it by its import path and
@@ -28,6 +28,13 @@ from cpm_traffic.rl.env import parallel_env, seed_stream
 from cpm_traffic.rl.tasks import fleet_metrics
 
 _made = itertools.count()  #: envs made in this process (the sub-env index)
+SHARED = "shared"  #: the module id of the policy every car plays
+
+
+def policy_mapping(agent_id, *args, **kwargs) -> str:
+    """Every car plays the shared policy (importable from the package: runner processes and
+    checkpoints find it by name, whatever script built the config)."""
+    return SHARED
 
 
 class RllibEnv(ParallelPettingZooEnv):
