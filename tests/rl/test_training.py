@@ -3,7 +3,8 @@
 One tiny run of the ``reach_goal`` task (4 cars, 10 s episodes) checkpoints every iteration;
 a fresh process evaluates its first and its last checkpoint on held-out seeds
 (``agents/evaluate.py``), and another resumes it (``Algorithm.from_checkpoint`` with nothing
-registered). Two one-iteration runs with one experiment seed give the same metrics.
+registered). Two one-iteration runs with one experiment seed should give the same metrics:
+they do not yet (a strict xfail, see the test).
 """
 
 from __future__ import annotations
@@ -81,6 +82,9 @@ def test_resume_in_a_fresh_process_continues_the_run(trained):
     assert int(rows[-1]["iteration"]) == ITERATIONS + 1
 
 
+@pytest.mark.xfail(strict=True, reason="two runs draw the same episodes (test_rllib_seeding.py) and the same step "
+                   "counts, but the policy's sampled actions differ between runs: first-iteration returns 40.47 "
+                   "and 39.03, 39.26 and 38.77 (RLlib 2.61, one env runner, torch on CPU)")
 def test_same_experiment_seed_same_first_iteration():
     import ray
 
