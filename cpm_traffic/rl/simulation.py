@@ -43,9 +43,10 @@ class EnvRunner(LoopHooks):
 
     _roads: dict = {}  #: lane shapes -> RoadFrame, kept across episodes on one network (this process)
 
-    def __init__(self, scenario: Scenario, action_mode: str = "high"):
+    def __init__(self, scenario: Scenario, action_mode: str = "high", out_dir=None):
         self.low = action_mode == "low"
-        self.loop = FleetRunner(scenario, None, agent=PolicyAgent(), progress=False, hooks=self,
+        self.out_dir = out_dir  #: a run folder to record the episode in (the viewer opens it), or None
+        self.loop = FleetRunner(scenario, out_dir, agent=PolicyAgent(), progress=False, hooks=self,
                                 shape_plans=not self.low)
         self.scenario = scenario
         self.agent_names = [f"cpm_{i}" for i in range(scenario.vehicles)]
@@ -92,8 +93,12 @@ class EnvRunner(LoopHooks):
         self.road = self._roads[key]
 
     def close(self, keep_sumo: bool = False) -> None:
-        """Close the simulation; ``keep_sumo`` leaves SUMO loaded for the next episode's ``load``."""
-        self.loop.world.close(keep_loaded=keep_sumo)
+        """Close the simulation; ``keep_sumo`` leaves SUMO loaded for the next episode's ``load``
+        (a recorded episode finishes its run folder and closes SUMO)."""
+        if self.out_dir is not None:
+            self.loop.finish()
+        else:
+            self.loop.world.close(keep_loaded=keep_sumo)
 
     # --- hooks ---------------------------------------------------------------------
     def before_sumo_step(self, runner) -> None:
@@ -161,18 +166,20 @@ class EnvRunner(LoopHooks):
         self.violations[:] = 0
         self.apply(actions)
         self.loop.step(STEP_TICKS)
-        progress, off_road, wrong_way = self.road.progress(x0, y0, d.x, d.y, d.yaw)
+        progress, off_road, wrong_way, lane, lateral = self.road.step(x0, y0, d.x, d.y, d.yaw)
         deactivated = (self.fleet.stack.deactivated != 0) | (self.held & (not self.low))
         return StepOutcome(progress=progress, odometer=d.odometer - odo0, collided=self.collided.copy(),
                            off_road=off_road, wrong_way=wrong_way, deactivated=deactivated,
                            violations=self.violations.copy(), accel=(d.v - v0) / (STEP_TICKS * 0.02),
-                           servo_change=d.applied[:, 1] - servo0, mode=self.fleet.mode.copy())
+                           servo_change=d.applied[:, 1] - servo0, mode=self.fleet.mode.copy(),
+                           lane=lane, lateral=lateral)
 
     def terminate(self, outcome: StepOutcome) -> np.ndarray:
-        """The cars this step ends (collided, off the road, wrong way, deactivated); they are braked
-        to a stop and stay where they are, as obstacles SUMO's traffic sees."""
+        """The cars this step ends (collided, off the road, wrong way, deactivated, or at their
+        task's goal); they are braked to a stop and stay where they are, as obstacles SUMO's
+        traffic sees."""
         o = outcome
-        terminated = (o.collided | o.off_road | o.wrong_way | o.deactivated) & self.alive
+        terminated = (o.collided | o.off_road | o.wrong_way | o.deactivated | o.reached) & self.alive
         self.alive &= ~terminated
         gone = np.flatnonzero(terminated)
         if gone.size:

@@ -20,6 +20,7 @@ import signal
 import time
 import traceback
 import weakref
+from pathlib import Path
 
 READY = "ready"
 
@@ -30,12 +31,12 @@ class WorkerDied(RuntimeError):
 
 def serve(conn, cfg: dict) -> None:
     """The worker's loop (the spawn target): ``cfg`` has the scenario dict, the action mode,
-    the observation and the reward."""
+    the observation, the reward and the task."""
     from cpm_traffic.rl.render import Renderer
     from cpm_traffic.rl.simulation import EnvRunner
     from cpm_traffic.sim.scenario import from_dict
 
-    observation, reward = cfg["observation"], cfg["reward"]
+    observation, reward, task = cfg["observation"], cfg["reward"], cfg["task"]
     runner = renderer = None
     busy = 0.0
     conn.send((READY, None))
@@ -56,14 +57,20 @@ def serve(conn, cfg: dict) -> None:
                         runner.close(keep_sumo=True)
                         runner = None
                     sc = from_dict(cfg["scenario"]).override(seed=int(seed))
-                    runner = EnvRunner(sc, cfg["action_mode"])
+                    out = None
+                    if cfg.get("record_dir"):
+                        out = Path(cfg["record_dir"]) / f"seed_{int(seed)}"
+                        sc = sc.override(record_states=True)
+                    runner = EnvRunner(sc, cfg["action_mode"], out_dir=out)
                     runner.start()
+                    task.reset(runner)
                     renderer = None
                     conn.send(("ok", (observation.observe(runner), runner.state())))
                 elif cmd == "step":
                     t0 = time.perf_counter()
                     (actions,) = args
                     outcome = runner.env_step(actions)
+                    task.update(runner, outcome)
                     rewards, terms = reward.reward(runner, outcome)
                     terminated = runner.terminate(outcome)
                     reply = ("ok", (observation.observe(runner), rewards, terms, terminated, outcome, runner.state()))
