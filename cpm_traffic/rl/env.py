@@ -64,6 +64,9 @@ from cpm_traffic.sim.scenario import ScenarioError, from_dict
 STATE_BOUND = 1000.0
 SEED_LIMIT = 2**31  #: scenario (SUMO) seeds are 0 <= seed < SEED_LIMIT
 HELD_OUT_SEEDS = range(0, 10_000)  #: evaluation seeds: training's seed streams and seedless resets never draw them
+#: the largest vehicle_id a lab message carries (uint8)
+MAX_MESSAGE_ID = 255
+
 ENV_KEYS = ("action_mode", "max_cycles", "seed", "render_mode", "neighbours", "reward", "observation", "task",
             "goal_distance", "record_dir")
 INFO_KEYS = ("progress", "collided", "off_road", "wrong_way", "deactivated", "violations", "mode", "reached",
@@ -128,6 +131,11 @@ class CpmParallelEnv(ParallelEnv):
         n = self.scenario.vehicles
         if n < 1:
             raise ValueError(f"vehicles = {n}: the env needs at least one car (one agent)")
+        if self.action_mode == "low" and max(self.scenario.controlled_ids()) > MAX_MESSAGE_ID:
+            # low mode sends each car the lab's VehicleCommandDirect, whose vehicle_id is a uint8
+            raise ScenarioError(f"vehicles = {n}: action_mode 'low' sends the lab's Direct messages, whose "
+                                f"vehicle ids end at {MAX_MESSAGE_ID}; use at most {MAX_MESSAGE_ID + 1} cars "
+                                "or action_mode 'high'")
         self._cfg = {"scenario": {**base, "seed": self.scenario.seed}, "action_mode": self.action_mode,
                      "observation": self.observation, "reward": self.reward, "task": self.task,
                      "record_dir": str(Path(env_cfg["record_dir"]).resolve()) if env_cfg.get("record_dir") else None}

@@ -44,10 +44,18 @@ def test_unknown_agent_in_actions():
     (dict(max_cycles=0), "max_cycles = 0"),
     (dict(seed=-3), "seed = -3"),
     (dict(seed="seven"), "seed = 'seven'"),
+    (dict(action_mode="low", vehicles=257, network="grid:16x16"), "vehicle ids end at 255"),
 ])
 def test_bad_construction(config, match):
     with pytest.raises(ValueError, match=match):
         parallel_env(**config)
+
+
+def test_low_mode_takes_every_id_a_message_carries():
+    """Low mode sends Direct messages (uint8 ids): 256 cars (ids 0..255) are its largest fleet."""
+    env = parallel_env(action_mode="low", vehicles=256, network="grid:16x16")
+    assert len(env.possible_agents) == 256
+    env.close()
 
 
 @settings(max_examples=30, deadline=None)
