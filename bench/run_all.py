@@ -330,7 +330,7 @@ def fig_dds(seconds: float, timeout: float) -> dict:
 
 
 def fig_env(timeout: float) -> dict:
-    """The environment benchmark's own output, when bench/bench_env.py exists (the hook of issue 6, item 5)."""
+    """The environment benchmark's own output, when bench/bench_env.py exists."""
     path = HERE / "bench_env.py"
     if not path.exists():
         return dict(skipped="bench/bench_env.py not present")
@@ -392,7 +392,7 @@ def table(res: dict) -> str:
                 f"{r['overhead_vs_sumo_in_loop']:.2f}")
         row(1, f"  SUMO alone, us per car per 0.1 s step (simulationStep; + state arrays)",
             f"{r['sumo_us_per_car_step']:.1f}; {r['sumo_world_us_per_car_step']:.1f} (CPU {r['sumo_us_per_car_step_cpu']:.1f})",
-            "~5 (issue)")
+            "")
     for r in res.get("rtf", {}).get("rows", []):
         if "rtf" not in r:
             row(2, f"RTF {r['label']}", "error")

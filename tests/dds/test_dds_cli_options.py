@@ -1,4 +1,4 @@
-"""``cpm-traffic vehicle`` checks every option before Cyclone sees it (issue #21, item 8).
+"""``cpm-traffic vehicle`` checks every option before Cyclone sees it.
 
 Each bad option is one line naming it, exit 2, no traceback, and at once: checked before Cyclone
 sees it, since some (a bad peer address) abort the process inside Cyclone when unchecked (that one

@@ -1,4 +1,4 @@
-"""A DDS car against a controller written only from the IDL (issue #17), real Cyclone DDS on loopback.
+"""A DDS car against a controller written only from the IDL, real Cyclone DDS on loopback.
 
 The controller below declares its own types from the lab's IDL (reference section 1), not this
 package's message classes, and uses Cyclone's own QoS. The car runs in real time from power-up

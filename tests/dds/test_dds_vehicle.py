@@ -94,8 +94,8 @@ def _nan_trajectory(t):
 @pytest.mark.parametrize("drive, bad", [(_drive_direct, _nan_direct), (_drive_direct, _range_direct),
                                         (_drive_line, _nan_trajectory)])
 def test_malformed_sample_is_rejected_with_a_reason_and_the_car_drives_on(car_and_link, caplog, drive, bad):
-    """A bad sample from the wire is refused, logged once naming the field, and changes nothing
-    (issue #17): the car drives on its last valid command, and the car drains the event."""
+    """A bad sample from the wire is refused, logged once naming the field, and changes nothing:
+    the car drives on its last valid command, and the car drains the event."""
     car, link = car_and_link()
     for _ in range(60):
         drive(link)

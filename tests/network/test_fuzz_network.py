@@ -1,4 +1,4 @@
-"""Hostile input (issue #7): the CommonRoad -> SUMO converter.
+"""Hostile input: the CommonRoad -> SUMO converter.
 
 Corrupted CommonRoad XML (missing attributes and elements, NaN/huge coordinates, empty
 lanelets, dangling or self references, duplicate ids, random bytes) gives either a

@@ -1,4 +1,4 @@
-"""Hostile use of the command line (issue #21): random damage to a run's files for ``report``,
+"""Hostile use of the command line: random damage to a run's files for ``report``,
 random scenario keys for ``run``. Whatever the input: exit status 0, 2 or 3, at most one line on
 stderr, never a traceback."""
 

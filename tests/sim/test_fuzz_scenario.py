@@ -1,4 +1,4 @@
-"""Hostile input (issue #7): the TOML scenario loader.
+"""Hostile input: the TOML scenario loader.
 
 Arbitrary TOML-able tables and arbitrary text give either a valid ``Scenario`` or a
 ``ScenarioError`` naming the key; never KeyError/TypeError/ValueError/OverflowError/

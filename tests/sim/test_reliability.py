@@ -1,4 +1,4 @@
-"""No traceback, no silent success, no lost or mixed-up data (issue #21, items 1-7 and 9).
+"""No traceback, no silent success, no lost or mixed-up data: agents, outputs, signals, report, edges.
 
 Each test drives the command line as a user would (``cpm_traffic.cli.main`` in this process, or
 ``python -m cpm_traffic.cli`` where a signal, an abort or a second process is part of the case)

@@ -1,4 +1,4 @@
-"""Soak: the CPM Lab map, 20 cars, a long run (issue #7). The default test command runs a
+"""Soak: the CPM Lab map, 20 cars, a long run. The default test command runs a
 reduced one (4 simulated minutes); the full two hours: ``python -m pytest -m soak tests/test_soak.py``."""
 
 import resource
@@ -67,7 +67,7 @@ def test_reduced_soak_sends_no_segment_beyond_the_limits(reduced):
 @pytest.mark.soak
 def test_two_hour_soak_under_the_cpm_lab_firmware(tmp_path):
     """Two hours as the lab's firmware decides: no message it would refuse, no deactivation, memory
-    flat, and what the cars keep of events bounded (issue #17)."""
+    flat, and what the cars keep of events bounded."""
     run = soak(7200.0, tmp_path, firmware="cpm_lab")
     _check_safety(run, 7200.0)
     assert run["live"]["cpm_lab_refusals"] == 0 and run["live"]["rejected"] == 0

@@ -1,4 +1,4 @@
-"""Vehicle ids and the firmware model of a scenario (issue #17, items 4 and 6)."""
+"""Vehicle ids and the firmware model of a scenario: ids the lab's cars take, and fleets beyond the message type's range."""
 
 import json
 

@@ -232,7 +232,7 @@ def _bad_trajectories(now):
 
 @pytest.mark.parametrize("case", ["nan", "inf", "empty", "duplicate", "wrong_shape", "negative_time"])
 def test_bad_trajectory_is_rejected_and_the_car_drives_on(case):
-    """A refused message changes nothing: the car keeps tracking the trajectory it had (issue 17, item 2)."""
+    """A refused message changes nothing: the car keeps tracking the trajectory it had."""
     fleet, t, pv = driving_fleet()
     tb, pb, pattern = _bad_trajectories(fleet.t_ns)[case]
     with pytest.raises(CommandRejected, match="vehicle 5") as info:

@@ -1,4 +1,4 @@
-"""Conformance of the simulated car to the command specification and the lab's firmware (issue #17).
+"""Conformance of the simulated car to the command specification and the lab's firmware.
 
 One test per numbered rule, each run under both firmware models (``spec`` and ``cpm_lab``,
 ``StackConfig.firmware``); where the models differ, the test says what each must do.
@@ -25,7 +25,7 @@ Reference, section 3 (/work/shared/cpm_lab_reference.md):
 - R7 trajectory merge semantics (spec) / newest message only, time-ordered (cpm_lab); no segment:
   brake and stop.
 
-Then the deviations of issue #17 (items 1 to 5), each a test that failed before the fix.
+Then the cross-cutting rules: which sample wins, refused messages, non-finite state, the firmware's leniency, event storms.
 """
 
 from __future__ import annotations
@@ -345,7 +345,7 @@ def test_R7_no_segment_brakes_and_stops(fw):
     assert fleet.mode[0] == Mode.STOP and abs(fleet.dynamics.v[0]) < 0.05
 
 
-# --- the deviations of issue #17 --------------------------------------------------------
+# --- sample choice, refusals, non-finite state, leniency, events --------------------------------------------------------
 
 @firmware
 def test_item1_late_copy_with_old_valid_after_does_not_replace_a_fresh_sample(fw):

@@ -1,4 +1,4 @@
-"""Hostile input (issue #7): every command receive path of the command stack, for a moving car.
+"""Hostile input: every command receive path of the command stack, for a moving car.
 
 Two cars drive: car 5 on a command of one kind, car 6 on a trajectory. Car 5 then gets a
 hostile command of its kind (through ``receive`` with message objects whose fields may
@@ -7,7 +7,7 @@ arrays, ``receive_trajectories`` with arbitrary fleet windows). Then:
 
 * the outcome is a ``CommandRejected`` (raised, or returned by ``receive_trajectories``)
   naming the vehicle and the field, or an accepted command; never another exception;
-* a rejected command changes nothing (issue #17): car 5 drives on with its previous command
+* a rejected command changes nothing: car 5 drives on with its previous command
   the tick after, and stops when that one times out (1 s); an accepted command the trajectory
   controller refuses stops car 5: 1.5 s later it stands (|v| < 0.01 m/s);
 * every tick (``step``) runs, every output is finite, car 6 keeps driving its trajectory;

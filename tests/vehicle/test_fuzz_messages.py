@@ -1,4 +1,4 @@
-"""Hostile input (issue #7): every message constructor and ``deserialize`` of arbitrary bytes.
+"""Hostile input: every message constructor and ``deserialize`` of arbitrary bytes.
 
 Outcome is always either a valid message (it serializes and round-trips) or a
 ``MessageError`` naming the field; never another exception type.
