@@ -23,7 +23,9 @@ Seeding: ``--seed`` is the experiment seed. RLlib's own seed (``config.debugging
 is set to it (the policy's sampling on every runner), and every env (runner ``w``, sub-env
 ``v``) plays its own episode seeds starting from ``seed_stream(seed, w, v)``, all outside
 the held-out evaluation seeds 0-9999 (:mod:`cpm_traffic.rl.rllib_env`), so runners add data
-instead of copies and a run is reproducible from its seed.
+instead of copies. RLlib's agent ids are the car indices (ints), whose set order is the same in
+every process, so a run is reproducible from its seed: the same seed gives the same sampled
+actions and the same updates (``tests/rl/test_training.py``, one env runner, torch on CPU).
 """
 
 from __future__ import annotations

@@ -3,8 +3,7 @@
 One tiny run of the ``reach_goal`` task (4 cars, 10 s episodes) checkpoints every iteration;
 a fresh process evaluates its first and its last checkpoint on held-out seeds
 (``agents/evaluate.py``), and another resumes it (``Algorithm.from_checkpoint`` with nothing
-registered). Two one-iteration runs with one experiment seed should give the same metrics:
-they do not yet (a strict xfail, see the test).
+registered). Two two-iteration runs with one experiment seed give the same metrics.
 """
 
 from __future__ import annotations
@@ -82,19 +81,23 @@ def test_resume_in_a_fresh_process_continues_the_run(trained):
     assert int(rows[-1]["iteration"]) == ITERATIONS + 1
 
 
-@pytest.mark.xfail(strict=True, reason="two runs draw the same episodes (test_rllib_seeding.py) and the same step "
-                   "counts, but the policy's sampled actions differ between runs: first-iteration returns 40.47 "
-                   "and 39.03, 39.26 and 38.77 (RLlib 2.61, one env runner, torch on CPU)")
-def test_same_experiment_seed_same_first_iteration():
+def test_same_experiment_seed_same_run(tmp_path):
+    """Two runs of one experiment seed sample the same actions and learn the same update:
+    their first two iterations' metrics are equal (the learner learns in this process, the
+    env runner samples in a Ray actor; each has its own string-hash seed)."""
     import ray
 
     train_rllib = agents_module()
-    results = []
-    for _ in range(2):
+    rows = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
         try:
-            results.append(train_rllib.train(dict(ENV, seed=5), iterations=1, **dict(SMALL, epochs=1)))
+            train_rllib.train(dict(ENV, seed=5), iterations=2, out=str(out), **dict(SMALL, epochs=1))
         finally:
             ray.shutdown()
-    a, b = (train_rllib.metrics_row(r) for r in results)
-    for key in ("env_steps_lifetime", "agent_steps_lifetime", "episode_return_mean", "task/return"):
-        assert a[key] == b[key], key
+        rows.append([{c: v for c, v in r.items() if c != "time_total_s"}
+                     for r in csv.DictReader((out / "metrics.csv").open())])
+    assert len(rows[0]) == 2
+    for key in ("env_steps_lifetime", "agent_steps_lifetime", "episode_return_mean", "task/return", "policy_loss"):
+        assert rows[0][0][key] != "" and rows[0][1][key] != "", key
+    assert rows[0] == rows[1]
