@@ -191,10 +191,14 @@ class CpmParallelEnv(ParallelEnv):
 
     # --- the API --------------------------------------------------------------------
 
-    def _obs_dict(self, obs: dict, agents):
+    def _obs_dict(self, obs, agents):
+        """The worker's observations (one array, a row per car, or a dict) for ``agents``."""
+        if isinstance(obs, np.ndarray):
+            index = self._index
+            return {a: obs[index[a]] for a in agents}
         return {a: obs[a] for a in agents}
 
-    def reset(self, seed=None, options=None):
+    def _reset(self, seed, options):
         if self._closed:
             raise RuntimeError("reset() after close(): this env is closed, make a new one")
         if seed is not None:
@@ -212,41 +216,92 @@ class CpmParallelEnv(ParallelEnv):
         self._alive[:] = True
         self.num_steps = 0
         self._tally = EpisodeTally(len(self.possible_agents))
+        return obs
+
+    def reset(self, seed=None, options=None):
+        obs = self._reset(seed, options)
         return self._obs_dict(obs, self.agents), {a: {} for a in self.agents}
 
-    def step(self, actions):
-        unknown = sorted(str(a) for a in actions if a not in self._index)
-        if unknown:
-            raise ValueError(f"unknown agent(s) {unknown} in the action dict: this env's agents are "
-                             f"cpm_0 .. cpm_{len(self.possible_agents) - 1}")
-        acts = np.tile(self._default_action, (len(self.possible_agents), 1))
-        for a, action in actions.items():
-            i = self._index[a]
-            if self._alive[i]:
-                acts[i] = np.asarray(action, dtype=float).reshape(2)
+    def _step(self, acts: np.ndarray):
+        """One env step from every car's action row (rows of cars not in ``agents`` are
+        replaced by the default action); the arrays of :meth:`step_fleet` and the indices of
+        the cars that were agents before the step."""
+        live = np.flatnonzero(self._alive)
+        acts = np.where(self._alive[:, None], acts, self._default_action)
         obs, reward, terms, terminated, outcome, self._state = self._call("step", acts)
         self.num_steps += 1
-        live = self.agents
-        trunc = self.num_steps >= self.max_cycles
-        rew = {a: float(reward[self._index[a]]) for a in live}
-        term = {a: bool(terminated[self._index[a]]) for a in live}
-        truncs = {a: trunc and not term[a] for a in live}
-        self._tally.add(np.array([self._index[a] for a in live], dtype=np.int64), np.asarray(reward, dtype=float),
-                        terms, outcome)
+        reward = np.where(self._alive, np.asarray(reward, dtype=float), 0.0)
+        terminated = np.asarray(terminated, dtype=bool) & self._alive
+        truncated = self._alive & ~terminated if self.num_steps >= self.max_cycles else np.zeros_like(terminated)
+        self._tally.add(live, reward, terms, outcome)
+        self._alive &= ~(terminated | truncated)
+        names = self.possible_agents
+        self.agents = [names[i] for i in np.flatnonzero(self._alive)]
+        return obs, reward, terms, terminated, truncated, outcome, live
+
+    def step(self, actions):
+        index = self._index
+        try:
+            rows = [index[a] for a in actions]
+        except KeyError:
+            unknown = sorted(str(a) for a in actions if a not in index)
+            raise ValueError(f"unknown agent(s) {unknown} in the action dict: this env's agents are "
+                             f"cpm_0 .. cpm_{len(self.possible_agents) - 1}") from None
+        acts = np.tile(self._default_action, (len(self.possible_agents), 1))
+        if rows:
+            acts[rows] = np.asarray([np.asarray(a, dtype=float).reshape(2) for a in actions.values()])
+        obs, reward, terms, terminated, truncated, outcome, live = self._step(acts)
+        names = self.possible_agents
+        live_names = [names[i] for i in live]
+        rew = dict(zip(live_names, reward[live].tolist()))
+        term = dict(zip(live_names, terminated[live].tolist()))
+        truncs = dict(zip(live_names, truncated[live].tolist()))
+        cols = [(k, getattr(outcome, k)[live].tolist()) for k in INFO_KEYS]
+        term_cols = [(k, np.asarray(v, dtype=float)[live].tolist()) for k, v in terms.items()]
         infos = {}
-        for a in live:
-            i = self._index[a]
-            info = {k: getattr(outcome, k)[i].item() for k in INFO_KEYS}
-            info["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
+        for j, a in enumerate(live_names):
+            info = {k: v[j] for k, v in cols}
+            info["reward_terms"] = {k: v[j] for k, v in term_cols}
             info["comfort"] = -info["reward_terms"].get("comfort", 0.0)
-            if term[a] or truncs[a]:
-                info["episode"] = self._tally.agent(i)
             infos[a] = info
-        self.agents = [a for a in live if not (term[a] or truncs[a])]
-        for a in live:
-            if term[a] or truncs[a]:
-                self._alive[self._index[a]] = False
-        return self._obs_dict(obs, live), rew, term, truncs, infos
+        for i in np.flatnonzero(terminated | truncated):
+            infos[names[i]]["episode"] = self._tally.agent(int(i))
+        return self._obs_dict(obs, live_names), rew, term, truncs, infos
+
+    # --- the fleet as arrays -----------------------------------------------------------
+
+    def reset_fleet(self, seed=None, options=None):
+        """:meth:`reset` with every car's observation as one array, a row per car (in the
+        order of ``possible_agents``); the second value is an empty dict (the infos)."""
+        return self._fleet_obs(self._reset(seed, options)), {}
+
+    def step_fleet(self, actions):
+        """:meth:`step` for the whole fleet as arrays, one row per car in the order of
+        ``possible_agents``: ``actions`` is ``(cars, 2)`` (the rows of cars no longer in
+        ``agents`` are ignored). Returns ``obs`` (a row per car), ``rewards``, ``terminated``,
+        ``truncated`` (0 / False for cars that were not agents this step) and ``info``: the
+        arrays of ``infos``' keys (``progress``, ``collided``, ...), ``reward_terms`` (a dict
+        of arrays), ``live`` (the cars that were agents this step) and ``episode`` (car index
+        -> its episode dict, for the cars this step ended). The same step as :meth:`step`, with
+        no per-agent dicts: what a vectorized learner or a benchmark of many cars reads."""
+        acts = np.asarray(actions, dtype=float)
+        n = len(self.possible_agents)
+        if acts.shape != (n, 2):
+            raise ValueError(f"actions of shape {acts.shape}: step_fleet takes one row per car, ({n}, 2)")
+        obs, reward, terms, terminated, truncated, outcome, live = self._step(acts)
+        info = {k: getattr(outcome, k) for k in INFO_KEYS}
+        info["reward_terms"] = {k: np.asarray(v, dtype=float) for k, v in terms.items()}
+        info["live"] = np.zeros(n, dtype=bool)
+        info["live"][live] = True
+        info["episode"] = {int(i): self._tally.agent(int(i)) for i in np.flatnonzero(terminated | truncated)}
+        return self._fleet_obs(obs), reward, terminated, truncated, info
+
+    def _fleet_obs(self, obs) -> np.ndarray:
+        if isinstance(obs, np.ndarray):
+            return obs
+        if isinstance(self._obs_space, spaces.Box):
+            return np.stack([np.asarray(obs[a]) for a in self.possible_agents])
+        raise TypeError(f"the observation's space {self._obs_space} has no rows: use reset() and step()")
 
     def state(self) -> np.ndarray:
         return self._state.copy()

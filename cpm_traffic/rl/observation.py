@@ -2,7 +2,8 @@
 
 An :class:`Observation` says its per-agent space (:meth:`Observation.space`, built in the
 caller's process) and turns the simulation into one array per agent
-(:meth:`Observation.observe`, run in the env's worker process, so an observation given to the
+(:meth:`Observation.observe`; :meth:`Observation.observe_fleet` gives them as one array, a
+row per car, which the worker sends; both run in the env's worker process, so an observation given to the
 env must be picklable: a module-level class or an instance of one). ``observe`` gets an
 :class:`~cpm_traffic.rl.simulation.EnvRunner`; what it may read is listed there (cars' poses
 and dynamics, SUMO's vehicles, the plan buffer, the agent's lane geometry, the background).
@@ -50,17 +51,37 @@ class Observation:
         """One observation per agent name of ``state.agent_names`` (every car, alive or not)."""
         raise NotImplementedError
 
+    def observe_fleet(self, state):
+        """The observation of every car as one array (one row per car, in the order of
+        ``state.agent_names``), or, for a space rows cannot hold, the dict of :meth:`observe`.
+        The env's worker sends this (one array is one pickle, where a dict of arrays is one
+        per car); the default stacks :meth:`observe` for a Box space."""
+        obs = self.observe(state)
+        if isinstance(self._box(), spaces.Box):
+            return np.stack([np.asarray(obs[a]) for a in state.agent_names])
+        return obs
+
+    def _box(self):
+        sp = self.__dict__.get("_space")
+        if sp is None:
+            sp = self._space = self.space()
+        return sp
+
+    def clip_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Rows (one per car) as float32, NaN and infinities zeroed, clipped into :meth:`space`
+        when it is a Box (the space is made once: a gymnasium Box costs milliseconds to build)."""
+        sp = self._box()
+        rows = np.nan_to_num(np.asarray(rows, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        if isinstance(sp, spaces.Box):
+            rows = np.clip(rows, sp.low, sp.high).astype(sp.dtype)
+        return rows
+
     def per_agent(self, state, rows: np.ndarray) -> dict[str, np.ndarray]:
         """Rows (one per car, in the order of ``state.agent_names``) as the dict ``observe`` returns,
         clipped into :meth:`space` when it is a Box (the space is made once: a gymnasium Box
         costs milliseconds to build)."""
-        sp = self.__dict__.get("_space")
-        if sp is None:
-            sp = self._space = self.space()
-        rows = np.nan_to_num(np.asarray(rows, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        if isinstance(sp, spaces.Box):
-            rows = np.clip(rows, sp.low, sp.high).astype(sp.dtype)
-        return {a: rows[i] for i, a in enumerate(state.agent_names)}
+        rows = self.clip_rows(rows)
+        return dict(zip(state.agent_names, rows))
 
 
 def obs_dim(k: int) -> int:
@@ -94,6 +115,11 @@ class KinematicsObservation(Observation):
 
     def observe(self, state) -> dict[str, np.ndarray]:
         return self.per_agent(state, self.rows(state))
+
+    def observe_fleet(self, state) -> np.ndarray:
+        if type(self).observe is not KinematicsObservation.observe:  # a subclass's observe decides
+            return Observation.observe_fleet(self, state)
+        return self.clip_rows(self.rows(state))
 
     def rows(self, state) -> np.ndarray:
         """The observation as one row per car (unclipped)."""
@@ -174,8 +200,16 @@ class TaskObservation(KinematicsObservation):
         return spaces.Box(np.concatenate([lo, self.extra_lo]), np.concatenate([hi, self.extra_hi]), dtype=np.float32)
 
     def observe(self, state) -> dict[str, np.ndarray]:
+        return dict(zip(state.agent_names, self._task_rows(state)))
+
+    def observe_fleet(self, state) -> np.ndarray:
+        if type(self).observe is not TaskObservation.observe:  # a subclass's observe decides
+            return Observation.observe_fleet(self, state)
+        return self._task_rows(state)
+
+    def _task_rows(self, state) -> np.ndarray:
         extra = np.asarray(state.task.features(state), dtype=float).reshape(len(state.agent_names), -1)
-        return self.per_agent(state, np.concatenate([self.rows(state), extra], axis=1))
+        return self.clip_rows(np.concatenate([self.rows(state), extra], axis=1))
 
 
 #: name -> factory(neighbours) of the built-in observations

@@ -65,7 +65,7 @@ def serve(conn, cfg: dict) -> None:
                     runner.start()
                     task.reset(runner)
                     renderer = None
-                    conn.send(("ok", (observation.observe(runner), runner.state())))
+                    conn.send(("ok", (observation.observe_fleet(runner), runner.state())))
                 elif cmd == "step":
                     t0 = time.perf_counter()
                     (actions,) = args
@@ -73,11 +73,13 @@ def serve(conn, cfg: dict) -> None:
                     task.update(runner, outcome)
                     rewards, terms = reward.reward(runner, outcome)
                     terminated = runner.terminate(outcome)
-                    reply = ("ok", (observation.observe(runner), rewards, terms, terminated, outcome, runner.state()))
+                    reply = ("ok", (observation.observe_fleet(runner), rewards, terms, terminated, outcome, runner.state()))
                     busy += time.perf_counter() - t0
                     conn.send(reply)
                 elif cmd == "busy":  # seconds spent computing steps (the rest of a round trip is the Pipe)
                     conn.send(("ok", busy))
+                elif cmd == "cpu":  # this process's CPU time (s)
+                    conn.send(("ok", time.process_time()))
                 elif cmd == "render":
                     if renderer is None:
                         renderer = Renderer(runner.world.lane_shapes())
@@ -86,7 +88,7 @@ def serve(conn, cfg: dict) -> None:
                     conn.send(("ok", renderer.frame((d.x, d.y, d.yaw), runner.alive, (bx, by, byaw))))
                 elif cmd == "place":
                     runner.place(*args)
-                    conn.send(("ok", observation.observe(runner)))
+                    conn.send(("ok", observation.observe_fleet(runner)))
                 else:
                     raise ValueError(f"unknown command {cmd!r}")
             except Exception:
