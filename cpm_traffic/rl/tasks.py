@@ -185,8 +185,9 @@ TASKS = {t.name: t for t in (ReachGoal, IntersectionThroughput, LaneKeeping)}
 
 
 def make_task(spec, **kw) -> Task:
-    """The task ``spec`` names (None: the plain env); ``-`` and ``_`` are the same in names."""
-    if spec is None:
+    """The task ``spec`` names (None or ``"none"``, :attr:`Task.name`: the plain env); ``-`` and
+    ``_`` are the same in names."""
+    if spec is None or spec == Task.name:
         return Task(**kw)
     if isinstance(spec, Task):
         return spec
