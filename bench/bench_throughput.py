@@ -67,10 +67,10 @@ def follow_fleet(obs: np.ndarray) -> np.ndarray:
 
 def play(args) -> dict:
     """One process: episodes back to back for ``seconds``; counts, reset times and CPU time."""
-    mode, vehicles, max_cycles, seconds, seed, net, api = args
+    mode, vehicles, max_cycles, seconds, seed, net, api, scenario = args
     from cpm_traffic.rl.env import parallel_env
 
-    e = parallel_env(network=net, vehicles=vehicles, action_mode=mode, max_cycles=max_cycles, seed=seed)
+    e = parallel_env(network=net, vehicles=vehicles, action_mode=mode, max_cycles=max_cycles, seed=seed, **scenario)
     neutral = np.array([1.0, 0.0], np.float32)
     fleet = api == "fleet"
     try:
@@ -109,10 +109,11 @@ def _play_into(queue, args) -> None:
     queue.put(play(args))
 
 
-def measure(mode, procs, vehicles, max_cycles, seconds, net, api="dict") -> dict:
+def measure(mode, procs, vehicles, max_cycles, seconds, net, api="dict", scenario=None) -> dict:
+    scenario = dict(scenario or {})
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
-    workers = [ctx.Process(target=_play_into, args=(results, (mode, vehicles, max_cycles, seconds, 1_000_000 + p, net, api)))
+    workers = [ctx.Process(target=_play_into, args=(results, (mode, vehicles, max_cycles, seconds, 1_000_000 + p, net, api, scenario)))
                for p in range(procs)]  # not a Pool: its daemonic workers may not start the env's worker
     for w in workers:
         w.start()
@@ -124,7 +125,7 @@ def measure(mode, procs, vehicles, max_cycles, seconds, net, api="dict") -> dict
     agent_steps = sum(p["agent_steps"] for p in parts)
     env_steps = sum(p["env_steps"] for p in parts)
     cpu = sum(p["cpu"] for p in parts)
-    return dict(mode=mode, api=api, net=net, procs=procs, vehicles=vehicles, max_cycles=max_cycles,
+    return dict(mode=mode, api=api, net=net, **scenario, procs=procs, vehicles=vehicles, max_cycles=max_cycles,
                 seconds=round(wall, 1), agent_steps_per_s=round(agent_steps / wall, 1),
                 agent_steps_per_cpu_s=round(agent_steps / cpu, 1), env_steps_per_s=round(env_steps / wall, 2),
                 episodes=sum(p["episodes"] for p in parts), reset_s_mean=round(float(np.mean(resets)), 3)
@@ -148,18 +149,18 @@ def profile(mode, vehicles, max_cycles, seconds, net, out) -> None:
     runner = EnvRunner(from_dict(cfg["scenario"]), mode)
     runner.start()
     task.reset(runner)
-    obs = observation.observe(runner)
-    neutral = np.array([1.0, 0.0])
+    obs = observation.observe_fleet(runner)
+    neutral = np.tile([1.0, 0.0], (vehicles, 1))
 
     def loop():
         nonlocal obs
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            acts = np.stack([neutral if mode == "high" else follow(obs[a]) for a in runner.agent_names])
+            acts = neutral if mode == "high" else follow_fleet(obs)
             outcome = runner.env_step(acts)
             task.update(runner, outcome)
             reward.reward(runner, outcome)
-            obs = observation.observe(runner)
+            obs = observation.observe_fleet(runner)
             runner.state()
 
     prof = cProfile.Profile()
@@ -183,6 +184,9 @@ def main(argv=None) -> int:
     ap.add_argument("--net", default=None, help="default cpm_lab (--fleet: grid:16x16)")
     ap.add_argument("--api", default=None, choices=["dict", "fleet"], help="PettingZoo dicts or step_fleet's "
                                                                            "arrays (default dict; --fleet: fleet)")
+    ap.add_argument("--step-length", type=float, default=None, help="SUMO's step (s; scenario default 0.1): "
+                                                                     "0.2 steps SUMO once per env step, the cars' "
+                                                                     "50 Hz ticks unchanged")
     ap.add_argument("--fleet", action="store_true", help="the many-cars configuration (module docstring)")
     ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile one env's step loop instead")
     a = ap.parse_args(argv)
@@ -197,9 +201,10 @@ def main(argv=None) -> int:
         return 0
     rows = []
     for mode in (["high", "low"] if a.mode == "both" else [a.mode]):
-        r = measure(mode, a.procs, a.vehicles, a.max_cycles, a.seconds, a.net, a.api)
+        scenario = {} if a.step_length is None else {"step_length": a.step_length}
+        r = measure(mode, a.procs, a.vehicles, a.max_cycles, a.seconds, a.net, a.api, scenario)
         rows.append(r)
-        print(f"{mode:>4} ({a.api}, {a.net}): {r['agent_steps_per_s']:8.0f} agent-steps/s, "
+        print(f"{mode:>4} ({a.api}, {a.net}{'' if a.step_length is None else f', step {a.step_length} s'}): {r['agent_steps_per_s']:8.0f} agent-steps/s, "
               f"{r['agent_steps_per_cpu_s']:8.0f} per CPU s, {r['env_steps_per_s']:6.1f} env steps/s "
               f"({r['procs']} procs x {r['vehicles']} cars, {r['agents_per_step']} live agents per step), "
               f"{r['episodes']} resets, mean reset {r['reset_s_mean']} s", flush=True)
