@@ -41,6 +41,13 @@ seeds from ``numpy.random.default_rng(s)``. Parallel envs of one experiment each
 own stream with :func:`seed_stream` ``(experiment_seed, runner_index, env_index)``
 (``agents/train_rllib.py`` does this for every RLlib env runner and sub-env).
 
+**The fleet as arrays.** :meth:`CpmParallelEnv.reset_fleet` and
+:meth:`CpmParallelEnv.step_fleet` play the same episode as ``reset`` and ``step`` with one row
+per car (in the order of ``possible_agents``) instead of one dict entry per agent: with
+hundreds of cars per env the per-agent dicts (observations, rewards, flags, infos, actions)
+cost more than the observation itself. The worker sends observations as one array either way
+(:meth:`~cpm_traffic.rl.observation.Observation.observe_fleet`).
+
 ``state()`` is every car's ``x, y, cos yaw, sin yaw, speed, yaw rate, alive`` then every
 background vehicle's ``x, y, cos yaw, sin yaw, present`` (fixed size).
 """
