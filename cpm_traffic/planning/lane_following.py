@@ -20,6 +20,10 @@ LAT_SPEED_FACTOR = 0.15  #: a lane-changing car's lateral speed at most this tim
 LAT_SPEED_STANDING = 0.0  #: m/s; a standing car cannot move sideways, so neither does its twin (a twin creeping
 #: sideways while its car stands leaves room in SUMO that the car does not: a car beside it drives into it)
 LANE_CHANGE_LENGTH = 0.08  #: m; distance over which the points follow SUMO's lateral offset (lag <= 2 x this x LAT_SPEED_FACTOR)
+LANE_CHANGE_CARRY = 0.25  #: m; distance over which a lane change's longitudinal offset between the two lanes' lines fades
+#: (SUMO keeps the lane position across a lane change, but the same position lies up to several cm further back on a
+#: lane whose start is skewed or whose shape is shorter; fading it over this distance changes the speed by <= 0.37 x
+#: offset / this, e.g. 10 % for 7 cm)
 #: nets with at most this many lanes (internal ones included) get every lane's curve speed limit at
 #: set-up, and SUMO's fastest routes know them all; larger nets get them for the edges of the cars'
 #: routes as the routes reach them (the smoothed geometry of a lane costs ~30 ms: a 10,000-lane net
@@ -64,6 +68,10 @@ class LaneFollowingAgent(Agent):
         self.dlat = np.zeros(n)  # d lat / d s
         self.lat_sumo = np.zeros(n)  # SUMO's offset at the last plan, on ``lat_lane``
         self.lat_lane = [""] * n
+        # the longitudinal offset the points carry after a lane change (m along the lane), and its
+        # rate per metre driven: continuity with the old lane's line, faded over LANE_CHANGE_CARRY
+        self.lon = np.zeros(n)
+        self.dlon = np.zeros(n)
         self._limit_lane_speeds(world, config)
         self.lane_changes = any(world.lane_count(e) > 1 for e in world.edge_ids() if not e.startswith(":"))
         if self.lane_changes:  # SUMO keeps lateral gaps for a box that does not turn: a car changing
@@ -167,6 +175,7 @@ class LaneFollowingAgent(Agent):
                 self.paths[i], self.path_index[i], self.lane_now[i] = [], 0, ""
                 self.prev_entries[i] = -1
                 self.lat_lane[i] = ""
+                self.lon[i] = self.dlon[i] = 0.0
 
     def _update_paths(self, state: VehicleArrays) -> None:
         changed = []  # (car, key of its lane, key of the lane before or None)
@@ -225,14 +234,32 @@ class LaneFollowingAgent(Agent):
 
     def _centre(self, state: VehicleArrays):
         """Each car's centre on its path: on the lane its centre is on (the one before its front's,
-        right after a lane change of the front), so a point never switches smoothings mid-lane."""
+        right after a lane change of the front), so a point never switches smoothings mid-lane.
+        A car that changed to the lane beside it carries the longitudinal offset between the two
+        lanes' lines at its position (``lon``), so its points do not jump along the road."""
+        old = (self.entries.copy(), self.prev_entries.copy(), self.prev_length.copy(), list(self.lane_now))
         self._update_paths(state)
         pos = np.nan_to_num(state.lane_pos)
-        back = (pos < self.half_length) & (self.prev_entries >= 0)
-        entries = np.where(back, self.prev_entries, self.entries)
-        at = np.where(back, self.prev_length + pos - self.half_length, pos)
+        if self.lane_changes:
+            side = [i for i, lane in enumerate(state.lane)  # (to another lane of the same edge)
+                    if lane and old[3][i] and lane != old[3][i] and old[0][i] >= 0 and self.entries[i] >= 0
+                    and lane.rsplit("_", 1)[0] == old[3][i].rsplit("_", 1)[0]]
+            if side:
+                c = np.array(side)
+                was, _, _, _ = self._locate(old[0][c], old[1][c], old[2][c], pos[c], np.zeros(c.size), self.lon[c])
+                now, tangent, _, _ = self._locate(self.entries[c], self.prev_entries[c], self.prev_length[c], pos[c],
+                                                  np.zeros(c.size), self.lon[c])
+                self.lon[c] += np.einsum("ij,ij->i", was - now, tangent)
+        return self._locate(self.entries, self.prev_entries, self.prev_length, pos, self.lat, self.lon)
+
+    def _locate(self, entries, prev_entries, prev_length, pos, lat, lon):
+        """Points at SUMO lane positions ``pos`` + ``lon`` on ``entries`` (on ``prev_entries`` where
+        the centre is still on the lane before), ``lat`` to the side."""
+        back = (pos < self.half_length) & (prev_entries >= 0)
+        entries = np.where(back, prev_entries, entries)
+        at = np.where(back, prev_length + pos - self.half_length, pos) + lon
         behind = np.where(back, 0.0, self.half_length)
-        return self.geometry.locate(entries, at, self.lat, behind, with_rate=True)
+        return self.geometry.locate(entries, at, lat, behind, with_rate=True)
 
     def _follow_lateral(self, state: VehicleArrays) -> None:
         """Move the points' lateral offset towards SUMO's, as a critically damped response over the
@@ -264,13 +291,22 @@ class LaneFollowingAgent(Agent):
         c = d0 + e0 / ell
         self.lat = lat + (e0 + c * ds) * decay
         self.dlat = (d0 - c * ds / ell) * decay
+        if self.lon.any():  # the same response towards 0 for a lane change's longitudinal offset
+            ell = LANE_CHANGE_CARRY
+            e0, d0 = self.lon, self.dlon
+            decay = np.exp(-ds / ell)
+            c = d0 + e0 / ell
+            self.lon = (e0 + c * ds) * decay
+            self.dlon = (d0 - c * ds / ell) * decay
+            small = np.abs(self.lon) < 1e-6
+            self.lon[small] = self.dlon[small] = 0.0
 
     def plan(self, state: VehicleArrays) -> np.ndarray:
         """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
         self._follow_lateral(state)
         xy, tangent, normal, rate = self._centre(state)
         speed = np.nan_to_num(state.speed) * rate
-        v = tangent * speed[:, None] + normal * (self.dlat * speed)[:, None]
+        v = tangent * (speed * (1.0 + self.dlon))[:, None] + normal * (self.dlat * speed)[:, None]
         return np.concatenate([xy, v], axis=1)
 
     def heading(self, state: VehicleArrays) -> np.ndarray:
