@@ -557,6 +557,7 @@ class SumoWorld:
 
     def add_background(self, count: int, routes=None) -> list[str]:
         ids = self.add_vehicles(count, prefix="bg_", type_id=BACKGROUND_TYPE, routes=routes)
+        self._no_sideways_standing(ids)
         self.background += ids
         self.refresh()
         return ids
@@ -821,6 +822,15 @@ class SumoWorld:
             vt.setMaxSpeedLat(type_id, t.lat_speed)
             vt.setMinGapLat(type_id, 0.03)
 
+    def _no_sideways_standing(self, ids) -> None:
+        """Background vehicles on multi-lane nets change lanes only while moving: the sublane model
+        otherwise slides a standing vehicle sideways at its type's lateral speed (17 cm in one lane
+        change at 1/18), into a car passing it. (The controlled cars' twins get their bound every
+        step from their speed, ``set_max_lateral_speed``.)"""
+        if self.sublanes:
+            for v in ids:
+                sumo.vehicle.setParameter(v, "laneChangeModel.lcMaxSpeedLatStanding", "0")
+
     def _adopt_departed(self) -> None:
         """The route files' vehicles that departed in the last step join :attr:`background` (so they
         are in the collision check) and the subscription."""
@@ -831,6 +841,7 @@ class SumoWorld:
         for v in new:
             sumo.vehicle.subscribe(v, SUBSCRIBED)
             self._ours.add(v)
+        self._no_sideways_standing(new)
         self.background += new
 
     def park_at_border(self, ids) -> None:
