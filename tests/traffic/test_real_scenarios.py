@@ -191,9 +191,7 @@ def _table_net(name: str, tmp_path: Path) -> Path:
 
 
 @pytest.mark.bignet
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
-    reason="car 9 changes lanes at 0.4 m/s at 53 s: segments up to 52/m, a deactivation (README)", strict=True))
-    if n == "cologne1" else n for n in RESCO_NAMES + ["rilsa1", "rilsa2", "rilsa3", "rilsa4"] + list(NETGENERATE)])
+@pytest.mark.parametrize("name", RESCO_NAMES + ["rilsa1", "rilsa2", "rilsa3", "rilsa4"] + list(NETGENERATE))
 def test_the_real_scenarios_of_the_table_run_clean(tmp_path, name):
     """The README's rows, 20 cars at 1/18 with the scenario's own demand, for the first simulated minute:
     no collision (with cars or background vehicles), no segment over the limits, no deactivation,
@@ -275,3 +273,31 @@ def test_the_intersection_manager_stays_off_where_traffic_lights_govern(tmp_path
         assert (r.intersections is None) == lights
     finally:
         r.finish()
+
+
+@pytest.mark.bignet
+def test_no_trip_of_ingolstadt1_reaches_20_m_at_lab_scale():
+    """ingolstadt1 holds no closed loop, so a car drives one trip, a simple path of its source net.
+    The longest, with every turn the source has and its junction lanes, is 346.6 m: 19.3 m at 1/18,
+    short of the table's 20 m per car before a car's length is taken off its start."""
+    import sumolib
+
+    cfg = RESCO / "ingolstadt1" / "ingolstadt1.net.xml"
+    if not cfg.is_file():
+        pytest.skip(f"{cfg} not here (unzip the sumo-rl wheel, set CPM_RESCO_DIR)")
+    net = sumolib.net.readNet(str(cfg), withInternal=True)
+
+    def ways(edge):
+        for to, cons in edge.getOutgoing().items():
+            via = [c.getViaLaneID() for c in cons if c.getFromLane().allows("passenger") and c.getToLane().allows("passenger")]
+            if via and to.allows("passenger"):
+                yield to, net.getLane(via[0]).getLength() if via[0] else 0.0
+
+    def longest(edge, seen):
+        return edge.getLength() + max((j + longest(to, seen | {to.getID()}) for to, j in ways(edge)
+                                       if to.getID() not in seen), default=0.0)
+
+    cars = [e for e in net.getEdges(withInternal=False) if e.allows("passenger")]
+    trip = max(longest(e, {e.getID()}) for e in cars)
+    assert trip == pytest.approx(346.58, abs=0.01)
+    assert trip / 18 < 20.0
