@@ -116,3 +116,29 @@ def test_the_env_agent_bounds_lateral_speed_as_the_runner_does(two_lane_net):
         assert (lat <= LAT_SPEED_FACTOR * np.maximum(s, 0.0) + 1.1e-3 + LAT_SPEED_FACTOR * 0.5 * 0.1).all()  # ... within a step's speed change
     finally:
         runner.finish()
+
+
+def test_standing_background_vehicles_do_not_slide_into_the_next_lane(two_lane_net):
+    """SUMO's sublane model would move a standing vehicle sideways into the lane it wants (at its
+    type's lateral speed); a background vehicle changes lanes only while it moves."""
+    from cpm_traffic.traffic.world import SumoWorld
+
+    src, wd = two_lane_net
+    w = SumoWorld(resolve_network(str(src), scale=1 / 18, workdir=wd), seed=0)
+    try:
+        assert w.sublanes
+        (v,) = w.add_background(1)
+        for _ in range(10):
+            w.step()
+        w.hold([v])
+        for _ in range(30):
+            w.step()
+        assert libsumo.vehicle.getSpeed(v) == 0.0
+        lane, lat = libsumo.vehicle.getLaneIndex(v), libsumo.vehicle.getLateralLanePosition(v)
+        libsumo.vehicle.changeLane(v, 1 - lane, 5.0)
+        for _ in range(20):
+            w.step()
+        assert libsumo.vehicle.getLaneIndex(v) == lane
+        assert libsumo.vehicle.getLateralLanePosition(v) == pytest.approx(lat, abs=1e-9)
+    finally:
+        w.close()
