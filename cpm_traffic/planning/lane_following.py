@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cpm_traffic.planning import geometry_cache
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.traffic.provider import CONTROLLED_TYPE, TrafficProvider, VehicleArrays
@@ -76,8 +77,11 @@ class LaneFollowingAgent(Agent):
                 world.set_max_lateral_speed(v, LAT_SPEED_STANDING)
 
     def make_geometry(self, shapes: dict, lengths: dict, successors: dict, config: PlannerConfig) -> LaneGeometry:
-        """The lane geometry of the network (a subclass may reuse one across runs on the same network)."""
-        return LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
+        """The lane geometry of the network (a subclass may reuse one across runs on the same network),
+        with the entries earlier runs on the same network built (:mod:`~cpm_traffic.planning.geometry_cache`)."""
+        geometry = LaneGeometry(shapes, lengths, successors, sigma=config.smoothing_sigma)
+        geometry_cache.load(geometry)
+        return geometry
 
     def _limit_lane_speeds(self, world: TrafficProvider, config: PlannerConfig) -> None:
         """Tell SUMO each lane's top speed so that v^2 kappa stays below the lateral bound (its

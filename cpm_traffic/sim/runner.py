@@ -35,6 +35,7 @@ import numpy as np
 
 from cpm_traffic.network import NetworkSpec, check_capacity, resolve_network
 from cpm_traffic.plugins import import_object
+from cpm_traffic.planning import geometry_cache
 from cpm_traffic.planning.agent import Agent, PlannerConfig
 from cpm_traffic.planning.geometry import LaneGeometry
 from cpm_traffic.planning.lane_following import LaneFollowingAgent
@@ -317,6 +318,8 @@ class FleetRunner:
                     if crashed is None:
                         raise
                     log.exception("closing after the crash")
+            if isinstance(self.agent.geometry, LaneGeometry):  # what this run built, for the next one
+                geometry_cache.save(self.agent.geometry)
             rec = self.recorder
             live = self.statistics.live_summary(self.fleet.poses())
             ending = {"wall_time_s": wall, "simulated_s": sim_s, "startup_s": getattr(self, "startup_s", None),
