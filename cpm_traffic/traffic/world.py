@@ -21,6 +21,7 @@ way) becomes the trajectories the cars are sent.
 from __future__ import annotations
 
 import functools
+import operator
 
 import numpy as np
 
@@ -93,6 +94,11 @@ def _traffic_errors(method):
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
     return translated
+
+
+#: the subscribed variables of a vehicle's results, as :meth:`SumoWorld._arrays` reads them
+_NUMBERS = operator.itemgetter(_p.ANGLE, _p.SPEED, _p.LANE_POSITION, _p.LANE_POSITION_LAT, _p.SPEED_LAT)
+_XY, _LANE, _ROAD = operator.itemgetter(_p.POSITION), operator.itemgetter(_p.LANE_ID), operator.itemgetter(_p.ROAD_ID)
 
 
 class SumoWorld:
@@ -853,6 +859,12 @@ class SumoWorld:
 
     @staticmethod
     def _arrays(ids: list[str], results: dict) -> VehicleArrays:
+        rows = list(map(results.get, ids))
+        if rows and all(rows):  # (every vehicle there, as mostly: whole columns at once, the same values)
+            angle, speed, lane_pos, lateral, lateral_speed = np.array(list(map(_NUMBERS, rows)), dtype=np.float64).T.copy()
+            x, y = np.array(list(map(_XY, rows)), dtype=np.float64).T.copy()
+            return VehicleArrays(x, y, angle, speed, lane_pos, lateral, lateral_speed, list(map(_LANE, rows)),
+                                 list(map(_ROAD, rows)), np.ones(len(rows), dtype=bool))
         n = len(ids)
         a = empty_arrays(n)
         for i, v in enumerate(ids):
