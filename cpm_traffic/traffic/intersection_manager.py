@@ -200,6 +200,7 @@ class IntersectionManager:
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
+        self._pair_codes = None  # (the conflict map, its lane pair codes as a set), for _conflicts
 
     # --- per step --------------------------------------------------------------------------
 
@@ -708,6 +709,10 @@ class IntersectionManager:
         # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
         index, n = cm._index, cm._n_lanes
         codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
+        pairs = self._pair_codes
+        if pairs is None or pairs[0] is not cm:  # the lane pairs with conflicts at all (the kernel's first test)
+            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
+        pairs = pairs[1]
         for lane_o, b0, b1 in self.owned(o):
             kb = index.get(lane_o)
             if kb is None:
@@ -718,7 +723,7 @@ class IntersectionManager:
                 if lane == lane_o:
                     continue
                 ka = index.get(lane)
-                if ka is None:
+                if ka is None or ka * n + kb not in pairs:  # (no conflict anywhere on this pair: False)
                     continue
                 if f32:
                     hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
