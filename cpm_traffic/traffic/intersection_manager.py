@@ -289,7 +289,7 @@ class IntersectionManager:
 
     def wait_for(self, waiting: dict[str, list[str]]) -> dict[str, list[str]]:
         """The wait-for graph among denied requests: car -> the waiting cars its extension waits for."""
-        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext) if o in waiting and o != vid})
+        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext, among=waiting) if o != vid})
                 for vid, ext in sorted(waiting.items())}
 
     @staticmethod
@@ -299,6 +299,11 @@ class IntersectionManager:
         the parts are the graph's, whatever order a search visits it in, and sorted so is the list)."""
         nodes = sorted(set(graph).union(*graph.values()))
         if len(nodes) < 2:
+            return []
+        # a car in a cycle waits for someone and is waited for: fewer than two such cars, no cycle
+        # (the usual case, answered without the graph's matrix)
+        waits, waited_for = {v for v, ws in graph.items() if ws}, set().union(*graph.values())
+        if len(waits & waited_for) < 2:
             return []
         index = {v: i for i, v in enumerate(nodes)}
         src = [index[v] for v, ws in graph.items() for _ in ws]
@@ -668,12 +673,13 @@ class IntersectionManager:
             return set(on) | pending
         return set()
 
-    def _blocking(self, c: _Car, ext: list[str]):
+    def _blocking(self, c: _Car, ext: list[str], among=None):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
-        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
-        return (oid for _, oid in self._blockers(c, ext))
+        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated;
+        with ``among``, only those in it (the others' conflict tests are not done)."""
+        return (oid for _, oid in self._blockers(c, ext, among))
 
-    def _blockers(self, c: _Car, ext: list[str]):
+    def _blockers(self, c: _Car, ext: list[str], among=None):
         """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
         need = c.length + c.min_gap
@@ -684,19 +690,22 @@ class IntersectionManager:
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
             if l not in self.internal:
                 for oid in self._ends.get(l, set()) - {c.vid}:
-                    yield "port", oid
+                    if among is None or oid in among:
+                        yield "port", oid
         pending = self._ends.get(stop_at, set()) - {c.vid}
         if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
             for oid in pending:
-                yield "stop", oid
+                if among is None or oid in among:
+                    yield "stop", oid
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
             for oid in self._no_room(c, stop_at, need, pending):
-                yield "room", oid
+                if among is None or oid in among:
+                    yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
         for oid in set().union(*(self._on.get(l, ()) for l in near)):
-            if oid != c.vid and self._conflicts(ext, self.cars[oid]):
+            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid]):
                 yield "conflict", oid
 
     def _conflicts(self, ext: list[str], o: _Car) -> bool:

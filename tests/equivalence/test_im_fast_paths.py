@@ -1,7 +1,8 @@
 """Guards the intersection manager's fast paths against what they replace: the request test that reads
 SUMO's acceleration only when the answer depends on it (against ``oracles.intersections.old_asks``), the
-values the manager keeps instead of asking SUMO (against SUMO's getters, in the runner), and the
-float32 conflict lookup (against bounding then the float64 kernel)."""
+values the manager keeps instead of asking SUMO (against SUMO's getters, in the runner), the
+float32 conflict lookup (against bounding then the float64 kernel), and the wait-for graph built
+from the waiting cars' tests alone (against all blockers filtered)."""
 
 from __future__ import annotations
 
@@ -223,6 +224,32 @@ def test_manager_conflicts_equal_conflict_map_lookups():
                     assert im._conflicts(ext, o) == ref
                     seen[ref] = seen.get(ref, 0) + 1
         assert seen.get(True, 0) > 0 and seen.get(False, 0) > 0, seen
+    finally:
+        w.close()
+
+
+def test_wait_for_graph_tests_only_waiting_cars_and_finds_the_same_edges():
+    """``wait_for`` asks ``_blocking`` for the waiting cars only (the others' conflict tests are not
+    done): the same edges as every blocker filtered to the waiting cars afterwards."""
+    w = SumoWorld(resolve_network("cpm_lab"), seed=3)
+    try:
+        ids = w.add_controlled(20)
+        im = I.IntersectionManager(w)
+        w.hold(ids, False)
+        edges = 0
+        for step in range(200):
+            w.step()
+            im.step()
+            if step % 20:
+                continue
+            cars = sorted(im.cars)
+            for waiting in ({v: im._next_connection(im.cars[v], chain=False) for v in cars[k::2]} for k in (0, 1)):
+                waiting = {v: ext for v, ext in waiting.items() if ext is not None}
+                want = {v: sorted({o for o in im._blocking(im.cars[v], ext) if o in waiting and o != v})
+                        for v, ext in sorted(waiting.items())}
+                assert im.wait_for(waiting) == want
+                edges += sum(map(len, want.values()))
+        assert edges > 0
     finally:
         w.close()
 
