@@ -53,7 +53,8 @@ def _directory() -> Path | None:
 
 
 def _code_digest() -> bytes:
-    import numba
+    from importlib.metadata import version
+
     import scipy
 
     from cpm_traffic.kernels import akima
@@ -62,7 +63,7 @@ def _code_digest() -> bytes:
     h = hashlib.sha256()
     for module in (geometry, akima):
         h.update(Path(module.__file__).read_bytes())
-    h.update(f"{FORMAT} {np.__version__} {scipy.__version__} {numba.__version__}".encode())
+    h.update(f"{FORMAT} {np.__version__} {scipy.__version__} {version('numba')}".encode())
     return h.digest()
 
 
