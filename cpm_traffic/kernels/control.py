@@ -143,6 +143,26 @@ def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, h
 
 
 
+@njit
+def _finite(a) -> bool:
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@kernel(b1(F1, F1, F1, F1, F1))
+def _finite_kernel(a, b, c, d, e):
+    """Is every value of these five arrays finite? (``np.isfinite(...).all()`` of each, in one call)"""
+    return _finite(a) and _finite(b) and _finite(c) and _finite(d) and _finite(e)
+
+
+@kernel(b1(F1, F1))
+def _finite2_kernel(a, b):
+    """:func:`_finite_kernel` of two arrays."""
+    return _finite(a) and _finite(b)
+
+
 @kernel(i8(i8, i8, I1, I1, I1, I1, B2, I1, B1, I1, i8, F1, F1, F3, f8, B2W))
 def _usable_kernel(t_now, timeout, direct_va, sc_va, path_va, traj_va, valid, deactivated, engaged, fix_age,
                    position_timeout, x, y, position, track_limit, ok):

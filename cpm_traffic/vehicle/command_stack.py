@@ -71,7 +71,7 @@ import numpy as np
 
 from cpm_traffic.kernels.control import (  # noqa: F401 (the mode numbers: importable from here)
     NONE_NS, _DIRECT, _NOT_DEACTIVATED, _PATH_TRACKING, _SPEED_CURVATURE, _STOP, _TRAJECTORY, _control_kernel,
-    _finish_kernel, _usable_kernel,
+    _finish_kernel, _finite2_kernel, _finite_kernel, _usable_kernel,
 )
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.vehicle.controllers import (
@@ -689,8 +689,10 @@ class CommandStack:
         voltage = np.asarray(voltage, dtype=float)
         if voltage.ndim == 0:
             voltage = np.full(n, float(voltage))
-        finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & np.isfinite(v) & np.isfinite(voltage)
-        broken = None if finite.all() else np.flatnonzero(~finite)
+        broken = None
+        if not (x.ndim == y.ndim == yaw.ndim == v.ndim == voltage.ndim == 1 and _finite_kernel(x, y, yaw, v, voltage)):
+            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & np.isfinite(v) & np.isfinite(voltage)
+            broken = None if finite.all() else np.flatnonzero(~finite)
         if broken is not None:  # the controllers see a harmless state; these cars stop below
             x, y, yaw, v, voltage = (np.where(finite, a, 0.0) for a in (x, y, yaw, v, voltage))
             voltage[broken] = 7.8
@@ -733,7 +735,7 @@ class CommandStack:
             throttle[dead] = 0.0
             if self.outputs.shape[0]:
                 self.outputs[-1, dead, 0] = 0.0
-        if not (np.isfinite(throttle).all() and np.isfinite(servo).all()):  # a tracker's NaN: brake, centre
+        if not _finite2_kernel(throttle, servo):  # a tracker's NaN: brake, centre
             bad = ~(np.isfinite(throttle) & np.isfinite(servo))
             throttle[bad], servo[bad] = 0.0, 0.0
             if self.outputs.shape[0]:
