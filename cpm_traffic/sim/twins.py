@@ -62,6 +62,8 @@ class TwinSupervisor:
         """A car that is not following its trajectory must not be driven on by SUMO, and the
         cars whose trajectories (already sent, SUMO runs ahead) lead into it must stop too."""
         off = mode != _TRAJECTORY
+        if not off.any():  # (every car follows its trajectory: none to hold)
+            return
         newly = off & ~self.held
         if newly.any():  # blind, taken over or off its track: not resumed (the lab's operator decides)
             why = self.fleet.deactivation_reasons
@@ -164,6 +166,9 @@ class TwinSupervisor:
         its tracking error of it), and SUMO drives it on (a new trajectory within the limits also
         lifts a deactivation)."""
         if not self.resume_held:
+            return
+        if not self.held.any() and not (self.settle_at >= 0).any():  # (nothing held, nothing settling)
+            self.standing_since[:] = -1
             return
         d = self.fleet.poses()
         standing = self.held & (np.abs(d.speed) < 1e-3)
