@@ -32,6 +32,9 @@ from cpm_traffic.traffic.provider import TrafficProvider
 from cpm_traffic.vehicle.fleet_interface import FleetPoses
 
 S_NS = 1_000_000_000
+_NO_BACKGROUND = tuple(np.zeros(0) for _ in range(3))  #: a step's entry of bg_history without background vehicles
+for _a in _NO_BACKGROUND:
+    _a.setflags(write=False)
 CURVATURE_LIMIT = 3.0  #: 1/m, the lab's trajectory controller deactivates at this curvature
 ACCELERATION_LIMIT = 5.0  #: m/s^2, and at this acceleration
 
@@ -54,6 +57,9 @@ class SafetyMonitor:
     def record_background(self) -> None:
         """Background vehicles' centres (SUMO reports front bumpers) at SUMO's time."""
         b = self.world.background_state
+        if not b.x.size:  # (none: the same empty entry every step, read-only)
+            self.bg_history.append(_NO_BACKGROUND)
+            return
         yaw = b.yaw
         half = self.world.controlled_type.length / 2
         self.bg_history.append((b.x - half * np.cos(yaw), b.y - half * np.sin(yaw), yaw.copy()))

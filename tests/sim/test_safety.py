@@ -124,3 +124,29 @@ def test_tracking_error_mean_and_max_skip_cars_not_following(rows):
         assert live["tracking_error_max"] == float(np.nanmax(flat))
     assert live["distance_per_car_min"] == 1.0 and live["distance_per_car_mean"] == 2.0 and live["cars"] == 2
     assert live["min_lead_ms"] is None and stats.violations() == []
+
+
+def test_background_history_holds_centres_and_an_empty_entry_without_background():
+    """Each SUMO step's background boxes (centres from SUMO's front bumpers) go into the history;
+    a step without background vehicles leaves an empty entry; a car overlapping a recorded
+    background box is a background collision."""
+    from types import SimpleNamespace
+
+    from cpm_traffic.traffic.provider import empty_arrays
+
+    bg = empty_arrays(1)
+    bg.x[:], bg.y[:], bg.angle[:] = 1.0 + CAR_LENGTH / 2, 2.0, 90.0  # heading +x, front bumper ahead of (1, 2)
+    world = SimpleNamespace(background_state=empty_arrays(0), controlled_type=SimpleNamespace(length=CAR_LENGTH),
+                            background=["bg0"])
+    stats = RunStatistics()
+    m = SafetyMonitor(world, IDS, stats, history=2)
+    m.record_background()
+    assert all(a.shape == (0,) for a in m.bg_history[-1])
+    world.background_state = bg
+    m.record_background()
+    m.record_background()
+    x, y, yaw = m.bg_history[0]
+    assert np.allclose([x[0], y[0], yaw[0]], [1.0, 2.0, 0.0], atol=1e-12)
+    m.check_collisions(FleetPoses(np.array([1.05, 5.0]), np.array([2.0, 5.0]), np.zeros(2), np.zeros(2), np.zeros(2)),
+                       None, 0)
+    assert stats.counts["background_collisions"] == 1 and stats.counts["collisions"] == 0
