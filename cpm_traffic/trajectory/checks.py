@@ -210,32 +210,49 @@ def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
     dt = np.asarray(dt_s, dtype=np.float64)
     # Segments are independent. The fleet runner checks each new segment as it sends it, the car
     # checks it again on receipt, and the runner's next message repeats most of it: the rows of
-    # the last two calls are remembered (keyed by their exact bytes), so a call only computes
-    # segments not seen in those.
+    # the last two calls are remembered (keyed by their exact bits), so a call only computes
+    # segments not seen in those. A row is found by a hash of its bits (sorted, searched), then
+    # compared bit for bit: a hash shared by other rows at most makes a row computed again.
     s = dt.shape[0] if dt.ndim == 1 else -1
     if s > 0 and all(a.shape == (s, 2) for a in (p0, v0, p1, v1)):
-        rows = np.concatenate([p0, v0, p1, v1, dt[:, None]], axis=1)
-        keys = rows.view(np.dtype((np.void, rows.itemsize * 9))).ravel().tolist()
+        bits = np.concatenate([p0, v0, p1, v1, dt[:, None]], axis=1).view(np.uint64)
+        h = _row_hash(bits)
         memory = _LAST_MAXIMA.get(samples_per_segment, ())
-        found = [None] * s
-        for seen in memory:
-            found = [f if f is not None else seen.get(key) for f, key in zip(found, keys)]
-        miss = [i for i, f in enumerate(found) if f is None]
-        if len(miss) < s:
-            hit = [i for i, f in enumerate(found) if f is not None]
-            k, a = np.empty(s), np.empty(s)
-            k[hit], a[hit] = np.array([found[i] for i in hit]).T
-        else:
-            k, a = np.empty(s), np.empty(s)
-        if miss:
+        k, a = np.empty(s), np.empty(s)
+        miss = np.arange(s)
+        for seen_bits, seen_k, seen_a, order, seen_h in memory:
+            if not miss.size:
+                break
+            hm = h[miss]
+            at = np.minimum(np.searchsorted(seen_h, hm), seen_h.size - 1)
+            j = order[at]
+            hit = (seen_h[at] == hm) & (seen_bits[j] == bits[miss]).all(axis=1)
+            if hit.any():
+                rows, j = miss[hit], j[hit]
+                k[rows], a[rows] = seen_k[j], seen_a[j]
+                miss = miss[~hit]
+        if miss.size:
             k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
-        _LAST_MAXIMA[samples_per_segment] = (dict(zip(keys, zip(k.tolist(), a.tolist()))),) + tuple(memory[:1])
+        order = np.argsort(h, kind="stable")
+        _LAST_MAXIMA[samples_per_segment] = ((bits, k.copy(), a.copy(), order, h[order]),) + tuple(memory[:1])
         return k, a
     return _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment)
 
 
-#: samples_per_segment -> ({row bytes: (k, a)} of the last segment_maxima call, the same of the call before)
+#: samples_per_segment -> ((row bits (S, 9), k, a, argsort of the row hashes, the sorted hashes) of the
+#: last segment_maxima call, the same of the call before)
 _LAST_MAXIMA: dict = {}
+#: odd 64-bit multipliers of the row hash (any fixed values: a hash only finds candidates)
+_HASH_MULTIPLIERS = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93,
+                              0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53, 0x94D049BB133111EB, 0xBF58476D1CE4E5B9,
+                              0x2545F4914F6CDD1D], dtype=np.uint64)
+
+
+def _row_hash(bits: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of each row of ``bits`` (S, 9) uint64 (wrapping products, xor-folded)."""
+    m = bits * _HASH_MULTIPLIERS
+    m ^= m >> np.uint64(29)
+    return np.bitwise_xor.reduce(m, axis=1)
 
 
 def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
