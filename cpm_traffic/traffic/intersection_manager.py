@@ -54,6 +54,8 @@ single-lane edges (as in the converted CommonRoad maps). It reads and steers SUM
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,7 +74,8 @@ __all__ = ["IntersectionManager"]
 _PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
 
 
-def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str, acceleration) -> bool:
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str, acceleration,
+          a_max: float = math.inf) -> bool:
     """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
     braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
     point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
@@ -82,11 +85,19 @@ def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float,
 
     The acceleration (``acceleration(vid)``) is read only when the answer depends on it: the bound
     grows with a >= 0 (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not
-    overflow), so a car that asks at a = 0 asks at any a (``tests/equivalence/test_im_fast_paths.py``)."""
+    overflow), so a car that asks at a = 0 asks at any a (``tests/equivalence/test_im_fast_paths.py``),
+    and one that does not ask at ``a_max`` (finite), the most its acceleration can be, asks at no a.
+    (The manager passes the vehicle's accel plus a rounding margin: SUMO's acceleration, a speed
+    difference over a step, came within 7e-16 of it on the lab map and grid:8x8.)"""
     v1, reach = v, 0.0
     if act > dt:
-        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
-            return True
+        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0:
+            if gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+                return True
+            if 0.0 <= a_max < 1e300:
+                v1 = v + a_max * act
+                if not gap <= v * act + a_max * act * act / 2 + v1 * v1 / (2 * b) + horizon + v1 * dt:
+                    return False
         a = max(acceleration(vid), 0.0)
         v1, reach = v + a * act, v * act + a * act * act / 2
     return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
@@ -110,6 +121,7 @@ class _Car:
     min_gap: float = 0.0
     decel: float = 0.0
     action_step: float = 0.0
+    a_max: float = math.inf  #: m/s^2, its accel with a rounding margin: its acceleration is not above it (``_asks``)
     stop_len: float = 0.0  #: 2 (length + min gap): a lane this long takes a queue (``_may_stop``)
 
     @property
@@ -253,7 +265,7 @@ class IntersectionManager:
             speeds[vid] = v
             e = c.end_idx
             if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid,
-                     acceleration):
+                     acceleration, c.a_max):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -370,6 +382,7 @@ class IntersectionManager:
             world.set_type_parameter(p.type_id, "junctionModel.jmIgnoreKeepClearTime", "0")
             self._types.add(p.type_id)
         c = _Car(vid, p.length, min_gap=p.min_gap, decel=p.decel, action_step=p.action_step,
+                 a_max=p.accel * (1 + 1e-9) + 1e-12,
                  stop_len=2 * (p.length + p.min_gap))
         seq = [lane]
         entry = lane

@@ -15,6 +15,8 @@ metres from the lane's start.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -62,6 +64,9 @@ class VehicleParams(NamedTuple):
     min_gap: float
     decel: float
     action_step: float  #: s between the vehicle's decisions
+    #: m/s^2, the most it speeds up in a step (SUMO keeps to it while the speed mode regards it, as the
+    #: intersection manager's does); inf: unknown
+    accel: float = math.inf
 
 
 @dataclass(frozen=True)

@@ -651,7 +651,7 @@ class SumoWorld:
         V = sumo.vehicle
         try:
             return VehicleParams(V.getTypeID(vid), V.getLength(vid), V.getMinGap(vid), V.getDecel(vid),
-                                 V.getActionStepLength(vid))
+                                 V.getActionStepLength(vid), V.getAccel(vid))
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
 

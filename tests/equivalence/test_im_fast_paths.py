@@ -50,12 +50,44 @@ def test_request_test_reads_the_acceleration_only_when_it_matters(gap, v, b, act
         assert not reads
 
 
+@settings(max_examples=3000)
+@given(gap=st.one_of(_num, _small), v=st.one_of(_num, _small, st.just(0.0)), b=st.one_of(_num, st.floats(0.01, 10.0)),
+       act=st.one_of(_num, st.sampled_from([0.1, 0.2, 0.3])), dt=st.one_of(st.floats(1e-9, 1e300), st.sampled_from([0.1, 0.05])),
+       horizon=st.one_of(_num, st.just(0.15)), a_max=st.one_of(st.floats(0.0, 1e6), st.just(0.8)),
+       share=st.one_of(st.floats(0.0, 1.0), st.just(1.0), st.floats(-5.0, 0.0)))
+@example(gap=0.5, v=0.5, b=1.2, act=0.2, dt=0.1, horizon=0.15, a_max=0.8, share=1.0)  # asks at a_max only
+def test_request_test_with_the_most_acceleration_equals_reading_it(gap, v, b, act, dt, horizon, a_max, share):
+    """A car that does not ask at ``a_max`` is not asked about its acceleration; where the
+    acceleration is at most ``a_max`` the answer is the one of reading it."""
+    accel = a_max * share if share >= 0 else share
+    try:
+        want = old_asks(gap, v, b, act, dt, horizon, accel)
+    except ZeroDivisionError:
+        return
+    assert I._asks(gap, v, b, act, dt, horizon, "car", lambda vid: accel, a_max) == want
+
+
+def test_request_test_with_the_most_acceleration_near_the_bound():
+    """The lab's numbers, gaps around where the answer turns, accelerations up to the car's accel."""
+    import numpy as np
+
+    for a_max in (0.8, 0.8 * (1 + 1e-9) + 1e-12, 2.0):
+        for gap in np.linspace(0.3, 0.7, 401):
+            for v in (0.0, 0.3, 0.5, 0.9):
+                for accel in (0.0, 0.4 * a_max, a_max, -1.0):
+                    want = old_asks(float(gap), v, 1.2, 0.2, 0.1, 0.15, accel)
+                    assert I._asks(float(gap), v, 1.2, 0.2, 0.1, 0.15, "x", lambda vid: accel, a_max) == want
+
+
 def test_request_test_on_the_lab_numbers_mostly_skips_the_read():
     """(0.2 s action steps, 0.1 s steps, 1.2 m/s^2: a car close to its authority end asks at a = 0.)"""
     calls = []
     acceleration = lambda v: calls.append(v) or 0.5  # noqa: E731
     assert I._asks(0.1, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and not calls
     assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration) and calls == ["x"]
+    # (far from its authority end even at the car's accel, 0.8 m/s^2: not read either)
+    assert not I._asks(3.0, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration, 0.8) and calls == ["x"]
+    assert I._asks(0.45, 0.5, 1.2, 0.2, 0.1, 0.15, "x", acceleration, 0.8) and calls == ["x", "x"]
 
 
 def test_route_ids_are_reused_so_routes_are_read_every_step():
