@@ -7,7 +7,7 @@ import math
 
 from cpm_traffic.kernels import jit as _j
 from cpm_traffic.kernels.dynamics import DT
-from cpm_traffic.kernels.jit import B1, B1W, F1, F1W, F2, F2W, F3W, I1W, f8, i8, kernel, void
+from cpm_traffic.kernels.jit import B1, B1W, F1, F1W, F2, F2W, F3W, I1, I1W, f8, i8, kernel, void
 
 
 @kernel(void(F1, F1, F1, F2, B1, B1, F2W, B1W))
@@ -57,3 +57,10 @@ def _correct_kernel(valid, fixes, stamp_ns, gain, x, y, yaw, hist, head, initial
                 hist[k, i, 1] += dy
                 hist[k, i, 2] = _j.wrap(hist[k, i, 2] + dyaw)
         last_fix_ns[i] = stamp_ns
+
+
+@kernel(void(I1, i8, i8, I1W))
+def _fix_age_kernel(last_fix, t_now, no_fix, out):
+    """``StateEstimator.fix_age_ns``: ``np.where(last_fix < 0, no_fix, t_now - last_fix)`` (int64, wrapping as numpy's)."""
+    for i in range(last_fix.shape[0]):
+        out[i] = no_fix if last_fix[i] < 0 else t_now - last_fix[i]

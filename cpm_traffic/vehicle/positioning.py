@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cpm_traffic.kernels.positioning import _correct_kernel, _observe_kernel, _predict_kernel
+from cpm_traffic.kernels.positioning import _correct_kernel, _fix_age_kernel, _observe_kernel, _predict_kernel
 from cpm_traffic.vehicle.dynamics import DT_NS
 
 NO_FIX_AGE_NS = 2**63 - 1
@@ -154,6 +154,11 @@ class StateEstimator:
 
     def fix_age_ns(self, t_now_ns: int) -> np.ndarray:
         """Age of the newest fix the car used (huge where it never had one)."""
-        return np.where(self.last_fix_ns < 0, NO_FIX_AGE_NS, t_now_ns - self.last_fix_ns)
+        last = self.last_fix_ns
+        if type(t_now_ns) is int and -(2**63) <= t_now_ns < 2**63 and last.dtype == np.int64 and last.ndim == 1:
+            out = np.empty(last.shape[0], dtype=np.int64)  # (the tick's call: one compiled loop)
+            _fix_age_kernel(last, t_now_ns, NO_FIX_AGE_NS, out)
+            return out
+        return np.where(last < 0, NO_FIX_AGE_NS, t_now_ns - last)
 
 

@@ -80,3 +80,17 @@ def test_fleet_step_is_row_independent():
             one.step(f[i : i + 1], s[i : i + 1])
     for i, one in enumerate(singles):
         assert (d.x[i], d.y[i], d.yaw[i], d.v[i]) == (one.x[0], one.y[0], one.yaw[0], one.v[0])
+
+
+def test_fix_age_is_the_time_since_the_last_fix_and_huge_without_one():
+    """StateEstimator.fix_age_ns (a compiled loop on the tick's call) against its numpy definition,
+    with cars that never had a fix, and int64 wrapping as numpy wraps."""
+    from cpm_traffic.vehicle.positioning import NO_FIX_AGE_NS, PositioningConfig, StateEstimator
+
+    est = StateEstimator(6, PositioningConfig())
+    est.last_fix_ns[:] = [-1, 0, 20_000_000, 2**62, -(2**62), 2**63 - 1]
+    for t in (0, 40_000_000, 10**15, 2**62 + 3, -(2**63)):
+        got = est.fix_age_ns(t)
+        want = np.where(est.last_fix_ns < 0, NO_FIX_AGE_NS, t - est.last_fix_ns)
+        assert got.dtype == np.int64 and got.tolist() == want.tolist(), t
+    assert est.fix_age_ns(40_000_000)[:3].tolist() == [NO_FIX_AGE_NS, 40_000_000, 20_000_000]
