@@ -96,6 +96,10 @@ def _traffic_errors(method):
     return translated
 
 
+_NO_VEHICLES = empty_arrays(0)  #: the state of no vehicles (read-only arrays; nothing adds to a state's lists)
+for _a in (_NO_VEHICLES.x, _NO_VEHICLES.y, _NO_VEHICLES.angle, _NO_VEHICLES.speed, _NO_VEHICLES.lane_pos,
+           _NO_VEHICLES.lateral, _NO_VEHICLES.lateral_speed, _NO_VEHICLES.present):
+    _a.setflags(write=False)
 #: the subscribed variables of a vehicle's results, as :meth:`SumoWorld._arrays` reads them
 _NUMBERS = operator.itemgetter(_p.ANGLE, _p.SPEED, _p.LANE_POSITION, _p.LANE_POSITION_LAT, _p.SPEED_LAT)
 _XY, _LANE, _ROAD = operator.itemgetter(_p.POSITION), operator.itemgetter(_p.LANE_ID), operator.itemgetter(_p.ROAD_ID)
@@ -859,6 +863,8 @@ class SumoWorld:
 
     @staticmethod
     def _arrays(ids: list[str], results: dict) -> VehicleArrays:
+        if not ids:  # (no background vehicles: every step)
+            return _NO_VEHICLES
         rows = list(map(results.get, ids))
         if rows and all(rows):  # (every vehicle there, as mostly: whole columns at once, the same values)
             angle, speed, lane_pos, lateral, lateral_speed = np.array(list(map(_NUMBERS, rows)), dtype=np.float64).T.copy()
