@@ -68,9 +68,12 @@ def _code_digest() -> bytes:
 
 
 def cache_file(geometry) -> Path | None:
-    """Where ``geometry``'s entries are kept (None: no cache)."""
+    """Where ``geometry``'s entries are kept (None: no cache, also for a subclass of LaneGeometry,
+    whose builds may differ from the class's own)."""
+    from cpm_traffic.planning.geometry import LaneGeometry
+
     root = _directory()
-    if root is None:
+    if root is None or type(geometry) is not LaneGeometry:
         return None
     h = hashlib.sha256(_code_digest())
     for lane in sorted(geometry.shapes):

@@ -64,6 +64,17 @@ def test_other_lanes_or_parameters_are_another_file(cache_dir):
     assert geometry_cache.load(geometry.LaneGeometry(moved, lengths, succ, sigma=0.03)) == 0
 
 
+def test_a_subclass_of_the_geometry_is_not_cached(cache_dir):
+    class Wider(geometry.LaneGeometry):
+        SIGMA_LADDER = (2.0, 3.0)
+
+    _, _, _, inputs = _built()
+    g = Wider(*inputs, sigma=0.03)
+    g.entries([k for lane in g.lanes for k in g._contexts(lane)])
+    assert geometry_cache.cache_file(g) is None and not geometry_cache.save(g)
+    assert not cache_dir.exists() or not list(cache_dir.iterdir())
+
+
 def test_off_and_a_damaged_file_build_as_without_a_cache(cache_dir, monkeypatch):
     g, _, _, inputs = _built()
     geometry_cache.save(g)
