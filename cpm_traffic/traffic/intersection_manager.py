@@ -54,6 +54,8 @@ single-lane edges (as in the converted CommonRoad maps). It reads and steers SUM
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,7 +74,8 @@ __all__ = ["IntersectionManager"]
 _PY_NUMBERS = (float, int)  #: the types ``_bound`` rounds to float32
 
 
-def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str, acceleration) -> bool:
+def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float, vid: str, acceleration,
+          a_max: float = math.inf) -> bool:
     """Does a car ``gap`` short of its authority end, at speed ``v``, ask to extend it? Within its
     braking distance (deceleration ``b``) plus ``horizon`` and a step (``dt``) of its next action
     point: a SUMO vehicle keeps its acceleration for up to one action step (``act``) before it
@@ -82,11 +85,19 @@ def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float,
 
     The acceleration (``acceleration(vid)``) is read only when the answer depends on it: the bound
     grows with a >= 0 (each operation rounds monotonically for v >= 0, 0 < b, dt > 0; 2 b must not
-    overflow), so a car that asks at a = 0 asks at any a (``tests/equivalence/test_im_fast_paths.py``)."""
+    overflow), so a car that asks at a = 0 asks at any a (``tests/equivalence/test_im_fast_paths.py``),
+    and one that does not ask at ``a_max`` (finite), the most its acceleration can be, asks at no a.
+    (The manager passes the vehicle's accel plus a rounding margin: SUMO's acceleration, a speed
+    difference over a step, came within 7e-16 of it on the lab map and grid:8x8.)"""
     v1, reach = v, 0.0
     if act > dt:
-        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt:
-            return True
+        if v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0:
+            if gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+                return True
+            if 0.0 <= a_max < 1e300:
+                v1 = v + a_max * act
+                if not gap <= v * act + a_max * act * act / 2 + v1 * v1 / (2 * b) + horizon + v1 * dt:
+                    return False
         a = max(acceleration(vid), 0.0)
         v1, reach = v + a * act, v * act + a * act * act / 2
     return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
@@ -110,6 +121,7 @@ class _Car:
     min_gap: float = 0.0
     decel: float = 0.0
     action_step: float = 0.0
+    a_max: float = math.inf  #: m/s^2, its accel with a rounding margin: its acceleration is not above it (``_asks``)
     stop_len: float = 0.0  #: 2 (length + min gap): a lane this long takes a queue (``_may_stop``)
 
     @property
@@ -200,6 +212,7 @@ class IntersectionManager:
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
+        self._pair_codes = None  # (the conflict map, its lane pair codes as a set), for _conflicts
 
     # --- per step --------------------------------------------------------------------------
 
@@ -252,7 +265,7 @@ class IntersectionManager:
             speeds[vid] = v
             e = c.end_idx
             if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid,
-                     acceleration):
+                     acceleration, c.a_max):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -288,7 +301,7 @@ class IntersectionManager:
 
     def wait_for(self, waiting: dict[str, list[str]]) -> dict[str, list[str]]:
         """The wait-for graph among denied requests: car -> the waiting cars its extension waits for."""
-        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext) if o in waiting and o != vid})
+        return {vid: sorted({o for o in self._blocking(self.cars[vid], ext, among=waiting) if o != vid})
                 for vid, ext in sorted(waiting.items())}
 
     @staticmethod
@@ -298,6 +311,11 @@ class IntersectionManager:
         the parts are the graph's, whatever order a search visits it in, and sorted so is the list)."""
         nodes = sorted(set(graph).union(*graph.values()))
         if len(nodes) < 2:
+            return []
+        # a car in a cycle waits for someone and is waited for: fewer than two such cars, no cycle
+        # (the usual case, answered without the graph's matrix)
+        waits, waited_for = {v for v, ws in graph.items() if ws}, set().union(*graph.values())
+        if len(waits & waited_for) < 2:
             return []
         index = {v: i for i, v in enumerate(nodes)}
         src = [index[v] for v, ws in graph.items() for _ in ws]
@@ -364,6 +382,7 @@ class IntersectionManager:
             world.set_type_parameter(p.type_id, "junctionModel.jmIgnoreKeepClearTime", "0")
             self._types.add(p.type_id)
         c = _Car(vid, p.length, min_gap=p.min_gap, decel=p.decel, action_step=p.action_step,
+                 a_max=p.accel * (1 + 1e-9) + 1e-12,
                  stop_len=2 * (p.length + p.min_gap))
         seq = [lane]
         entry = lane
@@ -667,12 +686,13 @@ class IntersectionManager:
             return set(on) | pending
         return set()
 
-    def _blocking(self, c: _Car, ext: list[str]):
+    def _blocking(self, c: _Car, ext: list[str], among=None):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
-        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated."""
-        return (oid for _, oid in self._blockers(c, ext))
+        at the first; the wait-for graph takes them all), in no particular order, perhaps repeated;
+        with ``among``, only those in it (the others' conflict tests are not done)."""
+        return (oid for _, oid in self._blockers(c, ext, among))
 
-    def _blockers(self, c: _Car, ext: list[str]):
+    def _blockers(self, c: _Car, ext: list[str], among=None):
         """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
         stop_at = ext[-1]
         need = c.length + c.min_gap
@@ -683,19 +703,22 @@ class IntersectionManager:
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
             if l not in self.internal:
                 for oid in self._ends.get(l, set()) - {c.vid}:
-                    yield "port", oid
+                    if among is None or oid in among:
+                        yield "port", oid
         pending = self._ends.get(stop_at, set()) - {c.vid}
         if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
             for oid in pending:
-                yield "stop", oid
+                if among is None or oid in among:
+                    yield "stop", oid
         if not short:  # a long exit lane: room behind the last car on it (and those headed there)
             for oid in self._no_room(c, stop_at, need, pending):
-                yield "room", oid
+                if among is None or oid in among:
+                    yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
         near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
         for oid in set().union(*(self._on.get(l, ()) for l in near)):
-            if oid != c.vid and self._conflicts(ext, self.cars[oid]):
+            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid]):
                 yield "conflict", oid
 
     def _conflicts(self, ext: list[str], o: _Car) -> bool:
@@ -708,6 +731,10 @@ class IntersectionManager:
         # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
         index, n = cm._index, cm._n_lanes
         codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
+        pairs = self._pair_codes
+        if pairs is None or pairs[0] is not cm:  # the lane pairs with conflicts at all (the kernel's first test)
+            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
+        pairs = pairs[1]
         for lane_o, b0, b1 in self.owned(o):
             kb = index.get(lane_o)
             if kb is None:
@@ -718,7 +745,7 @@ class IntersectionManager:
                 if lane == lane_o:
                     continue
                 ka = index.get(lane)
-                if ka is None:
+                if ka is None or ka * n + kb not in pairs:  # (no conflict anywhere on this pair: False)
                     continue
                 if f32:
                     hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
