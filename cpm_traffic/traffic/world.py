@@ -21,6 +21,7 @@ way) becomes the trajectories the cars are sent.
 from __future__ import annotations
 
 import functools
+import operator
 
 import numpy as np
 
@@ -93,6 +94,15 @@ def _traffic_errors(method):
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
     return translated
+
+
+_NO_VEHICLES = empty_arrays(0)  #: the state of no vehicles (read-only arrays; nothing adds to a state's lists)
+for _a in (_NO_VEHICLES.x, _NO_VEHICLES.y, _NO_VEHICLES.angle, _NO_VEHICLES.speed, _NO_VEHICLES.lane_pos,
+           _NO_VEHICLES.lateral, _NO_VEHICLES.lateral_speed, _NO_VEHICLES.present):
+    _a.setflags(write=False)
+#: the subscribed variables of a vehicle's results, as :meth:`SumoWorld._arrays` reads them
+_NUMBERS = operator.itemgetter(_p.ANGLE, _p.SPEED, _p.LANE_POSITION, _p.LANE_POSITION_LAT, _p.SPEED_LAT)
+_XY, _LANE, _ROAD = operator.itemgetter(_p.POSITION), operator.itemgetter(_p.LANE_ID), operator.itemgetter(_p.ROAD_ID)
 
 
 class SumoWorld:
@@ -557,6 +567,7 @@ class SumoWorld:
 
     def add_background(self, count: int, routes=None) -> list[str]:
         ids = self.add_vehicles(count, prefix="bg_", type_id=BACKGROUND_TYPE, routes=routes)
+        self._no_sideways_standing(ids)
         self.background += ids
         self.refresh()
         return ids
@@ -645,7 +656,7 @@ class SumoWorld:
         V = sumo.vehicle
         try:
             return VehicleParams(V.getTypeID(vid), V.getLength(vid), V.getMinGap(vid), V.getDecel(vid),
-                                 V.getActionStepLength(vid))
+                                 V.getActionStepLength(vid), V.getAccel(vid))
         except sumo.TraCIException as exc:
             raise TrafficError(str(exc)) from None
 
@@ -821,6 +832,15 @@ class SumoWorld:
             vt.setMaxSpeedLat(type_id, t.lat_speed)
             vt.setMinGapLat(type_id, 0.03)
 
+    def _no_sideways_standing(self, ids) -> None:
+        """Background vehicles on multi-lane nets change lanes only while moving: the sublane model
+        otherwise slides a standing vehicle sideways at its type's lateral speed (17 cm in one lane
+        change at 1/18), into a car passing it. (The controlled cars' twins get their bound every
+        step from their speed, ``set_max_lateral_speed``.)"""
+        if self.sublanes:
+            for v in ids:
+                sumo.vehicle.setParameter(v, "laneChangeModel.lcMaxSpeedLatStanding", "0")
+
     def _adopt_departed(self) -> None:
         """The route files' vehicles that departed in the last step join :attr:`background` (so they
         are in the collision check) and the subscription."""
@@ -831,6 +851,7 @@ class SumoWorld:
         for v in new:
             sumo.vehicle.subscribe(v, SUBSCRIBED)
             self._ours.add(v)
+        self._no_sideways_standing(new)
         self.background += new
 
     def park_at_border(self, ids) -> None:
@@ -853,6 +874,14 @@ class SumoWorld:
 
     @staticmethod
     def _arrays(ids: list[str], results: dict) -> VehicleArrays:
+        if not ids:  # (no background vehicles: every step)
+            return _NO_VEHICLES
+        rows = list(map(results.get, ids))
+        if rows and all(rows):  # (every vehicle there, as mostly: whole columns at once, the same values)
+            angle, speed, lane_pos, lateral, lateral_speed = np.array(list(map(_NUMBERS, rows)), dtype=np.float64).T.copy()
+            x, y = np.array(list(map(_XY, rows)), dtype=np.float64).T.copy()
+            return VehicleArrays(x, y, angle, speed, lane_pos, lateral, lateral_speed, list(map(_LANE, rows)),
+                                 list(map(_ROAD, rows)), np.ones(len(rows), dtype=bool))
         n = len(ids)
         a = empty_arrays(n)
         for i, v in enumerate(ids):
