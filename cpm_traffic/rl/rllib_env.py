@@ -19,8 +19,8 @@ policy's sampling (torch, numpy, random) on every runner. Training seeds are nev
 ``"cpm_<i>"``, ``RllibEnv.names[i]``). RLlib iterates agent ids as Python sets (in its
 episodes, connectors and learner batches), so their order decides which car gets which
 sampled action and how a batch is laid out. A set of strings iterates in an order that
-changes with each process's string-hash seed (``PYTHONHASHSEED``), which made two runs of one
-experiment seed sample different actions; a set of small ints iterates in the same order in
+changes with each process's string-hash seed (``PYTHONHASHSEED``), so two runs of one
+experiment seed would sample different actions; a set of small ints iterates in the same order in
 every process, so the same experiment seed gives the same run, env runners and learner alike.
 """
 
