@@ -1,10 +1,13 @@
 """Seeding of the RLlib envs (``cpm_traffic.rl.rllib_env``), without torch and without training.
 
-Each env runner is a process of its own: here, one subprocess per runner makes its sub-envs
-the way RLlib's multi-agent runner does (one ``EnvContext`` for all of them, ``worker_index``
-the runner's, RLlib's seed passed to the first reset) and reports the episode seeds its
-envs play. Two "runs" of one experiment seed draw the same episodes; runners and sub-envs
-draw different ones; none is a held-out evaluation seed.
+In this process: two sub-envs of one runner play the seed streams of their (runner, sub-env)
+indices and ignore the seed RLlib passes to reset. The full version (``pytest -m training``,
+a minute: four Python start-ups with ray.rllib): each env runner is a process of its own,
+one subprocess per runner makes its sub-envs the way RLlib's multi-agent runner does (one
+``EnvContext`` for all of them, ``worker_index`` the runner's, RLlib's seed passed to the
+first reset) and reports the episode seeds its envs play. Two "runs" of one experiment seed
+draw the same episodes; runners and sub-envs draw different ones; none is a held-out
+evaluation seed.
 """
 
 from __future__ import annotations
@@ -48,6 +51,33 @@ def episode_seeds(tmp_path, seed, worker, sub_envs=2):
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def test_sub_envs_of_a_runner_play_their_streams_and_ignore_rllibs_reset_seed():
+    import numpy as np
+    from ray.rllib.env.env_context import EnvContext
+
+    from cpm_traffic.rl.env import HELD_OUT_SEEDS, SEED_LIMIT, seed_stream
+    from cpm_traffic.rl.rllib_env import RllibEnv
+
+    ctx = EnvContext({"vehicles": 1, "max_cycles": 5, "seed": 7}, worker_index=2, num_workers=2)
+    envs = []
+    try:
+        for _ in range(2):
+            envs.append(RllibEnv(ctx))  # one EnvContext for every sub-env, as RLlib's runner does
+        first, second = envs
+        assert second.sub_env_index == first.sub_env_index + 1
+        for e in envs:
+            stream = seed_stream(7, 2, e.sub_env_index)
+            assert e.runner_index == 2 and e.experiment_seed == 7
+            assert e.episode_seed == stream  # the wrapper's first reset
+            e.reset(seed=7 + 2 + e.sub_env_index)  # what RLlib passes to the first reset: ignored
+            assert e.episode_seed == int(np.random.default_rng(stream).integers(HELD_OUT_SEEDS.stop, SEED_LIMIT))
+        assert first.episode_seed != second.episode_seed
+    finally:
+        for e in envs:
+            e.par_env.close()
+
+
+@pytest.mark.training
 def test_one_experiment_seed_same_episodes_runners_and_sub_envs_differ(tmp_path):
     from cpm_traffic.rl.env import HELD_OUT_SEEDS
 
