@@ -232,12 +232,38 @@ def _positive_float(text: str) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line; a Ctrl-C before a command's own boundary is reached is one line too."""
+    """The command line; a Ctrl-C before a command's own boundary is reached is one line too.
+
+    Ctrl-C raises KeyboardInterrupt for the whole command, also in a process that inherited
+    SIGINT ignored (a background job of a non-interactive shell, e.g. a test runner started
+    with ``&``): Python keeps an inherited SIG_IGN, so start-up would go on past the Ctrl-C
+    that a run's loop, which installs its own handler, stops for.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if _main_thread() else None
     try:
-        return _main(argv)
+        code = _main(argv)
     except KeyboardInterrupt:
         print("cpm-traffic: interrupted (SIGINT)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        code = EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    if code == EXIT_INTERRUPTED:
+        _forget_caught_interrupt()
+    return code
+
+
+def _forget_caught_interrupt() -> None:
+    """Let ``python -m cpm_traffic.cli`` end with the status main returns after a Ctrl-C.
+
+    CPython (3.10 to 3.13) notes a KeyboardInterrupt that leaves code run by ``exec`` or ``eval``
+    of a string (dataclasses, namedtuple and numba make functions that way, so Ctrl-C during
+    imports lands there) as unhandled, even when it is caught further up; under ``python -m``
+    the interpreter then ends the process by SIGINT (status -2) instead of with 130. Running
+    any string through ``exec`` clears that note (the ``cpm-traffic`` script runs as a file
+    and exits with the status either way).
+    """
+    exec("")
 
 
 def _main(argv: list[str] | None) -> int:
@@ -325,6 +351,7 @@ def guarded(func, args) -> int:
         return func(args)
     except KeyboardInterrupt:
         print("cpm-traffic: interrupted (SIGINT)", file=sys.stderr)
+        _forget_caught_interrupt()
         return EXIT_INTERRUPTED
     except Terminated:
         print("cpm-traffic: terminated (SIGTERM)", file=sys.stderr)

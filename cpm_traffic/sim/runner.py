@@ -279,20 +279,22 @@ class FleetRunner:
             self._start()
             #: s from this runner's creation (the net resolved, scaled or read from its cache) to the loop
             self.startup_s = time.perf_counter() - self._created
-        except BaseException:
+            if self.out_dir is not None:
+                self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
+                self.recorder.write_metadata(self._metadata())
+                self.recorder.write_network(self.world.layout())
+                # SUMO already runs the lead ahead: its background poses since t0, and its signals now
+                for k, pose in enumerate(self.bg_history if self.world.background else ()):
+                    self.recorder.record_background(self.t0_ns + k * self.step_ns, *pose)
+                if self.world.traffic_lights:
+                    self.recorder.record_traffic_lights(_ns(self.world.time_s), self.world.traffic_light_states())
+        except BaseException:  # bad input, or Ctrl-C during start-up
+            if self.recorder is not None:
+                self.recorder.close()
             if getattr(self, "world", None) is not None:
-                self.world.close()  # bad input must not leave the process's one SUMO running
+                self.world.close()  # it must not leave the process's one SUMO running
             self._release_outputs()
             raise
-        if self.out_dir is not None:
-            self.recorder = Recorder(self.out_dir, mode_names=MODE_NAMES)
-            self.recorder.write_metadata(self._metadata())
-            self.recorder.write_network(self.world.layout())
-            # SUMO already runs the lead ahead: its background poses since t0, and its signals now
-            for k, pose in enumerate(self.bg_history if self.world.background else ()):
-                self.recorder.record_background(self.t0_ns + k * self.step_ns, *pose)
-            if self.world.traffic_lights:
-                self.recorder.record_traffic_lights(_ns(self.world.time_s), self.world.traffic_light_states())
         self._started = True
 
     def step(self, ticks: int = 1) -> None:
@@ -343,15 +345,23 @@ class FleetRunner:
     def run(self) -> RunResult:
         """Run the whole scenario. SIGINT or SIGTERM stops it early, an exception in the loop
         ends it; either way the rows so far are written and the summary says why it stopped
-        (``interrupted`` and ``signal``, or ``crashed``), then the exception goes on."""
-        self.start()
+        (``interrupted`` and ``signal``, or ``crashed``), then the exception goes on.
+
+        The handlers are in place before start-up begins, so no signal falls between start-up and
+        the loop: during start-up a signal does what the caller's handler does (Ctrl-C raises
+        KeyboardInterrupt, also where the process inherited SIGINT ignored; the CLI's SIGTERM
+        handler raises its own exception) and start-up stops with nothing left open; from the
+        end of start-up on it stops the loop.
+        """
         handlers = {}
         if threading_main():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 handlers[sig] = signal.signal(sig, self._on_signal)
-        n_ticks = int(round(self.scenario.duration * S_NS / DT_NS))
+        self._callers_handlers = handlers
         bar = None
         try:
+            self.start()
+            n_ticks = int(round(self.scenario.duration * S_NS / DT_NS))
             if self.progress:
                 from tqdm import tqdm
 
@@ -389,6 +399,16 @@ class FleetRunner:
         exc.add_note(f"the run stopped after {sim_s:.2f} simulated s{where}")
 
     def _on_signal(self, signum, frame):
+        if not self._started:  # start-up (see run)
+            previous = self._callers_handlers.get(signum)
+            if callable(previous):
+                previous(signum, frame)
+            elif signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            elif previous != signal.SIG_IGN:  # SIGTERM's default action: the process ends
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
+            return
         self._interrupted = True
         self._signal = signal.Signals(signum).name
 

@@ -129,10 +129,14 @@ def test_a_second_run_on_a_busy_folder_is_refused_and_sigterm_keeps_the_first_ru
     assert capsys.readouterr().out.splitlines()[0] == stdout.splitlines()[0]  # report prints run's line
 
 
-def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path):
+@pytest.mark.parametrize("inherited", ["default", "ignored"])
+def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path, inherited):
+    """Also where the process inherited SIGINT ignored, as a background job of a non-interactive
+    shell does (a test runner started with ``&``)."""
     out = tmp_path / "o"
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if inherited == "ignored" else None
     p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "run", "--net", "grid:16x16", "--vehicles", "200",
-                          "--duration", "60", "--out", str(out), "-q"], cwd=ROOT,
+                          "--duration", "60", "--out", str(out), "-q"], cwd=ROOT, preexec_fn=ignore,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (out / ".lock").exists() and time.monotonic() < deadline:  # taken just before SUMO starts
@@ -142,6 +146,16 @@ def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path):
     assert p.returncode == 130, stderr
     assert one_line(stderr) == "cpm-traffic: interrupted (SIGINT)"
     assert not (out / "run.json").exists()  # (still in start-up: no outputs opened)
+
+
+def test_ctrl_c_that_lands_in_exec_code_during_start_up_is_still_130(tmp_path):
+    """``python -m``: CPython takes a KeyboardInterrupt that left ``exec``'d code for unhandled and
+    would end the process by SIGINT, after the one line (see cli._forget_caught_interrupt)."""
+    toml = scenario(tmp_path, agent="tests.support.bad_agents:CtrlCInExecAgent")
+    p = cli("run", toml, "--out", str(tmp_path / "o"), "-q")
+    assert p.returncode == 130, (p.returncode, p.stderr)
+    assert one_line(p.stderr) == "cpm-traffic: interrupted (SIGINT)"
+    assert not (tmp_path / "o" / "run.json").exists()
 
 
 def test_stale_summary_and_plots_are_removed_when_a_folder_is_reused(tmp_path):

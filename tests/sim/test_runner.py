@@ -238,6 +238,49 @@ def test_sigint_stops_the_run_and_writes_the_summary(tmp_path):
     assert abs(ticks - meta["simulated_s"] / 0.02) <= 1
 
 
+class _CallersSignal(Exception):
+    pass
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_start_up_opens_the_outputs_is_the_callers_and_leaves_nothing_open(tmp_path, monkeypatch, name):
+    """The run's handlers are in place from before start-up: a signal as the outputs are being
+    opened does what the caller's handler does (Ctrl-C: KeyboardInterrupt), and SUMO, the files
+    and the folder's lock are closed; the next run in this process starts (one SUMO per process)."""
+    import os
+    import signal
+
+    from cpm_traffic.sim import recorder as rec_mod
+    from cpm_traffic.sim.outputs import OutputFolder
+
+    sig = getattr(signal, name)
+    expected = KeyboardInterrupt if name == "SIGINT" else _CallersSignal
+
+    def callers(signum, frame):
+        raise _CallersSignal
+
+    write_network = rec_mod.Recorder.write_network
+
+    def signalled(self, layout):
+        write_network(self, layout)
+        os.kill(os.getpid(), sig)
+
+    monkeypatch.setattr(rec_mod.Recorder, "write_network", signalled)
+    previous = signal.signal(signal.SIGTERM, callers)
+    try:
+        sc = scn.Scenario(network="grid:3x3", vehicles=2, duration=2.0)
+        runner = FleetRunner(sc, tmp_path / "a", progress=False)
+        with pytest.raises(expected):
+            runner.run()
+        assert signal.getsignal(signal.SIGTERM) is callers and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert runner.recorder._closed
+    OutputFolder.open(tmp_path / "a").release()  # the lock went with the failed start-up
+    monkeypatch.undo()
+    assert run(sc, tmp_path / "b", progress=False).summary["ticks"] == 100
+
+
 def test_sigkill_leaves_csvs_that_parse_and_a_report_can_be_rebuilt(tmp_path):
     p = _run_until_csv_grows(tmp_path, ["--net", "grid:3x3", "--vehicles", "6", "--duration", "3600"])
     p.kill()

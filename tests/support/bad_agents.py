@@ -41,3 +41,12 @@ class ShortAgent(_Counting):
     def plan(self, state):
         pts = super().plan(state)
         return pts[:-1] if self.calls > AFTER else pts
+
+
+class CtrlCInExecAgent(LaneFollowingAgent):
+    """Ctrl-C during start-up that lands in code run by ``exec`` of a string (as it does during
+    imports that build functions that way: dataclasses, namedtuple, numba)."""
+
+    def setup(self, world, planner):
+        exec("import os, signal\nos.kill(os.getpid(), signal.SIGINT)\nfor _ in range(10 ** 7):\n    pass\n")
+        super().setup(world, planner)
