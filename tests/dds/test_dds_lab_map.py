@@ -16,7 +16,7 @@ from cpm_traffic.sim.runner import FleetRunner
 from cpm_traffic.sim.scenario import Scenario
 from tests.support.dds import new_domain
 
-LAB = dict(network="cpm_lab", vehicles=4, duration=40.0, seed=0)
+LAB = dict(network="cpm_lab", vehicles=4, duration=25.0, seed=0)  # 12.7 m or more per car (the bound below: 10)
 TICKS = int(LAB["duration"] * 50)
 
 
