@@ -104,14 +104,16 @@ def test_reset_seed_reproduces_episode(closing, mode):
     assert not _same(a, d)
 
 
-def test_random_rollout_20_agents(closing):
-    """1000 steps of a random policy with 20 agents: observations in their spaces, finite, rewards by the formula."""
+@pytest.mark.parametrize("n_steps", [300, pytest.param(1000, marks=pytest.mark.slow)])
+def test_random_rollout_20_agents(closing, n_steps):
+    """Steps of a random policy with 20 agents, across episode ends (250 cycles each): observations
+    in their spaces, finite, rewards by the formula."""
     e = closing(vehicles=20, background=4, max_cycles=250)
     space = e.observation_space("cpm_0")
     rng = np.random.default_rng(1)
     obs, _ = e.reset(seed=11)
-    steps = advanced = progress_rewarded = collisions = 0
-    while steps < 1000:
+    steps = advanced = progress_rewarded = collisions = resets = 0
+    while steps < n_steps:
         for a, o in obs.items():
             assert o.dtype == np.float32 and np.isfinite(o).all() and space.contains(o), a
         assert e.state_space.contains(e.state())
@@ -136,6 +138,8 @@ def test_random_rollout_20_agents(closing):
                 progress_rewarded += r > 0
         if not e.agents:
             obs, _ = e.reset()
+            resets += 1
+    assert resets >= 1  # the episode ended and the next one began
     assert advanced > 100 and progress_rewarded >= 0.8 * advanced  # cars that advance are rewarded
 
 
