@@ -5,7 +5,7 @@ one stderr line naming the setting and the reason, exit status 2, no run folder 
 import pytest
 
 from cpm_traffic.sweep import SweepError, from_dict, preflight, run_sweep
-from tests.sweep.conftest import cli
+from cpm_traffic.cli import main as cli_main
 
 SWEEP = """\
 name = "doomed"
@@ -23,17 +23,18 @@ seed = {{range = [0, 3]}}
     ("corrupt.net.xml", "is not valid XML"),
     ("grid:3by3", "bad grid spec 'grid:3by3'"),
 ])
-def test_a_bad_network_stops_the_sweep_before_any_run(tmp_path, network, reason):
+def test_a_bad_network_stops_the_sweep_before_any_run(tmp_path, capsys, network, reason):
     (tmp_path / "corrupt.net.xml").write_text("<net><edge id=")
     f = tmp_path / "doomed.toml"
     f.write_text(SWEEP.format(network=network))
-    p = cli("sweep", f, "--jobs", 2, "--out", tmp_path / "runs", "-q")
-    assert p.returncode == 2, (p.stdout, p.stderr)
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr
+    code = cli_main(["sweep", str(f), "--jobs", "2", "--out", str(tmp_path / "runs"), "-q"])
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert lines[0].startswith(f"cpm-traffic: {f}: every run with network = \"{network}\" (3 runs, e.g. seed=0)")
     assert reason in lines[0]
-    assert p.stdout == ""
+    assert out == ""
     assert not (tmp_path / "runs").exists()  # not one run started
 
 
