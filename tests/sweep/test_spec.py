@@ -4,6 +4,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from cpm_traffic.sweep import spec
+from cpm_traffic.cli import main as cli_main
 from tests.sweep.conftest import cli
 
 
@@ -49,22 +50,26 @@ def test_base_scenario_file_and_overrides(tmp_path):
     ('base = "missing.toml"\n[axes]\nseed = [1]\n', "base scenario file"),
     ("[axes]\nnetwork = ['a:b', 'a/b']\n", "share the folder name 'network=a_b'"),
 ])
-def test_bad_sweep_file_is_one_line_and_exit_2(tmp_path, text, message):
+def test_bad_sweep_file_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    p = cli("sweep", f, "--out", tmp_path / "runs")
-    assert p.returncode == 2, (p.stdout, p.stderr)
-    assert p.stderr.count("\n") == 1 and message in p.stderr, p.stderr
+    code = cli_main(["sweep", str(f), "--out", str(tmp_path / "runs")])
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    assert err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "runs").exists()
 
 
-def test_bad_options_are_exit_2(tmp_path):
+def test_bad_options_are_exit_2(tmp_path, capsys):
     f = tmp_path / "ok.toml"
     f.write_text("[axes]\nseed = [1]\n")
-    assert cli("sweep", f, "--jobs", 0).returncode == 2
-    assert cli("sweep", f, "--timeout", -3).returncode == 2
-    p = cli("sweep", tmp_path / "nope.toml")
-    assert p.returncode == 2 and "does not exist" in p.stderr
+    for options in (["--jobs", "0"], ["--timeout", "-3"]):
+        with pytest.raises(SystemExit) as stopped:  # the argument parser's one line
+            cli_main(["sweep", str(f), *options])
+        assert stopped.value.code == 2, options
+        assert capsys.readouterr().err.count("\n") == 1, options
+    assert cli_main(["sweep", str(tmp_path / "nope.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_missing_extra_is_one_line_naming_it(tmp_path):
