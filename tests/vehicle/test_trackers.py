@@ -1,12 +1,11 @@
 """Swappable trajectory controllers: the Tracker interface, the registry, the scenario key."""
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from cpm_traffic.cli import main as cli_main
 from cpm_traffic.sim import scenario as scn
 from cpm_traffic.sim.runner import FleetRunner
 from cpm_traffic.trajectory import reference as refs
@@ -122,23 +121,21 @@ def test_scenario_key_selects_the_tracker():
 
 
 @pytest.mark.parametrize("value", ["nope", "a:b:c", 7])
-def test_bad_tracker_is_one_line_and_exit_2(tmp_path, value):
+def test_bad_tracker_is_one_line_and_exit_2(tmp_path, capsys, value):
     f = tmp_path / "s.toml"
     f.write_text(f"tracker = {value!r}\n".replace("'", '"'))
     with pytest.raises(scn.ScenarioError):
         scn.load(f)
-    r = subprocess.run([sys.executable, "-m", "cpm_traffic.cli", "run", str(f), "--duration", "1", "--out", str(tmp_path / "out"), "-q"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "tracker" in lines[0], r.stderr
+    assert cli_main(["run", str(f), "--duration", "1", "--out", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "tracker" in lines[0], err
 
 
-def test_tracker_that_cannot_be_loaded_is_one_line_and_exit_2(tmp_path):
+def test_tracker_that_cannot_be_loaded_is_one_line_and_exit_2(tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text('tracker = "no_such_module:Tracker"\nduration = 1.0\n')
-    r = subprocess.run([sys.executable, "-m", "cpm_traffic.cli", "run", str(f), "--out", str(tmp_path / "out"), "-q"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "no_such_module" in lines[0], r.stderr
+    assert cli_main(["run", str(f), "--out", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no_such_module" in lines[0], err
