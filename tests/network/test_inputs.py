@@ -8,20 +8,20 @@ import logging
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import sumolib
 
 from cpm_traffic.network import (DisconnectedNetworkError, NetworkError, NetworkFileError, NoDrivableLaneError,
                                  SumoConfigError, TooManyCarsError, check_capacity, resolve_network)
+from cpm_traffic.cli import main as cli_main
 from cpm_traffic.network._tools import tool
 from cpm_traffic.network.grid import generate_grid
 from cpm_traffic.network.scaling import scale_additional
 
 DATA = Path(__file__).parent / "data"
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _links(net_file):
@@ -34,9 +34,12 @@ def _links(net_file):
     return cons, tls
 
 
-def _cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "cpm_traffic.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd)
+def _cli(capsys, *args):
+    """``cpm-traffic ARGS`` in this process: its exit status and what it printed."""
+    capsys.readouterr()
+    code = cli_main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return SimpleNamespace(returncode=code, stdout=out, stderr=err)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +91,7 @@ def test_sumocfg_read_as_sumo_reads_it(tmp_path, caplog):
     assert res.returncode == 0, res.stderr
 
 
-def test_sumocfg_naming_missing_files_is_one_error_naming_all(tmp_path):
+def test_sumocfg_naming_missing_files_is_one_error_naming_all(tmp_path, capsys):
     shutil.copy(DATA / "rilsa1.net.xml", tmp_path)
     cfg = tmp_path / "s.sumocfg"
     cfg.write_text('<configuration><input><net-file value="rilsa1.net.xml"/><route-files value="flows.rou.xml"/>'
@@ -96,7 +99,7 @@ def test_sumocfg_naming_missing_files_is_one_error_naming_all(tmp_path):
     with pytest.raises(SumoConfigError, match=r"missing file\(s\): route-files flows\.rou\.xml .*additional-files "
                                               r"gone\.add\.xml"):
         resolve_network(str(cfg), workdir=tmp_path / "wd")
-    p = _cli("net-info", cfg)
+    p = _cli(capsys, "net-info", cfg)
     assert p.returncode == 2 and p.stdout == "" and len(p.stderr.strip().splitlines()) == 1 and "flows.rou.xml" in p.stderr
 
 
@@ -178,7 +181,7 @@ def test_unreachable_edges_are_named_and_left_out(tmp_path, caplog):
         check_capacity(spec, spec.capacity + 1)
 
 
-def test_no_car_lane_and_disconnected_nets_are_refused(tmp_path):
+def test_no_car_lane_and_disconnected_nets_are_refused(tmp_path, capsys):
     nodes = {"a": (0, 0), "b": (100, 0), "c": (300, 0), "d": (400, 0)}
     walk = _plain_net(tmp_path, "walk", [("ab", "a", "b"), ("ba", "b", "a")], nodes, allow="pedestrian")
     with pytest.raises(NoDrivableLaneError, match="no lane a car"):
@@ -186,13 +189,13 @@ def test_no_car_lane_and_disconnected_nets_are_refused(tmp_path):
     apart = _plain_net(tmp_path, "apart", [("ab", "a", "b"), ("cd", "c", "d")], nodes)
     with pytest.raises(DisconnectedNetworkError, match="none of its 2 car-drivable edges leads to another"):
         resolve_network(str(apart), workdir=tmp_path / "wd")
-    p = _cli("run", "--net", apart, "--vehicles", "2", "--duration", "1", "--out", tmp_path / "o", "-q")
+    p = _cli(capsys, "run", "--net", apart, "--vehicles", "2", "--duration", "1", "--out", tmp_path / "o", "-q")
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert issubclass(DisconnectedNetworkError, NetworkError)
 
 
-def test_net_info_names_lanes_lights_closed_turns_and_capacity(tmp_path, tls_grid):
-    p = _cli("net-info", tls_grid, "--scale", "0.0556")
+def test_net_info_names_lanes_lights_closed_turns_and_capacity(tmp_path, capsys, tls_grid):
+    p = _cli(capsys, "net-info", tls_grid, "--scale", "0.0556")
     assert p.returncode == 0, p.stderr
     out = p.stdout
     assert "lanes: 48 (48 car)" in out and "traffic lights: " in out and "traffic_light" in out
@@ -200,7 +203,7 @@ def test_net_info_names_lanes_lights_closed_turns_and_capacity(tmp_path, tls_gri
     assert "strongly connected part 24 edges (100 %)" in out
     bad = tmp_path / "x.net.xml.gz"
     bad.write_bytes(b"\x1f\x8b\x08junk")
-    p = _cli("net-info", bad)
+    p = _cli(capsys, "net-info", bad)
     assert p.returncode == 2 and "damaged gzip" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
