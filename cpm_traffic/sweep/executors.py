@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import multiprocessing as mp
 import os
+import select
 import shutil
 import signal
 import tempfile
@@ -70,14 +71,37 @@ def run_one(job: Job, timeout: float | None) -> dict:
 # --- local worker processes ---------------------------------------------------------------
 
 
-def _worker_init() -> None:
+def _worker_init(sweep_pid: int) -> None:
     """A worker leaves the terminal's process group (Ctrl-C goes to the sweep, which stops the
-    workers) and dies with its parent (a sweep killed outright leaves no run writing on)."""
+    workers) and dies with the sweep (a sweep killed outright leaves no run writing on).
+
+    Its parent is the forkserver, which exits only some time after the sweep is gone (its
+    interpreter shuts down first: half a second idle, more on a loaded machine, long enough
+    for a short run to finish and write its summary); so the worker also watches the sweep's
+    own process and kills itself the moment that ends.
+    """
     os.setsid()
     try:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     except (OSError, AttributeError):  # not Linux
         pass
+    try:
+        sweep = os.pidfd_open(sweep_pid)
+    except ProcessLookupError:  # the sweep is gone already
+        os.kill(os.getpid(), signal.SIGKILL)
+    except (OSError, AttributeError):  # no pidfd (not Linux 5.3+): the forkserver's exit still ends it
+        return
+
+    def watch():
+        select.select([sweep], [], [])  # readable when the sweep's process has ended
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    # the thread starts with every signal blocked, so that SIGALRM and SIGTERM reach the run's thread
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signal.valid_signals())
+    try:
+        threading.Thread(target=watch, name="cpm_traffic-sweep-watch", daemon=True).start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: float | None = None) -> None:
@@ -87,7 +111,7 @@ def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: fl
     pending = {j.key: j for j in jobs}
     while pending:
         ex = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
-                                 initializer=_worker_init, max_tasks_per_child=1)
+                                 initializer=_worker_init, initargs=(os.getpid(),), max_tasks_per_child=1)
         futures = {ex.submit(run_one, job, timeout): job for job in pending.values()}
         broken = False
         try:

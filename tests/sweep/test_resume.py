@@ -2,6 +2,7 @@
 table and the runs equal an uninterrupted sweep's."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -69,3 +70,50 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(small_local, small_file
     for s in range(4):
         for name in CSVS:
             assert (sdir / f"seed={s}" / name).read_bytes() == (reference / f"seed={s}" / name).read_bytes()
+
+
+HANGING = """\
+name = "hanging"
+[scenario]
+duration = 3.0
+vehicles = 2
+agent = "tests.support.sweep_agents:SleepingAgent"
+[axes]
+seed = [0]
+"""
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_sweep_killed_outright_takes_its_running_worker_with_it(tmp_path):
+    """The worker watches the sweep's process itself: it ends with the sweep even while its parent,
+    the forkserver (whose exit also ends it, late), is held stopped here."""
+    f = tmp_path / "hanging.toml"
+    f.write_text(HANGING)
+    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "sweep", str(f), "--out", str(tmp_path), "-q"],
+                         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    lock = tmp_path / "hanging" / "seed=0" / ".lock"
+    end = time.monotonic() + 120
+    while not (lock.is_file() and lock.read_text().strip()) and time.monotonic() < end:  # the run holds it
+        time.sleep(0.05)
+    worker = int(lock.read_text())
+    with open(f"/proc/{worker}/stat") as stat:
+        forkserver = int(stat.read().rpartition(")")[2].split()[1])
+    os.kill(forkserver, signal.SIGSTOP)
+    try:
+        p.kill()
+        p.wait(30)
+        end = time.monotonic() + 10
+        while _alive(worker) and time.monotonic() < end:
+            time.sleep(0.02)
+        assert not _alive(worker), "the worker went on after its sweep was killed"
+    finally:
+        os.kill(forkserver, signal.SIGCONT)  # it sees the sweep gone and exits
+        if _alive(worker):
+            os.kill(worker, signal.SIGKILL)
