@@ -141,14 +141,18 @@ def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: fl
 
 
 def _stop_workers(ex: ProcessPoolExecutor) -> None:
-    # ProcessPoolExecutor has no public way to stop running tasks; its _processes are the workers
-    processes = list(getattr(ex, "_processes", {}).values())
-    ex.shutdown(wait=False, cancel_futures=True)
+    """Stop the running tasks, then the executor. ProcessPoolExecutor has no public way to stop
+    running tasks; its ``_processes`` are the workers. They end first, so that its management
+    thread sees them gone and ends before ``shutdown`` clears its state (``shutdown(wait=False)``
+    while they ran left that thread reading the cleared ``_processes``: a TypeError traceback
+    after every Ctrl-C)."""
+    processes = list((getattr(ex, "_processes", None) or {}).values())
     for p in processes:
         if p.is_alive():
             p.terminate()
     for p in processes:
         p.join(timeout=5)
+    ex.shutdown(wait=True, cancel_futures=True)
 
 
 # --- Ray ------------------------------------------------------------------------------------

@@ -46,6 +46,7 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(small_local, small_file
     sdir = tmp_path / "small"
     rc, err = _start_and_stop(small_file, tmp_path, sdir, signal.SIGINT, 1)
     assert rc == 130 and "interrupted" in err and "resume" in err, (rc, err)
+    assert "Traceback" not in err, err  # (stopping the executor's workers under its management thread)
     after_int = _finished(sdir)
     assert 1 <= len(after_int) < 4
     # one run at a time, so that the kill after the next finished run leaves the others unfinished
@@ -117,3 +118,22 @@ def test_a_sweep_killed_outright_takes_its_running_worker_with_it(tmp_path):
         os.kill(forkserver, signal.SIGCONT)  # it sees the sweep gone and exits
         if _alive(worker):
             os.kill(worker, signal.SIGKILL)
+
+
+def test_ctrl_c_while_runs_are_going_is_one_line_without_a_traceback(tmp_path):
+    """Ctrl-C while both workers are mid-run: the executor's workers are stopped under its management
+    thread, which must end before the executor's state is cleared (else a TypeError traceback)."""
+    sweep = tmp_path / "long.toml"
+    sweep.write_text('name = "long"\n[scenario]\nduration = 600.0\nvehicles = 4\nplots = false\n'
+                     '[axes]\nseed = {range = [0, 2]}\n')
+    p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "sweep", str(sweep), "--jobs", "2",
+                          "--out", str(tmp_path / "out"), "-q"], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120
+    while len(list((tmp_path / "out" / "long").glob("*/commands.csv"))) < 2 and time.monotonic() < end:
+        time.sleep(0.2)  # both runs started (their outputs open)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
