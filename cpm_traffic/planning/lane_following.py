@@ -241,7 +241,8 @@ class LaneFollowingAgent(Agent):
         right after a lane change of the front), so a point never switches smoothings mid-lane.
         A car that changed to the lane beside it carries the longitudinal offset between the two
         lanes' lines at its position (``lon``), so its points do not jump along the road."""
-        old = (self.entries.copy(), self.prev_entries.copy(), self.prev_length.copy(), list(self.lane_now))
+        if self.lane_changes:
+            old = (self.entries.copy(), self.prev_entries.copy(), self.prev_length.copy(), list(self.lane_now))
         self._update_paths(state)
         pos = np.nan_to_num(state.lane_pos)
         if self.lane_changes:
@@ -289,19 +290,10 @@ class LaneFollowingAgent(Agent):
             self.lat_lane[i] = lane
         self.lat_sumo = lat
         ds = np.nan_to_num(state.speed) * dt
-        ell = LANE_CHANGE_LENGTH
-        e0, d0 = self.lat - lat, self.dlat
-        decay = np.exp(-ds / ell)
-        c = d0 + e0 / ell
-        self.lat = lat + (e0 + c * ds) * decay
-        self.dlat = (d0 - c * ds / ell) * decay
+        error, self.dlat = _critically_damped(self.lat - lat, self.dlat, ds, LANE_CHANGE_LENGTH)
+        self.lat = lat + error
         if self.lon.any():  # the same response towards 0 for a lane change's longitudinal offset
-            ell = LANE_CHANGE_CARRY
-            e0, d0 = self.lon, self.dlon
-            decay = np.exp(-ds / ell)
-            c = d0 + e0 / ell
-            self.lon = (e0 + c * ds) * decay
-            self.dlon = (d0 - c * ds / ell) * decay
+            self.lon, self.dlon = _critically_damped(self.lon, self.dlon, ds, LANE_CHANGE_CARRY)
             small = np.abs(self.lon) < 1e-6
             self.lon[small] = self.dlon[small] = 0.0
 
@@ -317,3 +309,11 @@ class LaneFollowingAgent(Agent):
         """Heading (rad) of each car's path at its centre."""
         _, tangent, _, _ = self._centre(state)
         return np.arctan2(tangent[:, 1], tangent[:, 0])
+
+
+def _critically_damped(error: np.ndarray, rate: np.ndarray, ds: np.ndarray, length: float):
+    """An offset ``error`` (and its rate per metre) after ``ds`` metres of a critically damped
+    response towards 0 with length ``length``: smooth in position and heading."""
+    decay = np.exp(-ds / length)
+    c = rate + error / length
+    return (error + c * ds) * decay, (rate - c * ds / length) * decay
