@@ -70,8 +70,18 @@ def run_one(job: Job, timeout: float | None) -> dict:
 
 # --- local worker processes ---------------------------------------------------------------
 
+_stopping = None  #: in a local worker: the sweep's event, set once the sweep is stopping
 
-def _worker_init(sweep_pid: int) -> None:
+
+def _run_local_job(job: Job, timeout: float | None) -> dict | None:
+    """A local worker's task: the run, unless the sweep is stopping (the executor hands queued
+    tasks to fresh workers while it shuts down; those return None and leave no folder)."""
+    if _stopping is not None and _stopping.is_set():
+        return None
+    return run_one(job, timeout)
+
+
+def _worker_init(sweep_pid: int, stopping) -> None:
     """A worker leaves the terminal's process group (Ctrl-C goes to the sweep, which stops the
     workers) and dies with the sweep (a sweep killed outright leaves no run writing on).
 
@@ -80,6 +90,8 @@ def _worker_init(sweep_pid: int) -> None:
     for a short run to finish and write its summary); so the worker also watches the sweep's
     own process and kills itself the moment that ends.
     """
+    global _stopping
+    _stopping = stopping
     os.setsid()
     try:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
@@ -109,10 +121,11 @@ def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: fl
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(["cpm_traffic.sim.runner"])
     pending = {j.key: j for j in jobs}
+    stopping = ctx.Event()
     while pending:
         ex = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
-                                 initializer=_worker_init, initargs=(os.getpid(),), max_tasks_per_child=1)
-        futures = {ex.submit(run_one, job, timeout): job for job in pending.values()}
+                                 initializer=_worker_init, initargs=(os.getpid(), stopping), max_tasks_per_child=1)
+        futures = {ex.submit(_run_local_job, job, timeout): job for job in pending.values()}
         broken = False
         try:
             waiting = set(futures)
@@ -129,7 +142,7 @@ def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: fl
                     on_done(job, result)
             ex.shutdown(wait=True)
         except BaseException:
-            _stop_workers(ex)
+            _stop_workers(ex, stopping)
             raise
         if broken:
             # the run whose watchdog fired left its failed.json; the others run again
@@ -140,12 +153,15 @@ def run_local(jobs: list[Job], on_done: OnDone, *, workers: int = 1, timeout: fl
                     on_done(job, {"ok": False, "error": error, "wall_s": None})
 
 
-def _stop_workers(ex: ProcessPoolExecutor) -> None:
+def _stop_workers(ex: ProcessPoolExecutor, stopping) -> None:
     """Stop the running tasks, then the executor. ProcessPoolExecutor has no public way to stop
     running tasks; its ``_processes`` are the workers. They end first, so that its management
     thread sees them gone and ends before ``shutdown`` clears its state (``shutdown(wait=False)``
     while they ran left that thread reading the cleared ``_processes``: a TypeError traceback
-    after every Ctrl-C)."""
+    after every Ctrl-C). A worker that ends its run on SIGTERM exits normally, and the executor
+    starts another for the tasks it has queued already (``cancel_futures`` cannot take those
+    back); ``stopping`` makes those return at once."""
+    stopping.set()
     processes = list((getattr(ex, "_processes", None) or {}).values())
     for p in processes:
         if p.is_alive():

@@ -14,7 +14,7 @@ WALL_CLOCK = ("wall_time_s", "real_time_factor", "live.real_time_factor")
 SMALL = """\
 name = "small"
 [scenario]
-duration = 6.0
+duration = 30.0
 vehicles = 5
 [axes]
 seed = {range = [0, 4]}

@@ -20,7 +20,7 @@ def test_every_run_has_a_row_and_the_sweep_passes(small_local):
     assert list(df["seed"]) == [0, 1, 2, 3]
     assert (df["status"] == "ok").all()
     assert (df[["collisions", "limit_violations", "deactivations"]] == 0).all().all()
-    assert (df["ticks"] == 300).all() and (df["vehicles"] == 5).all()
+    assert (df["ticks"] == 1500).all() and (df["vehicles"] == 5).all()
     assert (df["mean_speed_mps"] > 0).all() and (df["tracking_error_mean_m"] > 0).all()
     # the seeds differ, so the runs do: one figure per run, not one run copied four times
     assert df["live.distance_per_car_mean"].nunique() == 4

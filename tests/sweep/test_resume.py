@@ -29,13 +29,26 @@ def _finished(sdir):
     return done
 
 
-def _start_and_stop(small_file, out, sdir, sig, wanted, jobs=2):
+def _running(sdir):
+    """Run folders whose run has started and not yet ended (run.json without its ending)."""
+    running = set()
+    for p in sdir.glob("*/run.json"):
+        try:
+            meta = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if "wall_time_s" not in meta:
+            running.add(p.parent.name)
+    return running
+
+
+def _start_and_stop(small_file, out, sdir, sig, ready, jobs=2):
+    """Start the sweep, send ``sig`` as soon as ``ready(sdir)`` holds, return (exit status, stderr)."""
     p = subprocess.Popen([sys.executable, "-m", "cpm_traffic.cli", "sweep", str(small_file), "--jobs", str(jobs),
                           "--out", str(out), "-q"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     end = time.monotonic() + 300
-    while len(_finished(sdir)) < wanted and p.poll() is None and time.monotonic() < end:
-        time.sleep(0.1)
-    time.sleep(0.5)  # let the finished run's summary be written whole
+    while not ready(sdir) and p.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     return p.returncode, err
@@ -44,13 +57,17 @@ def _start_and_stop(small_file, out, sdir, sig, wanted, jobs=2):
 def test_killed_sweep_resumes_with_only_the_missing_runs(small_local, small_file, tmp_path):
     _, reference = small_local
     sdir = tmp_path / "small"
-    rc, err = _start_and_stop(small_file, tmp_path, sdir, signal.SIGINT, 1)
+    rc, err = _start_and_stop(small_file, tmp_path, sdir, signal.SIGINT, lambda d: len(_finished(d)) >= 1)
     assert rc == 130 and "interrupted" in err and "resume" in err, (rc, err)
     assert "Traceback" not in err, err  # (stopping the executor's workers under its management thread)
     after_int = _finished(sdir)
     assert 1 <= len(after_int) < 4
-    # one run at a time, so that the kill after the next finished run leaves the others unfinished
-    rc, _ = _start_and_stop(small_file, tmp_path, sdir, signal.SIGKILL, len(after_int) + 1, jobs=1)
+    # One run at a time, killed while a run is under way: after one more finished run when one
+    # can still finish, otherwise while the last run goes.
+    def killable(d):
+        more = len(_finished(d) - after_int) >= 1 or len(after_int) == 3
+        return more and bool(_running(d) - _finished(d))
+    rc, _ = _start_and_stop(small_file, tmp_path, sdir, signal.SIGKILL, killable, jobs=1)
     assert rc == -signal.SIGKILL
     time.sleep(3)  # a worker outliving its sweep would go on writing its run
     before = _finished(sdir)
