@@ -7,17 +7,33 @@ Every command ends in one of these exit statuses, with one line on stderr naming
 
 from __future__ import annotations
 
-import argparse
-import json
-import logging
-import signal
+import os
 import sys
-import tempfile
-import traceback
-from pathlib import Path
 
-from cpm_traffic.argparsing import OneLineParser
-from cpm_traffic.errors import InputError
+import _signal  # the interpreter's own signal module, loaded before any script: nothing to import first
+
+
+def _interrupted_while_importing(signum, frame):  # noqa: ARG001 - a signal handler's signature
+    """Ctrl-C while the command's own modules load: one line and 130, as later (nothing is open yet)."""
+    os.write(2, b"cpm-traffic: interrupted (SIGINT)\n")
+    os._exit(130)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "cpm-traffic":
+    # run as the command (``python -m cpm_traffic.cli`` or the ``cpm-traffic`` script), not imported
+    # as a library; main() installs its own handler and the loop its own after that
+    _signal.signal(_signal.SIGINT, _interrupted_while_importing)
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import signal  # noqa: E402
+import tempfile  # noqa: E402
+import traceback  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from cpm_traffic.argparsing import OneLineParser  # noqa: E402
+from cpm_traffic.errors import InputError  # noqa: E402
 
 EXIT_INTERNAL = 1  #: a bug or an unexpected failure; the traceback is in the log file the message names
 EXIT_SAFETY = 3  #: a safety invariant (collision, limit violation, deactivation, refused agent output) was broken

@@ -158,6 +158,31 @@ def test_ctrl_c_that_lands_in_exec_code_during_start_up_is_still_130(tmp_path):
     assert not (tmp_path / "o" / "run.json").exists()
 
 
+# the ``cpm-traffic`` script's own lines, with a Ctrl-C that lands while cli's imports run
+CTRL_C_WHILE_IMPORTING = """
+import os, signal, sys
+
+class CtrlCOnImport:
+    def find_spec(self, name, path=None, target=None):
+        if name == "cpm_traffic.argparsing":
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+
+sys.meta_path.insert(0, CtrlCOnImport())
+sys.argv = ["cpm-traffic", "--help"]
+from cpm_traffic.cli import main
+sys.exit(main())
+"""
+
+
+def test_ctrl_c_while_the_command_imports_its_modules_is_one_line_and_130():
+    p = subprocess.run([sys.executable, "-c", CTRL_C_WHILE_IMPORTING], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 130, p.stderr
+    assert one_line(p.stderr) == "cpm-traffic: interrupted (SIGINT)"
+    assert p.stdout == ""  # it stopped before the help
+
+
 def test_stale_summary_and_plots_are_removed_when_a_folder_is_reused(tmp_path):
     (tmp_path / "run.json").write_text("{}")
     for name in ("summary.json", "paths.png", "speed.png", "tracking_error.png"):
