@@ -47,28 +47,33 @@ class Terminated(BaseException):
     """SIGTERM outside a run's loop (which notes it and stops cleanly)."""
 
 
-def _input_errors() -> tuple[type[BaseException], ...]:
-    """The exception types that mean bad input or a missing extra (exit 2)."""
-    from cpm_traffic.extras import MissingExtra
-    from cpm_traffic.network import NetworkError
-    from cpm_traffic.sim.outputs import OutputError
-    from cpm_traffic.sim.report import ReportError
-    from cpm_traffic.sim.scenario import ScenarioError
-    from cpm_traffic.traffic.world import RoutingError
+_INPUT_ERROR_TYPES = (("cpm_traffic.extras", "MissingExtra"), ("cpm_traffic.network", "NetworkError"),
+                      ("cpm_traffic.sim.outputs", "OutputError"), ("cpm_traffic.sim.report", "ReportError"),
+                      ("cpm_traffic.sim.scenario", "ScenarioError"), ("cpm_traffic.traffic.world", "RoutingError"))
 
-    return InputError, ScenarioError, NetworkError, RoutingError, OutputError, ReportError, MissingExtra
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    """The exception types that mean bad input or a missing extra (exit 2). Only those of modules
+    imported already: an exception of a module not loaded cannot have been raised, and loading
+    one (the simulator, scipy) would add a second to every early error."""
+    return (InputError, *(getattr(sys.modules[module], name) for module, name in _INPUT_ERROR_TYPES
+                          if module in sys.modules))
 
 
 def cmd_run(args) -> int:
-    from cpm_traffic.sim import report
+    from cpm_traffic.network import user_network_file
     from cpm_traffic.sim import scenario as scn
-    from cpm_traffic.sim.runner import run
 
     sc = scn.load(args.scenario) if args.scenario else scn.Scenario()
     sc = sc.override(network=args.net, scale=args.scale, vehicles=args.vehicles, duration=args.duration, seed=args.seed,
                      background=args.background, transport=args.transport, vehicle_firmware=args.firmware)
     if args.net:
         sc = sc.override(base_dir=Path.cwd())
+    if sc.network != "cpm_lab" and not sc.network.startswith("grid:"):
+        user_network_file(sc.network_path)  # a missing file is named before the simulator loads
+    from cpm_traffic.sim import report
+    from cpm_traffic.sim.runner import run
+
     try:
         result = run(sc, args.out, progress=None if not args.quiet else False)
     except TimeoutError as exc:  # DDS cars not ready

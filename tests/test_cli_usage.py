@@ -4,6 +4,7 @@ pointing to ``--help``, exit status 2, nothing on stdout."""
 
 import contextlib
 import io
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -75,3 +76,19 @@ def test_the_installed_entry_point_prints_one_line_and_exits_2():
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr.splitlines() == ["cpm-traffic run: argument --vehicles: must be at least 1, got 0 "
                                      "(see cpm-traffic run --help)"]
+
+
+@pytest.mark.parametrize("where", ["missing.net.xml", "."])
+def test_a_network_that_is_no_file_is_named_before_the_simulator_loads(where, tmp_path):
+    """One line and 2, without loading SUMO or the compiled kernels (a second, before)."""
+    probe = ("import sys; from cpm_traffic.cli import main; code = main(sys.argv[1:]); "
+             "print(sorted(m for m in ('libsumo', 'numba', 'cpm_traffic.sim.runner') if m in sys.modules)); "
+             "sys.exit(code)")
+    p = subprocess.run([sys.executable, "-c", probe, "run", "--net", where, "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=60,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.splitlines() in ([f"cpm-traffic: network file not found: {tmp_path / 'missing.net.xml'}"],
+                                     [f"cpm-traffic: network path {tmp_path} is not a file"]), p.stderr
+    assert p.stdout.strip() == "[]"
+    assert not (tmp_path / "o").exists()

@@ -84,6 +84,17 @@ def default_workdir() -> Path:
     return Path(tempfile.gettempdir()) / "cpm_traffic_networks"
 
 
+def user_network_file(spec: str) -> Path:
+    """The file a spec that is neither ``cpm_lab`` nor ``grid:RxC`` names, if it is one: a cheap
+    check the command line makes before it loads the simulator."""
+    path = Path(spec).expanduser()
+    if not path.exists():
+        raise NetworkFileError(f"network file not found: {path}")
+    if not path.is_file():
+        raise NetworkFileError(f"network path {path} is not a file")
+    return path
+
+
 def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = None,
                     connectivity: bool = True, demand: str | float = "all") -> NetworkSpec:
     """Turn a network spec (see module doc) into files SUMO can load; raise NetworkError if unusable.
@@ -122,11 +133,7 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
     elif spec.startswith("grid:"):
         raise NetworkError(f"bad grid spec {spec!r}: expected grid:ROWSxCOLS, e.g. grid:12x12")
     else:
-        path = Path(spec).expanduser()
-        if not path.exists():
-            raise NetworkFileError(f"network file not found: {path}")
-        if not path.is_file():
-            raise NetworkFileError(f"network path {path} is not a file")
+        path = user_network_file(spec)
         source = path.resolve()
         rebuild = True  # a user's net gets the lab-scale corners at any scale
         if path.name.endswith(".sumocfg") or path.suffix == ".cfg":

@@ -147,7 +147,7 @@ class Scenario:
                 raise ScenarioError(f"scenario key {exc}") from None
             if self.transport != "sim":
                 raise ScenarioError(f"scenario key 'tracker' = {self.tracker!r} is for simulated cars (transport = \"sim\")")
-        from cpm_traffic.vehicle.command_stack import FIRMWARES
+        from cpm_traffic.vehicle import FIRMWARES
 
         if self.vehicle_firmware not in FIRMWARES:
             raise ScenarioError(f"scenario key 'vehicle_firmware' = {self.vehicle_firmware!r}; use "

@@ -73,6 +73,7 @@ from cpm_traffic.kernels.control import (  # noqa: F401 (the mode numbers: impor
     NONE_NS, _DIRECT, _NOT_DEACTIVATED, _PATH_TRACKING, _SPEED_CURVATURE, _STOP, _TRAJECTORY, _control_kernel,
     _finish_kernel, _finite2_kernel, _finite_kernel, _usable_kernel,
 )
+from cpm_traffic.vehicle import FIRMWARES
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.vehicle.controllers import (
     Reference,
@@ -218,7 +219,6 @@ class StackConfig:
             raise ValueError(f"firmware = {self.firmware!r}: expected one of {', '.join(map(repr, FIRMWARES))}")
 
 
-FIRMWARES = ("spec", "cpm_lab")
 #: cpm_lab: the MPC samples its reference up to now + 360 ms (reference section 5)
 CPM_LAB_COVERAGE_NS = 360_000_000
 #: cpm_lab: the MPC's plausibility limits (reference section 5)
