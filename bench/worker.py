@@ -13,7 +13,9 @@ not a profiler, it only says how the loop splits between SUMO and the rest.
 
 ``closed``: :class:`cpm_traffic.sim.runner.FleetRunner` without outputs
 (``out_dir=None``): SUMO + agent + trajectories + command stack + 50 Hz
-dynamics + collision checks. Timed: ``step(ticks)`` for ``duration``.
+dynamics + collision checks. Timed: ``step(ticks)`` for ``duration``. With
+``--outputs`` the run writes what the CLI's run writes (commands, states, events),
+and the timing ends after the recorder's last flush.
 
 ``sumo``: SUMO alone, as the closed loop drives it: the same
 :class:`~cpm_traffic.traffic.world.SumoWorld` (net, lab vehicle type, seed, step
@@ -110,7 +112,7 @@ def maxrss_mb() -> float:
 def scenario(a):
     from cpm_traffic.sim.scenario import Scenario
 
-    return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=False,
+    return Scenario(network=a.net, vehicles=a.vehicles, duration=a.duration, seed=a.seed, record_states=a.outputs,
                     trip_edges=a.trip_edges, scale=a.scale)
 
 
@@ -141,6 +143,8 @@ def run_closed(a) -> dict:
         done += n
         per_second.append(time.perf_counter() - w)
         sumo_per_second.append(TIMES.get("SumoWorld.step", 0.0) - s0)
+    if r.recorder is not None:  # what the loop recorded reaches its files inside the timing
+        r.recorder.flush()
     if prof is not None:
         prof.stop()
     t2 = time.perf_counter()
