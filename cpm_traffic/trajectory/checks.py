@@ -13,6 +13,7 @@ negative timestamps) raises ``TrajectoryError`` exactly as the vehicle would.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -261,9 +262,9 @@ def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
         s = dt.shape[0]
         comp = np.zeros((s, 5, 5))
         _companion_kernel(p0, v0, p1, v1, dt, comp)
-        cand = np.clip(np.linalg.eigvals(comp).real, 0.0, 1.0)
+        cand = np.clip(_eigvals(comp).real, 0.0, 1.0)
         k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
-        _maxima_kernel(p0, v0, p1, v1, dt, np.linspace(0.0, 1.0, max(int(samples_per_segment), 2)), cand, k, tau, acc)
+        _maxima_kernel(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), cand, k, tau, acc)
         with np.errstate(over="ignore", invalid="ignore"):
             a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)
@@ -274,8 +275,40 @@ def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:
     """Float64 segments (S, 2) and durations (S,), S > 0: the compiled path takes them as they are."""
     if not (isinstance(dt, np.ndarray) and dt.dtype == np.float64 and dt.ndim == 1 and dt.shape[0] > 0):
         return False
-    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (dt.shape[0], 2)
-               for a in (p0, v0, p1, v1))
+    shape = (dt.shape[0], 2)
+    for a in (p0, v0, p1, v1):
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape):
+            return False
+    return True
+
+
+def _eigvals(comp: np.ndarray) -> np.ndarray:
+    """The eigenvalues of the finite float64 companion matrices ``comp`` (S, 5, 5), complex: numpy's
+    eigvals (its LAPACK ufunc, under its error state: no convergence raises LinAlgError) without its
+    argument checks and its real-or-complex result type, which cost more than the 5x5 solves for the
+    few dozen matrices of a call (the real parts are the same bits either way)."""
+    if _EIGVALS_UFUNC is None:
+        return np.linalg.eigvals(comp).astype(np.complex128)
+    with np.errstate(call=_EIGVALS_NONCONVERGENCE, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _EIGVALS_UFUNC(comp, signature="d->D")
+
+
+try:  # numpy's own pieces of np.linalg.eigvals (numpy >= 2); else eigvals itself
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_eigenvalues_nonconvergence as _EIGVALS_NONCONVERGENCE
+
+    _EIGVALS_UFUNC = _umath_linalg.eigvals
+except (ImportError, AttributeError):
+    _EIGVALS_UFUNC = None
+
+
+@functools.lru_cache(maxsize=None)
+def _unit_grid(samples: int) -> np.ndarray:
+    """``np.linspace(0, 1, samples)``, made once per count (read-only): the compiled maxima take it
+    on every call, a few hundred calls per simulated minute, each a fresh linspace otherwise."""
+    grid = np.linspace(0.0, 1.0, samples)
+    grid.flags.writeable = False
+    return grid
 
 
 def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment):
@@ -297,7 +330,7 @@ def sampled_maxima(p0, v0, p1, v1, dt_s, samples: int = 17):
     if _kernel_inputs(p0, v0, p1, v1, dt_s) and samples >= 2:
         s = dt_s.shape[0]
         k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
-        _maxima_kernel(p0, v0, p1, v1, dt_s, np.linspace(0.0, 1.0, samples), np.zeros((s, 0)), k, tau, acc)
+        _maxima_kernel(p0, v0, p1, v1, dt_s, _unit_grid(samples), np.zeros((s, 0)), k, tau, acc)
         with np.errstate(over="ignore", invalid="ignore"):
             a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)
