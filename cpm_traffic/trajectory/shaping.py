@@ -303,19 +303,22 @@ class PlanBuffer:
             seq = knots[:, r].copy()
             tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
             nt = tc.size
+            vt, vs = seq[tc, 2:], seq[sc, 2:]
 
-            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt, vt=vt, vs=vs):  # x: turns (nt), then speed factors (nt + ns)
                 v = seq[:, 2:].copy()
                 c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
-                vt = seq[tc, 2:]
                 v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
-                v[sc] = seq[sc, 2:] * (1 + x[2 * nt:, None])
+                v[sc] = vs * (1 + x[2 * nt:, None])
                 return v
 
-            def score(x, seq=seq):
-                s_ = seq.copy()
-                s_[:, 2:] = velocities(x)
-                return float(ratio(s_[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs(x).sum())
+            # the window's segments as the maxima take them: positions fixed, velocities from x
+            p0, p1 = seq[:-1, :2].copy(), seq[1:, :2].copy()
+
+            def score(x, p0=p0, p1=p1):
+                v = velocities(x)
+                k, a = _segment_maxima(p0, v[:-1], p1, v[1:], dt, 16)
+                return float(np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).max()) + 1e-3 * float(np.abs(x).sum())
 
             m = 2 * nt + sc.size
             x0 = np.zeros(m)
