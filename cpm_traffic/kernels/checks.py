@@ -1,4 +1,5 @@
-"""Compiled paths of ``trajectory.checks._segment_maxima`` and ``sampled_maxima``.
+"""Compiled paths of ``trajectory.checks._segment_maxima`` and ``sampled_maxima``, and the look-up
+of ``segment_maxima``'s memory.
 
 The same IEEE operations in the same order as the numpy code of ``trajectory/checks.py``
 (``_tau_polys``, ``_polymul``, ``_polyder``, ``_curvature_candidates`` up to the eigenvalues;
@@ -12,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from cpm_traffic.kernels.hermite import abs_curvature_at, hermite_acceleration
-from cpm_traffic.kernels.jit import F1, F1W, F2, F3W, kernel, void
+from numba import types
+
+from cpm_traffic.kernels.jit import B1W, F1, F1W, F2, F3W, I1, i8, kernel, search_left, void
 
 _TINY_LEAD = 1e-9
 
@@ -109,3 +112,35 @@ def _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k_out, tau_out, acc_ends):
         for e in range(2):
             acc_ends[r, e, 0] = hermite_acceleration(float(e), inv, dx, ux0, ux1)
             acc_ends[r, e, 1] = hermite_acceleration(float(e), inv, dy, uy0, uy1)
+
+
+_U1, _U2 = (types.Array(types.uint64, d, "A", readonly=True) for d in (1, 2))
+
+
+@kernel(i8(_U2, _U1, _U2, _U1, I1, F1, F1, F1W, F1W, B1W))
+def _recall_kernel(bits, h, seen_bits, seen_h, order, seen_k, seen_a, k, a, miss):
+    """``segment_maxima``'s look-up in one remembered call: for each row still ``miss``, the first
+    remembered row of its hash (``seen_h`` ascending, ``order`` their rows) gives its values when
+    its bits are the same; that row is no longer ``miss``. Returns the rows still missing."""
+    left = 0
+    n_seen = seen_h.shape[0]
+    for r in range(h.shape[0]):
+        if not miss[r]:
+            continue
+        at = search_left(seen_h, h[r])
+        if at > n_seen - 1:
+            at = n_seen - 1
+        hit = n_seen > 0 and seen_h[at] == h[r]
+        if hit:
+            j = order[at]
+            for c in range(bits.shape[1]):
+                if seen_bits[j, c] != bits[r, c]:
+                    hit = False
+                    break
+        if hit:
+            k[r] = seen_k[order[at]]
+            a[r] = seen_a[order[at]]
+            miss[r] = False
+        else:
+            left += 1
+    return left

@@ -20,7 +20,7 @@ import numpy as np
 
 from cpm_traffic.trajectory.hermite import MIN_SPEED_FOR_CURVATURE, _curvature, _hermite, curvature, evaluate, hermite  # noqa: F401
 from cpm_traffic.trajectory.store import TrajectoryError, validate_points
-from cpm_traffic.kernels.checks import _companion_kernel, _maxima_kernel
+from cpm_traffic.kernels.checks import _companion_kernel, _maxima_kernel, _recall_kernel
 
 __all__ = [
     "Violation",
@@ -220,20 +220,15 @@ def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
         h = _row_hash(bits)
         memory = _LAST_MAXIMA.get(samples_per_segment, ())
         k, a = np.empty(s), np.empty(s)
-        miss = np.arange(s)
-        for seen_bits, seen_k, seen_a, order, seen_h in memory:
-            if not miss.size:
+        miss = np.ones(s, dtype=bool)
+        left = s
+        for seen_bits, seen_k, seen_a, order, seen_h in memory:  # (the look-up of each in one compiled call)
+            if not left:
                 break
-            hm = h[miss]
-            at = np.minimum(np.searchsorted(seen_h, hm), seen_h.size - 1)
-            j = order[at]
-            hit = (seen_h[at] == hm) & (seen_bits[j] == bits[miss]).all(axis=1)
-            if hit.any():
-                rows, j = miss[hit], j[hit]
-                k[rows], a[rows] = seen_k[j], seen_a[j]
-                miss = miss[~hit]
-        if miss.size:
-            k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+            left = _recall_kernel(bits, h, seen_bits, seen_h, order, seen_k, seen_a, k, a, miss)
+        if left:
+            rows = np.flatnonzero(miss) if left < s else slice(None)
+            k[rows], a[rows] = _segment_maxima(p0[rows], v0[rows], p1[rows], v1[rows], dt[rows], samples_per_segment)
         order = np.argsort(h, kind="stable")
         _LAST_MAXIMA[samples_per_segment] = ((bits, k.copy(), a.copy(), order, h[order]),) + tuple(memory[:1])
         return k, a
