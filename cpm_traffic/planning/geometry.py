@@ -13,12 +13,19 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from cpm_traffic.kernels.akima import makima
+from cpm_traffic.kernels.lane_points import _STUB_RATIO, _locate_finish_kernel, _locate_kernel
 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
 FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
 #: a lane whose smoothed line is shorter than this share of its SUMO length is a stub (a junction lane
 #: SUMO gives more length than its shape): positions before it are not scaled by its ratio
 STUB_RATIO = 0.5
+assert STUB_RATIO == _STUB_RATIO  # (the compiled locate's copy)
+
+
+def _floats(a, n: int) -> bool:
+    """``a`` is a float64 array of ``n`` values (what the compiled locate takes as it is)."""
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (n,)
 
 
 def _length(shape: np.ndarray) -> float:
@@ -488,6 +495,22 @@ class LaneGeometry:
         also the metres of smoothed line per metre of SUMO lane there (below 1 where smoothing
         cuts a corner: a car's speed along its points is SUMO's speed times this rate).
         """
+        self._arrays()
+        idx = np.asarray(entries, dtype=np.int64)
+        n = idx.shape[0] if idx.ndim == 1 else -1
+        if n > 0 and _floats(lane_pos, n) and _floats(lateral, n) and (_floats(behind, n) or isinstance(behind, float)):
+            # (the agent's call every period: two compiled passes and numpy's cosine and sine)
+            xy, head, rate, ok = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+            _locate_kernel(idx, lane_pos, np.full(n, float(behind)) if isinstance(behind, float) else behind, self.offsets,
+                           self.counts, self.ratio, self.back_m, self.spacing, self.xy, self.heading, self.stretch,
+                           xy, head, rate, ok)
+            tangent, normal = np.empty((n, 2)), np.empty((n, 2))
+            _locate_finish_kernel(xy, np.cos(head), np.sin(head), lateral, ok, tangent, normal)
+            return (xy, tangent, normal, rate) if with_rate else (xy, tangent, normal)
+        return self._locate_numpy(idx, lane_pos, lateral, behind, with_rate)
+
+    def _locate_numpy(self, entries, lane_pos, lateral, behind=0.0, with_rate=False):
+        """:meth:`locate` in numpy (the reference of its compiled path: the same bits)."""
         self._arrays()
         idx = np.asarray(entries, dtype=np.int64)
         ok = idx >= 0

@@ -6,6 +6,7 @@ against densifying the joined polyline."""
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.ndimage import gaussian_filter1d
 
@@ -136,3 +137,52 @@ def test_stacked_heading_equals_unwrap_per_array(sizes, seed, step):
         h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         assert same(heading[:n, j], h)
         assert same(kappa[:n, j], np.gradient(h, geometry.SAMPLE_SPACING))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 40), scalar_behind=st.booleans(), with_rate=st.booleans())
+def test_compiled_locate_equals_numpy_locate(seed, n, scalar_behind, with_rate):
+    """The compiled locate against its numpy reference, bit for bit: cars without an entry (-1),
+    positions before a lane (stubs among the lanes: 0.1 m ones), beyond its end, NaN and infinite
+    positions and offsets."""
+    rng = np.random.default_rng(seed)
+    g = _LOCATE_GEOMETRY
+    n_entries = len(g._counts)
+    entries = rng.integers(-1, n_entries, n)
+    pos = rng.uniform(-0.3, 2.5, n)
+    lateral = rng.normal(0, 0.05, n)
+    special = rng.random(n)
+    pos[special < 0.05] = np.nan
+    pos[(special >= 0.05) & (special < 0.08)] = np.inf
+    pos[(special >= 0.08) & (special < 0.1)] = -np.inf
+    lateral[special > 0.95] = np.nan
+    behind = float(rng.uniform(0, 0.2)) if scalar_behind else np.where(rng.random(n) < 0.5, 0.0, 0.11)
+    got = g.locate(entries, pos, lateral, behind, with_rate=with_rate)
+    with np.errstate(over="ignore", invalid="ignore"):  # (the infinite positions)
+        want = g._locate_numpy(entries, pos, lateral, behind, with_rate=with_rate)
+    assert len(got) == len(want) == (4 if with_rate else 3)
+    assert all(same(a, b) for a, b in zip(got, want))
+
+
+def test_the_locate_geometry_has_stubs():
+    assert (_LOCATE_GEOMETRY.ratio < geometry.STUB_RATIO).any()
+
+
+def test_compiled_locate_refuses_an_unknown_entry():
+    g = _LOCATE_GEOMETRY
+    with pytest.raises(IndexError):
+        g.locate(np.array([len(g._counts)]), np.zeros(1), np.zeros(1))
+
+
+def _locate_geometry():
+    rng = np.random.default_rng(5)
+    shapes, lengths, succ = _net(rng)
+    for lane in sorted(shapes)[::4]:  # (the 0.1 m lanes) SUMO lengths 3x their shapes': stubs
+        lengths[lane] *= 3.0
+    g = geometry.LaneGeometry(shapes, lengths, succ)
+    g.entries(_keys(rng, g))
+    g._arrays()
+    return g
+
+
+_LOCATE_GEOMETRY = _locate_geometry()
