@@ -3,7 +3,7 @@
 Candidate pairs come from a k-d tree (centres closer than the largest box
 diagonal), so cost grows with the number of cars, not its square; the exact
 separating-axis test then runs on all candidates in one compiled loop. For a
-few dozen boxes all pairs are tested for distance instead (cheaper than a tree).
+few hundred boxes all pairs are tested for distance instead (cheaper than a tree).
 """
 
 from __future__ import annotations
@@ -92,8 +92,9 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
     return i[order], j[order]
 
 
-#: Up to this many boxes, candidate pairs come from all pairs (cheaper than a k-d tree).
-_ALL_PAIRS_MAX = 64
+#: Up to this many boxes, candidate pairs come from all pairs: cheaper than building and querying a
+#: k-d tree every tick up to ~450 boxes at the grids' densities (100 boxes: 6 against 27 us).
+_ALL_PAIRS_MAX = 384
 _SCALARS = (float, int)
 
 
