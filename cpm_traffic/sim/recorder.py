@@ -190,6 +190,57 @@ class _CsvFile:
             self._fd = -1
 
 
+def _same_arrays(shape, *arrays) -> bool:
+    """Every one of ``arrays`` a numpy array of numbers of this shape (what a state block takes)."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.shape != shape or a.dtype.kind not in "fiu":
+            return False
+    return True
+
+
+class _StateBlock:
+    """States of one set of cars, tick after tick, in preallocated (ticks, cars) arrays: a tick's
+    row costs a few array assignments instead of new arrays per column (50 rows a second per car).
+    ``columns`` gives the rows as ``Recorder.record_states`` would have appended them one by one."""
+
+    TICKS = 64  #: rows per block (a flush every second takes 50 ticks' rows)
+
+    def __init__(self, ids: np.ndarray):
+        n = ids.shape[0]
+        self.ids = ids
+        self.shape = (n,)
+        self.rows = 0
+        self.t = np.empty(self.TICKS, dtype=np.int64)
+        self.vid = np.empty((self.TICKS, n), dtype=np.int64)
+        self.xyys = np.empty((4, self.TICKS, n))
+        self.mode = np.empty((self.TICKS, n), dtype=np.int64)
+
+    def add(self, rec: "Recorder", t_ns, vehicle_ids, x, y, yaw, speed, mode) -> bool:
+        """Write one tick's row; False (nothing written) where the generic path must take it."""
+        k = self.rows
+        if k == self.TICKS:
+            rec._seal_states()
+            return rec._state_block.add(rec, t_ns, vehicle_ids, x, y, yaw, speed, mode)
+        if mode.dtype.kind not in "iu":
+            return False
+        m = self.mode[k]
+        m[:] = mode
+        if m.view(np.uint64).max() >= len(rec.mode_names):  # (a negative code is a huge unsigned one)
+            raise ValueError(f"mode codes must be in [0, {len(rec.mode_names)})")
+        self.t[k] = int(t_ns)
+        self.vid[k] = vehicle_ids
+        c = self.xyys
+        c[0, k], c[1, k], c[2, k], c[3, k] = x, y, yaw, speed
+        self.rows = k + 1
+        return True
+
+    def columns(self) -> tuple:
+        k, n = self.rows, self.ids.shape[0]
+        c = self.xyys[:, :k]
+        return (np.repeat(self.t[:k], n), self.vid[:k].ravel(), *(c[j].ravel() for j in range(4)),
+                self.mode[:k].ravel())
+
+
 class Recorder:
     """Writes one run's outputs into ``out_dir`` while the run goes.
 
@@ -215,6 +266,7 @@ class Recorder:
         self._events = _CsvFile(self.out_dir / "events.csv", EVENTS_HEADER)
         self._pending_commands: list[tuple] = []
         self._pending_states: list[tuple] = []
+        self._state_block: _StateBlock | None = None  # states of the ticks since the last row of other cars
         self._pending_events: list[str] = []
         self._background: _CsvFile | None = None  # (opened by the first record_background)
         self._pending_background: list[tuple] = []
@@ -241,6 +293,12 @@ class Recorder:
     def record_states(self, t_ns: int, vehicle_ids, x, y, yaw, speed, mode) -> None:
         """One row per car for the tick at ``t_ns``; ``mode`` holds codes into ``mode_names``."""
         self._check_open()
+        b = self._state_block
+        if b is not None and _same_arrays(b.shape, vehicle_ids, x, y, yaw, speed, mode) \
+                and b.add(self, t_ns, vehicle_ids, x, y, yaw, speed, mode):
+            # (the runner's call every tick: the row written into the block's arrays as they are)
+            self._maybe_flush()
+            return
         vid = np.array(vehicle_ids, dtype=np.int64).ravel()
         n = vid.size
         cols = [np.array(c, dtype=np.float64).ravel() for c in (x, y, yaw, speed)]
@@ -250,8 +308,18 @@ class Recorder:
         if n and (m.min() < 0 or m.max() >= len(self.mode_names)):
             raise ValueError(f"mode codes must be in [0, {len(self.mode_names)})")
         if n:
+            self._seal_states()
             self._pending_states.append((np.full(n, int(t_ns), np.int64), vid, *cols, m))
+            # the next ticks of these cars go into a block (the same rows, in order)
+            self._state_block = _StateBlock(vid)
         self._maybe_flush()
+
+    def _seal_states(self) -> None:
+        """The block's rows join the pending states (in order, before anything recorded later)."""
+        b = self._state_block
+        if b is not None and b.rows:
+            self._pending_states.append(b.columns())
+            self._state_block = _StateBlock(b.ids)
 
     def record_event(self, t_ns: int, vehicle_id: int, kind: str, value: float = float("nan"), detail: str = "") -> None:
         """One event row (collision, deactivation, limit violation, teleport, ...)."""
@@ -315,6 +383,7 @@ class Recorder:
             s, vid, t, pv = cols
             cols = [("int", s), ("int", vid), ("int", t)] + [("float", pv[:, k]) for k in range(4)]
             self._commands.write(_csv_rows(cols))
+        self._seal_states()
         if self._pending_states:
             cols = [np.concatenate(c) for c in zip(*self._pending_states)]
             self._pending_states = []

@@ -131,3 +131,33 @@ def test_a_large_fleet_over_many_ticks_reads_back_row_for_row(tmp_path):
     for name, col in zip(("x", "y", "yaw", "speed"), cols):
         assert np.abs(s[name] - np.tile(col, ticks)).max() <= 5e-7, name
     assert (s["mode"] == np.tile(np.array(rec.mode_names)[mode], ticks)).all()
+
+
+def test_state_rows_keep_their_call_order_across_blocks_and_other_cars(tmp_path):
+    """Array rows go into preallocated blocks (64 ticks each); rows of other cars (another count,
+    lists) and a refused row (a bad mode code) in between: every row back in call order, the refused
+    one nowhere."""
+    rng = np.random.default_rng(4)
+    want = []
+    with Recorder(tmp_path, flush_interval_s=1e9) as rec:
+        for k in range(150):
+            t = k * 20_000_000
+            if k == 70:  # two other cars, as lists
+                rec.record_states(t, [8, 9], [0.5, 1.5], [2.0, 3.0], [0.0, 0.1], [0.2, 0.3], [1, 2])
+                want += [(t, 8, 0.5, 1, 0.2), (t, 9, 1.5, 2, 0.3)]
+                continue
+            x = np.round(rng.uniform(-5, 5, 3), 6)
+            mode = np.array([4, 0, 3]) if k != 100 else np.array([4, -1, 3])
+            if k == 100:
+                with pytest.raises(ValueError, match="mode codes"):
+                    rec.record_states(t, np.arange(3), x, x, x, x, mode)
+                continue
+            rec.record_states(t, np.arange(3), x, x, x, x, mode)
+            want += [(t, i, x[i], mode[i], x[i]) for i in range(3)]
+            if k == 120:
+                rec.flush()  # (a flush in the middle of a block)
+    s = read_csv(tmp_path / "states.csv")
+    names = np.array(rec.mode_names)
+    assert s["t_ns"].tolist() == [w[0] for w in want] and s["vehicle_id"].tolist() == [w[1] for w in want]
+    assert np.array_equal(s["x"], [w[2] for w in want]) and np.array_equal(s["speed"], [w[4] for w in want])
+    assert s["mode"].tolist() == [names[w[3]] for w in want]
