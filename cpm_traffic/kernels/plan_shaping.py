@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from cpm_traffic.kernels.jit import B1W, F1, F2, F2W, I1, b1, f8, kernel, njit, void
+from cpm_traffic.kernels.jit import B1W, F1, F2, F2W, I1, b1, f8, kernel, maximum, njit, void
 from cpm_traffic.kernels.hermite import abs_curvature_at, hermite_acceleration
 
 
@@ -83,3 +83,39 @@ def _screen_kernel(left, knot, right, rows, dt1, dt2, stop_follow, grid, gk, ga,
         s2 = _sampled_ratio(p1x, p1y, vx, vy, p2x, p2y, right[r, 2], right[r, 3], dt2, grid, gk, ga)
         near_out[j] = (s1 if s1 >= s2 else s2) > screen
         pos_out[j, 0], pos_out[j, 1], pos_out[j, 2], pos_out[j, 3] = p1x, p1y, p2x, p2y
+
+
+@kernel(void(F2, I1, I1, F1, F1, F1, F2W))
+def _joint_velocities_kernel(v_base, turns, scales, x, cos_t, sin_t, v):
+    """``PlanBuffer._joint``'s knot velocities for its parameters ``x`` (the turns' cosines and sines
+    numpy's): knots ``turns`` turned by x[i] and scaled by 1 + x[nt + i], knots ``scales`` scaled by
+    1 + x[2 nt + j], the others as ``v_base``; the numpy expressions' operations in their order."""
+    nt = turns.shape[0]
+    for r in range(v_base.shape[0]):
+        v[r, 0] = v_base[r, 0]
+        v[r, 1] = v_base[r, 1]
+    for i in range(nt):
+        r = turns[i]
+        a, b = v_base[r, 0], v_base[r, 1]
+        f = 1.0 + x[nt + i]
+        v[r, 0] = (cos_t[i] * a - sin_t[i] * b) * f
+        v[r, 1] = (sin_t[i] * a + cos_t[i] * b) * f
+    for j in range(scales.shape[0]):
+        r = scales[j]
+        f = 1.0 + x[2 * nt + j]
+        v[r, 0] = v_base[r, 0] * f
+        v[r, 1] = v_base[r, 1] * f
+
+
+@kernel(f8(F1, F2, f8, f8))
+def _window_ratio_kernel(k, acc_norm, gk, ga):
+    """The largest max(k / gk, a / ga) over the segments, a the larger |acceleration| at a segment's
+    ends (NaN as inf), as numpy's maximum and max take them (NaN propagates)."""
+    out = 0.0
+    for r in range(k.shape[0]):
+        a = maximum(acc_norm[r, 0], acc_norm[r, 1])
+        if a != a:
+            a = math.inf
+        q = maximum(k[r] / gk, a / ga)
+        out = q if r == 0 else maximum(out, q)
+    return out

@@ -255,15 +255,22 @@ def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
     """``segment_maxima`` without its memory of the last call."""
     if _kernel_inputs(p0, v0, p1, v1, dt):
         s = dt.shape[0]
-        comp = np.zeros((s, 5, 5))
-        _companion_kernel(p0, v0, p1, v1, dt, comp)
-        cand = np.clip(_eigvals(comp).real, 0.0, 1.0)
-        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
-        _maxima_kernel(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), cand, k, tau, acc)
-        with np.errstate(over="ignore", invalid="ignore"):
-            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        k = np.empty(s)
+        a = _exact_maxima_into(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), np.empty((s, 5, 5)),
+                               k, np.empty(s), np.empty((s, 2, 2))).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)
     return _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+def _exact_maxima_into(p0, v0, p1, v1, dt, grid, comp, k, tau, acc):
+    """The compiled path of ``_segment_maxima`` into the caller's arrays (float64 segments as
+    ``_kernel_inputs`` takes them; ``comp`` (S, 5, 5), ``k``, ``tau`` (S,), ``acc`` (S, 2, 2)): the
+    largest |curvature| of each segment in ``k``; returns |acceleration| at its two ends (S, 2)."""
+    _companion_kernel(p0, v0, p1, v1, dt, comp)
+    cand = np.clip(_eigvals(comp).real, 0.0, 1.0)
+    _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k, tau, acc)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.hypot(acc[..., 0], acc[..., 1])
 
 
 def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:

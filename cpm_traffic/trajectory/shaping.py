@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from cpm_traffic.kernels.plan_shaping import _screen_kernel
-from cpm_traffic.trajectory.checks import _segment_maxima, sampled_maxima
+from cpm_traffic.kernels.plan_shaping import _joint_velocities_kernel, _screen_kernel, _window_ratio_kernel
+from cpm_traffic.trajectory.checks import _exact_maxima_into, _segment_maxima, _unit_grid, sampled_maxima
 
 
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
@@ -299,26 +299,28 @@ class PlanBuffer:
         if not rows.size:
             return
         rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
+        grid = _unit_grid(16)
         for r in rows:
             seq = knots[:, r].copy()
             tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
             nt = tc.size
-            vt, vs = seq[tc, 2:], seq[sc, 2:]
+            base = seq[:, 2:].copy()
 
-            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt, vt=vt, vs=vs):  # x: turns (nt), then speed factors (nt + ns)
-                v = seq[:, 2:].copy()
-                c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
-                v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
-                v[sc] = vs * (1 + x[2 * nt:, None])
+            def velocities(x, base=base, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+                v = np.empty_like(base)
+                _joint_velocities_kernel(base, tc, sc, x, np.cos(x[:nt]), np.sin(x[:nt]), v)
                 return v
 
-            # the window's segments as the maxima take them: positions fixed, velocities from x
+            # the window's segments as _segment_maxima takes them (positions fixed, velocities from x),
+            # its compiled path into arrays made once per car
             p0, p1 = seq[:-1, :2].copy(), seq[1:, :2].copy()
+            bufs = (np.empty((w + 1, 5, 5)), np.empty(w + 1), np.empty(w + 1), np.empty((w + 1, 2, 2)))
 
-            def score(x, p0=p0, p1=p1):
+            def score(x, p0=p0, p1=p1, bufs=bufs):
                 v = velocities(x)
-                k, a = _segment_maxima(p0, v[:-1], p1, v[1:], dt, 16)
-                return float(np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).max()) + 1e-3 * float(np.abs(x).sum())
+                comp, k, tau, acc = bufs
+                a = _exact_maxima_into(p0, v[:-1], p1, v[1:], dt, grid, comp, k, tau, acc)
+                return _window_ratio_kernel(k, a, GUARD_CURVATURE, GUARD_ACCEL) + 1e-3 * float(np.abs(x).sum())
 
             m = 2 * nt + sc.size
             x0 = np.zeros(m)

@@ -163,3 +163,45 @@ def test_numba_hypot_is_numpys():
     o = np.empty_like(x)
     h(x, y, o)
     assert same(o, np.hypot(x, y))
+
+
+def test_joint_search_equals_numpy_joint(monkeypatch):
+    """The compiled velocities and window scores of _joint's Nelder-Mead search against the numpy
+    _joint (``oracles.shaping.RefJointBuffer``), bit for bit, on fleets whose plans run the search."""
+    from tests.equivalence.oracles import shaping as ref
+
+    searches = []
+    real = ref.minimize
+
+    def counting(fun, x0, **kw):
+        res = real(fun, x0, **kw)
+        searches.append(res.nfev)
+        return res
+
+    monkeypatch.setattr(ref, "minimize", counting)
+    for seed in (0, 2, 5):
+        seq = _fleet(seed, 6, 12, 0.35, 6.0, 0.2)
+        a, b = _run(shaping.PlanBuffer, seq, 6), _run(ref.RefJointBuffer, seq, 6)
+        assert same(a.points, b.points) and same(a.rest_offset, b.rest_offset)
+    assert len(searches) >= 3 and sum(searches) > 100, searches
+
+
+def test_joint_velocities_kernel_equals_numpy():
+    from cpm_traffic.kernels.plan_shaping import _joint_velocities_kernel
+
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        base = rng.normal(0, 1, (5, 2))
+        knots = rng.permutation(5)
+        nt = int(rng.integers(0, 4))
+        ns = int(rng.integers(0, 5 - nt))
+        tc, sc = np.sort(knots[:nt]), np.sort(knots[nt:nt + ns])
+        x = rng.normal(0, 0.05, 2 * nt + ns)
+        want = base.copy()
+        c, s = np.cos(x[:nt]), np.sin(x[:nt])
+        vt = base[tc]
+        want[tc] = np.stack([c * vt[:, 0] - s * vt[:, 1], s * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
+        want[sc] = base[sc] * (1 + x[2 * nt:, None])
+        got = np.empty_like(base)
+        _joint_velocities_kernel(base, tc, sc, x, c, s, got)
+        assert same(got, want)

@@ -1,15 +1,19 @@
 """PlanBuffer's numpy ``_search`` (``RefBuffer``) and its screen alone (``screen_reference``): the
 references for the compiled screen (``cpm_traffic.kernels.plan_shaping._screen_kernel``) and the
-one-call exact scores of ``cpm_traffic.trajectory.shaping.PlanBuffer``, bit for bit.
+one-call exact scores of ``cpm_traffic.trajectory.shaping.PlanBuffer``, bit for bit; and its numpy
+``_joint`` (``RefJointBuffer``), the reference of the compiled velocities and window scores of
+its Nelder-Mead search.
 
 These copies stay as they are: changing one changes what the equivalence tests guard.
 """
 
 import numpy as np
+from scipy.optimize import minimize
 
 from cpm_traffic.trajectory import shaping
 from cpm_traffic.trajectory.shaping import (FINE_ANGLES, FINE_SCALES, GUARD_ACCEL, GUARD_CURVATURE, GUARD_EXACT,
-                                            GUARD_SCALES, SCREEN, _screen, _segment_maxima)
+                                            GUARD_SCALES, JOINT_EVALS, JOINT_KNOTS, JOINT_STEP, JOINT_TRIGGER, SCREEN,
+                                            _screen, _segment_maxima)
 
 
 class RefBuffer(shaping.PlanBuffer):
@@ -116,3 +120,60 @@ def screen_reference(left, knot, right, dt1, dt2, rows, stop_follow):
     k2, a2 = _screen(p1, v, p2, right[cand, 2:], np.full(cand.size, dt2), 16)
     sc = np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE, a2 / GUARD_ACCEL])
     return ok, np.flatnonzero(sc > SCREEN), p1, p2
+
+
+class RefJointBuffer(shaping.PlanBuffer):
+    """PlanBuffer with the numpy ``_joint`` (before its compiled velocities and scores), verbatim."""
+
+    def _joint(self, new: np.ndarray, dt_new: float, rows: np.ndarray) -> None:
+        """``PlanBuffer._joint`` as it was (numpy velocities and scores), verbatim."""
+        w = JOINT_KNOTS
+        knots = np.concatenate([self.points[-(w + 1):], new[None]])  # (w + 2, n, 4), a copy
+        dt = np.append(np.diff(self.t_ns[-(w + 1):]) * 1e-9, dt_new)
+        moving = np.hypot(knots[..., 2], knots[..., 3]) > 0  # (w + 2, n)
+        turn = np.zeros_like(moving)  # knots that may turn and change speed
+        turn[1:-1] = moving[1:-1] & moving[:-2] & moving[2:]
+        turn[-1] = moving[-1] & moving[-2]
+        scale = np.zeros_like(moving)  # first moving knots: speed only
+        scale[1:-1] = moving[1:-1] & ~moving[:-2] & moving[2:]
+        rows = rows[np.isfinite(knots[:, rows]).all(axis=(0, 2)) & (turn | scale)[:, rows].any(axis=0)]
+        if not rows.size:
+            return
+
+        def ratio(seq, maxima):  # seq (w + 2, m, 4) -> the window's largest ratio to the guard levels, (m,)
+            p0, p1 = seq[:-1].reshape(-1, 4), seq[1:].reshape(-1, 4)
+            k, a = maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.repeat(dt, seq.shape[1]), 16)
+            return np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).reshape(seq.shape[0] - 1, -1).max(axis=0)
+
+        rows = rows[ratio(knots[:, rows], _screen) > JOINT_TRIGGER * SCREEN]
+        if not rows.size:
+            return
+        rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
+        for r in rows:
+            seq = knots[:, r].copy()
+            tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
+            nt = tc.size
+
+            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+                v = seq[:, 2:].copy()
+                c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
+                vt = seq[tc, 2:]
+                v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
+                v[sc] = seq[sc, 2:] * (1 + x[2 * nt:, None])
+                return v
+
+            def score(x, seq=seq):
+                s_ = seq.copy()
+                s_[:, 2:] = velocities(x)
+                return float(ratio(s_[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs(x).sum())
+
+            m = 2 * nt + sc.size
+            x0 = np.zeros(m)
+            now = score(x0)
+            simplex = np.vstack([x0, np.eye(m) * JOINT_STEP])
+            res = minimize(score, x0, method="Nelder-Mead",
+                           options=dict(maxfev=JOINT_EVALS, xatol=1e-6, fatol=1e-6, initial_simplex=simplex))
+            if res.fun < now - 1e-4:
+                v = velocities(res.x)
+                self.points[-(w + 1):, r, 2:] = v[:-1]
+                new[r, 2:] = v[-1]
