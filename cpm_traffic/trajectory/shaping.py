@@ -78,13 +78,20 @@ class PlanBuffer:
                 prev = self.points[-1]
                 prev_speed = np.hypot(prev[:, 2], prev[:, 3])
                 prev_rest = prev_speed == 0.0
+                prev_moving, moving = ~prev_rest, ~rest
+                stopping = rest & prev_moving
                 dt = (int(t_ns) - int(self.t_ns[-1])) * 1e-9
+                deep = self.points.shape[0] >= 2
+                if deep:  # (the knot before prev keeps its velocity below: its speed is read once)
+                    before = self.points[-2]
+                    before_speed = np.hypot(before[:, 2], before[:, 3])
+                    before_moving = before_speed > 0
+                    slow_prev = prev_speed < SHAPE_SPEED
                 # a slow knot amplifies any misalignment by 1/speed^2: its direction, which the
                 # straight segment beside a rest point leaves free, is chosen so that the other
                 # segment has zero curvature at it (v_b || 3 d - v_other dt)
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    slow_stop = rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) > 0)
+                if deep:
+                    slow_stop = stopping & slow_prev & before_moving
                     if slow_stop.any():
                         want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
                         self._point_along(prev, slow_stop, want, prev_speed)
@@ -92,31 +99,29 @@ class PlanBuffer:
                 # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
                 # balance of the two, for small angles, is their sum), not the path's tangent: one
                 # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
+                if deep:
+                    both_moving = moving & prev_moving
+                    mid = both_moving & before_moving & (prev_speed > BALANCE_SPEED)
                     if mid.any():
                         want = 6.0 * (points[mid, :2] - before[mid, :2]) - 2.0 * dt * (points[mid, 2:] + before[mid, 2:])
                         self._point_along(prev, mid, want, prev_speed)
                 # coming to rest: onto the last moving point's tangent
-                stop = rest & ~prev_rest
+                stop = stopping
                 if stop.any():
                     dist = np.hypot(*(points[stop, :2] - prev[stop, :2]).T)
                     tangent = prev[stop, 2:] / prev_speed[stop, None]
                     target = prev[stop, :2] + dist[:, None] * tangent
                     self.rest_offset[stop] = target - points[stop, :2]
-                standing = rest & prev_rest
                 points[rest, :2] += self.rest_offset[rest]
                 # starting: the last rest point moves behind the first moving point, on its tangent;
                 # if that rest point ends a stopping segment it must stay put, and the first moving
                 # point turns its velocity onto the chord instead (a short stop-and-go)
-                start = ~rest & prev_rest
+                start = moving & prev_rest
                 # the first moving point after a start (now one knot old): direction for zero
                 # curvature at it in the segment to the new point; its rest point follows below
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    slow_go = ~rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) == 0)
-                    if self.points.shape[0] >= 3:
+                if deep:
+                    slow_go = both_moving & slow_prev & (before_speed == 0)
+                    if self.points.shape[0] >= 3 and slow_go.any():
                         pinned_rest = np.hypot(self.points[-3][:, 2], self.points[-3][:, 3]) > 0
                         slow_go &= ~pinned_rest  # its rest point ends a stop: it stays, so does the chord rule
                     if slow_go.any():
@@ -126,8 +131,7 @@ class PlanBuffer:
                         u = prev[slow_go, 2:] / prev_speed[slow_go, None]
                         before[slow_go, :2] = prev[slow_go, :2] - d[:, None] * u
                 if start.any():
-                    before = self.points[-2] if self.points.shape[0] >= 2 else prev
-                    pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
+                    pinned = start & (before_moving if deep else np.hypot(prev[:, 2], prev[:, 3]) > 0.0)
                     free = start & ~pinned
                     dist = np.hypot(*(points[free, :2] - prev[free, :2]).T)
                     tangent = points[free, 2:] / speed[free, None]
@@ -137,8 +141,7 @@ class PlanBuffer:
                     ok = norm > 1e-9
                     rows = np.flatnonzero(pinned)[ok]
                     points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
-                self.rest_offset[~rest] = 0.0
-                del standing
+                self.rest_offset[moving] = 0.0
                 if self.points.shape[0] >= 2:
                     self._guard(self.points[-2], prev, points, (int(self.t_ns[-1]) - int(self.t_ns[-2])) * 1e-9, dt)
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]

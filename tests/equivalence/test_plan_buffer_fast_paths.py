@@ -205,3 +205,17 @@ def test_joint_velocities_kernel_equals_numpy():
         got = np.empty_like(base)
         _joint_velocities_kernel(base, tc, sc, x, c, s, got)
         assert same(got, want)
+
+
+@settings(max_examples=15, deadline=None)
+@given(n=st.integers(1, 8), **_fleet_shape)
+def test_append_equals_the_append_reading_each_speed_where_used(seed, n, radius, noise, stop_p):
+    """append with the knots' speeds and masks computed once against the append that read them
+    where each rule used them (``oracles.shaping.RefAppendBuffer``): the same buffer bit for bit,
+    on fleets that stop, start and crawl."""
+    from tests.equivalence.oracles.shaping import RefAppendBuffer
+
+    seq = _fleet(seed, n, 10, radius, noise, stop_p)
+    a, b = _run(shaping.PlanBuffer, seq, n), _run(RefAppendBuffer, seq, n)
+    for name in ("t_ns", "points", "rest_offset", "_hot"):
+        assert same(getattr(a, name), getattr(b, name)), name

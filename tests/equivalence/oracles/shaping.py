@@ -2,7 +2,8 @@
 references for the compiled screen (``cpm_traffic.kernels.plan_shaping._screen_kernel``) and the
 one-call exact scores of ``cpm_traffic.trajectory.shaping.PlanBuffer``, bit for bit; and its numpy
 ``_joint`` (``RefJointBuffer``), the reference of the compiled velocities and window scores of
-its Nelder-Mead search.
+its Nelder-Mead search; and its ``append`` before the knots' speeds were read once
+(``RefAppendBuffer``).
 
 These copies stay as they are: changing one changes what the equivalence tests guard.
 """
@@ -13,6 +14,7 @@ from scipy.optimize import minimize
 from cpm_traffic.trajectory import shaping
 from cpm_traffic.trajectory.shaping import (FINE_ANGLES, FINE_SCALES, GUARD_ACCEL, GUARD_CURVATURE, GUARD_EXACT,
                                             GUARD_SCALES, JOINT_EVALS, JOINT_KNOTS, JOINT_STEP, JOINT_TRIGGER, SCREEN,
+                                            BALANCE_SPEED, REST_SPEED, SHAPE_SPEED,
                                             _screen, _segment_maxima)
 
 
@@ -177,3 +179,84 @@ class RefJointBuffer(shaping.PlanBuffer):
                 v = velocities(res.x)
                 self.points[-(w + 1):, r, 2:] = v[:-1]
                 new[r, 2:] = v[-1]
+
+
+class RefAppendBuffer(shaping.PlanBuffer):
+    """PlanBuffer with ``append`` as it was before its speeds and masks were computed once, verbatim."""
+
+    def append(self, t_ns: int, points: np.ndarray) -> None:
+        """``PlanBuffer.append`` as it was (each speed read where it is used), verbatim."""
+        points = np.array(points, dtype=float)
+        if self.shape_slow:
+            speed = np.hypot(points[:, 2], points[:, 3])
+            rest = speed < REST_SPEED
+            points[rest, 2:] = 0.0
+            if self.points.shape[0]:
+                prev = self.points[-1]
+                prev_speed = np.hypot(prev[:, 2], prev[:, 3])
+                prev_rest = prev_speed == 0.0
+                dt = (int(t_ns) - int(self.t_ns[-1])) * 1e-9
+                # a slow knot amplifies any misalignment by 1/speed^2: its direction, which the
+                # straight segment beside a rest point leaves free, is chosen so that the other
+                # segment has zero curvature at it (v_b || 3 d - v_other dt)
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_stop = rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) > 0)
+                    if slow_stop.any():
+                        want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
+                        self._point_along(prev, slow_stop, want, prev_speed)
+                # a knot between two moving ones: the direction that balances the curvature of the
+                # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
+                # balance of the two, for small angles, is their sum), not the path's tangent: one
+                # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
+                    if mid.any():
+                        want = 6.0 * (points[mid, :2] - before[mid, :2]) - 2.0 * dt * (points[mid, 2:] + before[mid, 2:])
+                        self._point_along(prev, mid, want, prev_speed)
+                # coming to rest: onto the last moving point's tangent
+                stop = rest & ~prev_rest
+                if stop.any():
+                    dist = np.hypot(*(points[stop, :2] - prev[stop, :2]).T)
+                    tangent = prev[stop, 2:] / prev_speed[stop, None]
+                    target = prev[stop, :2] + dist[:, None] * tangent
+                    self.rest_offset[stop] = target - points[stop, :2]
+                standing = rest & prev_rest
+                points[rest, :2] += self.rest_offset[rest]
+                # starting: the last rest point moves behind the first moving point, on its tangent;
+                # if that rest point ends a stopping segment it must stay put, and the first moving
+                # point turns its velocity onto the chord instead (a short stop-and-go)
+                start = ~rest & prev_rest
+                # the first moving point after a start (now one knot old): direction for zero
+                # curvature at it in the segment to the new point; its rest point follows below
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_go = ~rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) == 0)
+                    if self.points.shape[0] >= 3:
+                        pinned_rest = np.hypot(self.points[-3][:, 2], self.points[-3][:, 3]) > 0
+                        slow_go &= ~pinned_rest  # its rest point ends a stop: it stays, so does the chord rule
+                    if slow_go.any():
+                        want = 3.0 * (points[slow_go, :2] - prev[slow_go, :2]) - points[slow_go, 2:] * dt
+                        self._point_along(prev, slow_go, want, prev_speed)
+                        d = np.hypot(*(prev[slow_go, :2] - before[slow_go, :2]).T)
+                        u = prev[slow_go, 2:] / prev_speed[slow_go, None]
+                        before[slow_go, :2] = prev[slow_go, :2] - d[:, None] * u
+                if start.any():
+                    before = self.points[-2] if self.points.shape[0] >= 2 else prev
+                    pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
+                    free = start & ~pinned
+                    dist = np.hypot(*(points[free, :2] - prev[free, :2]).T)
+                    tangent = points[free, 2:] / speed[free, None]
+                    prev[free, :2] = points[free, :2] - dist[:, None] * tangent
+                    chord = points[pinned, :2] - prev[pinned, :2]
+                    norm = np.hypot(chord[:, 0], chord[:, 1])
+                    ok = norm > 1e-9
+                    rows = np.flatnonzero(pinned)[ok]
+                    points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
+                self.rest_offset[~rest] = 0.0
+                del standing
+                if self.points.shape[0] >= 2:
+                    self._guard(self.points[-2], prev, points, (int(self.t_ns[-1]) - int(self.t_ns[-2])) * 1e-9, dt)
+        self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
+        self.points = np.concatenate([self.points, points[None]])[-self.capacity :]
