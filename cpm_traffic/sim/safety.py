@@ -98,7 +98,8 @@ class SafetyMonitor:
     def check_message(self, t: int, t_w: np.ndarray, pts: np.ndarray, rec, live: np.ndarray) -> None:
         """The window ``t_w`` / ``pts`` (m, n, 4) about to be sent at ``t`` to the cars ``live``."""
         st = self.stats
-        spacing = np.diff(t_w) / 1e6
+        gaps = t_w[1:] - t_w[:-1]  # (np.diff's values)
+        spacing = gaps / 1e6
         st["min_spacing_ms"] = min(st["min_spacing_ms"], float(spacing.min()))
         st["max_spacing_ms"] = max(st["max_spacing_ms"], float(spacing.max()))
         st["min_lead_ms"] = min(st["min_lead_ms"], (int(t_w[-1]) - t) / 1e6)
@@ -112,15 +113,16 @@ class SafetyMonitor:
             return
         # What the cpm_lab firmware would refuse (trajectory.checks.check_cpm_lab): order, a point at or
         # before now, coverage to the next message + 360 ms (shared by every car of the window).
-        refused = not ((np.diff(t_w) > 0).all() and int(t_w[0]) <= t
+        refused = not ((gaps > 0).all() and int(t_w[0]) <= t
                        and int(t_w[-1]) >= t + self.hold_ns + CPM_LAB_COVERAGE_NS)
         t_w = t_w[-(JOINT_KNOTS + 1):]
         sent = pts[-(JOINT_KNOTS + 1):, cars]
         p0, p1 = sent[:-1].reshape(-1, 4), sent[1:].reshape(-1, 4)
-        dt = np.repeat(np.diff(t_w) / S_NS, n)
+        dt = np.repeat(gaps[-JOINT_KNOTS:] / S_NS, n)  # (the last segments' gaps: np.diff of the window's tail)
         k, a = segment_maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], dt)
-        st["max_curvature"] = max(st["max_curvature"], float(np.nanmax(k)))
-        st["max_acceleration"] = max(st["max_acceleration"], float(np.nanmax(a)))
+        # (np.nanmax's value, without its wrapper: the maxima ignoring NaN, NaN only where all are)
+        st["max_curvature"] = max(st["max_curvature"], float(np.fmax.reduce(k)))
+        st["max_acceleration"] = max(st["max_acceleration"], float(np.fmax.reduce(a)))
         beyond = ~((k < CPM_LAB_MAX_CURVATURE) & (a < CPM_LAB_MAX_ACCELERATION)).reshape(-1, n).any(axis=0)
         st["cpm_lab_refusals"] += n if refused else int(beyond.sum())
         bad = (k >= CURVATURE_LIMIT) | (a >= ACCELERATION_LIMIT)
