@@ -31,12 +31,12 @@ class RunStatistics:
 
     def add_tracking_error(self, err: np.ndarray) -> None:
         """This tick's tracking errors (NaN for cars not following a trajectory)."""
-        err = err[~np.isnan(err)]
-        if err.size:
+        err = err[err == err]  # (not NaN)
+        if err.size:  # (every tick: the reductions ndarray.sum and .max call, without their wrappers)
             st = self.counts
-            st["tracking_error_sum"] += float(err.sum())
+            st["tracking_error_sum"] += float(np.add.reduce(err))
             st["tracking_error_n"] += err.size
-            st["tracking_error_max"] = max(st["tracking_error_max"], float(err.max()))
+            st["tracking_error_max"] = max(st["tracking_error_max"], float(np.maximum.reduce(err)))
 
     def add_sumo_event(self, kind: str) -> None:
         events = self.counts["sumo_events"]

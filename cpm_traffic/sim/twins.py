@@ -62,7 +62,7 @@ class TwinSupervisor:
         """A car that is not following its trajectory must not be driven on by SUMO, and the
         cars whose trajectories (already sent, SUMO runs ahead) lead into it must stop too."""
         off = mode != _TRAJECTORY
-        if not off.any():  # (every car follows its trajectory: none to hold)
+        if not np.count_nonzero(off):  # (every car follows its trajectory: none to hold; checked every tick)
             return
         newly = off & ~self.held
         if newly.any():  # blind, taken over or off its track: not resumed (the lab's operator decides)
@@ -96,7 +96,7 @@ class TwinSupervisor:
     def hold_again(self) -> None:
         """Hold the held cars' twins again after a SUMO step (a grant of the intersection manager
         releases its own holds: keep ours)."""
-        if self.resume_held and self.held.any():
+        if self.resume_held and np.count_nonzero(self.held):
             self.world.hold([self.sumo_ids[i] for i in np.flatnonzero(self.held)])
 
     def stop_followers(self, stopped: np.ndarray, rec) -> np.ndarray:
