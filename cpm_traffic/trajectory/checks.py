@@ -13,13 +13,14 @@ negative timestamps) raises ``TrajectoryError`` exactly as the vehicle would.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from cpm_traffic.trajectory.hermite import MIN_SPEED_FOR_CURVATURE, _curvature, _hermite, curvature, evaluate, hermite  # noqa: F401
 from cpm_traffic.trajectory.store import TrajectoryError, validate_points
-from cpm_traffic.kernels.checks import _companion_kernel, _maxima_kernel
+from cpm_traffic.kernels.checks import _companion_kernel, _maxima_kernel, _recall_kernel
 
 __all__ = [
     "Violation",
@@ -219,20 +220,15 @@ def segment_maxima(p0, v0, p1, v1, dt_s, samples_per_segment: int = 16):
         h = _row_hash(bits)
         memory = _LAST_MAXIMA.get(samples_per_segment, ())
         k, a = np.empty(s), np.empty(s)
-        miss = np.arange(s)
-        for seen_bits, seen_k, seen_a, order, seen_h in memory:
-            if not miss.size:
+        miss = np.ones(s, dtype=bool)
+        left = s
+        for seen_bits, seen_k, seen_a, order, seen_h in memory:  # (the look-up of each in one compiled call)
+            if not left:
                 break
-            hm = h[miss]
-            at = np.minimum(np.searchsorted(seen_h, hm), seen_h.size - 1)
-            j = order[at]
-            hit = (seen_h[at] == hm) & (seen_bits[j] == bits[miss]).all(axis=1)
-            if hit.any():
-                rows, j = miss[hit], j[hit]
-                k[rows], a[rows] = seen_k[j], seen_a[j]
-                miss = miss[~hit]
-        if miss.size:
-            k[miss], a[miss] = _segment_maxima(p0[miss], v0[miss], p1[miss], v1[miss], dt[miss], samples_per_segment)
+            left = _recall_kernel(bits, h, seen_bits, seen_h, order, seen_k, seen_a, k, a, miss)
+        if left:
+            rows = np.flatnonzero(miss) if left < s else slice(None)
+            k[rows], a[rows] = _segment_maxima(p0[rows], v0[rows], p1[rows], v1[rows], dt[rows], samples_per_segment)
         order = np.argsort(h, kind="stable")
         _LAST_MAXIMA[samples_per_segment] = ((bits, k.copy(), a.copy(), order, h[order]),) + tuple(memory[:1])
         return k, a
@@ -259,23 +255,62 @@ def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
     """``segment_maxima`` without its memory of the last call."""
     if _kernel_inputs(p0, v0, p1, v1, dt):
         s = dt.shape[0]
-        comp = np.zeros((s, 5, 5))
-        _companion_kernel(p0, v0, p1, v1, dt, comp)
-        cand = np.clip(np.linalg.eigvals(comp).real, 0.0, 1.0)
-        k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
-        _maxima_kernel(p0, v0, p1, v1, dt, np.linspace(0.0, 1.0, max(int(samples_per_segment), 2)), cand, k, tau, acc)
-        with np.errstate(over="ignore", invalid="ignore"):
-            a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
+        k = np.empty(s)
+        a = _exact_maxima_into(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), np.empty((s, 5, 5)),
+                               k, np.empty(s), np.empty((s, 2, 2))).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)
     return _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment)
+
+
+def _exact_maxima_into(p0, v0, p1, v1, dt, grid, comp, k, tau, acc):
+    """The compiled path of ``_segment_maxima`` into the caller's arrays (float64 segments as
+    ``_kernel_inputs`` takes them; ``comp`` (S, 5, 5), ``k``, ``tau`` (S,), ``acc`` (S, 2, 2)): the
+    largest |curvature| of each segment in ``k``; returns |acceleration| at its two ends (S, 2)."""
+    _companion_kernel(p0, v0, p1, v1, dt, comp)
+    cand = np.clip(_eigvals(comp).real, 0.0, 1.0)
+    _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k, tau, acc)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.hypot(acc[..., 0], acc[..., 1])
 
 
 def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:
     """Float64 segments (S, 2) and durations (S,), S > 0: the compiled path takes them as they are."""
     if not (isinstance(dt, np.ndarray) and dt.dtype == np.float64 and dt.ndim == 1 and dt.shape[0] > 0):
         return False
-    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (dt.shape[0], 2)
-               for a in (p0, v0, p1, v1))
+    shape = (dt.shape[0], 2)
+    for a in (p0, v0, p1, v1):
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape):
+            return False
+    return True
+
+
+def _eigvals(comp: np.ndarray) -> np.ndarray:
+    """The eigenvalues of the finite float64 companion matrices ``comp`` (S, 5, 5), complex: numpy's
+    eigvals (its LAPACK ufunc, under its error state: no convergence raises LinAlgError) without its
+    argument checks and its real-or-complex result type, which cost more than the 5x5 solves for the
+    few dozen matrices of a call (the real parts are the same bits either way)."""
+    if _EIGVALS_UFUNC is None:
+        return np.linalg.eigvals(comp).astype(np.complex128)
+    with np.errstate(call=_EIGVALS_NONCONVERGENCE, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _EIGVALS_UFUNC(comp, signature="d->D")
+
+
+try:  # numpy's own pieces of np.linalg.eigvals (numpy >= 2); else eigvals itself
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_eigenvalues_nonconvergence as _EIGVALS_NONCONVERGENCE
+
+    _EIGVALS_UFUNC = _umath_linalg.eigvals
+except (ImportError, AttributeError):
+    _EIGVALS_UFUNC = None
+
+
+@functools.lru_cache(maxsize=None)
+def _unit_grid(samples: int) -> np.ndarray:
+    """``np.linspace(0, 1, samples)``, made once per count (read-only): the compiled maxima take it
+    on every call, a few hundred calls per simulated minute, each a fresh linspace otherwise."""
+    grid = np.linspace(0.0, 1.0, samples)
+    grid.flags.writeable = False
+    return grid
 
 
 def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment):
@@ -297,7 +332,7 @@ def sampled_maxima(p0, v0, p1, v1, dt_s, samples: int = 17):
     if _kernel_inputs(p0, v0, p1, v1, dt_s) and samples >= 2:
         s = dt_s.shape[0]
         k, tau, acc = np.empty(s), np.empty(s), np.empty((s, 2, 2))
-        _maxima_kernel(p0, v0, p1, v1, dt_s, np.linspace(0.0, 1.0, samples), np.zeros((s, 0)), k, tau, acc)
+        _maxima_kernel(p0, v0, p1, v1, dt_s, _unit_grid(samples), np.zeros((s, 0)), k, tau, acc)
         with np.errstate(over="ignore", invalid="ignore"):
             a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from cpm_traffic.kernels.plan_shaping import _screen_kernel
-from cpm_traffic.trajectory.checks import _segment_maxima, sampled_maxima
+from cpm_traffic.kernels.plan_shaping import _joint_velocities_kernel, _screen_kernel, _window_ratio_kernel
+from cpm_traffic.trajectory.checks import _exact_maxima_into, _segment_maxima, _unit_grid, sampled_maxima
 
 
 REST_SPEED = 0.1  #: m/s; slower planned points are points at rest (zero velocity)
@@ -78,13 +78,20 @@ class PlanBuffer:
                 prev = self.points[-1]
                 prev_speed = np.hypot(prev[:, 2], prev[:, 3])
                 prev_rest = prev_speed == 0.0
+                prev_moving, moving = ~prev_rest, ~rest
+                stopping = rest & prev_moving
                 dt = (int(t_ns) - int(self.t_ns[-1])) * 1e-9
+                deep = self.points.shape[0] >= 2
+                if deep:  # (the knot before prev keeps its velocity below: its speed is read once)
+                    before = self.points[-2]
+                    before_speed = np.hypot(before[:, 2], before[:, 3])
+                    before_moving = before_speed > 0
+                    slow_prev = prev_speed < SHAPE_SPEED
                 # a slow knot amplifies any misalignment by 1/speed^2: its direction, which the
                 # straight segment beside a rest point leaves free, is chosen so that the other
                 # segment has zero curvature at it (v_b || 3 d - v_other dt)
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    slow_stop = rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) > 0)
+                if deep:
+                    slow_stop = stopping & slow_prev & before_moving
                     if slow_stop.any():
                         want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
                         self._point_along(prev, slow_stop, want, prev_speed)
@@ -92,31 +99,29 @@ class PlanBuffer:
                 # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
                 # balance of the two, for small angles, is their sum), not the path's tangent: one
                 # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
+                if deep:
+                    both_moving = moving & prev_moving
+                    mid = both_moving & before_moving & (prev_speed > BALANCE_SPEED)
                     if mid.any():
                         want = 6.0 * (points[mid, :2] - before[mid, :2]) - 2.0 * dt * (points[mid, 2:] + before[mid, 2:])
                         self._point_along(prev, mid, want, prev_speed)
                 # coming to rest: onto the last moving point's tangent
-                stop = rest & ~prev_rest
+                stop = stopping
                 if stop.any():
                     dist = np.hypot(*(points[stop, :2] - prev[stop, :2]).T)
                     tangent = prev[stop, 2:] / prev_speed[stop, None]
                     target = prev[stop, :2] + dist[:, None] * tangent
                     self.rest_offset[stop] = target - points[stop, :2]
-                standing = rest & prev_rest
                 points[rest, :2] += self.rest_offset[rest]
                 # starting: the last rest point moves behind the first moving point, on its tangent;
                 # if that rest point ends a stopping segment it must stay put, and the first moving
                 # point turns its velocity onto the chord instead (a short stop-and-go)
-                start = ~rest & prev_rest
+                start = moving & prev_rest
                 # the first moving point after a start (now one knot old): direction for zero
                 # curvature at it in the segment to the new point; its rest point follows below
-                if self.points.shape[0] >= 2:
-                    before = self.points[-2]
-                    slow_go = ~rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) == 0)
-                    if self.points.shape[0] >= 3:
+                if deep:
+                    slow_go = both_moving & slow_prev & (before_speed == 0)
+                    if self.points.shape[0] >= 3 and slow_go.any():
                         pinned_rest = np.hypot(self.points[-3][:, 2], self.points[-3][:, 3]) > 0
                         slow_go &= ~pinned_rest  # its rest point ends a stop: it stays, so does the chord rule
                     if slow_go.any():
@@ -126,8 +131,7 @@ class PlanBuffer:
                         u = prev[slow_go, 2:] / prev_speed[slow_go, None]
                         before[slow_go, :2] = prev[slow_go, :2] - d[:, None] * u
                 if start.any():
-                    before = self.points[-2] if self.points.shape[0] >= 2 else prev
-                    pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
+                    pinned = start & (before_moving if deep else np.hypot(prev[:, 2], prev[:, 3]) > 0.0)
                     free = start & ~pinned
                     dist = np.hypot(*(points[free, :2] - prev[free, :2]).T)
                     tangent = points[free, 2:] / speed[free, None]
@@ -137,8 +141,7 @@ class PlanBuffer:
                     ok = norm > 1e-9
                     rows = np.flatnonzero(pinned)[ok]
                     points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
-                self.rest_offset[~rest] = 0.0
-                del standing
+                self.rest_offset[moving] = 0.0
                 if self.points.shape[0] >= 2:
                     self._guard(self.points[-2], prev, points, (int(self.t_ns[-1]) - int(self.t_ns[-2])) * 1e-9, dt)
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
@@ -299,23 +302,28 @@ class PlanBuffer:
         if not rows.size:
             return
         rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
+        grid = _unit_grid(16)
         for r in rows:
             seq = knots[:, r].copy()
             tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
             nt = tc.size
+            base = seq[:, 2:].copy()
 
-            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
-                v = seq[:, 2:].copy()
-                c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
-                vt = seq[tc, 2:]
-                v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
-                v[sc] = seq[sc, 2:] * (1 + x[2 * nt:, None])
+            def velocities(x, base=base, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+                v = np.empty_like(base)
+                _joint_velocities_kernel(base, tc, sc, x, np.cos(x[:nt]), np.sin(x[:nt]), v)
                 return v
 
-            def score(x, seq=seq):
-                s_ = seq.copy()
-                s_[:, 2:] = velocities(x)
-                return float(ratio(s_[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs(x).sum())
+            # the window's segments as _segment_maxima takes them (positions fixed, velocities from x),
+            # its compiled path into arrays made once per car
+            p0, p1 = seq[:-1, :2].copy(), seq[1:, :2].copy()
+            bufs = (np.empty((w + 1, 5, 5)), np.empty(w + 1), np.empty(w + 1), np.empty((w + 1, 2, 2)))
+
+            def score(x, p0=p0, p1=p1, bufs=bufs):
+                v = velocities(x)
+                comp, k, tau, acc = bufs
+                a = _exact_maxima_into(p0, v[:-1], p1, v[1:], dt, grid, comp, k, tau, acc)
+                return _window_ratio_kernel(k, a, GUARD_CURVATURE, GUARD_ACCEL) + 1e-3 * float(np.abs(x).sum())
 
             m = 2 * nt + sc.size
             x0 = np.zeros(m)

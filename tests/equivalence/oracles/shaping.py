@@ -1,15 +1,21 @@
 """PlanBuffer's numpy ``_search`` (``RefBuffer``) and its screen alone (``screen_reference``): the
 references for the compiled screen (``cpm_traffic.kernels.plan_shaping._screen_kernel``) and the
-one-call exact scores of ``cpm_traffic.trajectory.shaping.PlanBuffer``, bit for bit.
+one-call exact scores of ``cpm_traffic.trajectory.shaping.PlanBuffer``, bit for bit; and its numpy
+``_joint`` (``RefJointBuffer``), the reference of the compiled velocities and window scores of
+its Nelder-Mead search; and its ``append`` before the knots' speeds were read once
+(``RefAppendBuffer``).
 
 These copies stay as they are: changing one changes what the equivalence tests guard.
 """
 
 import numpy as np
+from scipy.optimize import minimize
 
 from cpm_traffic.trajectory import shaping
 from cpm_traffic.trajectory.shaping import (FINE_ANGLES, FINE_SCALES, GUARD_ACCEL, GUARD_CURVATURE, GUARD_EXACT,
-                                            GUARD_SCALES, SCREEN, _screen, _segment_maxima)
+                                            GUARD_SCALES, JOINT_EVALS, JOINT_KNOTS, JOINT_STEP, JOINT_TRIGGER, SCREEN,
+                                            BALANCE_SPEED, REST_SPEED, SHAPE_SPEED,
+                                            _screen, _segment_maxima)
 
 
 class RefBuffer(shaping.PlanBuffer):
@@ -116,3 +122,141 @@ def screen_reference(left, knot, right, dt1, dt2, rows, stop_follow):
     k2, a2 = _screen(p1, v, p2, right[cand, 2:], np.full(cand.size, dt2), 16)
     sc = np.maximum.reduce([k1 / GUARD_CURVATURE, a1 / GUARD_ACCEL, k2 / GUARD_CURVATURE, a2 / GUARD_ACCEL])
     return ok, np.flatnonzero(sc > SCREEN), p1, p2
+
+
+class RefJointBuffer(shaping.PlanBuffer):
+    """PlanBuffer with the numpy ``_joint`` (before its compiled velocities and scores), verbatim."""
+
+    def _joint(self, new: np.ndarray, dt_new: float, rows: np.ndarray) -> None:
+        """``PlanBuffer._joint`` as it was (numpy velocities and scores), verbatim."""
+        w = JOINT_KNOTS
+        knots = np.concatenate([self.points[-(w + 1):], new[None]])  # (w + 2, n, 4), a copy
+        dt = np.append(np.diff(self.t_ns[-(w + 1):]) * 1e-9, dt_new)
+        moving = np.hypot(knots[..., 2], knots[..., 3]) > 0  # (w + 2, n)
+        turn = np.zeros_like(moving)  # knots that may turn and change speed
+        turn[1:-1] = moving[1:-1] & moving[:-2] & moving[2:]
+        turn[-1] = moving[-1] & moving[-2]
+        scale = np.zeros_like(moving)  # first moving knots: speed only
+        scale[1:-1] = moving[1:-1] & ~moving[:-2] & moving[2:]
+        rows = rows[np.isfinite(knots[:, rows]).all(axis=(0, 2)) & (turn | scale)[:, rows].any(axis=0)]
+        if not rows.size:
+            return
+
+        def ratio(seq, maxima):  # seq (w + 2, m, 4) -> the window's largest ratio to the guard levels, (m,)
+            p0, p1 = seq[:-1].reshape(-1, 4), seq[1:].reshape(-1, 4)
+            k, a = maxima(p0[:, :2], p0[:, 2:], p1[:, :2], p1[:, 2:], np.repeat(dt, seq.shape[1]), 16)
+            return np.maximum(k / GUARD_CURVATURE, a / GUARD_ACCEL).reshape(seq.shape[0] - 1, -1).max(axis=0)
+
+        rows = rows[ratio(knots[:, rows], _screen) > JOINT_TRIGGER * SCREEN]
+        if not rows.size:
+            return
+        rows = rows[ratio(knots[:, rows], _segment_maxima) > JOINT_TRIGGER]
+        for r in rows:
+            seq = knots[:, r].copy()
+            tc, sc = np.flatnonzero(turn[:, r]), np.flatnonzero(scale[:, r])
+            nt = tc.size
+
+            def velocities(x, seq=seq, tc=tc, sc=sc, nt=nt):  # x: turns (nt), then speed factors (nt + ns)
+                v = seq[:, 2:].copy()
+                c, s_ = np.cos(x[:nt]), np.sin(x[:nt])
+                vt = seq[tc, 2:]
+                v[tc] = np.stack([c * vt[:, 0] - s_ * vt[:, 1], s_ * vt[:, 0] + c * vt[:, 1]], -1) * (1 + x[nt:2 * nt, None])
+                v[sc] = seq[sc, 2:] * (1 + x[2 * nt:, None])
+                return v
+
+            def score(x, seq=seq):
+                s_ = seq.copy()
+                s_[:, 2:] = velocities(x)
+                return float(ratio(s_[:, None], _segment_maxima)[0]) + 1e-3 * float(np.abs(x).sum())
+
+            m = 2 * nt + sc.size
+            x0 = np.zeros(m)
+            now = score(x0)
+            simplex = np.vstack([x0, np.eye(m) * JOINT_STEP])
+            res = minimize(score, x0, method="Nelder-Mead",
+                           options=dict(maxfev=JOINT_EVALS, xatol=1e-6, fatol=1e-6, initial_simplex=simplex))
+            if res.fun < now - 1e-4:
+                v = velocities(res.x)
+                self.points[-(w + 1):, r, 2:] = v[:-1]
+                new[r, 2:] = v[-1]
+
+
+class RefAppendBuffer(shaping.PlanBuffer):
+    """PlanBuffer with ``append`` as it was before its speeds and masks were computed once, verbatim."""
+
+    def append(self, t_ns: int, points: np.ndarray) -> None:
+        """``PlanBuffer.append`` as it was (each speed read where it is used), verbatim."""
+        points = np.array(points, dtype=float)
+        if self.shape_slow:
+            speed = np.hypot(points[:, 2], points[:, 3])
+            rest = speed < REST_SPEED
+            points[rest, 2:] = 0.0
+            if self.points.shape[0]:
+                prev = self.points[-1]
+                prev_speed = np.hypot(prev[:, 2], prev[:, 3])
+                prev_rest = prev_speed == 0.0
+                dt = (int(t_ns) - int(self.t_ns[-1])) * 1e-9
+                # a slow knot amplifies any misalignment by 1/speed^2: its direction, which the
+                # straight segment beside a rest point leaves free, is chosen so that the other
+                # segment has zero curvature at it (v_b || 3 d - v_other dt)
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_stop = rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) > 0)
+                    if slow_stop.any():
+                        want = 3.0 * (prev[slow_stop, :2] - before[slow_stop, :2]) - before[slow_stop, 2:] * dt
+                        self._point_along(prev, slow_stop, want, prev_speed)
+                # a knot between two moving ones: the direction that balances the curvature of the
+                # segments on either side of it (zero on one side is v || 3 d - v_other dt; the
+                # balance of the two, for small angles, is their sum), not the path's tangent: one
+                # cubic per 200 ms otherwise overshoots a short curvature peak by ~1.3x
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    mid = ~rest & ~prev_rest & (np.hypot(before[:, 2], before[:, 3]) > 0) & (prev_speed > BALANCE_SPEED)
+                    if mid.any():
+                        want = 6.0 * (points[mid, :2] - before[mid, :2]) - 2.0 * dt * (points[mid, 2:] + before[mid, 2:])
+                        self._point_along(prev, mid, want, prev_speed)
+                # coming to rest: onto the last moving point's tangent
+                stop = rest & ~prev_rest
+                if stop.any():
+                    dist = np.hypot(*(points[stop, :2] - prev[stop, :2]).T)
+                    tangent = prev[stop, 2:] / prev_speed[stop, None]
+                    target = prev[stop, :2] + dist[:, None] * tangent
+                    self.rest_offset[stop] = target - points[stop, :2]
+                standing = rest & prev_rest
+                points[rest, :2] += self.rest_offset[rest]
+                # starting: the last rest point moves behind the first moving point, on its tangent;
+                # if that rest point ends a stopping segment it must stay put, and the first moving
+                # point turns its velocity onto the chord instead (a short stop-and-go)
+                start = ~rest & prev_rest
+                # the first moving point after a start (now one knot old): direction for zero
+                # curvature at it in the segment to the new point; its rest point follows below
+                if self.points.shape[0] >= 2:
+                    before = self.points[-2]
+                    slow_go = ~rest & ~prev_rest & (prev_speed < SHAPE_SPEED) & (np.hypot(before[:, 2], before[:, 3]) == 0)
+                    if self.points.shape[0] >= 3:
+                        pinned_rest = np.hypot(self.points[-3][:, 2], self.points[-3][:, 3]) > 0
+                        slow_go &= ~pinned_rest  # its rest point ends a stop: it stays, so does the chord rule
+                    if slow_go.any():
+                        want = 3.0 * (points[slow_go, :2] - prev[slow_go, :2]) - points[slow_go, 2:] * dt
+                        self._point_along(prev, slow_go, want, prev_speed)
+                        d = np.hypot(*(prev[slow_go, :2] - before[slow_go, :2]).T)
+                        u = prev[slow_go, 2:] / prev_speed[slow_go, None]
+                        before[slow_go, :2] = prev[slow_go, :2] - d[:, None] * u
+                if start.any():
+                    before = self.points[-2] if self.points.shape[0] >= 2 else prev
+                    pinned = start & (np.hypot(before[:, 2], before[:, 3]) > 0.0)
+                    free = start & ~pinned
+                    dist = np.hypot(*(points[free, :2] - prev[free, :2]).T)
+                    tangent = points[free, 2:] / speed[free, None]
+                    prev[free, :2] = points[free, :2] - dist[:, None] * tangent
+                    chord = points[pinned, :2] - prev[pinned, :2]
+                    norm = np.hypot(chord[:, 0], chord[:, 1])
+                    ok = norm > 1e-9
+                    rows = np.flatnonzero(pinned)[ok]
+                    points[rows, 2:] = chord[ok] / norm[ok, None] * speed[rows, None]
+                self.rest_offset[~rest] = 0.0
+                del standing
+                if self.points.shape[0] >= 2:
+                    self._guard(self.points[-2], prev, points, (int(self.t_ns[-1]) - int(self.t_ns[-2])) * 1e-9, dt)
+        self.t_ns = np.append(self.t_ns, np.int64(t_ns))[-self.capacity :]
+        self.points = np.concatenate([self.points, points[None]])[-self.capacity :]
