@@ -123,7 +123,8 @@ class SafetyMonitor:
         # (np.nanmax's value, without its wrapper: the maxima ignoring NaN, NaN only where all are)
         st["max_curvature"] = max(st["max_curvature"], float(np.fmax.reduce(k)))
         st["max_acceleration"] = max(st["max_acceleration"], float(np.fmax.reduce(a)))
-        beyond = ~((k < CPM_LAB_MAX_CURVATURE) & (a < CPM_LAB_MAX_ACCELERATION)).reshape(-1, n).any(axis=0)
+        # a car's message is refused when any of its segments is beyond (NaN included)
+        beyond = (~((k < CPM_LAB_MAX_CURVATURE) & (a < CPM_LAB_MAX_ACCELERATION))).reshape(-1, n).any(axis=0)
         st["cpm_lab_refusals"] += n if refused else int(beyond.sum())
         bad = (k >= CURVATURE_LIMIT) | (a >= ACCELERATION_LIMIT)
         for row in np.flatnonzero(bad):

@@ -150,3 +150,13 @@ def test_background_history_holds_centres_and_an_empty_entry_without_background(
     m.check_collisions(FleetPoses(np.array([1.05, 5.0]), np.array([2.0, 5.0]), np.zeros(2), np.zeros(2), np.zeros(2)),
                        None, 0)
     assert stats.counts["background_collisions"] == 1 and stats.counts["collisions"] == 0
+
+
+def test_a_car_whose_newest_segment_the_cpm_lab_firmware_would_refuse_is_one_refusal():
+    """One bad segment among those a message can still reshape makes the car's message one the
+    lab's MPC refuses (curvature >= 50/m); the straight car's is not."""
+    safety, stats = monitor()
+    t_w, pts = window(0.5)
+    safety.check_message(0, t_w, pts, None, np.ones(2, dtype=bool))
+    assert stats.counts["max_curvature"] >= 50.0
+    assert stats.counts["cpm_lab_refusals"] == 1
