@@ -20,7 +20,7 @@ import numpy as np
 
 from cpm_traffic.trajectory.hermite import MIN_SPEED_FOR_CURVATURE, _curvature, _hermite, curvature, evaluate, hermite  # noqa: F401
 from cpm_traffic.trajectory.store import TrajectoryError, validate_points
-from cpm_traffic.kernels.checks import _companion_kernel, _maxima_kernel, _recall_kernel
+from cpm_traffic.kernels.checks import _maxima_kernel, _recall_kernel, _stationary_kernel
 
 __all__ = [
     "Violation",
@@ -185,12 +185,13 @@ def _segment_curvature_raw(t, p, samples_per_segment):
     return k, tau, ok
 
 
-def _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment):
+def _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment, candidates=None):
     s = len(dt)
     if s == 0:
         return np.zeros(0), np.zeros(0)
     grid = np.linspace(0.0, 1.0, max(int(samples_per_segment), 2))
-    tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), _curvature_candidates(c)], axis=1)
+    cand = _curvature_candidates(c) if candidates is None else candidates
+    tau = np.concatenate([np.broadcast_to(grid, (s, grid.size)), cand], axis=1)
     _, vel, acc, _ = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau,
                               (False, True, True, False))
     k = np.abs(_curvature(vel, acc))
@@ -256,18 +257,19 @@ def _segment_maxima(p0, v0, p1, v1, dt, samples_per_segment):
     if _kernel_inputs(p0, v0, p1, v1, dt):
         s = dt.shape[0]
         k = np.empty(s)
-        a = _exact_maxima_into(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), np.empty((s, 5, 5)),
+        a = _exact_maxima_into(p0, v0, p1, v1, dt, _unit_grid(max(int(samples_per_segment), 2)), np.empty((s, 5)),
                                k, np.empty(s), np.empty((s, 2, 2))).max(axis=1)
         return k, np.where(np.isnan(a), np.inf, a)
     return _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment)
 
 
-def _exact_maxima_into(p0, v0, p1, v1, dt, grid, comp, k, tau, acc):
+def _exact_maxima_into(p0, v0, p1, v1, dt, grid, cand, k, tau, acc):
     """The compiled path of ``_segment_maxima`` into the caller's arrays (float64 segments as
-    ``_kernel_inputs`` takes them; ``comp`` (S, 5, 5), ``k``, ``tau`` (S,), ``acc`` (S, 2, 2)): the
-    largest |curvature| of each segment in ``k``; returns |acceleration| at its two ends (S, 2)."""
-    _companion_kernel(p0, v0, p1, v1, dt, comp)
-    cand = np.clip(_eigvals(comp).real, 0.0, 1.0)
+    ``_kernel_inputs`` takes them; ``cand`` (S, 5), ``k``, ``tau`` (S,), ``acc`` (S, 2, 2)): the
+    largest |curvature| of each segment in ``k`` (at the samples ``grid`` and the curvature's
+    stationary points, the real roots in (0, 1) that ``kernels.checks._stationary_kernel`` finds);
+    returns |acceleration| at its two ends (S, 2)."""
+    _stationary_kernel(p0, v0, p1, v1, dt, cand)
     _maxima_kernel(p0, v0, p1, v1, dt, grid, cand, k, tau, acc)
     with np.errstate(over="ignore", invalid="ignore"):
         return np.hypot(acc[..., 0], acc[..., 1])
@@ -284,26 +286,6 @@ def _kernel_inputs(p0, v0, p1, v1, dt) -> bool:
     return True
 
 
-def _eigvals(comp: np.ndarray) -> np.ndarray:
-    """The eigenvalues of the finite float64 companion matrices ``comp`` (S, 5, 5), complex: numpy's
-    eigvals (its LAPACK ufunc, under its error state: no convergence raises LinAlgError) without its
-    argument checks and its real-or-complex result type, which cost more than the 5x5 solves for the
-    few dozen matrices of a call (the real parts are the same bits either way)."""
-    if _EIGVALS_UFUNC is None:
-        return np.linalg.eigvals(comp).astype(np.complex128)
-    with np.errstate(call=_EIGVALS_NONCONVERGENCE, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        return _EIGVALS_UFUNC(comp, signature="d->D")
-
-
-try:  # numpy's own pieces of np.linalg.eigvals (numpy >= 2); else eigvals itself
-    from numpy.linalg import _umath_linalg
-    from numpy.linalg._linalg import _raise_linalgerror_eigenvalues_nonconvergence as _EIGVALS_NONCONVERGENCE
-
-    _EIGVALS_UFUNC = _umath_linalg.eigvals
-except (ImportError, AttributeError):
-    _EIGVALS_UFUNC = None
-
-
 @functools.lru_cache(maxsize=None)
 def _unit_grid(samples: int) -> np.ndarray:
     """``np.linspace(0, 1, samples)``, made once per count (read-only): the compiled maxima take it
@@ -313,11 +295,14 @@ def _unit_grid(samples: int) -> np.ndarray:
     return grid
 
 
-def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment):
-    """The vectorised numpy version (the reference of the compiled path: the same bits)."""
+def _segment_maxima_numpy(p0, v0, p1, v1, dt, samples_per_segment, candidates=None):
+    """The vectorised numpy version. With the compiled path's ``candidates`` (its taus of the
+    stationary points, ``kernels.checks._stationary_kernel``) the same bits; without, the real
+    parts of the companion matrices' eigenvalues (``_curvature_candidates``): the same maxima to
+    rounding where the speed stays above ``MIN_SPEED_FOR_CURVATURE`` (see kernels/checks.py)."""
     with np.errstate(over="ignore", invalid="ignore"):
         c = _tau_polys(p0, v0, p1, v1, dt)
-        k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment)
+        k, _ = _curvature_maxima(p0, v0, p1, v1, dt, c, samples_per_segment, candidates)
         acc = _hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]),
                        (False, False, True, False))[2]
         a = np.hypot(acc[..., 0], acc[..., 1]).max(axis=1) if len(dt) else np.zeros(0)

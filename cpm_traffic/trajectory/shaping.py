@@ -317,12 +317,12 @@ class PlanBuffer:
             # the window's segments as _segment_maxima takes them (positions fixed, velocities from x),
             # its compiled path into arrays made once per car
             p0, p1 = seq[:-1, :2].copy(), seq[1:, :2].copy()
-            bufs = (np.empty((w + 1, 5, 5)), np.empty(w + 1), np.empty(w + 1), np.empty((w + 1, 2, 2)))
+            bufs = (np.empty((w + 1, 5)), np.empty(w + 1), np.empty(w + 1), np.empty((w + 1, 2, 2)))
 
             def score(x, p0=p0, p1=p1, bufs=bufs):
                 v = velocities(x)
-                comp, k, tau, acc = bufs
-                a = _exact_maxima_into(p0, v[:-1], p1, v[1:], dt, grid, comp, k, tau, acc)
+                cand, k, tau, acc = bufs
+                a = _exact_maxima_into(p0, v[:-1], p1, v[1:], dt, grid, cand, k, tau, acc)
                 return _window_ratio_kernel(k, a, GUARD_CURVATURE, GUARD_ACCEL) + 1e-3 * float(np.abs(x).sum())
 
             m = 2 * nt + sc.size

@@ -15,6 +15,7 @@ within 1e-12 relative (bit for bit when numpy runs without them:
 import numpy as np
 import pytest
 
+from cpm_traffic.kernels.checks import _stationary_kernel
 from cpm_traffic.sim import collisions as C
 from cpm_traffic.trajectory import checks as TC
 from cpm_traffic.trajectory import hermite as H
@@ -178,9 +179,10 @@ def test_hermite_fields_and_segment_maxima_equal_full_evaluation():
             old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau)
         assert all(same(a, b) for a, b in zip(new, old))
         k, a = TC.segment_maxima(p0, v0, p1, v1, dt)
-        c = TC._tau_polys(p0, v0, p1, v1, dt)
         grid = np.linspace(0.0, 1.0, 16)
-        taus = np.concatenate([np.broadcast_to(grid, (s, 16)), TC._curvature_candidates(c)], axis=1)
+        cand = np.empty((s, 5))
+        _stationary_kernel(p0, v0, p1, v1, dt, cand)
+        taus = np.concatenate([np.broadcast_to(grid, (s, 16)), cand], axis=1)
         smp = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], taus)
         k_ref = np.abs(H.curvature(smp)).max(axis=1)
         ends = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]))

@@ -207,6 +207,15 @@ def _segments(rng, s):
     return p0, v0, p1, v1, dt
 
 
+def _roots(p0, v0, p1, v1, dt):
+    """The compiled path's taus of the curvature's stationary points."""
+    from cpm_traffic.kernels.checks import _stationary_kernel
+
+    cand = np.empty((dt.size, 5))
+    _stationary_kernel(*(np.ascontiguousarray(a, dtype=np.float64) for a in (p0, v0, p1, v1, dt)), cand)
+    return cand
+
+
 def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
     from cpm_traffic.trajectory import checks as TC
 
@@ -220,7 +229,7 @@ def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
             p1[-1] = np.inf
         for samples in (16, 2, 5):
             got = TC._segment_maxima(p0, v0, p1, v1, dt, samples)
-            ref = TC._segment_maxima_numpy(p0, v0, p1, v1, dt, samples)
+            ref = TC._segment_maxima_numpy(p0, v0, p1, v1, dt, samples, _roots(p0, v0, p1, v1, dt))
             assert same(got[0], ref[0]) and same(got[1], ref[1]), (trial, samples)
         for samples in (17, 9, 2):
             got = TC.sampled_maxima(p0, v0, p1, v1, dt, samples)
@@ -230,7 +239,8 @@ def test_compiled_segment_maxima_and_sampled_maxima_equal_numpy_bit_for_bit():
     p0, v0, p1, v1, dt = _segments(rng, 40)
     pv = np.concatenate([p0, v0], axis=1)
     got = TC._segment_maxima(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
-    ref = TC._segment_maxima_numpy(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16)
+    ref = TC._segment_maxima_numpy(pv[::2, :2], pv[::2, 2:], p1[::2], v1[::2], dt[::2], 16,
+                                   _roots(p0[::2], v0[::2], p1[::2], v1[::2], dt[::2]))
     assert same(got[0], ref[0]) and same(got[1], ref[1])
     e = np.zeros((0, 2))
     assert all(x.size == 0 for x in TC._segment_maxima(e, e, e, e, np.zeros(0), 16))
