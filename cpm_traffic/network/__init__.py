@@ -143,7 +143,7 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         else:
             net = path
         name = net_stem(net)
-    check_net(net)
+    _checked_once(net)
     excluded: tuple = ()
     if rebuild or scale != 1.0:
         scaled = scale_net(net, scale, workdir, rebuild=rebuild)
@@ -152,7 +152,7 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
         additional = tuple(scale_additional(a, scale, workdir) for a in additional)
     drivable = {}
     if connectivity:
-        part: Drivable = drivable_part(net)
+        part: Drivable = _drivable_once(net)
         if not part.closed:
             _log.warning("%s: its car-drivable roads hold no closed loop (an open junction or corridor): cars "
                          "drive to its border edges and park at their ends", name)
@@ -170,6 +170,40 @@ def resolve_network(spec: str, *, scale: float = 1.0, workdir: Path | None = Non
                        demand_scale=float(share),
                        additional_files=tuple(a.resolve() for a in additional), excluded_turns=excluded,
                        source=source, **drivable, **times)
+
+
+def file_stamp(path: Path) -> tuple:
+    """(resolved path, mtime_ns, size, inode) of ``path``: what names one version of a file here."""
+    path = Path(path).resolve()
+    st = path.stat()
+    return str(path), st.st_mtime_ns, st.st_size, st.st_ino
+
+
+#: stamps of the net files :func:`check_net` passed in this process
+_CHECKED: set = set()
+#: the last nets' drivable parts in this process, by stamp
+_DRIVABLE: dict = {}
+
+
+def _checked_once(net: Path) -> None:
+    """:func:`check_net` once per process and version of the file: an env's resets resolve the same
+    net every episode, and reading a 1000-car grid's XML was ~0.2 s of a 1.4 s reset."""
+    key = file_stamp(net)
+    if key not in _CHECKED:
+        check_net(net)
+        _CHECKED.add(key)
+
+
+def _drivable_once(net: Path) -> Drivable:
+    """:func:`drivable_part` once per process and version of the file (sumolib's reading of the
+    net was ~0.25 s of a 500-car reset on grid:16x16)."""
+    key = file_stamp(net)
+    part = _DRIVABLE.get(key)
+    if part is None:
+        if len(_DRIVABLE) >= 4:
+            _DRIVABLE.clear()
+        part = _DRIVABLE[key] = drivable_part(net)
+    return part
 
 
 def check_capacity(spec: NetworkSpec, cars: int) -> None:

@@ -151,6 +151,48 @@ def _conflict_map(shapes, lengths, successors, conflict_distance, follow_distanc
     return cm
 
 
+_TABLES: dict = {}  #: the last network's lane tables in this process, by the world's ``static_key``
+
+
+def _lane_tables(world: TrafficProvider) -> tuple:
+    """(length, edge_of, internal, chain, pred, successors, shapes) of the world's lanes, built once
+    per process for a world whose ``static_key`` (the net and additional files it loaded, as
+    :class:`~cpm_traffic.traffic.world.SumoWorld` names them) was seen before: an env's reset
+    loads the same net every episode, and asking SUMO for 9000 lanes' links and shapes was
+    ~0.25 s of a 500-car reset on grid:16x16. A provider without a ``static_key`` is read anew."""
+    key = getattr(world, "static_key", None)
+    if key is not None and key in _TABLES:
+        return _TABLES[key]
+    lanes = sorted(world.lane_ids())
+    length = {l: world.lane_length(l) for l in lanes}
+    edge_of = {l: world.lane_edge(l) for l in lanes}
+    internal = {l for l in lanes if l.startswith(":")}
+    succ: dict[str, list[str]] = {}
+    chain: dict[tuple[str, str], list[str]] = {}
+    links = {l: world.lane_links(l) for l in lanes}
+    for l in lanes:
+        succ[l] = [via or to for to, via in links[l]]
+    for l in lanes:
+        if l in internal:
+            continue
+        for to, via in links[l]:
+            seq, nxt = [], via or to
+            while nxt in internal:
+                seq.append(nxt)
+                nxt = succ[nxt][0]
+            seq.append(nxt)
+            chain.setdefault((l, edge_of[nxt]), seq)
+    pred: dict[str, list[str]] = {}
+    for l, ss in succ.items():
+        for s in ss:
+            pred.setdefault(s, []).append(l)
+    tables = (length, edge_of, internal, chain, pred, succ, world.lane_shapes())
+    if key is not None:
+        _TABLES.clear()
+        _TABLES[key] = tables
+    return tables
+
+
 class IntersectionManager:
     """Grants space to the vehicles of ``world`` first come, first served; call :meth:`step` after
     every step of the world."""
@@ -175,31 +217,11 @@ class IntersectionManager:
         self.reroute_after = reroute_after
         self.only = None if vehicles is None else set(vehicles)
         self.world = world
-        lanes = sorted(world.lane_ids())
-        self.length = {l: world.lane_length(l) for l in lanes}
-        self.edge_of = {l: world.lane_edge(l) for l in lanes}
-        self.internal = {l for l in lanes if l.startswith(":")}
-        succ: dict[str, list[str]] = {}
-        #: (normal lane, next edge) -> lanes from after the lane to the next edge's lane (internal ..., next lane)
-        self.chain: dict[tuple[str, str], list[str]] = {}
-        links = {l: world.lane_links(l) for l in lanes}
-        for l in lanes:
-            succ[l] = [via or to for to, via in links[l]]
-        for l in lanes:
-            if l in self.internal:
-                continue
-            for to, via in links[l]:
-                seq, nxt = [], via or to
-                while nxt in self.internal:
-                    seq.append(nxt)
-                    nxt = succ[nxt][0]
-                seq.append(nxt)
-                self.chain.setdefault((l, self.edge_of[nxt]), seq)
-        self.pred: dict[str, list[str]] = {}
-        for l, ss in succ.items():
-            for s in ss:
-                self.pred.setdefault(s, []).append(l)
-        self.map = _conflict_map(world.lane_shapes(), self.length, succ, conflict_distance, follow_distance, slack)
+        #: lane -> length, lane -> edge, the internal lanes, (normal lane, next edge) -> lanes from
+        #: after the lane to the next edge's lane (internal ..., next lane), lane -> predecessors
+        #: (read, never changed: shared by the managers of one network in this process)
+        self.length, self.edge_of, self.internal, self.chain, self.pred, succ, shapes = _lane_tables(world)
+        self.map = _conflict_map(shapes, self.length, succ, conflict_distance, follow_distance, slack)
         self.cars: dict[str, _Car] = {}
         self._types: set[str] = set()
         self.stats = dict(grants=0, denials=0, stops_set=0, forced=0, detours=0)

@@ -31,7 +31,7 @@ except ImportError as exc:  # pragma: no cover - libsumo is a hard dependency
     raise ImportError("cpm_traffic needs libsumo (pip install libsumo)") from exc
 import traci.constants as tc
 
-from cpm_traffic.network import NetworkSpec
+from cpm_traffic.network import NetworkSpec, file_stamp
 from cpm_traffic.traffic import provider as _p
 from cpm_traffic.traffic.provider import (BACKGROUND_TYPE, CONTROLLED_TYPE, Route, RoutingError, TrafficError,
                                           VehicleArrays, VehicleParams, VehicleType, empty_arrays)
@@ -50,8 +50,24 @@ if SUBSCRIBED != _p.STATE_KEYS:  # pragma: no cover - TraCI's ids are part of it
 LATERAL_RESOLUTION = 0.045  #: m, the sublane model's sublane width on multi-lane nets (a quarter of a 1/18 lane)
 
 
+_MULTILANE: dict = {}  #: file stamp -> has_multilane_edges, for the nets read in this process
+
+
 def has_multilane_edges(net_file) -> bool:
-    """Does the SUMO net have a normal (not internal) edge with more than one lane?"""
+    """Does the SUMO net have a normal (not internal) edge with more than one lane? (Read once
+    per process and version of the file: an env's resets load the same net every episode, and
+    reading a 1000-car grid was ~0.13 s of a reset.)"""
+    try:
+        key = file_stamp(net_file)
+    except OSError:
+        return _has_multilane_edges(net_file)
+    got = _MULTILANE.get(key)
+    if got is None:
+        got = _MULTILANE[key] = _has_multilane_edges(net_file)
+    return got
+
+
+def _has_multilane_edges(net_file) -> bool:
     import xml.etree.ElementTree as ET
 
     try:
@@ -163,6 +179,9 @@ class SumoWorld:
             SumoWorld._loaded = False
             raise RoutingError(f"SUMO could not load network {net.net_file}: {exc}") from None
         SumoWorld._running = True
+        #: names what SUMO loaded that fixes its lanes (the net and additional files, each version):
+        #: two worlds with the same key have the same lanes, links and shapes at the start
+        self.static_key = tuple(file_stamp(f) for f in (net.net_file, *net.additional_files))
         self.delta_t = sumo.simulation.getDeltaT()  #: s per step as SUMO keeps it (a millisecond clock)
         _define_type(CONTROLLED_TYPE, controlled_type)
         _define_type(BACKGROUND_TYPE, background_type or controlled_type)
