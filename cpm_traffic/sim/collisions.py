@@ -1,9 +1,10 @@
 """Overlap tests between oriented car boxes, for a whole fleet at once.
 
-Candidate pairs come from a k-d tree (centres closer than the largest box
-diagonal), so cost grows with the number of cars, not its square; the exact
-separating-axis test then runs on all candidates in one compiled loop. For a
-few hundred boxes all pairs are tested for distance instead (cheaper than a tree).
+Candidate pairs are centres closer than the largest box diagonal, found in a
+grid of cells that size (compiled; a k-d tree where the grid cannot answer, and
+for many ticks checked at once), so cost grows with the number of cars, not
+its square; the exact separating-axis test then runs on every candidate. For
+a few hundred boxes all pairs are tested for distance instead.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cpm_traffic.kernels.collisions import _all_pairs_kernel, _sat_kernel
+from cpm_traffic.kernels.collisions import _all_pairs_kernel, _grid_pairs_kernel, _sat_kernel
 
 CAR_LENGTH = 0.22
 CAR_WIDTH = 0.108
@@ -72,6 +73,12 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
         k = _all_pairs_kernel(x, y, yaw, hl, hw, radius, out)
         return out[0, :k].copy(), out[1, :k].copy()
     if group is None:
+        # many boxes, one plane: a grid of radius cells (compiled) finds the same pairs as the tree
+        # in ~a tenth of its time at 1000 boxes; the tree where the grid cannot answer
+        out = np.empty((2, 4 * n + 64), dtype=np.int64)
+        k = _grid_pairs_kernel(x, y, yaw, hl, hw, radius, out)
+        if k >= 0:
+            return out[0, :k].copy(), out[1, :k].copy()
         pts = np.column_stack((x, y))
     else:
         g = np.asarray(group).ravel()

@@ -167,6 +167,32 @@ def test_all_pairs_overlaps_equal_tree_overlaps():
         assert same(a[0], b[0]) and same(a[1], b[1])
 
 
+def test_grid_overlaps_equal_tree_overlaps(monkeypatch):
+    """Many boxes: the compiled grid finds the pairs the k-d tree finds (dense fleets with many
+    contacts, sparse ones, mixed sizes; piles beyond its capacity and wide spreads fall back)."""
+    rng = np.random.default_rng(1)
+    real = C._grid_pairs_kernel
+    answered = hits = 0
+    for trial in range(200):
+        n = int(rng.integers(C._ALL_PAIRS_MAX + 1, 1200))
+        side = rng.uniform(0.5, 30) if trial % 5 else rng.uniform(200, 2000)
+        x, y = rng.uniform(-side, side, (2, n))
+        if trial % 7 == 0:
+            x[: n // 2], y[: n // 2] = x[0], y[0]  # a pile
+        yaw = rng.uniform(-4, 4, n)
+        length = C.CAR_LENGTH if trial % 3 else rng.uniform(0.1, 0.6, n)
+        margin = float(rng.choice([0.0, 0.05]))
+        k = real(x, y, yaw, *C._sizes(C.CAR_LENGTH, C.CAR_WIDTH, margin)[:2], 0.5, np.empty((2, 8 * n), np.int64))
+        answered += k >= 0
+        a = C.find_overlaps(x, y, yaw, length=length, margin=margin)
+        monkeypatch.setattr(C, "_grid_pairs_kernel", lambda *args: -1)
+        b = C.find_overlaps(x, y, yaw, length=length, margin=margin)
+        monkeypatch.setattr(C, "_grid_pairs_kernel", real)
+        assert same(a[0], b[0]) and same(a[1], b[1]), trial
+        hits += a[0].size
+    assert answered > 120 and hits > 1000
+
+
 def test_hermite_fields_and_segment_maxima_equal_full_evaluation():
     rng = np.random.default_rng(11)
     for trial in range(40):
