@@ -118,6 +118,8 @@ for _a in (_NO_VEHICLES.x, _NO_VEHICLES.y, _NO_VEHICLES.angle, _NO_VEHICLES.spee
     _a.setflags(write=False)
 #: the subscribed variables of a vehicle's results, as :meth:`SumoWorld._arrays` reads them
 _NUMBERS = operator.itemgetter(_p.ANGLE, _p.SPEED, _p.LANE_POSITION, _p.LANE_POSITION_LAT, _p.SPEED_LAT)
+_NO_ROW: dict = {}  #: the results row of a vehicle without one
+_NO_LANE = object()  #: no lane id equals it
 _XY, _LANE, _ROAD = operator.itemgetter(_p.POSITION), operator.itemgetter(_p.LANE_ID), operator.itemgetter(_p.ROAD_ID)
 
 
@@ -234,7 +236,8 @@ class SumoWorld:
         # manager and extend_routes: ~3 % of a 1000-car loop). Only our own calls change a route here:
         # set_route, and changed() for what else may (moveToXY, removal, insertion).
         self._route_edges: dict[str, tuple] = {}
-        self._route_index: dict[str, int] = {}  # vid -> its route index, read since the last step
+        self._route_index: dict[str, int] = {}  # vid -> its route index (route_at)
+        self._index_lane: dict[str, str] = {}  # vid -> the lane it was on when its route index was read
         self._changed: set[str] = set()  # vids changed since the last step (read anew after it too)
         self._fastest: dict[str, FastestRoutes | None] = {}  # vehicle type -> its route table (fastest_route)
 
@@ -596,7 +599,9 @@ class SumoWorld:
     def route_at(self, vid: str) -> tuple[tuple, int]:
         """(``vehicle.getRoute``, ``vehicle.getRouteIndex``) of ``vid``, without asking SUMO where
         nothing changed since: the edges are kept until :meth:`set_route` or :meth:`changed`, the
-        index until the next step. (Not subscribed: VAR_ROUTE_INDEX in the subscription made every
+        index as long as the car is on the lane it was read on at every step since (SUMO's route
+        index moves on only as a car enters the next edge; a step of a lab car is ~0.1 m, so it
+        cannot leave a lane and come back to it within one). (Not subscribed: VAR_ROUTE_INDEX in the subscription made every
         SUMO step of a 1000-car loop ~25 % dearer, 4.6 -> 5.8 s per 20 simulated s.)"""
         edges = self._route_edges.get(vid)
         if edges is None:
@@ -604,6 +609,11 @@ class SumoWorld:
         idx = self._route_index.get(vid)
         if idx is None:
             idx = self._route_index[vid] = sumo.vehicle.getRouteIndex(vid)
+            lane = (self.results.get(vid) or _NO_ROW).get(_p.LANE_ID)
+            if lane:
+                self._index_lane[vid] = lane
+            else:  # (no lane to keep it by: read again after the next step)
+                self._index_lane.pop(vid, None)
         return edges, idx
 
     def set_route(self, vid: str, edges) -> None:
@@ -621,6 +631,7 @@ class SumoWorld:
         for v in ids:
             self._route_edges.pop(v, None)
             self._route_index.pop(v, None)
+            self._index_lane.pop(v, None)
             self._changed.add(v)
 
     def hold(self, ids, hold: bool = True) -> None:
@@ -820,10 +831,15 @@ class SumoWorld:
             self._adopt_departed()
         for v in self._changed:  # (moveToXY takes effect in the step: their routes are read anew)
             self._route_edges.pop(v, None)
+            self._route_index.pop(v, None)
         self._changed.clear()
-        self._route_index.clear()  # (cars moved on)
         results = sumo.vehicle.getAllSubscriptionResults()
         self.results = results  #: the subscribed vehicles' variables as read (SUBSCRIBED), by id
+        kept, at = self._route_index, self._index_lane
+        if kept:  # a route index stays while its car is on the lane it was read on (see route_at)
+            for v in [v for v in kept if (results.get(v) or _NO_ROW).get(_p.LANE_ID) != at.get(v, _NO_LANE)]:
+                del kept[v]
+                at.pop(v, None)
         self.present = set(sumo.vehicle.getIDList())
         self.controlled_state = self._arrays(self.controlled, results)
         self.background_state = self._arrays(self.background, results)

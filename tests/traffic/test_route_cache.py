@@ -107,3 +107,32 @@ def test_set_route_and_changed_read_anew():
         assert ids[1] not in w._route_edges
     finally:
         w.close()
+
+
+def test_route_index_is_kept_while_its_car_stays_on_its_lane():
+    """SUMO's route index moves on only as a car enters the next edge: kept across steps while the
+    car's lane is the one it was read on, read anew (and right) once it is on another."""
+    from cpm_traffic.network import resolve_network
+
+    w = routing.SumoWorld(resolve_network("grid:4x4"), seed=3)
+    try:
+        ids = w.add_controlled(6)
+        w.step()
+        for v in ids:
+            w.route_at(v)
+        for _ in range(3):  # held: nobody moves
+            w.step()
+            assert all(v in w._route_index for v in ids)
+        w.hold(ids, False)
+        dropped = set()
+        for _ in range(100):
+            lanes = {v: w.results[v][libsumo.constants.VAR_LANE_ID] for v in ids}
+            w.step()
+            for v in ids:
+                moved = w.results[v][libsumo.constants.VAR_LANE_ID] != lanes[v]
+                assert (v in w._route_index) == (not moved), v
+                dropped |= {v} if moved else set()
+                assert w.route_at(v) == (libsumo.vehicle.getRoute(v), libsumo.vehicle.getRouteIndex(v))
+        assert len(dropped) == len(ids)
+    finally:
+        w.close()
