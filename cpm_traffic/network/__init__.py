@@ -187,7 +187,7 @@ _DRIVABLE: dict = {}
 
 def _checked_once(net: Path) -> None:
     """:func:`check_net` once per process and version of the file: an env's resets resolve the same
-    net every episode, and reading a 1000-car grid's XML was ~0.2 s of a 1.4 s reset."""
+    net every episode, and reading grid:16x16's XML was ~0.2 s of a 1.4 s reset with 500 cars."""
     key = file_stamp(net)
     if key not in _CHECKED:
         check_net(net)

@@ -74,7 +74,7 @@ def find_overlaps(x, y, yaw, length=CAR_LENGTH, width=CAR_WIDTH, margin=0.0, gro
         return out[0, :k].copy(), out[1, :k].copy()
     if group is None:
         # many boxes, one plane: a grid of radius cells (compiled) finds the same pairs as the tree
-        # in ~a tenth of its time at 1000 boxes; the tree where the grid cannot answer
+        # in ~a third of its time at 1000 boxes; the tree where the grid cannot answer
         out = np.empty((2, 4 * n + 64), dtype=np.int64)
         k = _grid_pairs_kernel(x, y, yaw, hl, hw, radius, out)
         if k >= 0:

@@ -56,7 +56,7 @@ _MULTILANE: dict = {}  #: file stamp -> has_multilane_edges, for the nets read i
 def has_multilane_edges(net_file) -> bool:
     """Does the SUMO net have a normal (not internal) edge with more than one lane? (Read once
     per process and version of the file: an env's resets load the same net every episode, and
-    reading a 1000-car grid was ~0.13 s of a reset.)"""
+    reading grid:16x16 was ~0.13 s of a reset.)"""
     try:
         key = file_stamp(net_file)
     except OSError:
