@@ -15,6 +15,7 @@ within 1e-12 relative (bit for bit when numpy runs without them:
 import numpy as np
 import pytest
 
+from cpm_traffic.kernels.checks import _stationary_kernel
 from cpm_traffic.sim import collisions as C
 from cpm_traffic.trajectory import checks as TC
 from cpm_traffic.trajectory import hermite as H
@@ -166,6 +167,32 @@ def test_all_pairs_overlaps_equal_tree_overlaps():
         assert same(a[0], b[0]) and same(a[1], b[1])
 
 
+def test_grid_overlaps_equal_tree_overlaps(monkeypatch):
+    """Many boxes: the compiled grid finds the pairs the k-d tree finds (dense fleets with many
+    contacts, sparse ones, mixed sizes; piles beyond its capacity and wide spreads fall back)."""
+    rng = np.random.default_rng(1)
+    real = C._grid_pairs_kernel
+    answered = hits = 0
+    for trial in range(200):
+        n = int(rng.integers(C._ALL_PAIRS_MAX + 1, 1200))
+        side = rng.uniform(0.5, 30) if trial % 5 else rng.uniform(200, 2000)
+        x, y = rng.uniform(-side, side, (2, n))
+        if trial % 7 == 0:
+            x[: n // 2], y[: n // 2] = x[0], y[0]  # a pile
+        yaw = rng.uniform(-4, 4, n)
+        length = C.CAR_LENGTH if trial % 3 else rng.uniform(0.1, 0.6, n)
+        margin = float(rng.choice([0.0, 0.05]))
+        k = real(x, y, yaw, *C._sizes(C.CAR_LENGTH, C.CAR_WIDTH, margin)[:2], 0.5, np.empty((2, 8 * n), np.int64))
+        answered += k >= 0
+        a = C.find_overlaps(x, y, yaw, length=length, margin=margin)
+        monkeypatch.setattr(C, "_grid_pairs_kernel", lambda *args: -1)
+        b = C.find_overlaps(x, y, yaw, length=length, margin=margin)
+        monkeypatch.setattr(C, "_grid_pairs_kernel", real)
+        assert same(a[0], b[0]) and same(a[1], b[1]), trial
+        hits += a[0].size
+    assert answered > 120 and hits > 1000
+
+
 def test_hermite_fields_and_segment_maxima_equal_full_evaluation():
     rng = np.random.default_rng(11)
     for trial in range(40):
@@ -178,9 +205,10 @@ def test_hermite_fields_and_segment_maxima_equal_full_evaluation():
             old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], tau)
         assert all(same(a, b) for a, b in zip(new, old))
         k, a = TC.segment_maxima(p0, v0, p1, v1, dt)
-        c = TC._tau_polys(p0, v0, p1, v1, dt)
         grid = np.linspace(0.0, 1.0, 16)
-        taus = np.concatenate([np.broadcast_to(grid, (s, 16)), TC._curvature_candidates(c)], axis=1)
+        cand = np.empty((s, 5))
+        _stationary_kernel(p0, v0, p1, v1, dt, cand)
+        taus = np.concatenate([np.broadcast_to(grid, (s, 16)), cand], axis=1)
         smp = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], taus)
         k_ref = np.abs(H.curvature(smp)).max(axis=1)
         ends = old_hermite(p0[:, None], v0[:, None], p1[:, None], v1[:, None], dt[:, None], np.array([0.0, 1.0]))
