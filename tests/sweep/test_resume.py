@@ -15,31 +15,27 @@ from tests.sweep.conftest import ROOT, comparable
 CSVS = ("commands.csv", "states.csv", "events.csv")
 
 
-def _finished(sdir):
-    """Run folders whose run ended on its own (an interrupted run writes its summary too)."""
-    done = set()
+def _run_metadata(sdir):
+    """Each run folder's parsed run.json (one being rewritten reads as absent)."""
+    metas = {}
     for p in sdir.glob("*/run.json"):
         try:
-            meta = json.loads(p.read_text())
+            metas[p.parent] = json.loads(p.read_text())
         except (OSError, ValueError):
             continue
-        if "wall_time_s" in meta and not meta.get("interrupted") and not meta.get("crashed") \
-                and (p.parent / "summary.json").is_file():
-            done.add(p.parent.name)
-    return done
+    return metas
+
+
+def _finished(sdir):
+    """Run folders whose run ended on its own (an interrupted run writes its summary too)."""
+    return {folder.name for folder, meta in _run_metadata(sdir).items()
+            if "wall_time_s" in meta and not meta.get("interrupted") and not meta.get("crashed")
+            and (folder / "summary.json").is_file()}
 
 
 def _running(sdir):
     """Run folders whose run has started and not yet ended (run.json without its ending)."""
-    running = set()
-    for p in sdir.glob("*/run.json"):
-        try:
-            meta = json.loads(p.read_text())
-        except (OSError, ValueError):
-            continue
-        if "wall_time_s" not in meta:
-            running.add(p.parent.name)
-    return running
+    return {folder.name for folder, meta in _run_metadata(sdir).items() if "wall_time_s" not in meta}
 
 
 def _start_and_stop(small_file, out, sdir, sig, ready, jobs=2):
