@@ -5,7 +5,24 @@ network -> routing -> planner (route to Hermite trajectory) -> messages ->
 command_stack -> controllers -> dynamics (simulated) or dds (real cars).
 """
 
+import os as _os
+import sys as _sys
+
+import _signal  # the interpreter's own signal module, loaded before any script: nothing to import first
+
 __version__ = "0.1.0"
+
+
+def _interrupted_while_importing(signum, frame):  # noqa: ARG001 - a signal handler's signature
+    """Ctrl-C while the ``cpm-traffic`` command's modules load: one line and 130, as later (nothing
+    is open yet). The command installs it before its first import (here, for the ``cpm-traffic``
+    script; cli.py's first lines, for ``python -m cpm_traffic.cli``), and main() its own after."""
+    _os.write(2, b"cpm-traffic: interrupted (SIGINT)\n")
+    _os._exit(130)
+
+
+if _os.path.basename(_sys.argv[0] if _sys.argv else "") == "cpm-traffic":  # the command, not a library import
+    _signal.signal(_signal.SIGINT, _interrupted_while_importing)
 
 
 def __getattr__(name):

@@ -7,21 +7,13 @@ Every command ends in one of these exit statuses, with one line on stderr naming
 
 from __future__ import annotations
 
-import os
 import sys
 
-import _signal  # the interpreter's own signal module, loaded before any script: nothing to import first
+if __name__ == "__main__":  # ``python -m cpm_traffic.cli`` (the ``cpm-traffic`` script: the package did it)
+    import _signal
 
+    from cpm_traffic import _interrupted_while_importing
 
-def _interrupted_while_importing(signum, frame):  # noqa: ARG001 - a signal handler's signature
-    """Ctrl-C while the command's own modules load: one line and 130, as later (nothing is open yet)."""
-    os.write(2, b"cpm-traffic: interrupted (SIGINT)\n")
-    os._exit(130)
-
-
-if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "cpm-traffic":
-    # run as the command (``python -m cpm_traffic.cli`` or the ``cpm-traffic`` script), not imported
-    # as a library; main() installs its own handler and the loop its own after that
     _signal.signal(_signal.SIGINT, _interrupted_while_importing)
 
 import argparse  # noqa: E402

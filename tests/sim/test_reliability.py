@@ -158,13 +158,13 @@ def test_ctrl_c_that_lands_in_exec_code_during_start_up_is_still_130(tmp_path):
     assert not (tmp_path / "o" / "run.json").exists()
 
 
-# the ``cpm-traffic`` script's own lines, with a Ctrl-C that lands while cli's imports run
+# the ``cpm-traffic`` script's own lines, with a Ctrl-C that lands as it imports cli.py
 CTRL_C_WHILE_IMPORTING = """
 import os, signal, sys
 
 class CtrlCOnImport:
     def find_spec(self, name, path=None, target=None):
-        if name == "cpm_traffic.argparsing":
+        if name == "cpm_traffic.cli":  # after the package, before any line of cli.py
             os.kill(os.getpid(), signal.SIGINT)
         return None
 
