@@ -814,6 +814,13 @@ class CommandStack:
     def _path_control(self, r, x, y, yaw, v):
         fx, fy = x + WHEELBASE * np.cos(yaw), y + WHEELBASE * np.sin(yaw)
         xy = self.path_xy[r]
+        # finite but huge inputs (a hostile path near 1e308, an absurd state) overflow to inf in the
+        # squared distances and the speed damping; the nearest sample and the clipped servo are
+        # still defined, so numpy's overflow warning would only be noise on stderr
+        with np.errstate(over="ignore"):
+            return self._path_commands(r, x, y, yaw, v, fx, fy, xy)
+
+    def _path_commands(self, r, x, y, yaw, v, fx, fy, xy):
         idx = nearest_on_path(fx, fy, xy, self.path_len[r])
         k = np.arange(r.size)
         pyaw = self.path_yaw[r, idx]

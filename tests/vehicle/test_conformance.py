@@ -46,6 +46,9 @@ from cpm_traffic.vehicle.fleet import SimulatedFleet
 from cpm_traffic.vehicle.positioning import NOISELESS
 from tests.support.commands import MS, S, straight
 
+# hostile inputs must not make numpy print warnings on a run's stderr
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 FIRMWARES = ["spec", "cpm_lab"]
 CAR = 3
 firmware = pytest.mark.parametrize("fw", FIRMWARES)

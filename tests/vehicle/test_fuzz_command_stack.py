@@ -31,6 +31,9 @@ from cpm_traffic.vehicle.positioning import NOISELESS
 from cpm_traffic.vehicle.fleet import SimulatedFleet
 from tests.support.fuzz import EXTREME_NUMBERS, HOSTILE, NUMBERS, WRONG_TYPES, weighted
 
+# hostile inputs must not make numpy print warnings on a run's stderr
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 S = 1_000_000_000
 MS = 1_000_000
 CAR, OTHER = 5, 6
