@@ -17,6 +17,10 @@ def _interrupted_while_importing(signum, frame):  # noqa: ARG001 - a signal hand
     """Ctrl-C while the ``cpm-traffic`` command's modules load: one line and 130, as later (nothing
     is open yet). The command installs it before its first import (here, for the ``cpm-traffic``
     script; cli.py's first lines, for ``python -m cpm_traffic.cli``), and main() its own after."""
+    try:  # (also installed again once main() returns: what the command printed is not lost)
+        _sys.stdout.flush()
+    except Exception:  # noqa: BLE001 - a flush interrupted mid-write, a closed pipe: nothing more to save
+        pass
     _os.write(2, b"cpm-traffic: interrupted (SIGINT)\n")
     _os._exit(130)
 
