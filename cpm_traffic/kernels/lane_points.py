@@ -11,7 +11,7 @@ import math
 
 from cpm_traffic.kernels.jit import B1W, F1, F1W, F2, F2W, I1, clip, kernel, nan_to_num, void
 
-_STUB_RATIO = 0.5  #: planning.geometry.STUB_RATIO (checked there at import)
+_STUB_RATIO = 0.5  #: planning.geometry.STUB_RATIO (its one definition: a compile-time constant here)
 
 
 @kernel(void(I1, F1, F1, I1, I1, F1, F1, F1, F2, F1, F1, F2W, F1W, F1W, B1W))

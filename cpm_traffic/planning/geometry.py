@@ -18,9 +18,9 @@ from cpm_traffic.kernels.lane_points import _STUB_RATIO, _locate_finish_kernel, 
 SAMPLE_SPACING = 0.01  #: m between samples of the smoothed centre lines
 FIELD_WIDTH = 0.25  #: m; how gradually the smoothing width changes along a path (a fast change bends it)
 #: a lane whose smoothed line is shorter than this share of its SUMO length is a stub (a junction lane
-#: SUMO gives more length than its shape): positions before it are not scaled by its ratio
-STUB_RATIO = 0.5
-assert STUB_RATIO == _STUB_RATIO  # (the compiled locate's copy)
+#: SUMO gives more length than its shape): positions before it are not scaled by its ratio (defined
+#: beside the compiled locate, which reads it as a constant)
+STUB_RATIO = _STUB_RATIO
 
 
 def _floats(a, n: int) -> bool:
