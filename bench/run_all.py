@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,7 +37,8 @@ OVERHEAD = [("grid:6x6", 100), ("grid:16x16", 1000)]
 SCALING = [("grid:3x3", 10), ("grid:6x6", 100), ("grid:16x16", 1000), ("grid:28x28", 3000)]
 #: runs of figures 1 and 2 (the fastest counts; all loop times are in the JSON and the table); figure 1
 #: twice, so the suite stays within 10 minutes
-REPEATS_OVERHEAD, REPEATS_RTF = 2, 3
+REPEATS_OVERHEAD, REPEATS_RTF, REPEATS_SIZES = 2, 3, 3
+GEOMETRY_CACHE_ENV = "CPM_TRAFFIC_GEOMETRY_CACHE"  #: (planning/geometry_cache.py's ENV: the suite does not import the package)
 TRIP_EDGES = 12  #: the scaling figure's second run of 1000 and 3000 cars: trips of at most this many edges
 
 FLOORS = dict(overhead_1000=1.5, overhead_any_size=2.0, rtf_default=100.0, our_part_per_3_33x_cars=3.3,
@@ -48,12 +50,14 @@ def load() -> float:
     return round(os.getloadavg()[0], 2)
 
 
-def worker(kind: str, net: str, n: int, duration: float, timeout: float = 900, extra=()) -> dict:
+def worker(kind: str, net: str, n: int, duration: float, timeout: float = 900, extra=(), env=None) -> dict:
+    """One bench/worker.py run in its own process; ``env``: variables set for it."""
     cmd = [sys.executable, str(HERE / "worker.py"), kind, "--net", net, "--vehicles", str(n),
            "--duration", str(duration), *extra]
     t = time.perf_counter()
     la = load()
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT,
+                       env=None if env is None else {**os.environ, **env})
     lines = [l for l in p.stdout.splitlines() if l.startswith("{")]
     if p.returncode or not lines:
         return dict(kind=kind, net=net, vehicles=n, duration=duration, error=(p.stderr or p.stdout)[-3000:])
@@ -256,9 +260,23 @@ def _our_part(r: dict) -> float:
 
 
 def _size_row(net: str, n: int, dur: float, label: str, extra=()) -> dict:
-    sumo = worker("sumo", net, n, dur, timeout=3600, extra=extra)
-    closed = worker("closed", net, n, dur, timeout=3600, extra=extra)
-    row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed)
+    """One row of figure 6. The runs keep their lane geometry (``planning/geometry_cache.py``) in a
+    directory of their own: the first closed-loop run starts from none, as a user's first run on
+    a net does (its loop time is ``cold_loop_s``), and leaves it for the timed runs, which start
+    from it as every later run does. Then SUMO alone and the closed loop alternately, the fastest
+    of ``REPEATS_SIZES`` each up to 1000 cars (one of each above: those runs take minutes), so
+    the ratio compares the two at the same machine speed."""
+    with tempfile.TemporaryDirectory(prefix="bench_geometry_") as geometry:
+        env = {GEOMETRY_CACHE_ENV: geometry}
+        cold = worker("closed", net, n, dur, timeout=3600, extra=extra, env=env)
+        runs = {"sumo": [], "closed": []}
+        for _ in range(REPEATS_SIZES if n <= 1000 else 1):
+            for kind in runs:
+                runs[kind].append(worker(kind, net, n, dur, timeout=3600, extra=extra, env=env))
+    sumo, closed = (_fastest(runs[k]) for k in ("sumo", "closed"))
+    row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed,
+               cold_loop_s=cold.get("loop_s"), sumo_runs_s=[r.get("loop_s") for r in runs["sumo"]],
+               closed_runs_s=[r.get("loop_s") for r in runs["closed"]])
     if "error" not in sumo and "error" not in closed:
         row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
                    our_us_per_car_s=_our_part(closed), sumo_alone_per_sim_s=per_sim_s(sumo),
@@ -439,11 +457,13 @@ def table(res: dict) -> str:
         if "overhead" not in r:
             row(6, f"{r['label']}, {n} cars", "error")
             continue
-        floor = "<= 1.5" if n == 1000 and r["label"] == "grid" else "<= 2.0"
+        floor = "<= 1.5" if n == 1000 else "<= 2.0"
         limit = 1.5 if floor == "<= 1.5" else 2.0
+        cold = r.get("cold_loop_s")
         row(6, f"overhead over SUMO alone, {r['label']} ({r['net'].rsplit('/', 1)[-1]}), {n} cars, {r['duration']:.0f} s; "
-               f"our part (us per car per simulated s); peak RSS",
-            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}; {r['our_us_per_car_s']:.0f} us; {r['maxrss_mb']:.0f} MB",
+               f"our part (us per car per simulated s); peak RSS; the first run's loop (no lane geometry kept) over SUMO alone",
+            f"{r['overhead']:.2f}; {r['overhead_cpu']:.2f}; {r['our_us_per_car_s']:.0f} us; {r['maxrss_mb']:.0f} MB; "
+            + (f"{cold / r['sumo']['loop_s']:.2f}" if cold else "-"),
             floor + (", < 4 GB" if n == 10000 else ""), r["overhead"] <= limit and (n != 10000 or r["maxrss_mb"] < 4096))
     for key in ("our_part_ratio_3000_1000", "our_part_ratio_10000_3000"):
         if key in sz:
