@@ -55,3 +55,29 @@ def _conflict_kernel_f32(codes, starts, table, pos, lane_starts, code, kb, a0, a
     floats (the intersection manager's stretches), without four Python calls."""
     return _lookup(codes, starts, table, pos, lane_starts, code, kb, np.float64(np.float32(a0)),
                    np.float64(np.float32(a1)), np.float64(np.float32(b0)), np.float64(np.float32(b1)))
+
+
+@kernel(f8(_I8_1, _I8_1, _F4_2, _F4_1, _I8_1, i8, i8, f8, f8, f8, f8))
+def _conflict_last_f32(codes, starts, table, pos, lane_starts, code, kb, a0, a1, b0, b1):
+    """The largest position of a point of lane ``kb`` in [b0, b1] that conflicts with a point of lane
+    a in [a0, a1] (the stretch ends rounded as :func:`_conflict_kernel_f32` rounds them), -inf if
+    none: ``_conflict_kernel_f32`` is True exactly when this is not -inf. A point of b stays in a
+    stretch [b0', b1] whose start b0' only grows while b0' <= that position, so the intersection
+    manager tests that alone to know a conflict holds."""
+    a0, a1 = np.float64(np.float32(a0)), np.float64(np.float32(a1))
+    b0, b1 = np.float64(np.float32(b0)), np.float64(np.float32(b1))
+    best = -np.inf
+    k = _pair(codes, code)
+    if k < 0:
+        return best
+    first, last = lane_starts[kb], lane_starts[kb + 1]
+    for r in range(starts[k], starts[k + 1]):
+        if table[r, 0] >= a0 and table[r, 0] <= a1 and table[r, 1] <= b1 and table[r, 2] >= b0:
+            hi = min(np.float64(table[r, 2]), b1)
+            lo = max(np.float64(table[r, 1]), b0)
+            j = last - 1  # (the run's points are consecutive points of b: the last one up to hi is in it)
+            while j >= first and pos[j] > hi:
+                j -= 1
+            if j >= first and pos[j] >= lo and pos[j] > best:
+                best = np.float64(pos[j])
+    return best

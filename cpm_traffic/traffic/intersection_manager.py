@@ -62,7 +62,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from cpm_traffic.kernels.conflicts import _conflict_kernel_f32
+from cpm_traffic.kernels.conflicts import _conflict_kernel_f32, _conflict_last_f32
 from cpm_traffic.traffic.conflict_map import ConflictMap
 from cpm_traffic.traffic.provider import LANE_ID as _LANE_ID
 from cpm_traffic.traffic.provider import LANE_POSITION as _LANE_POS
@@ -662,7 +662,7 @@ class IntersectionManager:
             key = tuple(ext)
         last = memo.get(key) if memo is not None else None
         if last is not None:
-            kind, oid = last
+            kind, oid, release = last
             if kind == "stop":  # (the most common: _still_blocks's test inline)
                 if not self._synced:
                     self._sync_index()
@@ -670,7 +670,7 @@ class IntersectionManager:
                 if oid != c.vid and oid in self._ends.get(stop_at, ()) \
                         and self.length[stop_at] < 2 * (c.length + c.min_gap):
                     return False
-            elif self._still_blocks(c, ext, kind, oid):
+            elif self._still_blocks(c, ext, kind, oid, release):
                 return False
         found = next(self._blockers(c, ext), None)
         if found is None:
@@ -679,16 +679,30 @@ class IntersectionManager:
             return True
         if memo is None:
             memo = self._blocked_by[c.vid] = {}
-        memo[key] = found
+        kind, oid = found
+        memo[key] = (kind, oid, self._release(ext, self.cars[oid]) if kind == "conflict" else None)
         return False
 
-    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None) -> bool:
-        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?"""
+    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None, release=None) -> bool:
+        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?
+
+        A conflict found with its ``release`` (:meth:`_release`) holds while the same car still owns
+        one of the conflicting points noted there; where none is left it may still conflict (its
+        authority grew since), and the answer False sends :meth:`_free` to look at all cars."""
         if not self._synced:
             self._sync_index()
         if kind == "conflict":  # (a conflict means oid is on a partner lane of ext: no index test needed)
             o = self.cars.get(oid)
-            return o is not None and oid != c.vid and self._conflicts(ext, o)
+            if o is None or oid == c.vid:
+                return False
+            m = self.margin
+            if release is None or release[0] is not o or release[1] != m or type(m) not in _PY_NUMBERS:
+                return self._conflicts(ext, o)
+            rear = o.front - o.length - m
+            for a, b, p in release[2]:  # (owned() keeps lane [a, b] from max(0, rear - a) on, with the margin)
+                if not b < rear and max(0.0, rear - a) - m <= p:
+                    return True
+            return False
         if kind == "port":
             return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
         stop_at = ext[-1]
@@ -777,6 +791,54 @@ class IntersectionManager:
                 if hit:
                     return True
         return False
+
+    def _release(self, ext: list[str], o: _Car):
+        """What keeps the conflict of ``ext`` with what ``o`` owns: (o, the margin, (start, end, p) of
+        each lane up to o's authority end with a conflicting point, p the last such point's position
+        on the lane), None where there is none or the margin is not a Python number.
+
+        Why: a car's owned stretch of those lanes only shrinks from its rear (its authority grows at
+        the other end, and a car booked anew is a new object), so the conflict holds while one of
+        those points is still owned: a comparison per lane instead of the lane pairs' lookups
+        (``_still_blocks``). A point is kept while owned() bounds it as the kernel does: the
+        stretch's start rounded to float32 is not above p, which holds where it is not above p
+        before rounding (rounding is monotone and p is a float32)."""
+        m = self.margin
+        if type(m) not in _PY_NUMBERS:
+            return None
+        cm, length = self.map, self.length
+        index, n = cm._index, cm._n_lanes
+        codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
+        pairs = self._pair_codes
+        if pairs is None or pairs[0] is not cm:
+            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
+        pairs = pairs[1]
+        rear = o.front - o.length - m
+        out = []
+        for k in range(o.end_idx + 1):  # (as owned(): the lanes whose stretch ends at their end)
+            a = o.start[k]
+            b = a + o._len[k]
+            if b < rear:
+                continue
+            lane_o = o.lanes[k]
+            kb = index.get(lane_o)
+            if kb is None:
+                continue
+            lo, hi = max(0.0, rear - a) - m, o._len[k] + m
+            best = -math.inf
+            for lane in ext:
+                if lane == lane_o:
+                    continue
+                ka = index.get(lane)
+                if ka is None or ka * n + kb not in pairs:
+                    continue
+                p = _conflict_last_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
+                                       -m, length[lane] + m, lo, hi)
+                if p > best:
+                    best = p
+            if best > -math.inf:
+                out.append((a, b, best))
+        return (o, m, tuple(out)) if out else None
 
     def _grant(self, c: _Car, ext: list[str]) -> None:
         self._index_car(c, False)
