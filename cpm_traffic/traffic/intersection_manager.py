@@ -234,7 +234,7 @@ class IntersectionManager:
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
         self._in_step = False
-        self._pair_codes = None  # (the conflict map, its lane pair codes as a set), for _conflicts
+        self._ext_tables = None  # (the conflict map, {extension: its lane pair table}), for _conflicts (_ext_table)
 
     # --- per step --------------------------------------------------------------------------
 
@@ -672,7 +672,7 @@ class IntersectionManager:
                     return False
             elif self._still_blocks(c, ext, kind, oid, release):
                 return False
-        found = next(self._blockers(c, ext), None)
+        found = next(self._blockers(c, ext, None, key), None)
         if found is None:
             if memo is not None:
                 memo.pop(key, None)
@@ -680,7 +680,7 @@ class IntersectionManager:
         if memo is None:
             memo = self._blocked_by[c.vid] = {}
         kind, oid = found
-        memo[key] = (kind, oid, self._release(ext, self.cars[oid]) if kind == "conflict" else None)
+        memo[key] = (kind, oid, self._release(ext, self.cars[oid], key) if kind == "conflict" else None)
         return False
 
     def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None, release=None) -> bool:
@@ -728,8 +728,8 @@ class IntersectionManager:
         with ``among``, only those in it (the others' conflict tests are not done)."""
         return (oid for _, oid in self._blockers(c, ext, among))
 
-    def _blockers(self, c: _Car, ext: list[str], among=None):
-        """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
+    def _blockers(self, c: _Car, ext: list[str], among=None, key: tuple | None = None):
+        """(how, vehicle) of each vehicle :meth:`_blocking` yields (``key``: ``tuple(ext)`` if known)."""
         stop_at = ext[-1]
         need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
@@ -752,47 +752,74 @@ class IntersectionManager:
                     yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
-        near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
-        for oid in set().union(*(self._on.get(l, ()) for l in near)):
-            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid]):
+        if key is None:
+            key = tuple(ext)
+        tab = self._ext_table(ext, key)  # (its keys: the partner lanes of ext's lanes)
+        on = self._on
+        for oid in set().union(*(on.get(l, ()) for l in tab)):
+            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid], key):
                 yield "conflict", oid
 
-    def _conflicts(self, ext: list[str], o: _Car) -> bool:
-        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
+    def _ext_table(self, ext: list[str], key: tuple | None = None) -> dict:
+        """Lane -> ((code, index, lane of ext), ...): the lane pairs of ``ext`` with a lane that have
+        conflicts at all (code and index as ``ConflictMap`` numbers them; the keys are the lanes
+        :meth:`_blockers` looks at), built once per extension (``key``: ``tuple(ext)``) and map."""
+        cm = self.map
+        tables = self._ext_tables
+        if tables is None or tables[0] is not cm:
+            tables = self._ext_tables = (cm, {})
+        tables = tables[1]
+        if key is None:
+            key = tuple(ext)
+        tab = tables.get(key)
+        if tab is None:
+            index, n, partners = cm._index, cm._n_lanes, cm.partners
+            tab = {}
+            for lane in ext:
+                ka = index.get(lane)
+                if ka is None:
+                    continue
+                for lane_o in partners.get(lane, ()):  # (lanes with a conflict with lane, never lane itself)
+                    kb = index[lane_o]
+                    tab.setdefault(lane_o, []).append((ka * n + kb, kb, lane))
+            tab = tables[key] = {l: tuple(v) for l, v in tab.items()}
+        return tab
+
+    def _conflicts(self, ext: list[str], o: _Car, key: tuple | None = None) -> bool:
+        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair with
+        conflicts at all: :meth:`_ext_table`.)"""
         m = self.margin
         cm, length = self.map, self.length
         if type(m) not in _PY_NUMBERS:  # (a numpy margin: compared as ConflictMap.conflict compares it)
             return any(lane != lane_o and cm.conflict(lane, -m, length[lane] + m, lane_o, b0 - m, b1 + m)
                        for lane_o, b0, b1 in self.owned(o) for lane in ext)
         # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
-        index, n = cm._index, cm._n_lanes
+        tab = self._ext_table(ext, key)
         codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
-        pairs = self._pair_codes
-        if pairs is None or pairs[0] is not cm:  # the lane pairs with conflicts at all (the kernel's first test)
-            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
-        pairs = pairs[1]
-        for lane_o, b0, b1 in self.owned(o):
-            kb = index.get(lane_o)
-            if kb is None:
+        # owned(o) inline: (lane, max(0, rear - a), its end or the front) of the lanes not behind the rear
+        rear = o.front - o.length - m
+        lanes, start, lens, e = o.lanes, o.start, o._len, o.end_idx
+        for k in range(max(e, o.idx) + 1):
+            row = tab.get(lanes[k])
+            if row is None:
                 continue
-            lo, hi = b0 - m, b1 + m
-            f32 = type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS
-            for lane in ext:
-                if lane == lane_o:
-                    continue
-                ka = index.get(lane)
-                if ka is None or ka * n + kb not in pairs:  # (no conflict anywhere on this pair: False)
-                    continue
-                if f32:
-                    hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
-                                               -m, length[lane] + m, lo, hi)
-                else:
-                    hit = cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi)
-                if hit:
-                    return True
+            a = start[k]
+            if a + lens[k] < rear:
+                continue
+            lo, hi = max(0.0, rear - a) - m, (lens[k] if k <= e else o.front - a) + m
+            if type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS:
+                for code, kb, lane in row:
+                    if _conflict_kernel_f32(codes, starts, table, pos, lane_starts, code, kb,
+                                            -m, length[lane] + m, lo, hi):
+                        return True
+            else:
+                lane_o = lanes[k]
+                for code, kb, lane in row:
+                    if cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi):
+                        return True
         return False
 
-    def _release(self, ext: list[str], o: _Car):
+    def _release(self, ext: list[str], o: _Car, key: tuple | None = None):
         """What keeps the conflict of ``ext`` with what ``o`` owns: (o, the margin, (start, end, p) of
         each lane up to o's authority end with a conflicting point, p the last such point's position
         on the lane), None where there is none or the margin is not a Python number.
@@ -807,33 +834,24 @@ class IntersectionManager:
         if type(m) not in _PY_NUMBERS:
             return None
         cm, length = self.map, self.length
-        index, n = cm._index, cm._n_lanes
+        tab = self._ext_table(ext, key)
         codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
-        pairs = self._pair_codes
-        if pairs is None or pairs[0] is not cm:
-            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
-        pairs = pairs[1]
         rear = o.front - o.length - m
         out = []
         for k in range(o.end_idx + 1):  # (as owned(): the lanes whose stretch ends at their end)
+            row = tab.get(o.lanes[k])
+            if row is None:
+                continue
             a = o.start[k]
             b = a + o._len[k]
             if b < rear:
                 continue
-            lane_o = o.lanes[k]
-            kb = index.get(lane_o)
-            if kb is None:
-                continue
             lo, hi = max(0.0, rear - a) - m, o._len[k] + m
+            if type(lo) not in _PY_NUMBERS or type(hi) not in _PY_NUMBERS:
+                return None
             best = -math.inf
-            for lane in ext:
-                if lane == lane_o:
-                    continue
-                ka = index.get(lane)
-                if ka is None or ka * n + kb not in pairs:
-                    continue
-                p = _conflict_last_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
-                                       -m, length[lane] + m, lo, hi)
+            for code, kb, lane in row:
+                p = _conflict_last_f32(codes, starts, table, pos, lane_starts, code, kb, -m, length[lane] + m, lo, hi)
                 if p > best:
                     best = p
             if best > -math.inf:

@@ -136,8 +136,9 @@ def test_intersection_requests_tested_against_their_last_blocker_first_give_the_
             answers["routes"] = answers.get("routes", 0) + 1
             return got
 
-        def _conflicts(self, ext, o):  # against ConflictMap.conflict lane pair by lane pair
-            got = super()._conflicts(ext, o)
+        def _conflicts(self, ext, o, key=None):  # against ConflictMap.conflict lane pair by lane pair
+            assert key is None or key == tuple(ext)
+            got = super()._conflicts(ext, o, key)
             m = self.margin
             ref = any(lane != lane_o and self.map.conflict(lane, -m, self.length[lane] + m, lane_o, b0 - m, b1 + m)
                       for lane_o, b0, b1 in self.owned(o) for lane in ext)
