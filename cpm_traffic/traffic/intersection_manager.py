@@ -229,6 +229,7 @@ class IntersectionManager:
         self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
+        self._dirty: set[str] = set()  # cars whose path may differ from their index record (_sync_index)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
         self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
         self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
@@ -261,7 +262,8 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
             self._blocked_by.pop(vid, None)
-        cars, length, horizon = self.cars, self.length, self.horizon
+            self._dirty.add(vid)
+        cars, length, horizon, margin = self.cars, self.length, self.horizon, self.margin
         requests, waiting = [], {}
         dt = world.delta_t
         acceleration = world.vehicle_acceleration
@@ -280,14 +282,23 @@ class IntersectionManager:
             c = cars.get(vid)
             if c is None:
                 self._add(vid, lane, pos)
+                c = cars[vid]
             else:
-                self._advance(c, lane, pos)
-            c = cars[vid]
+                # _advance's own test inline: still on its lane, and its first lane not left behind
+                # (nothing to drop, only the front moves)
+                k, e = c.idx, c.end_idx
+                if c.lanes[k] == lane and (not k or not e or not c.start[0] + c._len[0] < (c.start[k] + pos) - c.length - margin - 1e-9):
+                    c.front = c.start[k] + pos
+                else:
+                    self._advance(c, lane, pos)
+                    c = cars[vid]
             v = r[_SPEED] if r is not None else world.vehicle_speed(vid)
             speeds[vid] = v
             e = c.end_idx
-            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid,
-                     acceleration, c.a_max):
+            gap, b, act = c.start[e] + c._len[e] - c.front, self.decel or c.decel, c.action_step
+            # (_asks's first test inline: within braking distance without reading the acceleration)
+            if act > dt and v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt \
+                    or _asks(gap, v, b, act, dt, horizon, vid, acceleration, c.a_max):
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
@@ -435,6 +446,7 @@ class IntersectionManager:
 
     def _extend(self, c: _Car, lanes, base: float) -> None:
         """Append ``lanes`` to ``c``'s path, the first starting at path position ``base``."""
+        self._dirty.add(c.vid)
         for l in lanes:
             c.lanes.append(l)
             c.start.append(base)
@@ -469,6 +481,7 @@ class IntersectionManager:
             drop += 1
         if drop:
             del c.lanes[:drop], c.start[:drop], c._len[:drop]
+            self._dirty.add(c.vid)
             c.idx -= drop
             c.end_idx -= drop
 
@@ -607,26 +620,28 @@ class IntersectionManager:
         self._indexed = {}
         for vid, o in self.cars.items():
             self._index_car(o, True)
+        self._dirty.clear()
         self._synced = True
 
     def _sync_index(self) -> None:
         """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
-        end changed since they were indexed (moved on, booked anew, removed) are indexed again.
+        end changed since they were indexed (moved on, booked anew, removed) are indexed again: the
+        cars the manager changed the path of or removed since (``_dirty``, noted where paths change:
+        ``_extend``, ``_advance``'s drop, the removal in ``_step``), not all cars.
         The same sets as a rebuild (``tests/equivalence/test_lane_geometry_builds.py``); a rebuild every step was
         ~4 % of a 1000-car loop."""
         if self._ends is None:
             self._index()
             return
         indexed, cars = self._indexed, self.cars
-        for vid in [v for v, rec in indexed.items() if cars.get(v) is not rec[0]]:
-            self._unindex(vid)
-        for vid, o in cars.items():
-            rec = indexed.get(vid)
-            if rec is None:
-                self._index_car(o, True)
-            elif rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]:
+        for vid in self._dirty:
+            rec, o = indexed.get(vid), cars.get(vid)
+            if rec is not None and rec[0] is not o:
                 self._unindex(vid)
+                rec = None
+            if o is not None and (rec is None or rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]):
                 self._index_car(o, True)
+        self._dirty.clear()
         self._synced = True
 
     def _unindex(self, vid: str) -> None:
