@@ -103,7 +103,7 @@ def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float,
     return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
 
 
-@dataclass
+@dataclass(slots=True)
 class _Car:
     vid: str
     length: float
@@ -232,8 +232,8 @@ class IntersectionManager:
         self._dirty: set[str] = set()  # cars whose path may differ from their index record (_sync_index)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
         self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
-        self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
-        self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
+        self._lane_now: dict[str, str] = {}  # vid -> its lane, of the cars that ask, while a step runs
+        self._speed_now: dict[str, float] = {}  # vid -> its speed, of the cars that ask, while a step runs
         self._in_step = False
         self._ext_tables = None  # (the conflict map, {extension: its lane pair table}), for _conflicts (_ext_table)
 
@@ -267,8 +267,9 @@ class IntersectionManager:
         requests, waiting = [], {}
         dt = world.delta_t
         acceleration = world.vehicle_acceleration
-        self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
-        self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
+        decel = self.decel
+        self._lane_now = lanes_now = {}  # vid -> its lane now, of the cars that ask (the edge it is on: _detour)
+        self._speed_now = speeds = {}  # vid -> its speed now, of the cars that ask (a denied car standing: waiting)
         # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
@@ -278,7 +279,6 @@ class IntersectionManager:
                 lane, pos = world.vehicle_lane(vid), world.vehicle_lane_position(vid)
             if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
-            lanes_now[vid] = lane
             c = cars.get(vid)
             if c is None:
                 self._add(vid, lane, pos)
@@ -293,15 +293,28 @@ class IntersectionManager:
                     self._advance(c, lane, pos)
                     c = cars[vid]
             v = r[_SPEED] if r is not None else world.vehicle_speed(vid)
-            speeds[vid] = v
             e = c.end_idx
-            gap, b, act = c.start[e] + c._len[e] - c.front, self.decel or c.decel, c.action_step
-            # (_asks's first test inline: within braking distance without reading the acceleration)
-            if act > dt and v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0 and gap <= v * act + v * v / (2 * b) + horizon + v * dt \
-                    or _asks(gap, v, b, act, dt, horizon, vid, acceleration, c.a_max):
+            gap, b, act = c.start[e] + c._len[e] - c.front, decel or c.decel, c.action_step
+            # _asks's tests without the acceleration inline: within braking distance asks; not
+            # within it at the most acceleration does not
+            if act > dt and v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0:
+                if gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+                    asks = True
+                else:
+                    a_max = c.a_max
+                    if 0.0 <= a_max < 1e300:
+                        v1 = v + a_max * act
+                        asks = gap <= v * act + a_max * act * act / 2 + v1 * v1 / (2 * b) + horizon + v1 * dt \
+                            and _asks(gap, v, b, act, dt, horizon, vid, acceleration, a_max)
+                    else:
+                        asks = _asks(gap, v, b, act, dt, horizon, vid, acceleration, a_max)
+            else:
+                asks = _asks(gap, v, b, act, dt, horizon, vid, acceleration, c.a_max)
+            if asks:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
+                lanes_now[vid], speeds[vid] = lane, v  # (what a request reads: _detour, waiting)
         self._sync_index()
         for asked, vid in sorted(requests):
             c = self.cars[vid]
