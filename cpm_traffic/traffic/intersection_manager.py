@@ -234,6 +234,7 @@ class IntersectionManager:
         self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
         self._lane_now: dict[str, str] = {}  # vid -> its lane, of the cars that ask, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, of the cars that ask, while a step runs
+        self._rears_now: dict[str, tuple] = {}  # lane -> (its cars, their rears), while a step runs
         self._in_step = False
         self._ext_tables = None  # (the conflict map, {extension: its lane pair table}), for _conflicts (_ext_table)
 
@@ -270,6 +271,7 @@ class IntersectionManager:
         decel = self.decel
         self._lane_now = lanes_now = {}  # vid -> its lane now, of the cars that ask (the edge it is on: _detour)
         self._speed_now = speeds = {}  # vid -> its speed now, of the cars that ask (a denied car standing: waiting)
+        self._rears_now = {}  # lane -> (its cars, their rears), as read this step (_no_room)
         # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
@@ -738,17 +740,37 @@ class IntersectionManager:
         short = self.length[stop_at] < 2 * need
         if kind == "stop":  # (oid in the pending cars of _blockers: ending on stop_at, not c)
             return short and oid != c.vid and oid in self._ends.get(stop_at, ())
-        pending = self._ends.get(stop_at, set()) - {c.vid}
-        return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
+        if short:  # "room"
+            return False
+        ends = self._ends.get(stop_at, ())
+        return self._lacks_room(c, stop_at, need, len(ends) - (c.vid in ends))
 
     def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
         """A long exit lane without room behind the last car on it (and those headed there): those cars."""
-        world = self.world
-        on = [v for v in world.lane_vehicles(stop_at) if v != c.vid]
-        rears = [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on]
-        if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
-            return set(on) | pending
+        if self._lacks_room(c, stop_at, need, len(pending)):
+            on, _ = self._rears(stop_at)
+            return {v for v in on if v != c.vid} | pending
         return set()
+
+    def _lacks_room(self, c: _Car, stop_at: str, need: float, n_pending: int) -> bool:
+        """Has the long lane ``stop_at`` no room for ``c`` behind the last car on it but ``c`` (and
+        ``n_pending`` cars headed there)? (:meth:`_no_room` is not empty.)"""
+        on, rears = self._rears(stop_at)
+        if c.vid in on:
+            rears = [r for v, r in zip(on, rears) if v != c.vid]
+        return min(rears + [self.length[stop_at]]) < need * (n_pending + 1)
+
+    def _rears(self, lane: str) -> tuple[list[str], list[float]]:
+        """The cars on ``lane`` and their rears (lane position less length), read once per lane and
+        step (nothing moves within a step)."""
+        got = self._rears_now.get(lane) if self._in_step else None
+        if got is None:
+            world = self.world
+            on = world.lane_vehicles(lane)
+            got = (on, [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on])
+            if self._in_step:
+                self._rears_now[lane] = got
+        return got
 
     def _blocking(self, c: _Car, ext: list[str], among=None):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
