@@ -54,6 +54,7 @@ single-lane edges (as in the converted CommonRoad maps). It reads and steers SUM
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from dataclasses import dataclass, field
@@ -271,7 +272,7 @@ class IntersectionManager:
         decel = self.decel
         self._lane_now = lanes_now = {}  # vid -> its lane now, of the cars that ask (the edge it is on: _detour)
         self._speed_now = speeds = {}  # vid -> its speed now, of the cars that ask (a denied car standing: waiting)
-        self._rears_now = {}  # lane -> (its cars, their rears), as read this step (_no_room)
+        self._rears_now = {}  # lane -> (its cars, their rears), as read this step (_rears)
         # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
@@ -745,16 +746,9 @@ class IntersectionManager:
         ends = self._ends.get(stop_at, ())
         return self._lacks_room(c, stop_at, need, len(ends) - (c.vid in ends))
 
-    def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
-        """A long exit lane without room behind the last car on it (and those headed there): those cars."""
-        if self._lacks_room(c, stop_at, need, len(pending)):
-            on, _ = self._rears(stop_at)
-            return {v for v in on if v != c.vid} | pending
-        return set()
-
     def _lacks_room(self, c: _Car, stop_at: str, need: float, n_pending: int) -> bool:
         """Has the long lane ``stop_at`` no room for ``c`` behind the last car on it but ``c`` (and
-        ``n_pending`` cars headed there)? (:meth:`_no_room` is not empty.)"""
+        ``n_pending`` cars headed there)? (Then those cars keep it from stopping there.)"""
         on, rears = self._rears(stop_at)
         if c.vid in on:
             rears = [r for v, r in zip(on, rears) if v != c.vid]
@@ -785,20 +779,23 @@ class IntersectionManager:
         short = self.length[stop_at] < 2 * need
         if not self._synced:
             self._sync_index()
-        # (every test below is a conjunction over the other cars: their order does not matter)
+        # (every test below is a conjunction over the other cars: their order does not matter; the
+        # index's sets are read as they are: a caller does not change them while it reads on)
+        vid, ends, internal = c.vid, self._ends, self.internal
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
-            if l not in self.internal:
-                for oid in self._ends.get(l, set()) - {c.vid}:
-                    if among is None or oid in among:
+            if l not in internal:
+                for oid in ends.get(l, ()):
+                    if oid != vid and (among is None or oid in among):
                         yield "port", oid
-        pending = self._ends.get(stop_at, set()) - {c.vid}
-        if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
+        pending = ends.get(stop_at, ())  # (and c, if it is among them)
+        if short:  # one car per stop point on a port: the next would have to stop short, inside
             for oid in pending:
-                if among is None or oid in among:
+                if oid != vid and (among is None or oid in among):
                     yield "stop", oid
-        if not short:  # a long exit lane: room behind the last car on it (and those headed there)
-            for oid in self._no_room(c, stop_at, need, pending):
-                if among is None or oid in among:
+        elif self._lacks_room(c, stop_at, need, len(pending) - (vid in pending)):
+            # a long exit lane: room behind the last car on it (and those headed there)
+            for oid in itertools.chain(self._rears(stop_at)[0], pending):
+                if oid != vid and (among is None or oid in among):
                     yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
