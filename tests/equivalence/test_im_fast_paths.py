@@ -171,6 +171,25 @@ class _Checked(I.IntersectionManager):
         assert self._speed_now[c.vid] == libsumo.vehicle.getSpeed(c.vid)  # (after its setSpeed / setStop)
         self._count("speeds")
 
+    def _still_blocks(self, c, ext, kind, oid, release=None):  # a conflict held by its last points is one
+        got = super()._still_blocks(c, ext, kind, oid, release)
+        if kind == "conflict":
+            o = self.cars.get(oid)
+            held = o is not None and oid != c.vid and self._conflicts(ext, o)
+            assert held or not got, (c.vid, ext, oid)
+            if release is not None and release[0] is o:
+                self._count("held by their points" if got else "let go" if not held else "grown past its points")
+        return got
+
+    def _rears(self, lane):  # the cars and rears kept for the step are SUMO's now
+        kept = self._in_step and lane in self._rears_now
+        got = super()._rears(lane)
+        V = libsumo.vehicle
+        assert got == (list(libsumo.lane.getLastStepVehicleIDs(lane)),
+                       [V.getLanePosition(v) - V.getLength(v) for v in libsumo.lane.getLastStepVehicleIDs(lane)])
+        self._count("kept rears" if kept else "new rears")
+        return got
+
 
 @pytest.mark.parametrize("net, cars, seconds", [("cpm_lab", 20, 40), ("grid:4x4", 60, 30)])
 def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, net, cars, seconds):
@@ -194,6 +213,9 @@ def test_values_the_manager_keeps_equal_sumo_getters_in_the_runner(monkeypatch, 
     assert checks.get("constants", 0) > 0 and checks.get("routes", 0) > 0 and checks.get("speeds", 0) > 0, checks
     assert checks.get("kept answers", 0) > checks.get("new answers", 0) > 0, checks
     assert stats["grants"] > 0 and stats["denials"] > 0, stats
+    assert checks.get("held by their points", 0) > checks.get("let go", 0) > 0, checks
+    if net == "grid:4x4":  # (long exit lanes: the room test)
+        assert checks.get("kept rears", 0) > 0 and checks.get("new rears", 0) > 0, checks
     if net == "cpm_lab":
         assert checks.get("roads", 0) > 0 and stats["detours"] > 0, (checks, stats)
         assert checks.get("kept plans", 0) > checks.get("new plans", 0) > 0, checks
@@ -227,6 +249,35 @@ def test_conflict_kernel_rounding_python_floats_equals_bound_then_kernel(conflic
     args = (cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts, ka * cm._n_lanes + kb, kb)
     want = _conflict_kernel(*args, _bound(a0), _bound(a1), _bound(b0), _bound(b1))
     assert _conflict_kernel_f32(*args, a0, a1, b0, b1) == want == cm.conflict(a, a0, a1, b, b0, b1)
+
+
+@settings(max_examples=2000)
+@given(data=st.data())
+def test_last_conflicting_point_is_where_the_conflict_ends(conflict_map, data):
+    """``_conflict_last_f32`` (what a remembered conflict is re-tested by) is -inf exactly where
+    ``_conflict_kernel_f32`` finds no conflict; else it is a point of lane b in the stretch that
+    conflicts (the stretch [p, p] conflicts) and the last one (a stretch starting after it does not)."""
+    import numpy as np
+
+    from cpm_traffic.kernels.conflicts import _conflict_kernel_f32, _conflict_last_f32
+
+    cm = conflict_map
+    pairs = cm.lane_pairs()
+    a, b = data.draw(st.sampled_from(pairs + [(pairs[0][0], pairs[-1][0])]))
+    ka, kb = cm._index[a], cm._index[b]
+    pb = [float(x) for x in cm.positions(b)]
+    near = st.sampled_from(pb).flatmap(lambda x: st.sampled_from([x, math.nextafter(x, 1.0), math.nextafter(x, -1.0),
+                                                                   x + 5e-9, x - 5e-9, (x + 1e-3)]))
+    ends = st.one_of(st.floats(-0.1, 2.0), near)
+    a0, a1, b0, b1 = (data.draw(ends) for _ in range(4))
+    args = (cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts, ka * cm._n_lanes + kb, kb)
+    p = _conflict_last_f32(*args, a0, a1, b0, b1)
+    assert (p != -math.inf) == _conflict_kernel_f32(*args, a0, a1, b0, b1)
+    if p != -math.inf:
+        assert p in pb and float(np.float32(b0)) <= p <= float(np.float32(b1))
+        assert _conflict_kernel_f32(*args, a0, a1, p, p)
+        after = float(np.nextafter(np.float32(p), np.float32(np.inf)))  # (the next float32: stretch ends are rounded)
+        assert not _conflict_kernel_f32(*args, a0, a1, after, b1)
 
 
 def test_manager_conflicts_equal_conflict_map_lookups():
