@@ -366,6 +366,33 @@ class IntersectionManager:
         waits, waited_for = {v for v, ws in graph.items() if ws}, set().union(*graph.values())
         if len(waits & waited_for) < 2:
             return []
+        # nor is a car that waits for no car, or that no car waits for, among those not dropped so
+        # far: dropped one after the other, fewer than two left means no cycle (the usual case
+        # with a queue behind a car, answered without the matrix)
+        succ = {v: set(ws) for v, ws in graph.items()}
+        pred: dict[str, set] = {v: set() for v in nodes}
+        for v, ws in succ.items():
+            for w in ws:
+                pred[w].add(v)
+        n_out = {v: len(succ.get(v, ())) for v in nodes}
+        n_in = {v: len(pred[v]) for v in nodes}
+        todo = [v for v in nodes if not n_out[v] or not n_in[v]]
+        gone = set()
+        while todo:
+            v = todo.pop()
+            if v in gone:
+                continue
+            gone.add(v)
+            for w in succ.get(v, ()):
+                n_in[w] -= 1
+                if not n_in[w]:
+                    todo.append(w)
+            for u in pred[v]:
+                n_out[u] -= 1
+                if not n_out[u]:
+                    todo.append(u)
+        if len(nodes) - len(gone) < 2:
+            return []
         index = {v: i for i, v in enumerate(nodes)}
         src = [index[v] for v, ws in graph.items() for _ in ws]
         dst = [index[w] for ws in graph.values() for w in ws]
