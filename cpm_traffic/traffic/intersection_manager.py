@@ -236,6 +236,7 @@ class IntersectionManager:
         self._lane_now: dict[str, str] = {}  # vid -> its lane, of the cars that ask, while a step runs
         self._speed_now: dict[str, float] = {}  # vid -> its speed, of the cars that ask, while a step runs
         self._rears_now: dict[str, tuple] = {}  # lane -> (its cars, their rears), while a step runs
+        self._states_now: dict = {}  # the step's states, while a step runs
         self._in_step = False
         self._ext_tables = None  # (the conflict map, {extension: its lane pair table}), for _conflicts (_ext_table)
 
@@ -273,6 +274,7 @@ class IntersectionManager:
         self._lane_now = lanes_now = {}  # vid -> its lane now, of the cars that ask (the edge it is on: _detour)
         self._speed_now = speeds = {}  # vid -> its speed now, of the cars that ask (a denied car standing: waiting)
         self._rears_now = {}  # lane -> (its cars, their rears), as read this step (_rears)
+        self._states_now = states
         # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
@@ -783,14 +785,22 @@ class IntersectionManager:
 
     def _rears(self, lane: str) -> tuple[list[str], list[float]]:
         """The cars on ``lane`` and their rears (lane position less length), read once per lane and
-        step (nothing moves within a step)."""
-        got = self._rears_now.get(lane) if self._in_step else None
-        if got is None:
+        step (nothing moves within a step). In a step, a car's position is its row of the step's
+        ``states`` and a managed car's length the one read when it was first seen, where there."""
+        if not self._in_step:
             world = self.world
             on = world.lane_vehicles(lane)
-            got = (on, [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on])
-            if self._in_step:
-                self._rears_now[lane] = got
+            return on, [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on]
+        got = self._rears_now.get(lane)
+        if got is None:
+            world, states, cars = self.world, self._states_now, self.cars
+            on = world.lane_vehicles(lane)
+            rears = []
+            for v in on:
+                r, o = states.get(v), cars.get(v)
+                rears.append((r[_LANE_POS] if r is not None else world.vehicle_lane_position(v))
+                             - (o.length if o is not None else world.vehicle_length(v)))
+            got = self._rears_now[lane] = (on, rears)
         return got
 
     def _blocking(self, c: _Car, ext: list[str], among=None):
