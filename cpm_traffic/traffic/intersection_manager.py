@@ -759,8 +759,10 @@ class IntersectionManager:
             if release is None or release[0] is not o or release[1] != m or type(m) not in _PY_NUMBERS:
                 return self._conflicts(ext, o)
             rear = o.front - o.length - m
-            for a, b, p in release[2]:  # (owned() keeps lane [a, b] from max(0, rear - a) on, with the margin)
-                if not b < rear and max(0.0, rear - a) - m <= p:
+            first = o.start[0]
+            for a, b, p in release[2]:  # (owned() keeps lane [a, b] from max(0, rear - a) on, with the margin,
+                # while it is on the path: lanes leave it from the rear, and path positions grow along it)
+                if first <= a and not b < rear and max(0.0, rear - a) - m <= p:
                     return True
             return False
         if kind == "port":
@@ -911,9 +913,10 @@ class IntersectionManager:
         Why: a car's owned stretch of those lanes only shrinks from its rear (its authority grows at
         the other end, and a car booked anew is a new object), so the conflict holds while one of
         those points is still owned: a comparison per lane instead of the lane pairs' lookups
-        (``_still_blocks``). A point is kept while owned() bounds it as the kernel does: the
-        stretch's start rounded to float32 is not above p, which holds where it is not above p
-        before rounding (rounding is monotone and p is a float32)."""
+        (``_still_blocks``). That test does not assume the rear only moves on (a car put back by
+        moveToXY): a point counts while its lane is on the path, not behind the rear, and owned()
+        bounds it as the kernel does: the stretch's start rounded to float32 is not above p, which
+        holds where it is not above p before rounding (rounding is monotone and p is a float32)."""
         m = self.margin
         if type(m) not in _PY_NUMBERS:
             return None

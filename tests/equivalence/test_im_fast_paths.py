@@ -280,6 +280,44 @@ def test_last_conflicting_point_is_where_the_conflict_ends(conflict_map, data):
         assert not _conflict_kernel_f32(*args, a0, a1, after, b1)
 
 
+def test_remembered_conflict_is_not_held_by_a_lane_behind_the_path():
+    """A remembered conflict's points count while their lane is on the blocker's path: a blocker put
+    back (its rear behind a lane it has dropped) holds by them only as far as the lookups say."""
+    w = SumoWorld(resolve_network("cpm_lab"), seed=3)
+    try:
+        ids = w.add_controlled(20)
+        im = I.IntersectionManager(w)
+        w.hold(ids, False)
+        tried = 0
+        for _ in range(400):
+            w.step()
+            im.step()
+            for vid, memo in sorted(im._blocked_by.items()):
+                for ext, (kind, oid, release) in sorted(memo.items()):
+                    if kind != "conflict" or release is None or im.cars.get(oid) is not release[0]:
+                        continue
+                    o, c = release[0], im.cars[vid]
+                    a, b, _ = max(release[2])
+                    k = o.start.index(a)
+                    if k == 0 or k > min(o.idx, o.end_idx):
+                        continue
+                    saved = (list(o.lanes), list(o.start), list(o._len), o.idx, o.end_idx, o.front)
+                    drop = k + 1  # the lane with the last points leaves the path, the rear goes back onto it
+                    del o.lanes[:drop], o.start[:drop], o._len[:drop]
+                    o.idx, o.end_idx = o.idx - drop, o.end_idx - drop
+                    if o.idx < 0 or o.end_idx < 0:
+                        o.lanes[:], o.start[:], o._len[:], o.idx, o.end_idx, o.front = saved
+                        continue
+                    o.front = b + o.length + im.margin - 1e-6
+                    got = im._still_blocks(c, list(ext), kind, oid, release)
+                    assert not got or im._conflicts(list(ext), o), (vid, ext, oid)
+                    tried += 1
+                    o.lanes[:], o.start[:], o._len[:], o.idx, o.end_idx, o.front = saved
+        assert tried > 0
+    finally:
+        w.close()
+
+
 def test_manager_conflicts_equal_conflict_map_lookups():
     """``_conflicts`` (kernel called inline) == ``ConflictMap.conflict`` lane pair by lane pair, with
     the margin a Python float and a numpy float (numpy scalars are not rounded to float32: that
