@@ -54,6 +54,7 @@ single-lane edges (as in the converted CommonRoad maps). It reads and steers SUM
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from dataclasses import dataclass, field
@@ -62,7 +63,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from cpm_traffic.kernels.conflicts import _conflict_kernel_f32
+from cpm_traffic.kernels.conflicts import _conflict_kernel_f32, _conflict_last_f32
 from cpm_traffic.traffic.conflict_map import ConflictMap
 from cpm_traffic.traffic.provider import LANE_ID as _LANE_ID
 from cpm_traffic.traffic.provider import LANE_POSITION as _LANE_POS
@@ -103,7 +104,7 @@ def _asks(gap: float, v: float, b: float, act: float, dt: float, horizon: float,
     return gap <= reach + v1 * v1 / (2 * b) + horizon + v1 * dt
 
 
-@dataclass
+@dataclass(slots=True)
 class _Car:
     vid: str
     length: float
@@ -229,12 +230,15 @@ class IntersectionManager:
         self._ends = self._on = None  # cars by authority end / by path lane, while requests are served (_index)
         self._indexed: dict[str, tuple] = {}  # vid -> (car, its lanes, its end lane) as they are in the index
         self._synced = False  # the index is up to date with the cars (from the requests to the end of step)
+        self._dirty: set[str] = set()  # cars whose path may differ from their index record (_sync_index)
         self._blocked_by: dict[str, dict[tuple, tuple]] = {}  # vid -> {ext: (how, vehicle) that blocked it last}
         self._chain_by_lane = None  # lane -> [(next edge, chain, chain as a tuple)] in sorted(self.chain) order (_detour)
-        self._lane_now: dict[str, str] = {}  # vid -> its lane, while a step runs
-        self._speed_now: dict[str, float] = {}  # vid -> its speed, while a step runs
+        self._lane_now: dict[str, str] = {}  # vid -> its lane, of the cars that ask, while a step runs
+        self._speed_now: dict[str, float] = {}  # vid -> its speed, of the cars that ask, while a step runs
+        self._rears_now: dict[str, tuple] = {}  # lane -> (its cars, their rears), while a step runs
+        self._states_now: dict = {}  # the step's states, while a step runs
         self._in_step = False
-        self._pair_codes = None  # (the conflict map, its lane pair codes as a set), for _conflicts
+        self._ext_tables = None  # (the conflict map, {extension: its lane pair table}), for _conflicts (_ext_table)
 
     # --- per step --------------------------------------------------------------------------
 
@@ -261,12 +265,16 @@ class IntersectionManager:
         for vid in [v for v in self.cars if v not in here]:
             del self.cars[vid]
             self._blocked_by.pop(vid, None)
-        cars, length, horizon = self.cars, self.length, self.horizon
+            self._dirty.add(vid)
+        cars, length, horizon, margin = self.cars, self.length, self.horizon, self.margin
         requests, waiting = [], {}
         dt = world.delta_t
         acceleration = world.vehicle_acceleration
-        self._lane_now = lanes_now = {}  # vid -> its lane now (the edge it is on: _detour)
-        self._speed_now = speeds = {}  # vid -> its speed now (a denied car standing: waiting)
+        decel = self.decel
+        self._lane_now = lanes_now = {}  # vid -> its lane now, of the cars that ask (the edge it is on: _detour)
+        self._speed_now = speeds = {}  # vid -> its speed now, of the cars that ask (a denied car standing: waiting)
+        self._rears_now = {}  # lane -> (its cars, their rears), as read this step (_rears)
+        self._states_now = states
         # (each car's update and request look at that car alone: one pass over the cars)
         for vid in present:
             r = states.get(vid)
@@ -276,21 +284,42 @@ class IntersectionManager:
                 lane, pos = world.vehicle_lane(vid), world.vehicle_lane_position(vid)
             if lane not in length:  # between lanes (moved by moveToXY, teleporting): next step
                 continue
-            lanes_now[vid] = lane
             c = cars.get(vid)
             if c is None:
                 self._add(vid, lane, pos)
+                c = cars[vid]
             else:
-                self._advance(c, lane, pos)
-            c = cars[vid]
+                # _advance's own test inline: still on its lane, and its first lane not left behind
+                # (nothing to drop, only the front moves)
+                k, e = c.idx, c.end_idx
+                if c.lanes[k] == lane and (not k or not e or not c.start[0] + c._len[0] < (c.start[k] + pos) - c.length - margin - 1e-9):
+                    c.front = c.start[k] + pos
+                else:
+                    self._advance(c, lane, pos)
+                    c = cars[vid]
             v = r[_SPEED] if r is not None else world.vehicle_speed(vid)
-            speeds[vid] = v
             e = c.end_idx
-            if _asks(c.start[e] + c._len[e] - c.front, v, self.decel or c.decel, c.action_step, dt, horizon, vid,
-                     acceleration, c.a_max):
+            gap, b, act = c.start[e] + c._len[e] - c.front, decel or c.decel, c.action_step
+            # _asks's tests without the acceleration inline: within braking distance asks; not
+            # within it at the most acceleration does not
+            if act > dt and v >= 0.0 and 0.0 < b < 1e300 and dt > 0.0:
+                if gap <= v * act + v * v / (2 * b) + horizon + v * dt:
+                    asks = True
+                else:
+                    a_max = c.a_max
+                    if 0.0 <= a_max < 1e300:
+                        v1 = v + a_max * act
+                        asks = gap <= v * act + a_max * act * act / 2 + v1 * v1 / (2 * b) + horizon + v1 * dt \
+                            and _asks(gap, v, b, act, dt, horizon, vid, acceleration, a_max)
+                    else:
+                        asks = _asks(gap, v, b, act, dt, horizon, vid, acceleration, a_max)
+            else:
+                asks = _asks(gap, v, b, act, dt, horizon, vid, acceleration, c.a_max)
+            if asks:
                 if c.asked_at is None:
                     c.asked_at = time
                 requests.append((c.asked_at, vid))
+                lanes_now[vid], speeds[vid] = lane, v  # (what a request reads: _detour, waiting)
         self._sync_index()
         for asked, vid in sorted(requests):
             c = self.cars[vid]
@@ -338,6 +367,33 @@ class IntersectionManager:
         # (the usual case, answered without the graph's matrix)
         waits, waited_for = {v for v, ws in graph.items() if ws}, set().union(*graph.values())
         if len(waits & waited_for) < 2:
+            return []
+        # nor is a car that waits for no car, or that no car waits for, among those not dropped so
+        # far: dropped one after the other, fewer than two left means no cycle (the usual case
+        # with a queue behind a car, answered without the matrix)
+        succ = {v: set(ws) for v, ws in graph.items()}
+        pred: dict[str, set] = {v: set() for v in nodes}
+        for v, ws in succ.items():
+            for w in ws:
+                pred[w].add(v)
+        n_out = {v: len(succ.get(v, ())) for v in nodes}
+        n_in = {v: len(pred[v]) for v in nodes}
+        todo = [v for v in nodes if not n_out[v] or not n_in[v]]
+        gone = set()
+        while todo:
+            v = todo.pop()
+            if v in gone:
+                continue
+            gone.add(v)
+            for w in succ.get(v, ()):
+                n_in[w] -= 1
+                if not n_in[w]:
+                    todo.append(w)
+            for u in pred[v]:
+                n_out[u] -= 1
+                if not n_out[u]:
+                    todo.append(u)
+        if len(nodes) - len(gone) < 2:
             return []
         index = {v: i for i, v in enumerate(nodes)}
         src = [index[v] for v, ws in graph.items() for _ in ws]
@@ -435,6 +491,7 @@ class IntersectionManager:
 
     def _extend(self, c: _Car, lanes, base: float) -> None:
         """Append ``lanes`` to ``c``'s path, the first starting at path position ``base``."""
+        self._dirty.add(c.vid)
         for l in lanes:
             c.lanes.append(l)
             c.start.append(base)
@@ -469,6 +526,7 @@ class IntersectionManager:
             drop += 1
         if drop:
             del c.lanes[:drop], c.start[:drop], c._len[:drop]
+            self._dirty.add(c.vid)
             c.idx -= drop
             c.end_idx -= drop
 
@@ -607,26 +665,28 @@ class IntersectionManager:
         self._indexed = {}
         for vid, o in self.cars.items():
             self._index_car(o, True)
+        self._dirty.clear()
         self._synced = True
 
     def _sync_index(self) -> None:
         """The index of :meth:`_index`, kept from step to step: only the cars whose path or authority
-        end changed since they were indexed (moved on, booked anew, removed) are indexed again.
+        end changed since they were indexed (moved on, booked anew, removed) are indexed again: the
+        cars the manager changed the path of or removed since (``_dirty``, noted where paths change:
+        ``_extend``, ``_advance``'s drop, the removal in ``_step``), not all cars.
         The same sets as a rebuild (``tests/equivalence/test_lane_geometry_builds.py``); a rebuild every step was
         ~4 % of a 1000-car loop."""
         if self._ends is None:
             self._index()
             return
         indexed, cars = self._indexed, self.cars
-        for vid in [v for v, rec in indexed.items() if cars.get(v) is not rec[0]]:
-            self._unindex(vid)
-        for vid, o in cars.items():
-            rec = indexed.get(vid)
-            if rec is None:
-                self._index_car(o, True)
-            elif rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]:
+        for vid in self._dirty:
+            rec, o = indexed.get(vid), cars.get(vid)
+            if rec is not None and rec[0] is not o:
                 self._unindex(vid)
+                rec = None
+            if o is not None and (rec is None or rec[1] != o.lanes or rec[2] != o.lanes[o.end_idx]):
                 self._index_car(o, True)
+        self._dirty.clear()
         self._synced = True
 
     def _unindex(self, vid: str) -> None:
@@ -662,7 +722,7 @@ class IntersectionManager:
             key = tuple(ext)
         last = memo.get(key) if memo is not None else None
         if last is not None:
-            kind, oid = last
+            kind, oid, release = last
             if kind == "stop":  # (the most common: _still_blocks's test inline)
                 if not self._synced:
                     self._sync_index()
@@ -670,25 +730,41 @@ class IntersectionManager:
                 if oid != c.vid and oid in self._ends.get(stop_at, ()) \
                         and self.length[stop_at] < 2 * (c.length + c.min_gap):
                     return False
-            elif self._still_blocks(c, ext, kind, oid):
+            elif self._still_blocks(c, ext, kind, oid, release):
                 return False
-        found = next(self._blockers(c, ext), None)
+        found = next(self._blockers(c, ext, None, key), None)
         if found is None:
             if memo is not None:
                 memo.pop(key, None)
             return True
         if memo is None:
             memo = self._blocked_by[c.vid] = {}
-        memo[key] = found
+        kind, oid = found
+        memo[key] = (kind, oid, self._release(ext, self.cars[oid], key) if kind == "conflict" else None)
         return False
 
-    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None) -> bool:
-        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?"""
+    def _still_blocks(self, c: _Car, ext: list[str], kind: str, oid: str | None, release=None) -> bool:
+        """Does ``oid`` still keep ``c`` from ``ext`` the way :meth:`_blockers` found (``kind``)?
+
+        A conflict found with its ``release`` (:meth:`_release`) holds while the same car still owns
+        one of the conflicting points noted there; where none is left it may still conflict (its
+        authority grew since), and the answer False sends :meth:`_free` to look at all cars."""
         if not self._synced:
             self._sync_index()
         if kind == "conflict":  # (a conflict means oid is on a partner lane of ext: no index test needed)
             o = self.cars.get(oid)
-            return o is not None and oid != c.vid and self._conflicts(ext, o)
+            if o is None or oid == c.vid:
+                return False
+            m = self.margin
+            if release is None or release[0] is not o or release[1] != m or type(m) not in _PY_NUMBERS:
+                return self._conflicts(ext, o)
+            rear = o.front - o.length - m
+            first = o.start[0]
+            for a, b, p in release[2]:  # (owned() keeps lane [a, b] from max(0, rear - a) on, with the margin,
+                # while it is on the path: lanes leave it from the rear, and path positions grow along it)
+                if first <= a and not b < rear and max(0.0, rear - a) - m <= p:
+                    return True
+            return False
         if kind == "port":
             return oid != c.vid and any(oid in self._ends.get(l, ()) for l in ext[:-1] if l not in self.internal)
         stop_at = ext[-1]
@@ -696,17 +772,38 @@ class IntersectionManager:
         short = self.length[stop_at] < 2 * need
         if kind == "stop":  # (oid in the pending cars of _blockers: ending on stop_at, not c)
             return short and oid != c.vid and oid in self._ends.get(stop_at, ())
-        pending = self._ends.get(stop_at, set()) - {c.vid}
-        return not short and bool(self._no_room(c, stop_at, need, pending))  # "room"
+        if short:  # "room"
+            return False
+        ends = self._ends.get(stop_at, ())
+        return self._lacks_room(c, stop_at, need, len(ends) - (c.vid in ends))
 
-    def _no_room(self, c: _Car, stop_at: str, need: float, pending: set) -> set:
-        """A long exit lane without room behind the last car on it (and those headed there): those cars."""
-        world = self.world
-        on = [v for v in world.lane_vehicles(stop_at) if v != c.vid]
-        rears = [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on]
-        if min(rears + [self.length[stop_at]]) < need * (len(pending) + 1):
-            return set(on) | pending
-        return set()
+    def _lacks_room(self, c: _Car, stop_at: str, need: float, n_pending: int) -> bool:
+        """Has the long lane ``stop_at`` no room for ``c`` behind the last car on it but ``c`` (and
+        ``n_pending`` cars headed there)? (Then those cars keep it from stopping there.)"""
+        on, rears = self._rears(stop_at)
+        if c.vid in on:
+            rears = [r for v, r in zip(on, rears) if v != c.vid]
+        return min(rears + [self.length[stop_at]]) < need * (n_pending + 1)
+
+    def _rears(self, lane: str) -> tuple[list[str], list[float]]:
+        """The cars on ``lane`` and their rears (lane position less length), read once per lane and
+        step (nothing moves within a step). In a step, a car's position is its row of the step's
+        ``states`` and a managed car's length the one read when it was first seen, where there."""
+        if not self._in_step:
+            world = self.world
+            on = world.lane_vehicles(lane)
+            return on, [world.vehicle_lane_position(v) - world.vehicle_length(v) for v in on]
+        got = self._rears_now.get(lane)
+        if got is None:
+            world, states, cars = self.world, self._states_now, self.cars
+            on = world.lane_vehicles(lane)
+            rears = []
+            for v in on:
+                r, o = states.get(v), cars.get(v)
+                rears.append((r[_LANE_POS] if r is not None else world.vehicle_lane_position(v))
+                             - (o.length if o is not None else world.vehicle_length(v)))
+            got = self._rears_now[lane] = (on, rears)
+        return got
 
     def _blocking(self, c: _Car, ext: list[str], among=None):
         """The vehicles that keep ``c`` from extending its authority by ``ext``, lazily (``_free`` stops
@@ -714,69 +811,139 @@ class IntersectionManager:
         with ``among``, only those in it (the others' conflict tests are not done)."""
         return (oid for _, oid in self._blockers(c, ext, among))
 
-    def _blockers(self, c: _Car, ext: list[str], among=None):
-        """(how, vehicle) of each vehicle :meth:`_blocking` yields."""
+    def _blockers(self, c: _Car, ext: list[str], among=None, key: tuple | None = None):
+        """(how, vehicle) of each vehicle :meth:`_blocking` yields (``key``: ``tuple(ext)`` if known)."""
         stop_at = ext[-1]
         need = c.length + c.min_gap
         short = self.length[stop_at] < 2 * need
         if not self._synced:
             self._sync_index()
-        # (every test below is a conjunction over the other cars: their order does not matter)
+        # (every test below is a conjunction over the other cars: their order does not matter; the
+        # index's sets are read as they are: a caller does not change them while it reads on)
+        vid, ends, internal = c.vid, self._ends, self.internal
         for l in ext[:-1]:  # someone will stand on a port this car must drive through
-            if l not in self.internal:
-                for oid in self._ends.get(l, set()) - {c.vid}:
-                    if among is None or oid in among:
+            if l not in internal:
+                for oid in ends.get(l, ()):
+                    if oid != vid and (among is None or oid in among):
                         yield "port", oid
-        pending = self._ends.get(stop_at, set()) - {c.vid}
-        if short and pending:  # one car per stop point on a port: the next would have to stop short, inside
+        pending = ends.get(stop_at, ())  # (and c, if it is among them)
+        if short:  # one car per stop point on a port: the next would have to stop short, inside
             for oid in pending:
-                if among is None or oid in among:
+                if oid != vid and (among is None or oid in among):
                     yield "stop", oid
-        if not short:  # a long exit lane: room behind the last car on it (and those headed there)
-            for oid in self._no_room(c, stop_at, need, pending):
-                if among is None or oid in among:
+        elif self._lacks_room(c, stop_at, need, len(pending) - (vid in pending)):
+            # a long exit lane: room behind the last car on it (and those headed there)
+            for oid in itertools.chain(self._rears(stop_at)[0], pending):
+                if oid != vid and (among is None or oid in among):
                     yield "room", oid
         # only lanes that conflict with a lane of ext at all can conflict (ConflictMap.partners);
         # a car owns stretches of its own lanes only
-        near = set().union(*(self.map.partners.get(lane, ()) for lane in ext))
-        for oid in set().union(*(self._on.get(l, ()) for l in near)):
-            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid]):
+        if key is None:
+            key = tuple(ext)
+        tab = self._ext_table(ext, key)  # (its keys: the partner lanes of ext's lanes)
+        on = self._on
+        for oid in set().union(*(on.get(l, ()) for l in tab)):
+            if oid != c.vid and (among is None or oid in among) and self._conflicts(ext, self.cars[oid], key):
                 yield "conflict", oid
 
-    def _conflicts(self, ext: list[str], o: _Car) -> bool:
-        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair.)"""
+    def _ext_table(self, ext: list[str], key: tuple | None = None) -> dict:
+        """Lane -> ((code, index, lane of ext), ...): the lane pairs of ``ext`` with a lane that have
+        conflicts at all (code and index as ``ConflictMap`` numbers them; the keys are the lanes
+        :meth:`_blockers` looks at), built once per extension (``key``: ``tuple(ext)``) and map."""
+        cm = self.map
+        tables = self._ext_tables
+        if tables is None or tables[0] is not cm:
+            tables = self._ext_tables = (cm, {})
+        tables = tables[1]
+        if key is None:
+            key = tuple(ext)
+        tab = tables.get(key)
+        if tab is None:
+            index, n, partners = cm._index, cm._n_lanes, cm.partners
+            tab = {}
+            for lane in ext:
+                ka = index.get(lane)
+                if ka is None:
+                    continue
+                for lane_o in partners.get(lane, ()):  # (lanes with a conflict with lane, never lane itself)
+                    kb = index[lane_o]
+                    tab.setdefault(lane_o, []).append((ka * n + kb, kb, lane))
+            tab = tables[key] = {l: tuple(v) for l, v in tab.items()}
+        return tab
+
+    def _conflicts(self, ext: list[str], o: _Car, key: tuple | None = None) -> bool:
+        """Does driving ``ext`` conflict with what ``o`` owns? (One compiled lookup per lane pair with
+        conflicts at all: :meth:`_ext_table`.)"""
         m = self.margin
         cm, length = self.map, self.length
         if type(m) not in _PY_NUMBERS:  # (a numpy margin: compared as ConflictMap.conflict compares it)
             return any(lane != lane_o and cm.conflict(lane, -m, length[lane] + m, lane_o, b0 - m, b1 + m)
                        for lane_o, b0, b1 in self.owned(o) for lane in ext)
         # ConflictMap.conflict inline: Python numbers rounded to float32 in the kernel (as _bound does)
-        index, n = cm._index, cm._n_lanes
+        tab = self._ext_table(ext, key)
         codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
-        pairs = self._pair_codes
-        if pairs is None or pairs[0] is not cm:  # the lane pairs with conflicts at all (the kernel's first test)
-            pairs = self._pair_codes = (cm, frozenset(codes.tolist()))
-        pairs = pairs[1]
-        for lane_o, b0, b1 in self.owned(o):
-            kb = index.get(lane_o)
-            if kb is None:
+        # owned(o) inline: (lane, max(0, rear - a), its end or the front) of the lanes not behind the rear
+        rear = o.front - o.length - m
+        lanes, start, lens, e = o.lanes, o.start, o._len, o.end_idx
+        for k in range(max(e, o.idx) + 1):
+            row = tab.get(lanes[k])
+            if row is None:
                 continue
-            lo, hi = b0 - m, b1 + m
-            f32 = type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS
-            for lane in ext:
-                if lane == lane_o:
-                    continue
-                ka = index.get(lane)
-                if ka is None or ka * n + kb not in pairs:  # (no conflict anywhere on this pair: False)
-                    continue
-                if f32:
-                    hit = _conflict_kernel_f32(codes, starts, table, pos, lane_starts, ka * n + kb, kb,
-                                               -m, length[lane] + m, lo, hi)
-                else:
-                    hit = cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi)
-                if hit:
-                    return True
+            a = start[k]
+            if a + lens[k] < rear:
+                continue
+            lo, hi = max(0.0, rear - a) - m, (lens[k] if k <= e else o.front - a) + m
+            if type(lo) in _PY_NUMBERS and type(hi) in _PY_NUMBERS:
+                for code, kb, lane in row:
+                    if _conflict_kernel_f32(codes, starts, table, pos, lane_starts, code, kb,
+                                            -m, length[lane] + m, lo, hi):
+                        return True
+            else:
+                lane_o = lanes[k]
+                for code, kb, lane in row:
+                    if cm.conflict(lane, -m, length[lane] + m, lane_o, lo, hi):
+                        return True
         return False
+
+    def _release(self, ext: list[str], o: _Car, key: tuple | None = None):
+        """What keeps the conflict of ``ext`` with what ``o`` owns: (o, the margin, (start, end, p) of
+        each lane up to o's authority end with a conflicting point, p the last such point's position
+        on the lane), None where there is none or the margin is not a Python number.
+
+        Why: a car's owned stretch of those lanes only shrinks from its rear (its authority grows at
+        the other end, and a car booked anew is a new object), so the conflict holds while one of
+        those points is still owned: a comparison per lane instead of the lane pairs' lookups
+        (``_still_blocks``). That test does not assume the rear only moves on (a car put back by
+        moveToXY): a point counts while its lane is on the path, not behind the rear, and owned()
+        bounds it as the kernel does: the stretch's start rounded to float32 is not above p, which
+        holds where it is not above p before rounding (rounding is monotone and p is a float32)."""
+        m = self.margin
+        if type(m) not in _PY_NUMBERS:
+            return None
+        cm, length = self.map, self.length
+        tab = self._ext_table(ext, key)
+        codes, starts, table, pos, lane_starts = cm._codes, cm._starts, cm._table, cm._pos, cm._lane_starts
+        rear = o.front - o.length - m
+        out = []
+        for k in range(o.end_idx + 1):  # (as owned(): the lanes whose stretch ends at their end)
+            row = tab.get(o.lanes[k])
+            if row is None:
+                continue
+            a = o.start[k]
+            b = a + o._len[k]
+            if b < rear:
+                continue
+            lo, hi = max(0.0, rear - a) - m, o._len[k] + m
+            if type(lo) not in _PY_NUMBERS or type(hi) not in _PY_NUMBERS:
+                return None
+            best = -math.inf
+            for code, kb, lane in row:
+                p = _conflict_last_f32(codes, starts, table, pos, lane_starts, code, kb, -m, length[lane] + m, lo, hi)
+                if p > best:
+                    best = p
+            if best > -math.inf:
+                out.append((a, b, best))
+        return (o, m, tuple(out)) if out else None
 
     def _grant(self, c: _Car, ext: list[str]) -> None:
         self._index_car(c, False)
