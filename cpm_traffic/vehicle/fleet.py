@@ -13,14 +13,20 @@ from typing import Sequence
 
 import numpy as np
 
+from cpm_traffic.kernels.fleet_tick import TICK_DONE, _tick_kernel
 from cpm_traffic.vehicle import messages as m
-from cpm_traffic.vehicle.command_stack import CommandStack, StackConfig, StackEvent
-from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, FleetDynamics, ModelParameters
+from cpm_traffic.vehicle.command_stack import (
+    _NO_GAINS, CRAWL_LOOKAHEAD_NS, CommandStack, StackConfig, StackEvent, TrajectoryTracker, _gain_array,
+)
+from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, FleetDynamics, ModelParameters, model_array
 from cpm_traffic.vehicle.fleet_interface import Fleet, FleetPoses
-from cpm_traffic.vehicle.positioning import Positioning, PositioningConfig, StateEstimator
+from cpm_traffic.vehicle.positioning import NO_FIX_AGE_NS, Positioning, PositioningConfig, StateEstimator
 
 #: Vehicles stamp their messages valid_after = create + 60 ms.
 STATE_VALID_AFTER_NS = 60_000_000
+
+_F8 = np.dtype(np.float64)
+_NO_MODEL = model_array(DEFAULT_PARAMETERS)  #: the kernel's tracker parameters when the stack runs the tracker
 
 
 class SimulatedFleet(Fleet):
@@ -53,6 +59,8 @@ class SimulatedFleet(Fleet):
         self.t_ns = int(t0_ns)
         self.throttle = np.zeros(n)
         self.servo = np.zeros(n)
+        #: ticks in one compiled call where the parts allow it (False: always stage by stage)
+        self.fused = True
 
     # --- set-up ---------------------------------------------------------------------
 
@@ -89,7 +97,73 @@ class SimulatedFleet(Fleet):
         return self.stack.receive_trajectories(vehicle_ids, t_ns, pv, va, self.t_ns)
 
     def tick(self) -> None:
-        """Advance every car by one 20 ms tick."""
+        """Advance every car by one 20 ms tick: in one compiled call (:meth:`_tick_fused`) where
+        the parts are this module's own and unchanged, else stage by stage (:meth:`_tick_staged`);
+        the two give the same bits."""
+        if self.fused and self._fusable():
+            self._tick_fused()
+        else:
+            self._tick_staged()
+
+    def _fusable(self) -> bool:
+        """Whether the parts are the ones the fused kernel stands for: these classes, the picture not
+        replaced on the instance (the DDS vehicle wraps ``observe``; who replaces another stage's
+        method on an instance sets ``fused = False``), a voltage array of the kernel's type."""
+        pos, v = self.positioning, self.dynamics.voltage
+        return (type(pos) is Positioning and "observe" not in pos.__dict__ and type(self.stack) is CommandStack
+                and type(self.estimate) is StateEstimator and type(self.dynamics) is FleetDynamics
+                and type(v) is np.ndarray and v.dtype == _F8 and v.shape == (self.n,))
+
+    def _tick_fused(self) -> None:
+        """:meth:`_tick_staged` in one kernel call (``kernels/fleet_tick.py``); where the command
+        stack has something to decide in Python, the kernel stops after the positioning stages and
+        the stack's and the dynamics' own ``step`` finish the tick."""
+        d, est, pos, st = self.dynamics, self.estimate, self.positioning, self.stack
+        t, n = self.t_ns, self.n
+        k, h, o, full = pos._advance(t)
+        head = est._advance()
+        tracker, store = st.tracker, st.store
+        stack_ok = type(tracker) is TrajectoryTracker and not st.cpm_lab
+        if stack_ok:
+            st._t_last = t
+            st._release_pending(t)
+            if tracker.gains is not st._gains_of:
+                st._gains_of, st._gains = tracker.gains, _gain_array(tracker.gains)
+            pp_tracker, gains = model_array(tracker.params), st._gains
+        else:
+            pp_tracker, gains = _NO_MODEL, _NO_GAINS
+        c = st.config
+        delay_ns = st.params.delay_steps * DT_NS
+        rows = np.empty((8, n))
+        fix_age = np.empty(n, dtype=np.int64)
+        start = np.empty((n, 3), dtype=np.int64)
+        hint = store._hint
+        use_hint = hint is not None and hint.shape == start.shape
+        mode = np.empty(n, dtype=np.int64)
+        applied = np.empty((n, 2))
+        done = _tick_kernel(
+            d.yaw, pos._noise, pos._kept, k, pos.blind, pos._line, pos._valid, h, o, full, int(pos._stamp[o]),
+            pos.config.fusion_gain,
+            d.v, d.yaw_rate, est.x, est.y, est.yaw, est._hist, head, est.initialised, est.last_fix_ns, NO_FIX_AGE_NS,
+            stack_ok, t, delay_ns, delay_ns + CRAWL_LOOKAHEAD_NS, store.t_ns, store.count, store._coef,
+            hint if use_hint else start, use_hint, start,
+            c.timeout_ns, st.direct_va, st.sc_va, st.path_va, st.traj_va, st.deactivated, st.engaged,
+            c.position_timeout_ns, c.tracking_error_deactivate, st.mode, mode, st.integral, st.direct, d.voltage,
+            pp_tracker, gains, st.outputs, st.tracking_error,
+            model_array(d.params), d.pending, applied, d.x, d.y, d.odometer,
+            rows, fix_age) == TICK_DONE
+        est.v, est.yaw, throttle, servo, yaw, v, accel, yaw_rate = rows
+        if done:
+            store._hint, st.mode = start, mode
+            self.throttle, self.servo = throttle, servo
+            d.applied, d.yaw, d.v, d.accel_forward, d.yaw_rate = applied, yaw, v, accel, yaw_rate
+        else:
+            self.throttle, self.servo, _ = st.step(t, est.x, est.y, est.yaw, est.v, fix_age, d.voltage)
+            d.step(self.throttle, self.servo)
+        self.t_ns += DT_NS
+
+    def _tick_staged(self) -> None:
+        """The tick stage by stage: positioning fixes -> estimate -> command stack -> dynamics."""
         d, est = self.dynamics, self.estimate
         valid, fixes, stamp = self.positioning.observe(self.t_ns, d.x, d.y, d.yaw)
         est.predict(d.v, d.yaw_rate)

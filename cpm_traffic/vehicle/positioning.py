@@ -86,22 +86,26 @@ class Positioning:
 
         Returns (valid mask, poses (n, 3), stamp_ns of the picture they come from).
         """
-        c = self.config
+        k, h, o, full = self._advance(t_ns)
+        _observe_kernel(np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float),
+                        self._noise[k], self._kept[k], self.blind, self._line[h], self._valid[h])
+        if not full:
+            return np.zeros(self.n, dtype=bool), self._line[o].copy(), int(self._stamp[o])
+        return self._valid[o].copy(), self._line[o].copy(), int(self._stamp[o])
+
+    def _advance(self, t_ns: int) -> tuple[int, int, int, bool]:
+        """The bookkeeping of a tick's picture (``observe``; the fused tick takes the picture in its
+        kernel): returns (row k of the draw, slot h this picture goes to, slot o of the fixes
+        arriving, whether the delay line is full: not yet at the start of a run)."""
         if not self._drawn:
             self._draw()
         k = self.DRAW_TICKS - self._drawn
         self._drawn -= 1
-        noise, kept = self._noise[k], self._kept[k]
         slots = self._stamp.size
         h = self._head = (self._head + 1) % slots
-        _observe_kernel(np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(yaw, dtype=float),
-                        noise, kept, self.blind, self._line[h], self._valid[h])
         self._stamp[h] = t_ns
         o = (h + 1) % slots  # the oldest picture: taken delay_steps ticks ago
-        if t_ns - self._stamp[o] != c.delay_steps * DT_NS:
-            # The delay line is not yet full at the start of a run.
-            return np.zeros(self.n, dtype=bool), self._line[o].copy(), int(self._stamp[o])
-        return self._valid[o].copy(), self._line[o].copy(), int(self._stamp[o])
+        return k, h, o, not t_ns - self._stamp[o] != self.config.delay_steps * DT_NS
 
 
 class StateEstimator:
@@ -136,10 +140,15 @@ class StateEstimator:
             speed = np.broadcast_to(speed, (n,)).copy()
         if yaw_rate.shape != (n,):
             yaw_rate = np.broadcast_to(yaw_rate, (n,)).copy()
-        self._head = (self._head + 1) % self._hist.shape[0]
+        self._advance()
         self.v, yaw = np.empty((2, n))  # new arrays (callers may hold the previous tick's)
         _predict_kernel(speed, yaw_rate, self.x, self.y, self.yaw, self.v, yaw, self._hist, self._head)
         self.yaw = yaw
+
+    def _advance(self) -> int:
+        """The ring slot of this tick's estimate (``predict``; the fused tick predicts in its kernel)."""
+        self._head = (self._head + 1) % self._hist.shape[0]
+        return self._head
 
     def correct(self, valid, fixes, stamp_ns: int) -> None:
         """Pull the estimate towards the fixes, each compared with the estimate of its time.
