@@ -61,6 +61,7 @@ class SimulatedFleet(Fleet):
         self.servo = np.zeros(n)
         #: ticks in one compiled call where the parts allow it (False: always stage by stage)
         self.fused = True
+        self._models: list = []  # (parameters, model_array) of the fused tick, newest first
 
     # --- set-up ---------------------------------------------------------------------
 
@@ -129,7 +130,7 @@ class SimulatedFleet(Fleet):
             st._release_pending(t)
             if tracker.gains is not st._gains_of:
                 st._gains_of, st._gains = tracker.gains, _gain_array(tracker.gains)
-            pp_tracker, gains = model_array(tracker.params), st._gains
+            pp_tracker, gains = self._model(tracker.params), st._gains
         else:
             pp_tracker, gains = _NO_MODEL, _NO_GAINS
         c = st.config
@@ -150,7 +151,7 @@ class SimulatedFleet(Fleet):
             c.timeout_ns, st.direct_va, st.sc_va, st.path_va, st.traj_va, st.deactivated, st.engaged,
             c.position_timeout_ns, c.tracking_error_deactivate, st.mode, mode, st.integral, st.direct, d.voltage,
             pp_tracker, gains, st.outputs, st.tracking_error,
-            model_array(d.params), d.pending, applied, d.x, d.y, d.odometer,
+            self._model(d.params), d.pending, applied, d.x, d.y, d.odometer,
             rows, fix_age) == TICK_DONE
         est.v, est.yaw, throttle, servo, yaw, v, accel, yaw_rate = rows
         if done:
@@ -161,6 +162,18 @@ class SimulatedFleet(Fleet):
             self.throttle, self.servo, _ = st.step(t, est.x, est.y, est.yaw, est.v, fix_age, d.voltage)
             d.step(self.throttle, self.servo)
         self.t_ns += DT_NS
+
+    def _model(self, params: ModelParameters) -> np.ndarray:
+        """``model_array(params)``, the last two kept (the tracker's and the dynamics' parameters,
+        by identity: hashing the parameters costs more than the rest of a lookup)."""
+        cache = self._models
+        for p, array in cache:
+            if p is params:
+                return array
+        array = model_array(params)
+        cache.insert(0, (params, array))
+        del cache[2:]
+        return array
 
     def _tick_staged(self) -> None:
         """The tick stage by stage: positioning fixes -> estimate -> command stack -> dynamics."""
