@@ -23,6 +23,7 @@ each live in their own module: the cars behind the
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -297,6 +298,11 @@ class FleetRunner:
             self._release_outputs()
             raise
         self._started = True
+        # Start-up built the run's long-lived objects (network, lane geometry, routes: ~170,000 at
+        # 100 cars); each full garbage collection in the loop would walk all of them again (~50 ms).
+        # Frozen, collections leave them out until finish() hands them back.
+        gc.freeze()
+        self._frozen = True
 
     def step(self, ticks: int = 1) -> None:
         """Advance the closed loop by ``ticks`` car ticks (20 ms each)."""
@@ -338,6 +344,9 @@ class FleetRunner:
                 summary = {**written, "live": summary}
         finally:
             self._release_outputs()
+            if getattr(self, "_frozen", False):
+                self._frozen = False
+                gc.unfreeze()
         return RunResult(summary, self.out_dir, self.statistics.violations())
 
     def _release_outputs(self) -> None:

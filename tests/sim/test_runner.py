@@ -370,3 +370,18 @@ def test_a_car_overlapping_a_background_vehicle_is_counted_once_and_named():
         assert not r.last_pairs
     finally:
         r.finish()
+
+
+def test_start_up_objects_are_left_out_of_the_loops_collections():
+    """Start-up's objects are frozen out of garbage collection while the loop runs, handed back at finish."""
+    import gc
+
+    assert gc.get_freeze_count() == 0
+    r = FleetRunner(scn.Scenario(network="grid:3x3", vehicles=2, duration=1.0), None, progress=False)
+    r.start()
+    try:
+        assert gc.get_freeze_count() > 10_000  # the network, its lane geometry, SUMO's wrappers
+        r.step(10)
+    finally:
+        r.finish()
+    assert gc.get_freeze_count() == 0
