@@ -99,6 +99,7 @@ class EnvRunner(LoopHooks):
             self.loop.finish()
         else:
             self.loop.world.close(keep_loaded=keep_sumo)
+            self.loop.thaw()
 
     # --- hooks ---------------------------------------------------------------------
     def before_sumo_step(self, runner) -> None:

@@ -300,7 +300,7 @@ class FleetRunner:
         self._started = True
         # Start-up built the run's long-lived objects (network, lane geometry, routes: ~170,000 at
         # 100 cars); each full garbage collection in the loop would walk all of them again (~50 ms).
-        # Frozen, collections leave them out until finish() hands them back.
+        # Frozen, collections leave them out until finish() (or thaw()) hands them back.
         gc.freeze()
         self._frozen = True
 
@@ -344,10 +344,16 @@ class FleetRunner:
                 summary = {**written, "live": summary}
         finally:
             self._release_outputs()
-            if getattr(self, "_frozen", False):
-                self._frozen = False
-                gc.unfreeze()
+            self.thaw()
         return RunResult(summary, self.out_dir, self.statistics.violations())
+
+    def thaw(self) -> None:
+        """Hand start-up's objects back to the garbage collector (``start`` froze them; ``finish``
+        calls this, and who ends a run without ``finish`` calls it, or cycles of the run's objects
+        would never be collected)."""
+        if getattr(self, "_frozen", False):
+            self._frozen = False
+            gc.unfreeze()
 
     def _release_outputs(self) -> None:
         if self.outputs is not None:

@@ -226,3 +226,21 @@ def test_low_mode_sumo_vehicles_follow_the_cars():
         assert (np.hypot(st.x - front_x, st.y - front_y) <= d.v * 0.1 + 0.01).all()
     finally:
         r.close()
+
+
+def test_an_episode_closed_without_its_run_folder_thaws_start_up_objects():
+    """An episode's loop froze start-up's objects out of garbage collection; close hands them back
+    (else every episode's cycles would stay uncollected)."""
+    import gc
+
+    from cpm_traffic.rl.simulation import EnvRunner
+    from cpm_traffic.sim.scenario import Scenario
+
+    r = EnvRunner(Scenario(vehicles=2, seed=1, record_states=False), "low")
+    r.start()
+    try:
+        assert gc.get_freeze_count() > 10_000
+        r.env_step(np.tile([0.3, 0.1], (2, 1)))
+    finally:
+        r.close()
+    assert gc.get_freeze_count() == 0

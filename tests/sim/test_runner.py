@@ -376,11 +376,11 @@ def test_start_up_objects_are_left_out_of_the_loops_collections():
     """Start-up's objects are frozen out of garbage collection while the loop runs, handed back at finish."""
     import gc
 
-    assert gc.get_freeze_count() == 0
+    before = gc.get_freeze_count()  # (a runner an earlier test left unfinished may hold some)
     r = FleetRunner(scn.Scenario(network="grid:3x3", vehicles=2, duration=1.0), None, progress=False)
     r.start()
     try:
-        assert gc.get_freeze_count() > 10_000  # the network, its lane geometry, SUMO's wrappers
+        assert gc.get_freeze_count() > before + 10_000  # the network, its lane geometry, SUMO's wrappers
         r.step(10)
     finally:
         r.finish()
