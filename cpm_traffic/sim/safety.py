@@ -52,6 +52,7 @@ class SafetyMonitor:
         #: background vehicles' centres and yaws, one entry per SUMO step over the lead (oldest first)
         self.bg_history: deque = deque(maxlen=history)
         self.last_pairs: set = set()  #: the overlapping pairs of the last check (rows; background after the cars)
+        self._bg_of, self._bg = None, None  # bg_history's oldest entry and its present boxes, of the last check
         self._reported: set = set()  # (row, segment start) of the limit violations reported
 
     def record_background(self) -> None:
@@ -70,13 +71,20 @@ class SafetyMonitor:
         x, y, yaw = poses.x, poses.y, poses.yaw
         present = None  # background vehicles SUMO has (their boxes follow the cars' in x, y, yaw)
         if self.bg_history and self.bg_history[0][0].size:
-            bx, by, byaw = self.bg_history[0]
-            present = ~np.isnan(bx)
-            if present.any():
-                x = np.concatenate([x, bx[present]])
-                y = np.concatenate([y, by[present]])
-                yaw = np.concatenate([yaw, byaw[present]])
+            entry = self.bg_history[0]
+            if entry is not self._bg_of:  # (a SUMO step's entry serves the ticks until the next step)
+                bx, by, byaw = entry
+                mask = ~np.isnan(bx)
+                self._bg_of = entry
+                self._bg = (mask, (bx[mask], by[mask], byaw[mask]) if mask.any() else None)
+            present, boxes = self._bg
+            if boxes is not None:
+                x = np.concatenate([x, boxes[0]])
+                y = np.concatenate([y, boxes[1]])
+                yaw = np.concatenate([yaw, boxes[2]])
         i, j = find_overlaps(x, y, yaw)
+        if not i.size and not self.last_pairs:  # (no contact now nor at the last check: nothing to do)
+            return
         pairs = set(zip(i.tolist(), j.tolist()))
         new = sorted(pairs - self.last_pairs)
         bg_ids = np.flatnonzero(present) if new and present is not None else None

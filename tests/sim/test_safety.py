@@ -152,6 +152,38 @@ def test_background_history_holds_centres_and_an_empty_entry_without_background(
     assert stats.counts["background_collisions"] == 1 and stats.counts["collisions"] == 0
 
 
+def test_background_boxes_are_those_of_the_oldest_entry_at_every_check():
+    """The boxes of a history entry serve the checks until the next SUMO step's entry: a
+    background vehicle that moved on is checked where it is now, not where the last check saw it."""
+    from types import SimpleNamespace
+
+    from cpm_traffic.traffic.provider import empty_arrays
+
+    bg = empty_arrays(1)
+    bg.x[:], bg.y[:], bg.angle[:] = 1.0 + CAR_LENGTH / 2, 2.0, 90.0  # centre (1, 2), heading +x
+    world = SimpleNamespace(background_state=bg, controlled_type=SimpleNamespace(length=CAR_LENGTH),
+                            background=["bg0"])
+    stats = RunStatistics()
+    m = SafetyMonitor(world, IDS, stats, history=1)
+    m.record_background()
+
+    def check(x):
+        m.check_collisions(FleetPoses(np.array([x, 9.0]), np.array([2.0, 9.0]), np.zeros(2), np.zeros(2),
+                                      np.zeros(2)), None, 0)
+
+    check(1.05)
+    check(1.05)
+    assert stats.counts["background_collisions"] == 1
+    moved = empty_arrays(1)
+    moved.x[:], moved.y[:], moved.angle[:] = 3.0 + CAR_LENGTH / 2, 2.0, 90.0  # now at (3, 2)
+    world.background_state = moved
+    m.record_background()
+    check(1.05)  # where it was: apart now
+    assert not m.last_pairs
+    check(3.05)
+    assert stats.counts["background_collisions"] == 2
+
+
 def test_a_car_whose_newest_segment_the_cpm_lab_firmware_would_refuse_is_one_refusal():
     """One bad segment among those a message can still reshape makes the car's message one the
     lab's MPC refuses (curvature >= 50/m); the straight car's is not."""
