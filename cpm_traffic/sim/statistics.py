@@ -31,12 +31,19 @@ class RunStatistics:
 
     def add_tracking_error(self, err: np.ndarray) -> None:
         """This tick's tracking errors (NaN for cars not following a trajectory)."""
-        err = err[err == err]  # (not NaN)
-        if err.size:  # (every tick: the reductions ndarray.sum and .max call, without their wrappers)
-            st = self.counts
-            st["tracking_error_sum"] += float(np.add.reduce(err))
-            st["tracking_error_n"] += err.size
-            st["tracking_error_max"] = max(st["tracking_error_max"], float(np.maximum.reduce(err)))
+        if not err.size:
+            return
+        # (every tick: the reductions ndarray.sum and .max call, without their wrappers)
+        total = float(np.add.reduce(err))
+        if total != total:  # some NaN (errors are >= 0: no inf - inf): the sum of the others
+            err = err[err == err]
+            if not err.size:
+                return
+            total = float(np.add.reduce(err))
+        st = self.counts
+        st["tracking_error_sum"] += total
+        st["tracking_error_n"] += err.size
+        st["tracking_error_max"] = max(st["tracking_error_max"], float(np.maximum.reduce(err)))
 
     def add_sumo_event(self, kind: str) -> None:
         events = self.counts["sumo_events"]

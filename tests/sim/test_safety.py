@@ -126,6 +126,27 @@ def test_tracking_error_mean_and_max_skip_cars_not_following(rows):
     assert live["min_lead_ms"] is None and stats.violations() == []
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 300), st.floats(0.0, 0.5), st.integers(0, 2**32 - 1))
+def test_tracking_error_sums_are_numpys_sums_of_the_cars_following(n, nan_share, seed):
+    """Sum, count and maximum are those of numpy's reductions over the non-NaN errors, bit for bit
+    (with and without cars not following; sizes through numpy's pairwise-summation blocks)."""
+    rng = np.random.default_rng(seed)
+    stats = RunStatistics()
+    want_sum, want_n, want_max = 0.0, 0, 0.0
+    for _ in range(3):
+        err = rng.exponential(0.01, n)
+        err[rng.random(n) < nan_share] = math.nan
+        stats.add_tracking_error(err)
+        kept = err[~np.isnan(err)]
+        if kept.size:
+            want_sum += float(kept.sum())
+            want_n += kept.size
+            want_max = max(want_max, float(kept.max()))
+    c = stats.counts
+    assert (c["tracking_error_sum"], c["tracking_error_n"], c["tracking_error_max"]) == (want_sum, want_n, want_max)
+
+
 def test_background_history_holds_centres_and_an_empty_entry_without_background():
     """Each SUMO step's background boxes (centres from SUMO's front bumpers) go into the history;
     a step without background vehicles leaves an empty entry; a car overlapping a recorded
