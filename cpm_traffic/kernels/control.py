@@ -51,7 +51,9 @@ def _predict_kernel(pp, x, y, yaw, v, inputs, voltage, out):
 
 @njit
 def _track_car(pp, gg, x, y, yaw, v, inputs, i, voltage, rpx, rpy, rvx, rvy, rax, ray, has_ahead, ahx, ahy):
-    """The tracker for car i (row i of the inputs in flight (d, n, 2)): (throttle, servo, error).
+    """The tracker for car i (row i of the inputs in flight (d, n, 2)): (throttle, servo, ex, ey), ex, ey
+    the predicted car's offset from its reference (the caller that reports the error takes its hypot;
+    the command stack's kernel reports the error now instead and skips it).
 
     ``x, y, yaw, v, voltage``: the car's; ``rp*, rv*, ra*``: its reference position, velocity and
     acceleration; ``ah*``: the reference ahead (read only if ``has_ahead``). The operations of a
@@ -130,16 +132,17 @@ def _track_car(pp, gg, x, y, yaw, v, inputs, i, voltage, rpx, rpy, rvx, rvy, rax
     # Standing reference and car within 1 cm: hold the brake rather than creep on noise.
     if not moving and abs(pv) < 0.02 and not slow:
         throttle = _j.clip(-0.5 * pv, -1.0, 1.0)  # stop_throttle
-    return _j.clip(throttle, -1.0, 1.0), _j.clip(servo, -1.0, 1.0), math.hypot(ex, ey)
+    return _j.clip(throttle, -1.0, 1.0), _j.clip(servo, -1.0, 1.0), ex, ey
 
 
 @kernel(void(F1, F1, F1, F1, F1, F1, F3, F1, F2, F2, F2, F2, b1, F2W))
 def _track_kernel(pp, gg, x, y, yaw, v, inputs, voltage, pos, vel, acc, ahead, has_ahead, out):
     """The tracker for every car (see ``TrajectoryTracker.control``); out (3, n): throttle, servo, error."""
     for i in range(x.shape[0]):
-        out[0, i], out[1, i], out[2, i] = _track_car(
+        out[0, i], out[1, i], ex, ey = _track_car(
             pp, gg, x[i], y[i], yaw[i], v[i], inputs, i, voltage[i], pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1],
             acc[i, 0], acc[i, 1], has_ahead, ahead[i, 0], ahead[i, 1])
+        out[2, i] = math.hypot(ex, ey)
 
 
 
@@ -238,7 +241,7 @@ def _control_kernel(ok, deactivated, prev_mode, mode, integral, engaged, direct,
             others += 1
         elif md == _TRAJECTORY:
             ahx, ahy = (position[i, 2, 0], position[i, 2, 1]) if valid[i, 2] else (np.nan, np.nan)
-            throttle[i], servo[i], _ = _track_car(
+            throttle[i], servo[i], _, _ = _track_car(
                 pp, gg, x[i], y[i], yaw[i], v[i], outputs, i, voltage[i], position[i, 1, 0], position[i, 1, 1],
                 velocity[i, 1, 0], velocity[i, 1, 1], acceleration[i, 1, 0], acceleration[i, 1, 1], True, ahx, ahy)
             tracking_error[i] = math.hypot(x[i] - position[i, 0, 0], y[i] - position[i, 0, 1])
