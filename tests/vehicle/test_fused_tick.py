@@ -7,6 +7,7 @@ the tick back to the command stack, and the test checks that it did.
 
 import math
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ import pytest
 from cpm_traffic.kernels import fleet_tick as FT
 from cpm_traffic.vehicle import fleet as fleet_mod
 from cpm_traffic.vehicle.command_stack import StackConfig, firmware_config
+from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS
+from cpm_traffic.vehicle.positioning import PositioningConfig
 from cpm_traffic.vehicle.fleet import SimulatedFleet
 from tests.support.commands import S, direct, path, speed_curv, straight
 
@@ -75,8 +78,13 @@ def _script(fleets, codes, ticks=420):
         assert fleets[0].drain_events() == fleets[1].drain_events()
 
 
-@pytest.mark.parametrize("firmware", ["spec", "cpm_lab"])
-def test_fused_tick_gives_the_staged_ticks_bits(monkeypatch, firmware):
+@pytest.mark.parametrize("firmware, positioning, params", [
+    ("spec", PositioningConfig(), DEFAULT_PARAMETERS),
+    ("cpm_lab", PositioningConfig(), DEFAULT_PARAMETERS),
+    # fixes without delay (a one-slot ring), inputs acting at once (no inputs in flight)
+    ("spec", PositioningConfig(delay_steps=0), replace(DEFAULT_PARAMETERS, delay_steps=0)),
+])
+def test_fused_tick_gives_the_staged_ticks_bits(monkeypatch, firmware, positioning, params):
     codes = Counter()
     kernel = fleet_mod._tick_kernel
 
@@ -87,7 +95,8 @@ def test_fused_tick_gives_the_staged_ticks_bits(monkeypatch, firmware):
 
     monkeypatch.setattr(fleet_mod, "_tick_kernel", counted)
     config = firmware_config(firmware, StackConfig())
-    fleets = [SimulatedFleet(range(6), seed=3, stack_config=config, t0_ns=5 * S) for _ in range(2)]
+    fleets = [SimulatedFleet(range(6), seed=3, stack_config=config, t0_ns=5 * S, positioning=positioning,
+                             params=params) for _ in range(2)]
     fleets[1].fused = False
     for f in fleets:
         for row in range(6):
@@ -99,3 +108,4 @@ def test_fused_tick_gives_the_staged_ticks_bits(monkeypatch, firmware):
         assert codes[FT.TICK_DONE] > 100
         for code in (FT.TICK_ATTENTION, FT.TICK_OTHER_MODE, FT.TICK_NOT_FINITE):
             assert codes[code] > 0, f"the script never reached code {code}: {codes}"
+
