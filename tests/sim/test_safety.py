@@ -126,6 +126,27 @@ def test_tracking_error_mean_and_max_skip_cars_not_following(rows):
     assert live["min_lead_ms"] is None and stats.violations() == []
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 300), st.floats(0.0, 0.5), st.integers(0, 2**32 - 1))
+def test_tracking_error_sums_are_numpys_sums_of_the_cars_following(n, nan_share, seed):
+    """Sum, count and maximum are those of numpy's reductions over the non-NaN errors, bit for bit
+    (with and without cars not following; sizes through numpy's pairwise-summation blocks)."""
+    rng = np.random.default_rng(seed)
+    stats = RunStatistics()
+    want_sum, want_n, want_max = 0.0, 0, 0.0
+    for _ in range(3):
+        err = rng.exponential(0.01, n)
+        err[rng.random(n) < nan_share] = math.nan
+        stats.add_tracking_error(err)
+        kept = err[~np.isnan(err)]
+        if kept.size:
+            want_sum += float(kept.sum())
+            want_n += kept.size
+            want_max = max(want_max, float(kept.max()))
+    c = stats.counts
+    assert (c["tracking_error_sum"], c["tracking_error_n"], c["tracking_error_max"]) == (want_sum, want_n, want_max)
+
+
 def test_background_history_holds_centres_and_an_empty_entry_without_background():
     """Each SUMO step's background boxes (centres from SUMO's front bumpers) go into the history;
     a step without background vehicles leaves an empty entry; a car overlapping a recorded
@@ -150,6 +171,38 @@ def test_background_history_holds_centres_and_an_empty_entry_without_background(
     m.check_collisions(FleetPoses(np.array([1.05, 5.0]), np.array([2.0, 5.0]), np.zeros(2), np.zeros(2), np.zeros(2)),
                        None, 0)
     assert stats.counts["background_collisions"] == 1 and stats.counts["collisions"] == 0
+
+
+def test_background_boxes_are_those_of_the_oldest_entry_at_every_check():
+    """The boxes of a history entry serve the checks until the next SUMO step's entry: a
+    background vehicle that moved on is checked where it is now, not where the last check saw it."""
+    from types import SimpleNamespace
+
+    from cpm_traffic.traffic.provider import empty_arrays
+
+    bg = empty_arrays(1)
+    bg.x[:], bg.y[:], bg.angle[:] = 1.0 + CAR_LENGTH / 2, 2.0, 90.0  # centre (1, 2), heading +x
+    world = SimpleNamespace(background_state=bg, controlled_type=SimpleNamespace(length=CAR_LENGTH),
+                            background=["bg0"])
+    stats = RunStatistics()
+    m = SafetyMonitor(world, IDS, stats, history=1)
+    m.record_background()
+
+    def check(x):
+        m.check_collisions(FleetPoses(np.array([x, 9.0]), np.array([2.0, 9.0]), np.zeros(2), np.zeros(2),
+                                      np.zeros(2)), None, 0)
+
+    check(1.05)
+    check(1.05)
+    assert stats.counts["background_collisions"] == 1
+    moved = empty_arrays(1)
+    moved.x[:], moved.y[:], moved.angle[:] = 3.0 + CAR_LENGTH / 2, 2.0, 90.0  # now at (3, 2)
+    world.background_state = moved
+    m.record_background()
+    check(1.05)  # where it was: apart now
+    assert not m.last_pairs
+    check(3.05)
+    assert stats.counts["background_collisions"] == 2
 
 
 def test_a_car_whose_newest_segment_the_cpm_lab_firmware_would_refuse_is_one_refusal():
