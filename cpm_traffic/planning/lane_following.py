@@ -231,7 +231,7 @@ class LaneFollowingAgent(Agent):
         (SUMO's continuous lane change moves at a constant lateral speed, standing too)."""
         if not self.lane_changes:
             return
-        speed = np.nan_to_num(world.controlled_state.speed)
+        speed = _finite(world.controlled_state.speed)
         for i, v in enumerate(world.controlled):
             if v in world.present:
                 world.set_max_lateral_speed(v, max(LAT_SPEED_STANDING, LAT_SPEED_FACTOR * float(speed[i])))
@@ -244,7 +244,7 @@ class LaneFollowingAgent(Agent):
         if self.lane_changes:
             old = (self.entries.copy(), self.prev_entries.copy(), self.prev_length.copy(), list(self.lane_now))
         self._update_paths(state)
-        pos = np.nan_to_num(state.lane_pos)
+        pos = _finite(state.lane_pos)
         if self.lane_changes:
             side = [i for i, lane in enumerate(state.lane)  # (to another lane of the same edge)
                     if lane and old[3][i] and lane != old[3][i] and old[0][i] >= 0 and self.entries[i] >= 0
@@ -277,7 +277,7 @@ class LaneFollowingAgent(Agent):
         the filter's state is re-referred with it. (Nets without lane changes: always 0.)"""
         if not self.lane_changes:
             return
-        lat = np.nan_to_num(state.lateral)
+        lat = _finite(state.lateral)
         dt = self.config.period_ns * 1e-9
         for i, lane in enumerate(state.lane):
             old = self.lat_lane[i]
@@ -289,7 +289,7 @@ class LaneFollowingAgent(Agent):
                 self.lat[i] += lat[i] - self.lat_sumo[i] - np.nan_to_num(state.lateral_speed[i]) * dt
             self.lat_lane[i] = lane
         self.lat_sumo = lat
-        ds = np.nan_to_num(state.speed) * dt
+        ds = _finite(state.speed) * dt
         error, self.dlat = _critically_damped(self.lat - lat, self.dlat, ds, LANE_CHANGE_LENGTH)
         self.lat = lat + error
         if self.lon.any():  # the same response towards 0 for a lane change's longitudinal offset
@@ -301,7 +301,7 @@ class LaneFollowingAgent(Agent):
         """One point (px, py, vx, vy) per controlled car, at its centre, at SUMO's current time, (n, 4)."""
         self._follow_lateral(state)
         xy, tangent, normal, rate = self._centre(state)
-        speed = np.nan_to_num(state.speed) * rate
+        speed = _finite(state.speed) * rate
         v = tangent * (speed * (1.0 + self.dlon))[:, None] + normal * (self.dlat * speed)[:, None]
         return np.concatenate([xy, v], axis=1)
 
@@ -309,6 +309,16 @@ class LaneFollowingAgent(Agent):
         """Heading (rad) of each car's path at its centre."""
         _, tangent, _, _ = self._centre(state)
         return np.arctan2(tangent[:, 1], tangent[:, 0])
+
+
+def _finite(values) -> np.ndarray:
+    """``np.nan_to_num(values)`` (a copy, the same dtype and values): where every value is finite,
+    as for the cars SUMO has, one check instead of nan_to_num's steps (~4 us a call, up to six
+    calls a period)."""
+    out = np.array(values)
+    if out.dtype.kind == "f" and np.isfinite(out).all():
+        return out
+    return np.nan_to_num(out, copy=False)
 
 
 def _critically_damped(error: np.ndarray, rate: np.ndarray, ds: np.ndarray, length: float):
