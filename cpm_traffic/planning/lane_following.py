@@ -50,6 +50,7 @@ class LaneFollowingAgent(Agent):
         shapes = world.lane_shapes()
         lengths = {l: world.lane_length(l) for l in shapes}
         self._links = {l: world.lane_links(l) for l in shapes}
+        self._edge_of: dict[str, str] = {}  # lane -> its edge, asked once per lane (the net does not change)
         successors = {l: [via or to for to, via in links] for l, links in self._links.items()}
         self.geometry = self.make_geometry(shapes, lengths, successors, config)
         self.half_length = world.controlled_type.length / 2
@@ -150,7 +151,11 @@ class LaneFollowingAgent(Agent):
             else:
                 if r + 1 >= len(route):
                     break
-                match = [(to, via) for to, via in links if self.world.lane_edge(to) == route[r + 1]]
+                edge_of = self._edge_of
+                for to, _ in links:
+                    if to not in edge_of:
+                        edge_of[to] = self.world.lane_edge(to)
+                match = [(to, via) for to, via in links if edge_of[to] == route[r + 1]]
                 if not match:
                     break  # a lane change comes first; the path is rebuilt when it happens
                 to, via = match[0]
@@ -211,9 +216,9 @@ class LaneFollowingAgent(Agent):
                 self.paths[i] = path
             self.path_index[i] = j
             self.lane_now[i] = lane
-            key = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 2, j + 3))
+            key = _context(path, j - 2)
             if j >= 1:
-                prev = tuple(path[k] if 0 <= k < len(path) else None for k in range(j - 3, j + 2))
+                prev = _context(path, j - 3)
                 self.prev_length[i] = self._lengths.get(path[j - 1], 0.0)
                 changed.append((i, key, prev))
             else:
@@ -309,6 +314,14 @@ class LaneFollowingAgent(Agent):
         """Heading (rad) of each car's path at its centre."""
         _, tangent, _, _ = self._centre(state)
         return np.arctan2(tangent[:, 1], tangent[:, 0])
+
+
+def _context(path: list, first: int) -> tuple:
+    """The five lanes of ``path`` from index ``first`` on, None where the path has none (the key
+    of a lane in its context, :meth:`LaneGeometry.entry`)."""
+    if first >= 0 and first + 5 <= len(path):
+        return tuple(path[first:first + 5])
+    return tuple(path[k] if 0 <= k < len(path) else None for k in range(first, first + 5))
 
 
 def _finite(values) -> np.ndarray:

@@ -38,3 +38,25 @@ def test_unknown_agent_is_named():
         load_agent("agents.nothing:Nope", (AGENTS.parent,))
     with pytest.raises(ScenarioError, match="module:Class"):
         load_agent("platoon")
+
+
+def test_the_default_agent_asks_each_lanes_edge_once_and_its_contexts_are_the_lanes_around_it():
+    """Paths are extended every few lanes: a lane's edge is SUMO's answer from the first time
+    on, and the context keys are five lanes of the path, None beyond its ends."""
+    from cpm_traffic.planning import lane_following as lf
+    from cpm_traffic.sim.runner import FleetRunner
+
+    r = FleetRunner(scn.Scenario(network="grid:3x3", vehicles=12, duration=20.0, seed=2), None, progress=False)
+    asked = []
+    r.start()
+    try:
+        real = r.world.lane_edge
+        r.world.lane_edge = lambda lane: asked.append(lane) or real(lane)
+        r.step(50 * 19)
+    finally:
+        r.finish()
+    assert asked and len(asked) == len(set(asked))
+    path = ["a", "b", "c", "d", "e", "f"]
+    assert lf._context(path, 1) == ("b", "c", "d", "e", "f")
+    assert lf._context(path, -2) == (None, None, "a", "b", "c")
+    assert lf._context(path, 3) == ("d", "e", "f", None, None)
