@@ -125,8 +125,9 @@ def fig_rtf(dur: float) -> dict:
     for net, n, label, extra in [("cpm_lab", 20, "default scenario (CPM Lab map, 20 cars)", ()),
                                  ("cpm_lab", 20, "default scenario with its outputs", ("--outputs",)),
                                  ("grid:4x4", 20, "20 cars, grid:4x4", ())]:
-        sumo = worker("sumo", net, n, dur)
-        runs = [worker("closed", net, n, dur, extra=extra) for _ in range(REPEATS_RTF)]
+        # (without the stage wrappers: the figure is the loop's speed, which nothing here breaks down)
+        sumo = worker("sumo", net, n, dur, extra=("--no-instrument",))
+        runs = [worker("closed", net, n, dur, extra=(*extra, "--no-instrument")) for _ in range(REPEATS_RTF)]
         closed = _fastest(runs)
         row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed, outputs=bool(extra),
                    closed_runs_s=[r.get("loop_s") for r in runs])
@@ -263,23 +264,31 @@ def _size_row(net: str, n: int, dur: float, label: str, extra=()) -> dict:
     """One row of figure 6. The runs keep their lane geometry (``planning/geometry_cache.py``) in a
     directory of their own: the first closed-loop run starts from none, as a user's first run on
     a net does (its loop time is ``cold_loop_s``), and leaves it for the timed runs, which start
-    from it as every later run does. Then SUMO alone and the closed loop alternately, the fastest
-    of ``REPEATS_SIZES`` each up to 1000 cars (one of each above: those runs take minutes), so
-    the ratio compares the two at the same machine speed."""
+    from it as every later run does.
+
+    Up to 1000 cars, SUMO alone and the closed loop run alternately ``REPEATS_SIZES`` times
+    without the stage wrappers (``--no-instrument``: at 100 cars they are ~1 % of the loop), and
+    the ratio is of the fastest of each; one more closed-loop run with the wrappers gives the
+    breakdown and our part. Above 1000 cars (runs of minutes) one run of each, with the wrappers
+    (their calls per simulated second do not grow with the fleet: well under 1 % there)."""
+    small = n <= 1000
+    plain = ("--no-instrument",) if small else ()
     with tempfile.TemporaryDirectory(prefix="bench_geometry_") as geometry:
         env = {GEOMETRY_CACHE_ENV: geometry}
         cold = worker("closed", net, n, dur, timeout=3600, extra=extra, env=env)
         runs = {"sumo": [], "closed": []}
-        for _ in range(REPEATS_SIZES if n <= 1000 else 1):
+        for _ in range(REPEATS_SIZES if small else 1):
             for kind in runs:
-                runs[kind].append(worker(kind, net, n, dur, timeout=3600, extra=extra, env=env))
+                runs[kind].append(worker(kind, net, n, dur, timeout=3600, extra=(*extra, *plain), env=env))
+        staged = worker("closed", net, n, dur, timeout=3600, extra=extra, env=env) if small else None
     sumo, closed = (_fastest(runs[k]) for k in ("sumo", "closed"))
-    row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed,
+    staged = staged or closed
+    row = dict(label=label, net=net, vehicles=n, duration=dur, sumo=sumo, closed=closed, closed_breakdown=staged,
                cold_loop_s=cold.get("loop_s"), sumo_runs_s=[r.get("loop_s") for r in runs["sumo"]],
                closed_runs_s=[r.get("loop_s") for r in runs["closed"]])
-    if "error" not in sumo and "error" not in closed:
+    if not any("error" in r for r in (sumo, closed, staged)):
         row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
-                   our_us_per_car_s=_our_part(closed), sumo_alone_per_sim_s=per_sim_s(sumo),
+                   our_us_per_car_s=_our_part(staged), sumo_alone_per_sim_s=per_sim_s(sumo),
                    closed_per_sim_s=per_sim_s(closed), maxrss_mb=closed["maxrss_mb"], start_s=closed["start_s"],
                    collisions=closed.get("collisions"), limit_violations=closed.get("limit_violations"))
     _say(f"sizes {label} {n} cars: overhead {row.get('overhead', float('nan')):.2f}, "

@@ -8,8 +8,9 @@ Prints one JSON object as the last stdout line: start and loop wall times,
 simulated seconds, peak RSS of this process (``ru_maxrss``, so memory is
 per size), and a breakdown of the loop's wall time by stage. The breakdown
 comes from wrapping a few methods with a perf_counter accumulator (a few
-hundred calls per simulated second, well below 0.1 % of the loop); it is
-not a profiler, it only says how the loop splits between SUMO and the rest.
+hundred calls per simulated second whatever the fleet: about 1 % of the loop
+at 100 cars, less above; ``--no-instrument`` leaves them out); it is not a
+profiler, it only says how the loop splits between SUMO and the rest.
 
 ``closed``: :class:`cpm_traffic.sim.runner.FleetRunner` without outputs
 (``out_dir=None``): SUMO + agent + trajectories + command stack + 50 Hz
