@@ -1,6 +1,8 @@
-"""Fastest routes between every pair of drivable edges, read off one all-pairs search."""
+"""Fastest routes between the drivable edges of a net, read off scipy Dijkstra searches over SUMO's costs."""
 
 from __future__ import annotations
+
+from collections import OrderedDict
 
 import numpy as np
 
@@ -17,9 +19,16 @@ class FastestRoutes:
     the first one's), scipy's Dijkstra finds every pair once, and a route is read off the
     predecessor table in microseconds. The weights are those of the moment it is built: the
     world drops it when told the net's speeds or permissions changed (``network_changed``).
+
+    Above ``MAX_EDGES`` edges the whole table would not fit (edges^2 entries), and findRoute costs
+    more still (7.6 ms a call on grid:51x51, whose 10,000 cars detour ~850 times a simulated second
+    while they are inserted). There a source's row of the table is searched when a route from it
+    is first asked for (one scipy Dijkstra from that edge, the same row the whole table has) and
+    the last ``ROWS`` rows asked for are kept: detours start from the few edges where cars wait.
     """
 
-    MAX_EDGES = 6000  #: larger nets keep findRoute (the table is edges^2 entries: 72 MB at 6000)
+    MAX_EDGES = 6000  #: larger nets search rows on demand (the whole table is edges^2 entries: 72 MB at 6000)
+    ROWS = 2048  #: rows kept above MAX_EDGES (an int16 row of 10,000 edges is 20 kB)
     _CHUNK = 256  #: sources per Dijkstra call (bounds the distance rows held at once)
 
     def __init__(self, provider: TrafficProvider, edges: list[str], vtype: str):
@@ -45,13 +54,33 @@ class FastestRoutes:
                     dst.append(self.index[f])
                     w.append(max(r.travel_time - own[e], 1e-12))  # (csgraph drops explicit zeros)
         graph = csr_matrix((w, (src, dst)), shape=(n, n))
-        dtype = np.int16 if n < 2**15 else np.int32
-        self.pred = np.empty((n, n), dtype=dtype)
-        for a in range(0, n, self._CHUNK):
-            _, pred = dijkstra(graph, directed=True, indices=np.arange(a, min(n, a + self._CHUNK)),
-                               return_predecessors=True)
-            self.pred[a:a + pred.shape[0]] = pred  # (-9999 where unreachable: fits int16)
+        self._dtype = np.int16 if n < 2**15 else np.int32
         self._known = np.array([e in own for e in self.edges])
+        self._graph, self._dijkstra = graph, dijkstra
+        self.pred = None  #: the whole table (MAX_EDGES edges or fewer), else rows in ``_rows``
+        self._rows: OrderedDict[int, np.ndarray] = OrderedDict()
+        if n > self.MAX_EDGES:
+            return
+        self.pred = np.empty((n, n), dtype=self._dtype)
+        for a in range(0, n, self._CHUNK):
+            self.pred[a:a + min(self._CHUNK, n - a)] = self._search(np.arange(a, min(n, a + self._CHUNK)))
+
+    def _search(self, sources: np.ndarray) -> np.ndarray:
+        """The predecessor rows of ``sources`` (-9999 where unreachable: fits int16)."""
+        _, pred = self._dijkstra(self._graph, directed=True, indices=sources, return_predecessors=True)
+        return pred.astype(self._dtype, copy=False)
+
+    def _row(self, i: int) -> np.ndarray:
+        if self.pred is not None:
+            return self.pred[i]
+        row = self._rows.get(i)
+        if row is None:
+            row = self._rows[i] = self._search(np.array([i]))[0]
+            if len(self._rows) > self.ROWS:
+                self._rows.popitem(last=False)
+        else:
+            self._rows.move_to_end(i)
+        return row
 
     def route(self, a: str, b: str) -> tuple[str, ...] | None:
         """The fastest route from edge ``a`` to edge ``b`` (both included), () if there is none,
@@ -61,7 +90,7 @@ class FastestRoutes:
             return None
         if i == j:
             return (a,)
-        row, edges = self.pred[i], self.edges
+        row, edges = self._row(i), self.edges
         out = [j]
         k = j
         while k != i:

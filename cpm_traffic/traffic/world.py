@@ -349,7 +349,7 @@ class SumoWorld:
 
     def fastest_route(self, a: str, b: str, vtype: str = CONTROLLED_TYPE) -> tuple[str, ...]:
         """``simulation.findRoute(a, b, vType=vtype).edges`` (() if there is none), from the type's
-        :class:`FastestRoutes` table where the net is small enough for one (built on first use)."""
+        :class:`FastestRoutes` table (built on first use; SUMO's own search for edges outside it)."""
         if vtype not in self._fastest:
             self.prepare_routes((vtype,))
         table = self._fastest[vtype]
@@ -367,7 +367,7 @@ class SumoWorld:
     def prepare_routes(self, vtypes=(CONTROLLED_TYPE,)) -> None:
         """Build the route tables of ``vtypes`` now (start-up), not at their first route."""
         for t in vtypes:
-            self._fastest[t] = FastestRoutes(self, self.edges, t) if len(self.edges) <= FastestRoutes.MAX_EDGES else None
+            self._fastest[t] = FastestRoutes(self, self.edges, t)
 
     def network_changed(self) -> None:
         """Edge speeds or permissions changed (lane speed limits, closures): the route tables are

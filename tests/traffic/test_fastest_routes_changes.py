@@ -1,4 +1,4 @@
-"""FastestRoutes rebuilt when the net changes, and SUMO's findRoute where there is no table (one
+"""FastestRoutes rebuilt when the net changes, and searched row by row on large nets (one
 SumoWorld per test: libsumo runs one simulation per process, test_fastest_routes.py keeps one per net)."""
 
 from __future__ import annotations
@@ -36,16 +36,27 @@ def test_changed_speeds_rebuild_the_table_when_told():
         w.close()
 
 
-def test_nets_above_the_size_limit_asksumo_route(monkeypatch):
-    monkeypatch.setattr(routing.FastestRoutes, "MAX_EDGES", 10)
-    calls = []
-    real = libsumo.simulation.findRoute
-    monkeypatch.setattr(libsumo.simulation, "findRoute", lambda *a, **k: calls.append(a) or real(*a, **k))
+def test_nets_above_the_size_limit_search_rows_on_demand(monkeypatch):
+    """Above MAX_EDGES no whole table is built: a source's row is searched when a route from it is
+    first asked for, SUMO's findRoute is not asked, the routes are the whole table's, and only the
+    last ROWS rows are kept."""
     w = SumoWorld(resolve_network("grid:3x3"), seed=0)
     try:
-        calls.clear()
-        a, b = w.edges[0], w.edges[-1]
-        assert w.fastest_route(a, b) == tuple(real(a, b, vType=CONTROLLED_TYPE).edges)
-        assert w._fastest[CONTROLLED_TYPE] is None and calls == [(a, b)]
+        whole = routing.FastestRoutes(w, w.edges, CONTROLLED_TYPE)
+        monkeypatch.setattr(routing.FastestRoutes, "MAX_EDGES", 10)
+        monkeypatch.setattr(routing.FastestRoutes, "ROWS", 3)
+        w.network_changed()
+        pairs = [(a, b) for a in w.edges for b in w.edges]
+        w.fastest_route(*pairs[0])  # (the table is built at the first route)
+        table = w._fastest[CONTROLLED_TYPE]
+        assert table.pred is None and whole.pred is not None
+        calls = []
+        real = libsumo.simulation.findRoute
+        monkeypatch.setattr(libsumo.simulation, "findRoute", lambda *a, **k: calls.append(a) or real(*a, **k))
+        assert [w.fastest_route(a, b) for a, b in pairs] == [whole.route(a, b) for a, b in pairs]
+        assert calls == [] and len(table._rows) == 3
+        assert sorted(table._rows) == sorted(table.index[a] for a in w.edges[-3:])
+        for i, row in table._rows.items():
+            assert (row == whole.pred[i]).all()
     finally:
         w.close()
