@@ -89,8 +89,9 @@ def cache_file(geometry) -> Path | None:
 def _snapshot(geometry) -> dict:
     geometry._arrays()  # (the samples of every entry in the concatenated arrays)
     n, size = len(geometry._counts), geometry._size
-    return dict(keys=dict(geometry.keys), xy=geometry.xy[:size].copy(), heading=geometry.heading[:size].copy(),
-                kappa=geometry.kappa[:size].copy(), stretch=geometry.stretch[:size].copy(),
+    # (views: pickled at once, each into its own bytes)
+    return dict(keys=dict(geometry.keys), xy=geometry.xy[:size], heading=geometry.heading[:size],
+                kappa=geometry.kappa[:size], stretch=geometry.stretch[:size],
                 offsets=list(geometry._offsets), counts=list(geometry._counts), ratio=list(geometry._ratio),
                 back=list(geometry._back), h=list(geometry._h), dev=list(geometry._dev),
                 required=dict(geometry._required), base=dict(geometry._base), window=dict(geometry._window),
@@ -138,6 +139,10 @@ def save(geometry) -> bool:
     path = cache_file(geometry)
     if path is None:
         return False
+    geometry._arrays()
+    size = geometry._size
+    if sum(a[:size].nbytes for a in (geometry.xy, geometry.heading, geometry.kappa, geometry.stretch)) > MAX_BYTES:
+        return False  # (the samples alone are too large: no snapshot, whose pickle would double the memory)
     s = _snapshot(geometry)
     data = pickle.dumps(s, protocol=pickle.HIGHEST_PROTOCOL)
     if len(data) > MAX_BYTES:

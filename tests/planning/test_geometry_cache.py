@@ -75,6 +75,22 @@ def test_a_subclass_of_the_geometry_is_not_cached(cache_dir):
     assert not cache_dir.exists() or not list(cache_dir.iterdir())
 
 
+def test_a_geometry_too_large_for_a_file_is_not_copied_or_pickled(cache_dir, monkeypatch):
+    """Samples above MAX_BYTES are not written, and the snapshot (whose pickle would hold a second
+    copy of them in memory) is not even made; below, the file is written."""
+    g, _, _, _ = _built()
+    g._arrays()
+    samples = sum(a[:g._size].nbytes for a in (g.xy, g.heading, g.kappa, g.stretch))
+    made = []
+    snapshot = geometry_cache._snapshot
+    monkeypatch.setattr(geometry_cache, "_snapshot", lambda geo: made.append(1) or snapshot(geo))
+    monkeypatch.setattr(geometry_cache, "MAX_BYTES", samples - 1)
+    assert not geometry_cache.save(g) and made == []
+    assert not cache_dir.exists() or not list(cache_dir.iterdir())
+    monkeypatch.setattr(geometry_cache, "MAX_BYTES", 2 * samples + 2**20)
+    assert geometry_cache.save(g) and made == [1] and geometry_cache.cache_file(g).is_file()
+
+
 def test_off_and_a_damaged_file_build_as_without_a_cache(cache_dir, monkeypatch):
     g, _, _, inputs = _built()
     geometry_cache.save(g)
