@@ -289,6 +289,7 @@ def _size_row(net: str, n: int, dur: float, label: str, extra=()) -> dict:
     if not any("error" in r for r in (sumo, closed, staged)):
         row.update(overhead=closed["loop_s"] / sumo["loop_s"], overhead_cpu=closed["loop_cpu_s"] / sumo["loop_cpu_s"],
                    our_us_per_car_s=_our_part(staged), sumo_alone_per_sim_s=per_sim_s(sumo),
+                   our_us_per_car_s_cold=_our_part(cold) if "breakdown" in cold else None,
                    closed_per_sim_s=per_sim_s(closed), maxrss_mb=closed["maxrss_mb"], start_s=closed["start_s"],
                    collisions=closed.get("collisions"), limit_violations=closed.get("limit_violations"))
     _say(f"sizes {label} {n} cars: overhead {row.get('overhead', float('nan')):.2f}, "
@@ -311,6 +312,11 @@ def fig_sizes(sizes, dur: dict, real_net: str | None) -> dict:
     for a, b in ((1000, 3000), (3000, 10000)):
         if a in grid and b in grid:
             out[f"our_part_ratio_{b}_{a}"] = (grid[b]["our_us_per_car_s"] * b) / (grid[a]["our_us_per_car_s"] * a)
+            if grid[a].get("our_us_per_car_s_cold") and grid[b].get("our_us_per_car_s_cold"):
+                # (the first runs build all their lane geometry in the loop; the timed runs keep only what
+                # the cache may hold: MAX_BYTES in planning/geometry_cache.py)
+                out[f"our_part_ratio_{b}_{a}_cold"] = (grid[b]["our_us_per_car_s_cold"] * b) / (
+                    grid[a]["our_us_per_car_s_cold"] * a)
     return out
 
 
@@ -476,7 +482,10 @@ def table(res: dict) -> str:
             floor + (", < 4 GB" if n == 10000 else ""), r["overhead"] <= limit and (n != 10000 or r["maxrss_mb"] < 4096))
     for key in ("our_part_ratio_3000_1000", "our_part_ratio_10000_3000"):
         if key in sz:
-            row(6, f"our part, {key.split('_')[3]} / {key.split('_')[4]} cars (grids)", f"{sz[key]:.2f}", "<= 3.3", sz[key] <= 3.3)
+            cold = sz.get(f"{key}_cold")
+            row(6, f"our part, {key.split('_')[3]} / {key.split('_')[4]} cars (grids); the same of the first runs "
+                   f"(all lane geometry built in the loop)", f"{sz[key]:.2f}; " + (f"{cold:.2f}" if cold else "-"),
+                "<= 3.3", sz[key] <= 3.3)
     for r in res.get("startup", {}).get("rows", []):
         row(7, f"start-up, {r['label']} (s)", _f(r.get("start_s"), "{:.1f}"))
     h = res.get("hermite")
