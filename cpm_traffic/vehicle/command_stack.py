@@ -90,7 +90,8 @@ from cpm_traffic.vehicle.controllers import (
 from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, ModelParameters, model_array
 from cpm_traffic.trajectory.hermite import hermite
 from cpm_traffic.vehicle.positioning import wrap
-from cpm_traffic.trajectory.checks import check_takeover, max_acceleration, max_curvature, segment_maxima
+from cpm_traffic.trajectory.checks import (CPM_LAB_COVERAGE_NS, CPM_LAB_MAX_ACCELERATION, CPM_LAB_MAX_CURVATURE,
+                                           check_takeover, max_acceleration, max_curvature, segment_maxima)
 from cpm_traffic.trajectory.store import PAD_NS, TrajectoryError, TrajectoryStore, validate_points
 
 log = logging.getLogger(__name__)
@@ -219,11 +220,10 @@ class StackConfig:
             raise ValueError(f"firmware = {self.firmware!r}: expected one of {', '.join(map(repr, FIRMWARES))}")
 
 
-#: cpm_lab: the MPC samples its reference up to now + 360 ms (reference section 5)
-CPM_LAB_COVERAGE_NS = 360_000_000
-#: cpm_lab: the MPC's plausibility limits (reference section 5)
-CPM_LAB_CURVATURE_LIMIT = 50.0
-CPM_LAB_ACCELERATION_LIMIT = 20.0
+#: cpm_lab: the MPC samples its reference up to now + 360 ms, and its plausibility limits (reference
+#: section 5): the values ``trajectory.checks`` checks a message against before it is sent
+CPM_LAB_CURVATURE_LIMIT = CPM_LAB_MAX_CURVATURE
+CPM_LAB_ACCELERATION_LIMIT = CPM_LAB_MAX_ACCELERATION
 #: cpm_lab: the motor's brake deadband (reference section 3)
 CPM_LAB_DEADBAND = 0.05
 INT64_MAX = 2**63 - 1
