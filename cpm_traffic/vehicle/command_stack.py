@@ -669,11 +669,24 @@ class CommandStack:
 
     # --- the 50 Hz tick ------------------------------------------------------------
 
+    def _begin_tick(self, t_now_ns: int) -> None:
+        """What a tick does first (here and in the fleet's fused tick): note its time, apply the
+        commands due by now. Done twice for one tick it does nothing more."""
+        self._t_last = t_now_ns
+        self._release_pending(t_now_ns)
+
+    def _tracker_gains(self) -> np.ndarray:
+        """The default tracker's gains as the control kernel takes them (converted again only when
+        the tracker's gains object changes)."""
+        gains = self.tracker.gains
+        if gains is not self._gains_of:
+            self._gains_of, self._gains = gains, _gain_array(gains)
+        return self._gains
+
     def step(self, t_now_ns: int, x, y, yaw, v, fix_age_ns, voltage):
         """One tick for every car: returns (throttle, servo, mode) arrays."""
         c, n = self.config, self.n
-        self._t_last = t_now_ns
-        self._release_pending(t_now_ns)
+        self._begin_tick(t_now_ns)
         # Trajectory: the reference now and when the new inputs start to act.
         delay_ns = self.params.delay_steps * DT_NS
         offsets = self._query_offsets
@@ -705,13 +718,12 @@ class CommandStack:
 
         tracker = self.tracker
         compiled = type(tracker) is TrajectoryTracker  # the default runs inside the kernel
-        if compiled and tracker.gains is not self._gains_of:
-            self._gains_of, self._gains = tracker.gains, _gain_array(tracker.gains)
+        gains = self._tracker_gains() if compiled else _NO_GAINS
         mode = np.empty(n, dtype=np.int64)
         throttle, servo = np.empty(n), np.empty(n)
         if _control_kernel(ok, self.deactivated, self.mode, mode, self.integral, self.engaged, self.direct, x, y, yaw,
                            v, voltage, model_array(tracker.params if compiled else self.params),
-                           self._gains if compiled else _NO_GAINS, compiled,
+                           gains, compiled,
                            self.outputs, valid, sample.position, sample.velocity, sample.acceleration, throttle, servo,
                            self.tracking_error):
             # speed-curvature, path-tracking (numpy) and trajectory cars of another tracker, then what

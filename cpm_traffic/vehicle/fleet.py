@@ -16,7 +16,7 @@ import numpy as np
 from cpm_traffic.kernels.fleet_tick import TICK_DONE, _tick_kernel
 from cpm_traffic.vehicle import messages as m
 from cpm_traffic.vehicle.command_stack import (
-    _NO_GAINS, CRAWL_LOOKAHEAD_NS, CommandStack, StackConfig, StackEvent, TrajectoryTracker, _gain_array,
+    _NO_GAINS, CRAWL_LOOKAHEAD_NS, CommandStack, StackConfig, StackEvent, TrajectoryTracker,
 )
 from cpm_traffic.vehicle.dynamics import DEFAULT_PARAMETERS, DT_NS, FleetDynamics, ModelParameters, model_array
 from cpm_traffic.vehicle.fleet_interface import Fleet, FleetPoses
@@ -126,11 +126,8 @@ class SimulatedFleet(Fleet):
         tracker, store = st.tracker, st.store
         stack_ok = type(tracker) is TrajectoryTracker and not st.cpm_lab
         if stack_ok:
-            st._t_last = t
-            st._release_pending(t)
-            if tracker.gains is not st._gains_of:
-                st._gains_of, st._gains = tracker.gains, _gain_array(tracker.gains)
-            pp_tracker, gains = self._model(tracker.params), st._gains
+            st._begin_tick(t)
+            pp_tracker, gains = self._model(tracker.params), st._tracker_gains()
         else:
             pp_tracker, gains = _NO_MODEL, _NO_GAINS
         c = st.config

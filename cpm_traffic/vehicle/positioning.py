@@ -105,7 +105,7 @@ class Positioning:
         h = self._head = (self._head + 1) % slots
         self._stamp[h] = t_ns
         o = (h + 1) % slots  # the oldest picture: taken delay_steps ticks ago
-        return k, h, o, not t_ns - self._stamp[o] != self.config.delay_steps * DT_NS
+        return k, h, o, t_ns - self._stamp[o] == self.config.delay_steps * DT_NS
 
 
 class StateEstimator:
